@@ -1,0 +1,48 @@
+"""The ``lrognav`` command line: one entry point, one module per group of subcommands.
+
+Each module in ``_COMMAND_MODULES`` exposes ``register(subparsers)``, which adds its subcommands
+with ``set_defaults(func=...)``. Modules keep heavy imports (zenoh, mujoco, torch) inside their
+handlers so that ``lrognav --help`` stays fast and works on a minimal install.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+_COMMAND_MODULES: tuple[str, ...] = ("lrognav.cli.bus_tools",)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="lrognav",
+        description="LROGNav object-goal navigation over Zenoh: run, inspect and evaluate the stack.",
+    )
+    subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for module_name in _COMMAND_MODULES:
+        importlib.import_module(module_name).register(subparsers)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 2
+    try:
+        return int(args.func(args) or 0)
+    except KeyboardInterrupt:
+        return 130
+    except CliError as exc:
+        print(f"lrognav {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+
+
+class CliError(Exception):
+    """A user-facing error: printed as one line, exit status 2, no traceback."""
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""The embedded world: houses, rendering, motion, episodes and metrics (no Zenoh)."""
