@@ -59,3 +59,12 @@ def free_port() -> int:
 def port() -> int:
     """A free TCP port on 127.0.0.1 for this test's Zenoh endpoints."""
     return free_port()
+
+
+@pytest.fixture
+def router(port: int):
+    """A Zenoh router on 127.0.0.1:<port> in this process (multicast off)."""
+    from lrognav.transport.router import host_router
+
+    with host_router((f"tcp/127.0.0.1:{port}",)) as bus:
+        yield bus

@@ -11,7 +11,10 @@ import argparse
 import importlib
 import sys
 
-_COMMAND_MODULES: tuple[str, ...] = ("lrognav.cli.bus_tools",)
+_COMMAND_MODULES: tuple[str, ...] = (
+    "lrognav.cli.bus_tools",
+    "lrognav.cli.o2r",
+)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -1,0 +1,1 @@
+"""Recorder service: writes all bus traffic of a robot to an MCAP file."""

@@ -1,0 +1,5 @@
+import sys
+
+from lrognav.cli import main
+
+sys.exit(main())

@@ -1,0 +1,461 @@
+"""Every payload type on the bus, one place, versioned.
+
+Consumes nothing; produces frozen pydantic v2 models with SI units in field names. Each concrete
+message class carries ``SCHEMA`` (its name) and ``VERSION``; together they travel in the Zenoh
+encoding (``application/msgpack;RgbdFrame/v1``) and inside the payload, so a recording or a
+plain Zenoh tool can tell what it holds. Schemas change additively (new fields get defaults); a
+breaking change is a new class with ``VERSION + 1``, registered beside the old one.
+
+Array fields hold numpy arrays. They are validated for dtype and rank, accept nested lists (so
+``lrognav pub`` can take JSON), and decoded arrays are read-only views of the received buffer.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from enum import IntEnum, StrEnum
+from typing import Annotated, Any, ClassVar
+
+import numpy as np
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    PlainSerializer,
+    PlainValidator,
+    WithJsonSchema,
+    field_validator,
+    model_validator,
+)
+
+from lrognav.categories import GIBSON_OBJECTS, GIBSON_ROOMS
+
+
+def _array_type(dtypes: tuple[str, ...], ndim: int) -> Any:
+    """An annotated ndarray type accepting only ``dtypes`` and rank ``ndim``."""
+    allowed = tuple(np.dtype(d) for d in dtypes)
+
+    def validate(value: Any) -> np.ndarray:
+        if isinstance(value, np.ndarray):
+            arr = value
+        elif isinstance(value, list | tuple):
+            try:
+                arr = np.asarray(value, dtype=allowed[0])
+            except (ValueError, TypeError, OverflowError) as exc:
+                raise ValueError(f"cannot make a {allowed[0]} array from the list: {exc}") from None
+        else:
+            raise ValueError(f"expected an array, got {type(value).__name__}")
+        if arr.dtype not in allowed:
+            names = " or ".join(str(d) for d in allowed)
+            raise ValueError(f"expected dtype {names}, got {arr.dtype}")
+        if arr.ndim != ndim:
+            raise ValueError(f"expected a {ndim}-D array, got shape {arr.shape}")
+        return arr
+
+    def to_json(arr: np.ndarray) -> Any:
+        return arr.tolist()
+
+    schema = {
+        "type": "array",
+        "description": f"{ndim}-D array of {' or '.join(str(d) for d in allowed)}; on the wire "
+        "a map {__nd__, dtype, shape, enc, data} (see lrognav.codec)",
+    }
+    return Annotated[
+        np.ndarray,
+        PlainValidator(validate),
+        PlainSerializer(to_json, when_used="json"),
+        WithJsonSchema(schema),
+    ]
+
+
+UInt8Image = _array_type(("uint8",), 3)
+UInt8Mask = _array_type(("uint8",), 2)
+Float32Image = _array_type(("float32",), 2)
+MapStack = _array_type(("float32", "uint8", "bool"), 3)
+Float32Stack = _array_type(("float32",), 3)
+
+
+def _now_ns() -> int:
+    return time.time_ns()
+
+
+class Model(BaseModel):
+    """Base of every nested record: frozen, no unknown fields, arrays allowed."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid", arbitrary_types_allowed=True)
+
+
+class Message(Model):
+    """Base of every top-level payload: a wall-clock stamp and a step counter.
+
+    ``stamp_ns`` is ``time.time_ns()`` at the source (when the data was captured, not when it was
+    sent), so latency across hosts is meaningful as far as their clocks agree. ``seq`` counts the
+    source's frames; derived messages carry the ``seq`` of the frame they came from, which is how
+    lock-step evaluation pairs an action with its frame.
+    """
+
+    SCHEMA: ClassVar[str] = ""
+    VERSION: ClassVar[int] = 0
+
+    stamp_ns: int = Field(default_factory=_now_ns, ge=0)
+    seq: int = Field(default=0, ge=0)
+
+    @classmethod
+    def schema_id(cls) -> str:
+        return f"{cls.SCHEMA}/v{cls.VERSION}"
+
+
+# ---- geometry -----------------------------------------------------------------------------
+
+
+class Pose2D(Model):
+    """A planar pose in the world frame (x east, y north, yaw counter-clockwise from +x)."""
+
+    x_m: float
+    y_m: float
+    yaw_rad: float
+
+    @field_validator("x_m", "y_m", "yaw_rad")
+    @classmethod
+    def _finite(cls, v: float) -> float:
+        if not math.isfinite(v):
+            raise ValueError("must be finite")
+        return v
+
+
+class CameraIntrinsics(Model):
+    """Pinhole intrinsics in pixels; when absent, receivers derive them from ``hfov_rad``."""
+
+    fx_px: float = Field(gt=0)
+    fy_px: float = Field(gt=0)
+    cx_px: float
+    cy_px: float
+
+
+# ---- sensors ------------------------------------------------------------------------------
+
+
+class RgbdFrame(Message):
+    """One RGB-D capture with the pose it was taken at.
+
+    ``depth_m`` is metric depth along the optical axis; 0 marks no reading (out of
+    ``[depth_min_m, depth_max_m]`` or dropped out).
+    """
+
+    SCHEMA: ClassVar[str] = "RgbdFrame"
+    VERSION: ClassVar[int] = 1
+
+    rgb: UInt8Image
+    depth_m: Float32Image
+    hfov_rad: float = Field(gt=0, lt=math.pi)
+    camera_height_m: float = Field(gt=0)
+    pose: Pose2D
+    intrinsics: CameraIntrinsics | None = None
+    depth_min_m: float = Field(default=0.5, ge=0)
+    depth_max_m: float = Field(default=5.0, gt=0)
+
+    @model_validator(mode="after")
+    def _shapes(self) -> RgbdFrame:
+        if self.rgb.shape[2] != 3:
+            raise ValueError(f"rgb must be HxWx3, got {self.rgb.shape}")
+        if self.depth_m.shape != self.rgb.shape[:2]:
+            raise ValueError(
+                f"depth_m {self.depth_m.shape} and rgb {self.rgb.shape} differ in size"
+            )
+        if self.depth_min_m >= self.depth_max_m:
+            raise ValueError("depth_min_m must be below depth_max_m")
+        return self
+
+
+class Odometry(Message):
+    """The base's pose estimate (odometry frame) and body velocities."""
+
+    SCHEMA: ClassVar[str] = "Odometry"
+    VERSION: ClassVar[int] = 1
+
+    pose: Pose2D
+    linear_mps: float = 0.0
+    angular_radps: float = 0.0
+
+
+class BaseState(Message):
+    """Safety sensors and power of the mobile base."""
+
+    SCHEMA: ClassVar[str] = "BaseState"
+    VERSION: ClassVar[int] = 1
+
+    bumper_left: bool = False
+    bumper_center: bool = False
+    bumper_right: bool = False
+    cliff_left: bool = False
+    cliff_center: bool = False
+    cliff_right: bool = False
+    wheel_drop_left: bool = False
+    wheel_drop_right: bool = False
+    battery_v: float | None = None
+    battery_percent: float | None = Field(default=None, ge=0, le=100)
+    charging: bool = False
+    motion_inhibited: bool = False
+
+
+# ---- perception ---------------------------------------------------------------------------
+
+
+class SemanticFrame(Message):
+    """Per-pixel category labels for the frame with the same ``seq``.
+
+    ``labels``: 0 no category, ``k + 1`` for Gibson object ``k``, 16 for "other"
+    (``lrognav.categories.LABEL_*``).
+    """
+
+    SCHEMA: ClassVar[str] = "SemanticFrame"
+    VERSION: ClassVar[int] = 1
+
+    labels: UInt8Mask
+    backend: str = ""
+
+    @field_validator("labels")
+    @classmethod
+    def _label_range(cls, v: np.ndarray) -> np.ndarray:
+        if v.size and int(v.max()) > len(GIBSON_OBJECTS) + 1:
+            raise ValueError(f"label {int(v.max())} is beyond the 15 categories + other")
+        return v
+
+
+class RoomScore(Model):
+    room: str
+    probability: float = Field(ge=0.0, le=1.0)
+
+    @field_validator("room")
+    @classmethod
+    def _known_room(cls, v: str) -> str:
+        if v not in GIBSON_ROOMS:
+            raise ValueError(f"unknown room {v!r}")
+        return v
+
+
+class RoomBelief(Message):
+    """The most likely rooms the camera sees, most likely first."""
+
+    SCHEMA: ClassVar[str] = "RoomBelief"
+    VERSION: ClassVar[int] = 1
+
+    rooms: tuple[RoomScore, ...]
+    backend: str = ""
+
+    @field_validator("rooms")
+    @classmethod
+    def _sorted(cls, v: tuple[RoomScore, ...]) -> tuple[RoomScore, ...]:
+        probs = [r.probability for r in v]
+        if probs != sorted(probs, reverse=True):
+            raise ValueError("rooms must be sorted by decreasing probability")
+        return v
+
+
+# ---- maps and goals -----------------------------------------------------------------------
+
+
+class SemanticMap(Message):
+    """The allocentric semantic map (SemExp layout, ``categories.ONLINE_MAP_CHANNELS``).
+
+    Cell ``[c, row, col]`` has its centre at ``origin + ((col, row) + 0.5) * resolution_m``.
+    """
+
+    SCHEMA: ClassVar[str] = "SemanticMap"
+    VERSION: ClassVar[int] = 1
+
+    channels: MapStack
+    channel_names: tuple[str, ...]
+    resolution_m: float = Field(gt=0)
+    origin_x_m: float
+    origin_y_m: float
+    agent_pose: Pose2D
+    agent_row: int
+    agent_col: int
+
+    @model_validator(mode="after")
+    def _names(self) -> SemanticMap:
+        if len(self.channel_names) != self.channels.shape[0]:
+            raise ValueError(
+                f"{len(self.channel_names)} channel names for {self.channels.shape[0]} channels"
+            )
+        return self
+
+
+class Potentials(Message):
+    """Potential maps the goal predictor chose its goal from (for monitoring and analysis)."""
+
+    SCHEMA: ClassVar[str] = "Potentials"
+    VERSION: ClassVar[int] = 1
+
+    target: str
+    values: Float32Stack
+    names: tuple[str, ...]
+    resolution_m: float = Field(gt=0)
+    origin_x_m: float
+    origin_y_m: float
+
+    @model_validator(mode="after")
+    def _names(self) -> Potentials:
+        if len(self.names) != self.values.shape[0]:
+            raise ValueError(f"{len(self.names)} names for {self.values.shape[0]} potential maps")
+        return self
+
+
+class GoalSource(StrEnum):
+    PREDICTOR = "predictor"
+    FRONTIER = "frontier"
+    TARGET = "target"
+
+
+class LongTermGoal(Message):
+    """Where the planner should head: a map cell and its world position."""
+
+    SCHEMA: ClassVar[str] = "LongTermGoal"
+    VERSION: ClassVar[int] = 1
+
+    row: int
+    col: int
+    x_m: float
+    y_m: float
+    source: GoalSource
+    target: str
+    target_found: bool = False
+
+
+class DiscreteAction(IntEnum):
+    """Habitat ObjectNav actions; the values are Habitat's action ids."""
+
+    STOP = 0
+    MOVE_FORWARD = 1
+    TURN_LEFT = 2
+    TURN_RIGHT = 3
+
+
+class ActionCommand(Message):
+    """A discrete action; ``seq`` is the frame it answers."""
+
+    SCHEMA: ClassVar[str] = "ActionCommand"
+    VERSION: ClassVar[int] = 1
+
+    action: DiscreteAction
+
+
+class VelocityCommand(Message):
+    """A body velocity command for a differential-drive base."""
+
+    SCHEMA: ClassVar[str] = "VelocityCommand"
+    VERSION: ClassVar[int] = 1
+
+    linear_mps: float
+    angular_radps: float
+
+    @field_validator("linear_mps", "angular_radps")
+    @classmethod
+    def _finite(cls, v: float) -> float:
+        if not math.isfinite(v):
+            raise ValueError("must be finite")
+        return v
+
+
+# ---- task ---------------------------------------------------------------------------------
+
+
+class TaskGoal(Message):
+    """The object category to find in the current episode."""
+
+    SCHEMA: ClassVar[str] = "TaskGoal"
+    VERSION: ClassVar[int] = 1
+
+    target: str
+    episode_id: str = ""
+
+    @field_validator("target")
+    @classmethod
+    def _known(cls, v: str) -> str:
+        if v not in GIBSON_OBJECTS:
+            raise ValueError(f"unknown object category {v!r}")
+        return v
+
+
+class EpisodePhase(StrEnum):
+    RESET = "reset"
+    RUNNING = "running"
+    ENDED = "ended"
+
+
+class EpisodeOutcome(StrEnum):
+    SUCCESS = "success"
+    STOPPED_OUTSIDE = "stopped_outside"
+    STEP_LIMIT = "step_limit"
+    ABORTED = "aborted"
+
+
+class EpisodeStatus(Message):
+    """Progress and, once ended, the SemExp metrics of the running episode."""
+
+    SCHEMA: ClassVar[str] = "EpisodeStatus"
+    VERSION: ClassVar[int] = 1
+
+    episode_id: str
+    house: str
+    target: str
+    phase: EpisodePhase
+    step: int = Field(ge=0)
+    max_steps: int = Field(gt=0)
+    path_length_m: float = Field(default=0.0, ge=0)
+    distance_to_goal_m: float | None = None
+    outcome: EpisodeOutcome | None = None
+    success: bool | None = None
+    spl: float | None = Field(default=None, ge=0, le=1)
+    dts_m: float | None = Field(default=None, ge=0)
+
+
+# ---- service health -----------------------------------------------------------------------
+
+
+class Direction(StrEnum):
+    IN = "in"
+    OUT = "out"
+
+
+class TopicCounters(Model):
+    key: str
+    direction: Direction
+    messages: int = 0
+    bytes: int = 0
+    dropped: int = 0
+    decode_errors: int = 0
+    handler_errors: int = 0
+    handler_time_mean_ms: float = 0.0
+    handler_time_max_ms: float = 0.0
+
+
+class ServiceStats(Message):
+    """Counters a service answers on its stats queryable."""
+
+    SCHEMA: ClassVar[str] = "ServiceStats"
+    VERSION: ClassVar[int] = 1
+
+    service: str
+    pid: int
+    uptime_s: float
+    topics: tuple[TopicCounters, ...]
+
+
+MESSAGE_TYPES: tuple[type[Message], ...] = (
+    RgbdFrame,
+    Odometry,
+    BaseState,
+    SemanticFrame,
+    RoomBelief,
+    SemanticMap,
+    Potentials,
+    LongTermGoal,
+    ActionCommand,
+    VelocityCommand,
+    TaskGoal,
+    EpisodeStatus,
+    ServiceStats,
+)

@@ -1,0 +1,1 @@
+"""Bus tools behind the CLI (record, replay, monitor, launcher); they use lrognav.transport."""

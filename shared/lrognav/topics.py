@@ -1,0 +1,184 @@
+"""The one table of key expressions: ``lrognav/<robot>/<topic>``, message types, expected rates.
+
+Consumes nothing; produces :data:`TOPICS` (every pub/sub topic with its message type, expected
+rate and wire settings), the key builders for liveliness tokens, stats and query endpoints, and
+the parser that turns a key back into (robot, topic). Publishing, monitoring, recording, docs and
+tests all read this table; nothing else spells a key.
+"""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from types import MappingProxyType
+
+from lrognav import messages as m
+from lrognav.codec import ArrayCodec
+
+ROOT = "lrognav"
+DEFAULT_ROBOT = "robot0"
+ALIVE = "alive"
+STATS = "stats"
+
+_CHUNK = re.compile(r"^[A-Za-z0-9_\-]+$")
+
+
+def check_name(value: str, what: str) -> str:
+    """A robot or service name must be one plain key chunk (no ``/``, wildcards or ``$``)."""
+    if not _CHUNK.match(value):
+        raise ValueError(
+            f"{what} {value!r} must be letters, digits, '_' or '-' (it becomes one key chunk)"
+        )
+    return value
+
+
+@dataclass(frozen=True)
+class Topic:
+    """One pub/sub topic.
+
+    ``rate_hz``: the rate a healthy publisher keeps (None for event topics, which are never
+    stale). ``codecs``: per array field, the encoding that pays on a typical link (measured in
+    ``benchmarks/bus.py``). ``large``: payloads big enough to go through shared memory on one
+    host. ``droppable``: a newer sample supersedes an older one, so under congestion the
+    publisher may drop rather than block (never for commands and task messages).
+    """
+
+    name: str
+    message: type[m.Message]
+    rate_hz: float | None
+    description: str
+    codecs: Mapping[str, ArrayCodec] = field(default_factory=dict)
+    large: bool = False
+    droppable: bool = True
+
+    def key(self, robot: str = DEFAULT_ROBOT) -> str:
+        return f"{ROOT}/{check_name(robot, 'robot')}/{self.name}"
+
+    @property
+    def stale_after_s(self) -> float | None:
+        """A topic with no sample for this long is stale (openpilot's 10x-period rule)."""
+        return None if self.rate_hz is None else 10.0 / self.rate_hz
+
+
+_PNG = ArrayCodec("png", level=1)
+_ZLIB = ArrayCodec("zlib", level=1)
+
+TOPICS: tuple[Topic, ...] = (
+    Topic("sensor/rgbd", m.RgbdFrame, 10.0, "RGB-D frame with its capture pose", large=True),
+    Topic("sensor/odom", m.Odometry, 20.0, "base odometry pose and velocities"),
+    Topic("sensor/base", m.BaseState, 20.0, "bumpers, cliffs, wheel drops, battery"),
+    Topic(
+        "perception/semantic",
+        m.SemanticFrame,
+        10.0,
+        "per-pixel object labels for a frame",
+        codecs={"labels": _PNG},
+    ),
+    Topic("perception/room", m.RoomBelief, 2.0, "top-k room categories the camera sees"),
+    Topic(
+        "map/semantic",
+        m.SemanticMap,
+        10.0,
+        "allocentric semantic map (SemExp channels)",
+        codecs={"channels": _ZLIB},
+        large=True,
+    ),
+    Topic(
+        "goal/potentials",
+        m.Potentials,
+        None,
+        "potential maps behind the long-term goal",
+        codecs={"values": _ZLIB},
+        large=True,
+    ),
+    Topic("goal/long_term", m.LongTermGoal, None, "long-term goal cell and world position"),
+    Topic("cmd/action", m.ActionCommand, None, "discrete action for a frame", droppable=False),
+    Topic("cmd/vel", m.VelocityCommand, 10.0, "body velocity command", droppable=False),
+    Topic("task/goal", m.TaskGoal, None, "object category to find", droppable=False),
+    Topic("episode/status", m.EpisodeStatus, 1.0, "episode progress and metrics", droppable=False),
+)
+
+_BY_NAME: Mapping[str, Topic] = MappingProxyType({t.name: t for t in TOPICS})
+
+
+def topic(name: str) -> Topic:
+    """The topic called ``name`` (e.g. ``sensor/rgbd``); a clear error lists the known ones."""
+    try:
+        return _BY_NAME[name]
+    except KeyError:
+        known = ", ".join(_BY_NAME)
+        raise KeyError(f"unknown topic {name!r}; known topics: {known}") from None
+
+
+def robot_prefix(robot: str = DEFAULT_ROBOT) -> str:
+    return f"{ROOT}/{check_name(robot, 'robot')}"
+
+
+def all_keys(robot: str = DEFAULT_ROBOT) -> str:
+    """Every sample of one robot: ``lrognav/<robot>/**``."""
+    return f"{robot_prefix(robot)}/**"
+
+
+def alive_key(robot: str, service: str) -> str:
+    """The liveliness token a running service declares."""
+    return f"{robot_prefix(robot)}/{ALIVE}/{check_name(service, 'service')}"
+
+
+def alive_pattern(robot: str = "*") -> str:
+    robot_part = "*" if robot == "*" else check_name(robot, "robot")
+    return f"{ROOT}/{robot_part}/{ALIVE}/*"
+
+
+def stats_key(robot: str, service: str) -> str:
+    """The queryable that answers a service's counters (a ServiceStats message)."""
+    return f"{robot_prefix(robot)}/{STATS}/{check_name(service, 'service')}"
+
+
+def stats_pattern(robot: str = "*") -> str:
+    robot_part = "*" if robot == "*" else check_name(robot, "robot")
+    return f"{ROOT}/{robot_part}/{STATS}/*"
+
+
+def query_key(robot: str, name: str) -> str:
+    """A request/response endpoint, e.g. ``sim/reset``; its owner documents the payloads."""
+    return f"{robot_prefix(robot)}/{name}"
+
+
+@dataclass(frozen=True)
+class ParsedKey:
+    robot: str
+    name: str  # the part after the robot: a topic name, alive/<svc>, stats/<svc>, ...
+    topic: Topic | None
+
+
+def parse_key(key: str) -> ParsedKey | None:
+    """Split ``lrognav/<robot>/<rest>``; None for keys outside the lrognav space."""
+    parts = key.split("/")
+    if len(parts) < 3 or parts[0] != ROOT:
+        return None
+    rest = "/".join(parts[2:])
+    return ParsedKey(robot=parts[1], name=rest, topic=_BY_NAME.get(rest))
+
+
+def markdown_table(robot: str = "<robot>") -> str:
+    """The topic table as Markdown (README and ``lrognav topics --markdown``)."""
+    rows = [
+        "| key | message | rate (Hz) | wire | what |",
+        "|---|---|---|---|---|",
+    ]
+    for t in TOPICS:
+        rate = "event" if t.rate_hz is None else f"{t.rate_hz:g}"
+        wire = ", ".join(f"{f}: {c.encoding}" for f, c in t.codecs.items()) or "raw"
+        if t.large:
+            wire += ", shm"
+        rows.append(
+            f"| `{ROOT}/{robot}/{t.name}` | `{t.message.schema_id()}` | {rate} | {wire} | {t.description} |"
+        )
+    rows.append(
+        f"| `{ROOT}/{robot}/{ALIVE}/<service>` | liveliness token | - | - | service is up |"
+    )
+    rows.append(
+        f"| `{ROOT}/{robot}/{STATS}/<service>` | queryable -> `{m.ServiceStats.schema_id()}` | - | - | service counters |"
+    )
+    return "\n".join(rows)

@@ -1,0 +1,67 @@
+"""``lrognav monitor``: rates, latency, staleness and presence from real traffic."""
+
+from __future__ import annotations
+
+import time
+
+from lrognav import codec
+from lrognav import messages as m
+from lrognav.tools.monitor import Health, MonitorState
+from lrognav.topics import topic
+from lrognav.transport.bus import Bus, RawSample
+from lrognav.transport.service import Service
+from tests.bus.helpers import LineReader, client_config, lrognav, wait_for
+
+
+def _raw(msg: m.Message, key: str, delay_ns: int = 0) -> RawSample:
+    return RawSample(
+        key=key,
+        payload=codec.encode(msg),
+        encoding=codec.encoding_of(type(msg)),
+        arrival_ns=msg.stamp_ns + delay_ns,
+    )
+
+
+def test_monitor_state_rates_latency_and_staleness():
+    state = MonitorState()
+    state.started_s -= 10  # pretend it has watched for a while
+    key = topic("sensor/odom").key("r1")
+    now = time.monotonic()
+    for i in range(100):  # 20 Hz over the 5 s window, 3 ms latency
+        state.on_sample(
+            _raw(m.Odometry(seq=i, pose=m.Pose2D(x_m=0, y_m=0, yaw_rad=0)), key, 3_000_000)
+        )
+    ks = state.keys[key]
+    for i, (_, size, _) in enumerate(ks.window):
+        ks.window[i] = (now - 5 + 0.05 * i, size, 3.0)
+    ks.last_arrival_s = now
+    assert ks.health(now, state.started_s) == Health.OK
+    assert ks.health(now + 0.6, state.started_s) == Health.STALE  # 10 periods of 20 Hz
+    text = state.render(now)
+    assert key in text and "Odometry/v1" in text and "3.0" in text
+    state.on_sample(
+        RawSample(key=key, payload=b"\xc1", encoding="application/msgpack", arrival_ns=0)
+    )
+    assert state.keys[key].decode_errors == 1
+    state.on_liveliness("lrognav/r1/alive/mapper", True)
+    assert "r1/mapper" in state.render()
+    state.on_liveliness("lrognav/r1/alive/mapper", False)
+    assert "r1/mapper" not in state.render()
+
+
+def test_monitor_process_shows_keys_and_alive_services(router, port):
+    with Service("mapper", client_config(port)), Bus(client_config(port)) as bus:
+        mon = lrognav("monitor", "--once", "2.5", port=port)
+        out = LineReader(mon.stdout)
+        pub = bus.publisher(topic("sensor/odom"))
+        wait_for(pub.has_subscribers, what="monitor subscribed")
+        i = 0
+        t_end = time.monotonic() + 20
+        while mon.poll() is None and time.monotonic() < t_end:  # 20 Hz until it prints
+            pub.put(m.Odometry(seq=i, pose=m.Pose2D(x_m=0, y_m=0, yaw_rad=0)))
+            i += 1
+            time.sleep(0.05)
+        assert mon.wait(timeout=5) == 0
+    line = out.wait_for("lrognav/robot0/sensor/odom")
+    assert "Odometry/v1" in line and " ok" in line
+    out.wait_for("robot0/mapper")
