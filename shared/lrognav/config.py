@@ -45,6 +45,9 @@ class BusConfig:
     robot: str = DEFAULT_ROBOT
     multicast_scouting: bool = False
     shared_memory: bool = True
+    # Apply the topic table's codecs (JPEG/PNG/zlib where a network link pays for them). On one
+    # host shared memory beats compression (benchmarks/bus.py), so `lrognav up` turns this off.
+    compression: bool = True
     zenoh_config_file: Path | None = None
     connect_timeout_s: float = 10.0
 
@@ -84,8 +87,17 @@ class BusConfig:
             values["multicast_scouting"] = _parse_bool(v, "LROGNAV_ZENOH_MULTICAST")
         if v := env.get("LROGNAV_ZENOH_SHM"):
             values["shared_memory"] = _parse_bool(v, "LROGNAV_ZENOH_SHM")
+        if v := env.get("LROGNAV_ZENOH_COMPRESS"):
+            values["compression"] = _parse_bool(v, "LROGNAV_ZENOH_COMPRESS")
         if v := env.get("LROGNAV_ZENOH_CONFIG"):
             values["zenoh_config_file"] = Path(v)
+        if v := env.get("LROGNAV_ZENOH_CONNECT_TIMEOUT_S"):
+            try:
+                values["connect_timeout_s"] = float(v)
+            except ValueError:
+                raise ValueError(
+                    f"LROGNAV_ZENOH_CONNECT_TIMEOUT_S: expected seconds, got {v!r}"
+                ) from None
         for key, value in overrides.items():
             if value is not None:
                 values[key] = tuple(value) if isinstance(value, list) else value
@@ -100,9 +112,11 @@ class BusConfig:
             "LROGNAV_ROBOT": self.robot,
             "LROGNAV_ZENOH_MULTICAST": str(self.multicast_scouting).lower(),
             "LROGNAV_ZENOH_SHM": str(self.shared_memory).lower(),
+            "LROGNAV_ZENOH_COMPRESS": str(self.compression).lower(),
         }
         if self.zenoh_config_file is not None:
             env["LROGNAV_ZENOH_CONFIG"] = str(self.zenoh_config_file)
+        env["LROGNAV_ZENOH_CONNECT_TIMEOUT_S"] = f"{self.connect_timeout_s:g}"
         return env
 
 

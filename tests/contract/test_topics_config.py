@@ -56,9 +56,9 @@ def test_no_module_spells_a_key_except_topics():
         if path.name == "topics.py":
             continue
         for node in ast.walk(ast.parse(path.read_text())):
-            if isinstance(node, ast.Constant) and isinstance(node.value, str):
-                if " " not in node.value and key_like.search(node.value):  # not prose
-                    offenders.append(f"{path.relative_to(ROOT)}: {node.value!r}")
+            is_text = isinstance(node, ast.Constant) and isinstance(node.value, str)
+            if is_text and " " not in node.value and key_like.search(node.value):  # not prose
+                offenders.append(f"{path.relative_to(ROOT)}: {node.value!r}")
     assert not offenders, offenders
 
 

@@ -103,7 +103,8 @@ class Launcher:
         self.children = [_Child(s, next(colors)) for s in specs]
         # Children connect where the router listens (0.0.0.0 is not a connectable address).
         connect = connect or tuple(ep.replace("0.0.0.0", "127.0.0.1") for ep in listen)
-        self.child_bus = BusConfig(mode="client", connect=connect, robot=robot)
+        # All children share this host: shared memory, not compression (benchmarks/bus.py).
+        self.child_bus = BusConfig(mode="client", connect=connect, robot=robot, compression=False)
 
     def say(self, name: str, color: str, line: str) -> None:
         prefix = f"\x1b[{color}m[{name}]\x1b[0m " if self.out.isatty() else f"[{name}] "

@@ -222,11 +222,14 @@ class Bus:
 
     # ---- publishing -------------------------------------------------------------------------
     def publisher(self, topic: Topic, codecs: dict[str, ArrayCodec] | None = None) -> Publisher:
+        """A publisher for ``topic``; ``codecs`` override the table's (which apply only with
+        ``config.compression``)."""
+        table = dict(topic.codecs) if self.config.compression else {}
         return Publisher(
             self,
             topic.key(self.robot),
             encoding_of(topic.message),
-            codecs={**topic.codecs, **(codecs or {})},
+            codecs={**table, **(codecs or {})},
             droppable=topic.droppable,
             large=topic.large,
             express=not topic.droppable,

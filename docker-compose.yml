@@ -1,0 +1,43 @@
+# The lrognav graph. `docker compose up` starts the router and the services of the default
+# profile; `--profile sim`, `--profile robot`, `--profile gpu` add the others as they exist.
+# Every service is a client of the router; config is environment (see services/*/README.md).
+name: lrognav
+
+x-lrognav-service: &lrognav-service
+  image: lrognav/runtime:0.1.0
+  build:
+    context: .
+    dockerfile: deploy/Dockerfile
+    target: runtime
+    args:
+      EXTRAS: "record"
+  environment: &lrognav-env
+    LROGNAV_ZENOH_CONNECT: tcp/zenoh:7447
+    LROGNAV_ROBOT: ${LROGNAV_ROBOT:-robot0}
+    LROGNAV_LOG_LEVEL: ${LROGNAV_LOG_LEVEL:-INFO}
+  depends_on:
+    zenoh:
+      condition: service_started
+  restart: unless-stopped
+  # Zenoh shared memory between containers on one host (large RGB-D frames and maps) needs
+  # one IPC namespace; drop this line to fall back to sending those frames over TCP.
+  ipc: host
+
+services:
+  zenoh:
+    image: eclipse/zenoh:1.10.2
+    command: ["-c", "/etc/zenoh/router.json5"]
+    volumes:
+      - ./deploy/zenoh/router.json5:/etc/zenoh/router.json5:ro
+    ports:
+      - "7447:7447"
+    restart: unless-stopped
+
+  recorder:
+    <<: *lrognav-service
+    command: ["lrognav-recorder"]
+    environment:
+      <<: *lrognav-env
+      LROGNAV_RECORDER_PATH: /app/runs/recording.mcap
+    volumes:
+      - ./runs:/app/runs
