@@ -412,6 +412,43 @@ class EpisodeStatus(Message):
     dts_m: float | None = Field(default=None, ge=0)
 
 
+class SimReset(Message):
+    """Request to the simulator's reset queryable: which house and episode to start.
+
+    Empty fields keep the simulator's configured defaults; ``episode_index`` counts episodes in
+    the house's episode list (sampled or loaded), ``target`` overrides its goal category.
+    """
+
+    SCHEMA: ClassVar[str] = "SimReset"
+    VERSION: ClassVar[int] = 1
+
+    house: str = ""
+    episode_index: int | None = Field(default=None, ge=0)
+    target: str | None = None
+    seed: int | None = None
+
+    @field_validator("target")
+    @classmethod
+    def _known(cls, v: str | None) -> str | None:
+        if v is not None and v not in GIBSON_OBJECTS:
+            raise ValueError(f"unknown object category {v!r}")
+        return v
+
+
+class SimResetReply(Message):
+    """What the simulator started: the episode, its goal and its start."""
+
+    SCHEMA: ClassVar[str] = "SimResetReply"
+    VERSION: ClassVar[int] = 1
+
+    episode_id: str
+    house: str
+    target: str
+    start_pose: Pose2D
+    geodesic_distance_m: float = Field(ge=0)
+    max_steps: int = Field(gt=0)
+
+
 # ---- service health -----------------------------------------------------------------------
 
 
@@ -457,5 +494,7 @@ MESSAGE_TYPES: tuple[type[Message], ...] = (
     VelocityCommand,
     TaskGoal,
     EpisodeStatus,
+    SimReset,
+    SimResetReply,
     ServiceStats,
 )

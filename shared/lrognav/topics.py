@@ -97,7 +97,17 @@ TOPICS: tuple[Topic, ...] = (
     Topic("cmd/vel", m.VelocityCommand, 10.0, "body velocity command", droppable=False),
     Topic("task/goal", m.TaskGoal, None, "object category to find", droppable=False),
     Topic("episode/status", m.EpisodeStatus, 1.0, "episode progress and metrics", droppable=False),
+    Topic(
+        "sim/semantic",
+        m.SemanticFrame,
+        10.0,
+        "simulator ground-truth labels for a frame (input of perception gt)",
+        codecs={"labels": _PNG},
+    ),
 )
+
+# Request/response endpoints (queryables), named here so nothing else spells them.
+SIM_RESET = "sim/reset"  # SimReset -> SimResetReply
 
 _BY_NAME: Mapping[str, Topic] = MappingProxyType({t.name: t for t in TOPICS})
 

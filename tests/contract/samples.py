@@ -106,6 +106,19 @@ def sample_messages() -> dict[str, m.Message]:
             spl=0.8,
             dts_m=0.0,
         ),
+        m.SimReset(
+            stamp_ns=STAMP_NS, seq=0, house="procedural:3", episode_index=2, target="tv", seed=9
+        ),
+        m.SimResetReply(
+            stamp_ns=STAMP_NS,
+            seq=0,
+            episode_id="procedural:3/2",
+            house="procedural:3",
+            target="tv",
+            start_pose=pose,
+            geodesic_distance_m=4.5,
+            max_steps=500,
+        ),
         m.ServiceStats(
             stamp_ns=STAMP_NS,
             seq=0,
