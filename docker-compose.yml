@@ -41,3 +41,21 @@ services:
       LROGNAV_RECORDER_PATH: /app/runs/recording.mcap
     volumes:
       - ./runs:/app/runs
+
+  kobuki:
+    <<: *lrognav-service
+    profiles: ["robot"]
+    build:
+      context: .
+      dockerfile: deploy/Dockerfile
+      target: runtime
+      args:
+        EXTRAS: "kobuki"
+    image: lrognav/kobuki:0.1.0
+    command: ["lrognav-kobuki"]
+    environment:
+      <<: *lrognav-env
+      LROGNAV_KOBUKI_DEVICE: ${LROGNAV_KOBUKI_DEVICE:-/dev/kobuki}
+      LROGNAV_KOBUKI_CMD_TIMEOUT_MS: "500"
+    devices:
+      - ${LROGNAV_KOBUKI_DEVICE_HOST:-/dev/kobuki}:/dev/kobuki

@@ -199,6 +199,36 @@ class BaseState(Message):
     motion_inhibited: bool = False
 
 
+class BaseEventKind(StrEnum):
+    BUMPER_PRESSED = "bumper_pressed"
+    BUMPER_RELEASED = "bumper_released"
+    CLIFF_DETECTED = "cliff_detected"
+    CLIFF_CLEARED = "cliff_cleared"
+    WHEEL_DROPPED = "wheel_dropped"
+    WHEEL_RAISED = "wheel_raised"
+    BUTTON_PRESSED = "button_pressed"
+    BUTTON_RELEASED = "button_released"
+    OVER_CURRENT = "over_current"
+    CHARGER_CHANGED = "charger_changed"
+    BATTERY_LEVEL_CHANGED = "battery_level_changed"
+    WATCHDOG_STOP = "watchdog_stop"
+    FEEDBACK_LOST = "feedback_lost"
+    FEEDBACK_RESTORED = "feedback_restored"
+    LINK_DOWN = "link_down"
+    LINK_UP = "link_up"
+
+
+class BaseEvent(Message):
+    """Something the base did on its own: a safety stop, a watchdog stop, a lost link."""
+
+    SCHEMA: ClassVar[str] = "BaseEvent"
+    VERSION: ClassVar[int] = 1
+
+    kind: BaseEventKind
+    stopped_base: bool = False
+    detail: str = ""
+
+
 # ---- perception ---------------------------------------------------------------------------
 
 
@@ -485,6 +515,7 @@ MESSAGE_TYPES: tuple[type[Message], ...] = (
     RgbdFrame,
     Odometry,
     BaseState,
+    BaseEvent,
     SemanticFrame,
     RoomBelief,
     SemanticMap,

@@ -67,7 +67,14 @@ _ZLIB = ArrayCodec("zlib", level=1)
 TOPICS: tuple[Topic, ...] = (
     Topic("sensor/rgbd", m.RgbdFrame, 10.0, "RGB-D frame with its capture pose", large=True),
     Topic("sensor/odom", m.Odometry, 20.0, "base odometry pose and velocities"),
-    Topic("sensor/base", m.BaseState, 20.0, "bumpers, cliffs, wheel drops, battery"),
+    Topic("sensor/base", m.BaseState, 10.0, "bumpers, cliffs, wheel drops, battery"),
+    Topic(
+        "sensor/base_event",
+        m.BaseEvent,
+        None,
+        "safety and watchdog stops, link loss",
+        droppable=False,
+    ),
     Topic(
         "perception/semantic",
         m.SemanticFrame,

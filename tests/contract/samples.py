@@ -44,6 +44,13 @@ def sample_messages() -> dict[str, m.Message]:
             charging=False,
             motion_inhibited=True,
         ),
+        m.BaseEvent(
+            stamp_ns=STAMP_NS,
+            seq=7,
+            kind=m.BaseEventKind.BUMPER_PRESSED,
+            stopped_base=True,
+            detail="centre",
+        ),
         m.SemanticFrame(stamp_ns=STAMP_NS, seq=3, labels=labels, backend="gt"),
         m.RoomBelief(
             stamp_ns=STAMP_NS,

@@ -1,0 +1,5 @@
+import sys
+
+from services.kobuki.service import main
+
+sys.exit(main())
