@@ -97,6 +97,10 @@ class House:
     wall_height_m: float = 2.5
     source: str = "procedural"
     meta: dict = field(default_factory=dict)
+    # Exact per-category cells where the source has them and instances overlap (Gibson maps
+    # give a cell to several channels); ObjectNav goals and metrics must use these, as SemExp
+    # does, not the one-object-per-cell instance map.
+    category_masks: dict[str, np.ndarray] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         shape = self.navigable.shape
@@ -123,7 +127,18 @@ class House:
                 raise ValueError(
                     f"{name} uses instance ids {sorted(used - ids)} that are not listed"
                 )
-        for arr in (self.navigable, self.obstacle, self.room_map, self.object_map):
+        for category, mask in self.category_masks.items():
+            if category not in GIBSON_OBJECTS:
+                raise ValueError(f"category_masks: unknown category {category!r}")
+            if mask.shape != shape or mask.dtype != bool:
+                raise ValueError(f"category_masks[{category!r}] must be a bool {shape} array")
+        for arr in (
+            self.navigable,
+            self.obstacle,
+            self.room_map,
+            self.object_map,
+            *self.category_masks.values(),
+        ):
             arr.setflags(write=False)
 
     # ---- geometry -------------------------------------------------------------------------
@@ -172,10 +187,13 @@ class House:
         raise KeyError(f"house {self.name}: no object {instance_id}")
 
     def category_mask(self, category: str) -> np.ndarray:
-        """Cells covered by any instance of an object category."""
-        ids = [o.instance_id for o in self.objects if o.category == category]
+        """Cells of an object category: the source's exact mask if it has one, else the cells
+        of its instances."""
         if category not in GIBSON_OBJECTS:
             raise ValueError(f"unknown object category {category!r}")
+        if category in self.category_masks:
+            return self.category_masks[category]
+        ids = [o.instance_id for o in self.objects if o.category == category]
         return np.isin(self.object_map, ids) if ids else np.zeros(self.shape, bool)
 
     # ---- learning-pipeline maps -----------------------------------------------------------
@@ -229,6 +247,10 @@ class House:
             obstacle=self.obstacle,
             room_map=self.room_map.astype(np.int16),
             object_map=self.object_map.astype(np.int16),
+            **{
+                f"category_mask_{GIBSON_OBJECTS.index(c)}": m
+                for c, m in self.category_masks.items()
+            },
         )
 
     @classmethod
@@ -258,4 +280,9 @@ class House:
                 wall_height_m=header["wall_height_m"],
                 source=header["source"],
                 meta=header["meta"],
+                category_masks={
+                    GIBSON_OBJECTS[int(k.rsplit("_", 1)[1])]: z[k]
+                    for k in z.files
+                    if k.startswith("category_mask_")
+                },
             )

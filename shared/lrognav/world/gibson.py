@@ -1,0 +1,406 @@
+"""Gibson training floors in the SemExp map format, as houses.
+
+Consumes ``train_info.pbz2`` (bz2 pickle ``{scene: {floor: {"floor_height", "sem_map" (16, H, W)
+in {0, 1}, "origin" (2,) cm}}}``, 5 cm cells; channel 0 navigable, 1..15 the Gibson objects) and,
+optionally, the building's 3D Scene Graph ``.scn`` (rooms and objects with boxes, mesh frame).
+Produces a :class:`~lrognav.world.house.House`:
+
+- ``navigable`` = ``binary_dilation(sem_map[0], disk(2))``, exactly the traversible map SemExp
+  builds from the speckled channel 0 (``objectgoal_env``), so episode distances and success match
+  SemExp's. The dilation reaches up to 10 cm into object footprints; those cells stay navigable.
+- ``obstacle``: the map has no wall channel, only "not navigable". Everything that is not
+  navigable inside the building's footprint is an obstacle; the footprint is every labelled cell
+  dilated by a 15 cm wall band, with holes filled. The band gives the floor a closed shell (walls
+  seen by the renderer and the mapper), the filling keeps unlabelled furniture and interior walls
+  solid, and what lies beyond stays "outside" (neither navigable nor obstacle) instead of being
+  one huge block.
+- objects: 8-connected components of channels 1..15. Where two channels overlap (a vase on a
+  table) the smaller component wins the cell, as the higher object would in a top-down view;
+  ``meta["overlap_cells"]`` counts those cells. Heights come from the matching 3D Scene Graph
+  object (same class, nearest to the component) when a ``.scn`` is given, else from the median
+  box of the category in the furniture statistics.
+- rooms: the boxes of one floor of the ``.scn``, converted to the map frame (habitat
+  ``(x, y, z) = (mesh x, mesh z, -mesh y)``, world ``(x, y) = (habitat z, habitat x)``), painted
+  on navigable and object cells; where boxes overlap, the smallest box wins (boxes of small rooms
+  such as closets sit inside their neighbours' boxes). Walls and unlabelled obstacles keep no
+  room, so the room map's wall channel stays meaningful.
+
+The floor of a multi-floor building is the one whose room boxes cover most of the navigable map
+and whose objects land on their map channels (nearest to z = 0 breaks ties): the plain "boxes
+start near z = 0" rule picks the wrong floor where the map's floor is not at mesh z = 0
+(Pinesdale's floors sit at -1.3 m and +1.3 m).
+"""
+
+from __future__ import annotations
+
+import bz2
+import json
+import pickle
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+from scipy import ndimage
+
+from lrognav.categories import GIBSON_OBJECTS
+from lrognav.world.furniture_stats import (
+    COCO_NAME_TO_OBJECT,
+    FurnitureStats,
+    normalise_room_category,
+)
+from lrognav.world.house import NO_INSTANCE, House, ObjectInstance, Room
+
+RESOLUTION_M = 0.05
+SEMEXP_DILATION_RADIUS_CELLS = 2
+WALL_BAND_M = 0.15
+# A 3D Scene Graph object further than this from a map component is not that component.
+OBJECT_MATCH_M = 1.0
+
+
+class GibsonError(Exception):
+    """A maps file, scene, floor or ``.scn`` file is missing or malformed."""
+
+
+def disk(radius: int) -> np.ndarray:
+    """Boolean disc structuring element, identical to ``skimage.morphology.disk(radius)``."""
+    y, x = np.mgrid[-radius : radius + 1, -radius : radius + 1]
+    return (x * x + y * y) <= radius * radius
+
+
+@lru_cache(maxsize=4)
+def _load_maps_cached(path: str, mtime_ns: int) -> dict:
+    with bz2.open(path, "rb") as f:
+        data = pickle.load(f)
+    if not isinstance(data, dict):
+        raise GibsonError(f"{path}: expected a dict of scenes, got {type(data).__name__}")
+    # The file holds float64 0/1 maps (about 340 MB decoded for the 25 training floors); kept as
+    # bool they take an eighth of that.
+    compact: dict = {}
+    for scene, floors in data.items():
+        compact[scene] = {}
+        for floor, info in dict(floors).items():
+            entry = dict(info)
+            if "sem_map" in entry:
+                entry["sem_map"] = np.asarray(entry["sem_map"]) > 0
+            compact[scene][floor] = entry
+    return compact
+
+
+def load_semexp_maps(maps_file: Path) -> dict:
+    """The decoded ``train_info.pbz2``, maps as bool (cached per file and modification time).
+
+    The result is shared between callers: do not modify it.
+    """
+    maps_file = Path(maps_file)
+    if not maps_file.is_file():
+        raise GibsonError(f"SemExp maps file not found: {maps_file}")
+    try:
+        return _load_maps_cached(str(maps_file.resolve()), maps_file.stat().st_mtime_ns)
+    except (
+        OSError,
+        EOFError,
+        pickle.UnpicklingError,
+        TypeError,
+        ValueError,
+        AttributeError,
+    ) as exc:
+        raise GibsonError(
+            f"{maps_file}: not a bz2-compressed pickle of SemExp maps ({exc})"
+        ) from exc
+
+
+def gibson_scene_names(maps_file: Path) -> list[str]:
+    """Scene names in a maps file, sorted."""
+    return sorted(load_semexp_maps(maps_file))
+
+
+def load_scn(path: Path) -> dict:
+    path = Path(path)
+    if not path.is_file():
+        raise GibsonError(f"3D Scene Graph file not found: {path}")
+    try:
+        scn = json.loads(path.read_text())
+        scn["rooms"], scn["objects"]  # noqa: B018 - presence check
+    except (ValueError, KeyError, TypeError) as exc:
+        raise GibsonError(f"{path}: not a 3D Scene Graph .scn file ({exc})") from exc
+    return scn
+
+
+def load_gibson_house(
+    name: str, maps_file: Path, rooms_dir: Path | None = None, floor: int | None = None
+) -> House:
+    """The Gibson floor ``name`` from ``maps_file``, with rooms from ``rooms_dir/NAME.scn``.
+
+    ``floor`` picks the map floor index when a scene has several (default: the lowest).
+    """
+    maps = load_semexp_maps(maps_file)
+    if name not in maps:
+        raise GibsonError(
+            f"scene {name!r} is not in {maps_file}; available: {', '.join(sorted(maps))}"
+        )
+    floors = maps[name]
+    if not floors:
+        raise GibsonError(f"scene {name!r} in {maps_file} has no floors")
+    if floor is None:
+        floor = min(floors)
+    if floor not in floors:
+        raise GibsonError(f"scene {name!r} has floors {sorted(floors)}, not {floor}")
+    scn = None
+    if rooms_dir is not None:
+        scn = load_scn(Path(rooms_dir) / f"{name}.scn")
+    return house_from_semexp_floor(name, floors[floor], scn, floor_index=floor)
+
+
+def load_gibson_houses(maps_file: Path, rooms_dir: Path | None = None) -> list[House]:
+    """Every scene of a maps file (lowest floor each), sorted by name.
+
+    With ``rooms_dir``, scenes that have a ``NAME.scn`` there get its rooms.
+    """
+    houses = []
+    for name in gibson_scene_names(maps_file):
+        has_rooms = rooms_dir is not None and (Path(rooms_dir) / f"{name}.scn").is_file()
+        houses.append(load_gibson_house(name, maps_file, rooms_dir if has_rooms else None))
+    return houses
+
+
+def _world_box(item: dict) -> tuple[float, float, float, float, float, float]:
+    """(x0, x1, y0, y1, z0, z1) in the world frame of a 3D Scene Graph box (mesh frame)."""
+    mx, my, mz = (float(v) for v in item["location"])
+    sx, sy, sz = (float(v) for v in item["size"])
+    # world x = habitat z = -mesh y; world y = habitat x = mesh x; world z = mesh z.
+    return (-my - sy / 2, -my + sy / 2, mx - sx / 2, mx + sx / 2, mz - sz / 2, mz + sz / 2)
+
+
+def _cells(
+    box: tuple[float, ...], ox: float, oy: float, shape: tuple[int, int]
+) -> tuple[slice, slice]:
+    x0, x1, y0, y1 = box[:4]
+    c0 = int(np.clip(np.floor((x0 - ox) / RESOLUTION_M), 0, shape[1]))
+    c1 = int(np.clip(np.ceil((x1 - ox) / RESOLUTION_M), 0, shape[1]))
+    r0 = int(np.clip(np.floor((y0 - oy) / RESOLUTION_M), 0, shape[0]))
+    r1 = int(np.clip(np.ceil((y1 - oy) / RESOLUTION_M), 0, shape[0]))
+    return slice(r0, r1), slice(c0, c1)
+
+
+def _choose_floor(
+    scn: dict, navigable: np.ndarray, channels: np.ndarray, ox: float, oy: float
+) -> tuple[str | None, dict[str, float], dict[str, float]]:
+    """(floor label, score per floor, floor bottom z per floor) of the floor the map shows."""
+    rooms_by_floor: dict[str, list[dict]] = {}
+    for room in scn["rooms"]:
+        rooms_by_floor.setdefault(str(room["floor_number"]), []).append(room)
+    room_floor = {room["id"]: str(room["floor_number"]) for room in scn["rooms"]}
+    near = [ndimage.binary_dilation(channels[k], iterations=3) for k in range(len(channels))]
+    n_nav = max(1, int(navigable.sum()))
+    scores: dict[str, float] = {}
+    bottoms: dict[str, float] = {}
+    shape = navigable.shape
+    for label, rooms in rooms_by_floor.items():
+        cover = np.zeros(shape, bool)
+        for room in rooms:
+            cover[_cells(_world_box(room), ox, oy, shape)] = True
+        hits = total = 0
+        for obj in scn["objects"]:
+            category = COCO_NAME_TO_OBJECT.get(obj.get("class_"))
+            if category is None or room_floor.get(obj.get("parent_room")) != label:
+                continue
+            total += 1
+            x0, x1, y0, y1, _, _ = _world_box(obj)
+            row = int(np.floor(((y0 + y1) / 2 - oy) / RESOLUTION_M))
+            col = int(np.floor(((x0 + x1) / 2 - ox) / RESOLUTION_M))
+            if 0 <= row < shape[0] and 0 <= col < shape[1]:
+                hits += bool(near[GIBSON_OBJECTS.index(category)][row, col])
+        bottoms[label] = float(np.median([_world_box(r)[4] for r in rooms]))
+        scores[label] = float((cover & navigable).sum() / n_nav + hits / max(total, 1))
+    if not scores:
+        return None, scores, bottoms
+    best = max(scores, key=lambda k: (round(scores[k], 3), -abs(bottoms[k])))
+    return best, scores, bottoms
+
+
+def house_from_semexp_floor(
+    name: str,
+    floor_info: dict,
+    scn: dict | None = None,
+    floor_index: int = 0,
+    stats: FurnitureStats | None = None,
+) -> House:
+    """Convert one decoded SemExp floor (and optionally its ``.scn``) into a House."""
+    try:
+        sem = np.asarray(floor_info["sem_map"]) > 0
+        origin_cm = np.asarray(floor_info["origin"], float).reshape(2)
+    except (KeyError, TypeError, ValueError) as exc:
+        raise GibsonError(f"scene {name!r}: floor entry lacks sem_map/origin ({exc})") from exc
+    n_channels = 1 + len(GIBSON_OBJECTS)
+    if sem.ndim != 3 or sem.shape[0] != n_channels:
+        raise GibsonError(
+            f"scene {name!r}: sem_map has shape {sem.shape}, expected ({n_channels}, H, W)"
+        )
+    shape = sem.shape[1:]
+    ox, oy = origin_cm[0] / 100.0, origin_cm[1] / 100.0
+    channels = sem[1:]
+
+    navigable = ndimage.binary_dilation(sem[0], disk(SEMEXP_DILATION_RADIUS_CELLS))
+    band = max(1, int(round(WALL_BAND_M / RESOLUTION_M)))
+    footprint = ndimage.binary_fill_holes(ndimage.binary_dilation(sem.any(axis=0), disk(band)))
+    obstacle = footprint & ~navigable
+
+    scn_floor = None
+    floor_scores: dict[str, float] = {}
+    bottoms: dict[str, float] = {}
+    if scn is not None:
+        scn_floor, floor_scores, bottoms = _choose_floor(scn, navigable, channels, ox, oy)
+
+    # Objects: components per channel, smaller ones painted last so they win overlaps.
+    components = []
+    structure = np.ones((3, 3), bool)
+    for k in range(len(GIBSON_OBJECTS)):
+        labels, n = ndimage.label(channels[k], structure)
+        for sl_index, sl in enumerate(ndimage.find_objects(labels)):
+            if sl is None:
+                continue
+            mask = labels[sl] == sl_index + 1
+            components.append((int(mask.sum()), k, sl, mask))
+    components.sort(key=lambda c: -c[0])
+    object_map = np.full(shape, NO_INSTANCE, np.int32)
+    for i, (_, _, sl, mask) in enumerate(components):
+        object_map[sl][mask] = i
+    overlap_cells = int((channels.sum(axis=0) > 1).sum())
+
+    # Rooms: smallest box wins; painted on navigable and object cells only.
+    room_map = np.full(shape, NO_INSTANCE, np.int32)
+    rooms: list[Room] = []
+    scn_room_ids: list[int] = []
+    floor_z = 0.0
+    if scn_floor is not None:
+        assert scn is not None
+        floor_z = bottoms[scn_floor]
+        paintable = navigable | (object_map != NO_INSTANCE)
+        boxes = []
+        for room in scn["rooms"]:
+            if str(room["floor_number"]) != scn_floor:
+                continue
+            category = normalise_room_category(str(room["scene_category"]))
+            if category is None:
+                continue
+            box = _world_box(room)
+            boxes.append(((box[1] - box[0]) * (box[3] - box[2]), room, category, box))
+        boxes.sort(key=lambda b: -b[0])
+        for _, room, category, box in boxes:
+            sl = _cells(box, ox, oy, shape)
+            region = paintable[sl]
+            if not region.any():
+                continue
+            rid = len(rooms)
+            room_map[sl][region] = rid
+            rooms.append(Room(rid, category))
+            scn_room_ids.append(int(room["id"]))
+        # Drop rooms whose every cell went to smaller boxes; renumber densely.
+        present = set(np.unique(room_map).tolist()) - {NO_INSTANCE}
+        remap = np.full(len(rooms) + 1, NO_INSTANCE, np.int32)
+        kept_rooms, kept_ids = [], []
+        for r in rooms:
+            if r.instance_id in present:
+                remap[r.instance_id + 1] = len(kept_rooms)
+                kept_rooms.append(Room(len(kept_rooms), r.category))
+                kept_ids.append(scn_room_ids[r.instance_id])
+        room_map = remap[room_map + 1]
+        rooms, scn_room_ids = kept_rooms, kept_ids
+
+    heights = _object_heights(components, scn, scn_floor, floor_z, ox, oy, stats)
+    objects = []
+    for i, (_, k, sl, _mask) in enumerate(components):
+        cells = object_map[sl] == i
+        if not cells.any():
+            continue
+        room_ids = room_map[sl][cells]
+        room_ids = room_ids[room_ids != NO_INSTANCE]
+        room_id = int(np.bincount(room_ids).argmax()) if room_ids.size else NO_INSTANCE
+        z0, z1 = heights[i]
+        objects.append(ObjectInstance(i, GIBSON_OBJECTS[k], z0, z1, room_id))
+    # Renumber objects densely (components hidden by smaller ones own no cell).
+    remap = np.full(len(components) + 1, NO_INSTANCE, np.int32)
+    dense = []
+    for o in objects:
+        remap[o.instance_id + 1] = len(dense)
+        dense.append(ObjectInstance(len(dense), o.category, o.z_min_m, o.z_max_m, o.room_id))
+    object_map = remap[object_map + 1]
+
+    return House(
+        name=name,
+        resolution_m=RESOLUTION_M,
+        origin_x_m=float(ox),
+        origin_y_m=float(oy),
+        navigable=navigable,
+        obstacle=obstacle,
+        room_map=room_map,
+        rooms=tuple(rooms),
+        object_map=object_map,
+        objects=tuple(dense),
+        source="gibson",
+        # SemExp's goal is the raw channel, overlaps included (data README); keep it exact.
+        category_masks={
+            GIBSON_OBJECTS[k]: np.ascontiguousarray(channels[k])
+            for k in range(len(GIBSON_OBJECTS))
+            if channels[k].any()
+        },
+        meta={
+            "scene": name,
+            "floor": int(floor_index),
+            "floor_height_m": float(floor_info.get("floor_height", 0.0)),
+            "origin_cm": [int(v) for v in origin_cm],
+            "navigable_rule": "binary_dilation(sem_map[0], disk(2))",
+            "obstacle_rule": "not navigable within fill_holes(dilate(any channel, disk(3)))",
+            "overlap_cells": overlap_cells,
+            "scn_floor": scn_floor,
+            "scn_floor_scores": {k: round(v, 4) for k, v in floor_scores.items()},
+            "scn_room_ids": scn_room_ids,
+        },
+    )
+
+
+def _object_heights(
+    components: list,
+    scn: dict | None,
+    scn_floor: str | None,
+    floor_z: float,
+    ox: float,
+    oy: float,
+    stats: FurnitureStats | None,
+) -> list[tuple[float, float]]:
+    """(z_min, z_max) per component: its 3D Scene Graph box if one matches, else the median."""
+    defaults = {}
+    table = stats if stats is not None else FurnitureStats.load()
+    for category in GIBSON_OBJECTS:
+        z0 = table.size_quantile(category, "z_min_m", 0.5)
+        z0 = 0.0 if z0 < 0.1 else round(z0, 3)
+        defaults[category] = (z0, round(z0 + table.size_quantile(category, "height_m", 0.5), 3))
+    candidates: dict[int, list[tuple[float, float, float, float]]] = {}
+    if scn is not None and scn_floor is not None:
+        room_floor = {r["id"]: str(r["floor_number"]) for r in scn["rooms"]}
+        for obj in scn["objects"]:
+            category = COCO_NAME_TO_OBJECT.get(obj.get("class_"))
+            if category is None or room_floor.get(obj.get("parent_room")) != scn_floor:
+                continue
+            x0, x1, y0, y1, z0, z1 = _world_box(obj)
+            candidates.setdefault(GIBSON_OBJECTS.index(category), []).append(
+                ((x0 + x1) / 2, (y0 + y1) / 2, z0 - floor_z, z1 - floor_z)
+            )
+    out = []
+    for _, k, sl, mask in components:
+        rows, cols = np.nonzero(mask)
+        cx = ox + (sl[1].start + cols.mean() + 0.5) * RESOLUTION_M
+        cy = oy + (sl[0].start + rows.mean() + 0.5) * RESOLUTION_M
+        best = None
+        for x, y, z0, z1 in candidates.get(k, ()):
+            d = float(np.hypot(x - cx, y - cy))
+            if d <= OBJECT_MATCH_M and (best is None or d < best[0]):
+                best = (d, z0, z1)
+        if best is None:
+            out.append(defaults[GIBSON_OBJECTS[k]])
+            continue
+        z0 = float(np.clip(best[1], 0.0, 2.8))
+        z0 = 0.0 if z0 < 0.05 else z0
+        z1 = float(np.clip(best[2], z0 + 0.02, 3.0))
+        out.append((round(z0, 3), round(z1, 3)))
+    return out

@@ -1,0 +1,155 @@
+"""One way to name a house everywhere: ``procedural:SEED`` or ``gibson:NAME``.
+
+Consumes a house spec string and optional paths (SemExp maps file, 3D Scene Graph folder,
+research-data root); produces a :class:`~lrognav.world.house.House`. The library function
+:func:`load_house` takes every path explicitly; :func:`add_house_arguments` and
+:func:`house_from_args` are the command-line glue every house-taking command shares, and only
+they read ``LROGNAV_DATA_DIR`` (as the default of ``--data-dir``).
+
+Defaults under the data root (``--data-dir`` / ``LROGNAV_DATA_DIR``):
+- maps: ``gibson_semexp_v1.1/train/train_info.pbz2``
+- rooms: ``gibson_3dsg/tiny_verified/NAME.scn`` when that file exists (no rooms otherwise).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+from pathlib import Path
+
+from lrognav.world.house import House
+
+DATA_DIR_ENV = "LROGNAV_DATA_DIR"
+DEFAULT_HOUSE = "procedural:0"
+MAPS_RELATIVE = Path("gibson_semexp_v1.1/train/train_info.pbz2")
+ROOMS_RELATIVE = Path("gibson_3dsg/tiny_verified")
+SPEC_KINDS = ("procedural", "gibson")
+
+
+class HouseSpecError(ValueError):
+    """A house spec, or a path it needs, is wrong; the message says what was expected."""
+
+
+def parse_house_spec(spec: str) -> tuple[str, str]:
+    """``(kind, argument)`` of ``procedural:SEED`` or ``gibson:NAME``."""
+    kind, sep, arg = spec.partition(":")
+    kind = kind.strip().lower()
+    arg = arg.strip()
+    if not sep or kind not in SPEC_KINDS or not arg:
+        raise HouseSpecError(
+            f"unknown house spec {spec!r}; expected procedural:SEED (e.g. procedural:0) "
+            "or gibson:NAME (e.g. gibson:Allensville)"
+        )
+    if kind == "procedural" and not (arg.isdigit()):
+        raise HouseSpecError(
+            f"house spec {spec!r}: in procedural:SEED, SEED must be a non-negative integer"
+        )
+    return kind, arg
+
+
+def load_house(
+    spec: str,
+    maps: Path | None = None,
+    rooms_dir: Path | None = None,
+    data_dir: Path | None = None,
+) -> House:
+    """Build or load the house a spec names.
+
+    For ``gibson:NAME``, ``maps`` defaults to ``data_dir/gibson_semexp_v1.1/train/
+    train_info.pbz2`` and ``rooms_dir`` to ``data_dir/gibson_3dsg/tiny_verified`` when
+    ``NAME.scn`` exists there; an explicit ``rooms_dir`` must hold ``NAME.scn``.
+    """
+    kind, arg = parse_house_spec(spec)
+    if kind == "procedural":
+        from lrognav.world.procedural import generate_house
+
+        return generate_house(int(arg))
+
+    from lrognav.world.gibson import GibsonError, gibson_scene_names, load_gibson_house
+
+    if maps is None:
+        if data_dir is None:
+            raise HouseSpecError(
+                f"house {spec!r} needs the SemExp maps: pass --maps FILE, or --data-dir DIR "
+                f"(or set {DATA_DIR_ENV}) holding {MAPS_RELATIVE}"
+            )
+        maps = Path(data_dir) / MAPS_RELATIVE
+    maps = Path(maps)
+    if not maps.is_file():
+        raise HouseSpecError(f"SemExp maps file not found: {maps}")
+    if rooms_dir is None and data_dir is not None:
+        candidate = Path(data_dir) / ROOMS_RELATIVE
+        if (candidate / f"{arg}.scn").is_file():
+            rooms_dir = candidate
+    elif rooms_dir is not None:
+        rooms_dir = Path(rooms_dir)
+        if not (rooms_dir / f"{arg}.scn").is_file():
+            raise HouseSpecError(f"rooms file not found: {rooms_dir / f'{arg}.scn'}")
+    try:
+        names = gibson_scene_names(maps)
+        if arg not in names:
+            raise HouseSpecError(
+                f"scene {arg!r} is not in {maps}; available scenes: {', '.join(names)}"
+            )
+        return load_gibson_house(arg, maps, rooms_dir)
+    except GibsonError as exc:
+        raise HouseSpecError(str(exc)) from exc
+
+
+def add_house_arguments(parser: argparse.ArgumentParser) -> None:
+    """``--house``, ``--maps``, ``--rooms-dir``, ``--data-dir`` for a house-taking command."""
+    group = parser.add_argument_group("house")
+    group.add_argument(
+        "--house",
+        default=DEFAULT_HOUSE,
+        metavar="SPEC",
+        help=f"procedural:SEED or gibson:NAME (default {DEFAULT_HOUSE})",
+    )
+    group.add_argument(
+        "--maps",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help=f"SemExp train_info.pbz2 for gibson: houses (default DATA/{MAPS_RELATIVE})",
+    )
+    group.add_argument(
+        "--rooms-dir",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help=f"folder of 3D Scene Graph NAME.scn files (default DATA/{ROOMS_RELATIVE} if present)",
+    )
+    group.add_argument(
+        "--data-dir",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help=f"research-data root (default ${DATA_DIR_ENV})",
+    )
+
+
+def data_dir_from_args(args: argparse.Namespace) -> Path | None:
+    """``--data-dir``, else ``$LROGNAV_DATA_DIR``, else None."""
+    if getattr(args, "data_dir", None) is not None:
+        return Path(args.data_dir)
+    env = os.environ.get(DATA_DIR_ENV)
+    return Path(env) if env else None
+
+
+def house_from_args(args: argparse.Namespace) -> House:
+    """The house the arguments added by :func:`add_house_arguments` name.
+
+    Raises :class:`lrognav.cli.CliError` (one line, no traceback) for a wrong spec or path.
+    """
+    from lrognav.cli import CliError
+    from lrognav.world.procedural import GenerationError
+
+    try:
+        return load_house(
+            args.house,
+            maps=getattr(args, "maps", None),
+            rooms_dir=getattr(args, "rooms_dir", None),
+            data_dir=data_dir_from_args(args),
+        )
+    except (HouseSpecError, GenerationError) as exc:
+        raise CliError(str(exc)) from None
