@@ -14,6 +14,9 @@ import sys
 _COMMAND_MODULES: tuple[str, ...] = (
     "lrognav.cli.bus_tools",
     "lrognav.cli.o2r",
+    "lrognav.cli.house",
+    "lrognav.cli.episodes",
+    "lrognav.cli.sim",
 )
 
 

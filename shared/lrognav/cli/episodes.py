@@ -1,0 +1,150 @@
+"""``lrognav episodes``: sample and inspect ObjectNav episode files (SemExp format).
+
+- ``sample``: draw episodes on a house (``--house procedural:SEED | gibson:NAME``) and write
+  ``<OUT>/<house>_episodes.json.gz``: starts where the 0.18 m agent fits, goal reachable, at
+  least ``--min-geodesic-m`` from the goal region, balanced over the goal categories present.
+- ``show``: summarise an episode file and list its episodes (or print them as JSON).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from collections import Counter
+from pathlib import Path
+
+from lrognav.cli import CliError
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    from lrognav.world.sources import add_house_arguments
+
+    parser = subparsers.add_parser(
+        "episodes",
+        help="sample and inspect ObjectNav episode files (SemExp format)",
+        description=__doc__.split("\n\n")[0] if __doc__ else None,
+    )
+    commands = parser.add_subparsers(dest="episodes_command", metavar="SUBCOMMAND")
+    parser.set_defaults(func=lambda args: _missing_subcommand(parser))
+
+    sample = commands.add_parser(
+        "sample",
+        help="sample episodes on a house and write <house>_episodes.json.gz",
+        description="Sample ObjectNav episodes on a house and write them in the SemExp format.",
+    )
+    add_house_arguments(sample)
+    sample.add_argument("--n", type=int, default=20, help="number of episodes (default 20)")
+    sample.add_argument("--out", type=Path, required=True, metavar="DIR", help="output folder")
+    sample.add_argument("--seed", type=int, default=0, help="sampler seed (default 0)")
+    sample.add_argument(
+        "--min-geodesic-m",
+        type=float,
+        default=1.0,
+        help="minimum geodesic start distance to the goal region (default 1.0, as SemExp)",
+    )
+    sample.add_argument(
+        "--max-geodesic-m", type=float, default=math.inf, help="maximum (default: none)"
+    )
+    sample.add_argument(
+        "--clearance-m",
+        type=float,
+        default=None,
+        help="how far start positions keep from non-navigable cells (default: the 0.18 m agent "
+        "radius; half a cell on Gibson floors, whose navigable map already holds centre positions)",
+    )
+    sample.set_defaults(func=_sample)
+
+    show = commands.add_parser(
+        "show",
+        help="summarise and list an episode file",
+        description="Summarise an episode file: scenes, goal categories, start poses.",
+    )
+    show.add_argument("file", type=Path, metavar="FILE")
+    show.add_argument("--json", action="store_true", help="print the episodes as JSON lines")
+    show.add_argument(
+        "--limit", type=int, default=50, help="list at most this many episodes (default 50)"
+    )
+    show.set_defaults(func=_show)
+
+
+def _missing_subcommand(parser: argparse.ArgumentParser) -> int:
+    parser.print_help()
+    return 2
+
+
+def _sample(args: argparse.Namespace) -> int:
+    from lrognav.world.episodes import (
+        SamplerConfig,
+        episodes_filename,
+        sample_episodes,
+        write_episodes,
+    )
+    from lrognav.world.metrics import UnreachableGoalError
+    from lrognav.world.sources import house_from_args
+
+    if args.n <= 0:
+        raise CliError(f"--n must be positive, got {args.n}")
+    try:
+        config = SamplerConfig(
+            min_geodesic_m=args.min_geodesic_m,
+            max_geodesic_m=args.max_geodesic_m,
+            clearance_m=args.clearance_m,
+        )
+    except ValueError as exc:
+        raise CliError(str(exc)) from None
+    house = house_from_args(args)
+    try:
+        episodes = sample_episodes(house, args.n, seed=args.seed, config=config)
+    except UnreachableGoalError as exc:
+        raise CliError(str(exc)) from None
+    path = write_episodes(Path(args.out) / episodes_filename(house.name), episodes)
+    counts = Counter(e.goal_category for e in episodes)
+    per_cat = ", ".join(f"{c} {n}" for c, n in sorted(counts.items()))
+    print(f"wrote {len(episodes)} episodes of house {house.name} to {path} ({per_cat})")
+    return 0
+
+
+def _show(args: argparse.Namespace) -> int:
+    from lrognav.world.episodes import EpisodeFormatError, load_episodes
+
+    try:
+        episodes = load_episodes(args.file)
+    except (FileNotFoundError, EpisodeFormatError) as exc:
+        raise CliError(str(exc)) from None
+    if args.json:
+        for e in episodes:
+            record = e.to_semexp()
+            record["start_pose"] = {
+                "x_m": e.start.x_m,
+                "y_m": e.start.y_m,
+                "yaw_rad": e.start.yaw_rad,
+            }
+            print(json.dumps(record))
+        return 0
+    scenes = Counter(e.house_name for e in episodes)
+    categories = Counter(e.goal_category for e in episodes)
+    print(f"{args.file}: {len(episodes)} episodes")
+    print("  scenes:     " + ", ".join(f"{s} ({n})" for s, n in sorted(scenes.items())))
+    print("  categories: " + ", ".join(f"{c} ({n})" for c, n in sorted(categories.items())))
+    geo = [e.info["geodesic_distance"] for e in episodes if "geodesic_distance" in e.info]
+    if geo:
+        print(
+            f"  geodesic distance: min {min(geo):.2f} m, mean {sum(geo) / len(geo):.2f} m, "
+            f"max {max(geo):.2f} m"
+        )
+    if not episodes or args.limit <= 0:
+        return 0
+    print(
+        f"{'id':>6}  {'scene':<16} {'category':<13} {'x_m':>8} {'y_m':>8} {'yaw_deg':>8} {'geo_m':>6}"
+    )
+    for e in episodes[: args.limit]:
+        g = e.info.get("geodesic_distance")
+        g_text = f"{g:6.2f}" if isinstance(g, (int, float)) else "     -"
+        print(
+            f"{e.episode_id!s:>6}  {e.house_name:<16} {e.goal_category:<13} "
+            f"{e.start.x_m:8.3f} {e.start.y_m:8.3f} {math.degrees(e.start.yaw_rad):8.1f} {g_text}"
+        )
+    if len(episodes) > args.limit:
+        print(f"  ... {len(episodes) - args.limit} more (--limit)")
+    return 0

@@ -1,0 +1,349 @@
+"""ObjectNav episodes in the SemExp format: load, convert, sample and write.
+
+Consumes SemExp episode files (``<Scene>_episodes.json.gz``: gzip JSON ``{"episodes": [...]}``
+with ``episode_id``, ``scene_id`` = ``gibson_semantic/<Scene>.glb``, ``start_position`` [x, y, z]
+and ``start_rotation`` [x, y, z, w] in Habitat's frame, ``object_category``, ``object_id``,
+``floor_id``) or a :class:`~lrognav.world.house.House` to sample from; produces
+:class:`Episode` records with the start as a world pose, and episode files of the same format.
+
+Frame conversion (Habitat y-up -> world z-up, see :mod:`lrognav.world.house`):
+- position: world ``(x, y) = (z_h, x_h)``; ``y_h`` is the floor height, kept in the record.
+- rotation: Habitat's agent looks along ``-z_h`` at identity rotation. A rotation by ``theta``
+  about ``+y_h`` turns that forward vector into ``(x_h, z_h) = (-sin theta, -cos theta)``, which
+  is world ``(x, y) = (-cos theta, -sin theta)``, so ``yaw = theta + pi``. Because the frame map
+  is a proper rotation (+y_h goes to +z), "counter-clockwise seen from above" is the same sense
+  in both frames. Examples: identity -> yaw pi (looking along -z_h = world -x); looking along
+  +x_h (theta = -pi/2) -> yaw +pi/2 (world +y); looking along +z_h (theta = pi) -> yaw 0.
+  The loader rotates ``(0, 0, -1)`` by the full quaternion and takes
+  ``yaw = atan2(f_x_h, f_z_h)``, so non-normalised or sign-flipped quaternions work too.
+
+Goal: every cell of the goal category (``House.category_mask``); object_id is the index in
+``GOAL_CATEGORIES`` (SemExp's goal id; the map channel is ``object_id + 1``).
+
+Sampler: starts at centres of cells where the agent fits
+(:attr:`~lrognav.world.motion.DiscFootprint.valid_cells` of
+:meth:`~lrognav.world.motion.DiscFootprint.for_agent`), in a 4-connected component of those
+cells that contains a cell within the success distance of the goal region (so the agent can
+succeed), with a geodesic start distance of at least ``min_geodesic_m``; goal categories
+round-robin over those present and reachable in the house; uniform yaw; deterministic per seed.
+"""
+
+from __future__ import annotations
+
+import gzip
+import json
+import math
+import re
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from scipy import ndimage
+
+from lrognav.categories import GOAL_CATEGORIES, goal_index
+from lrognav.messages import Pose2D
+from lrognav.world.house import House
+from lrognav.world.metrics import (
+    SUCCESS_DIST_M,
+    SUCCESS_DISTANCE_M,
+    UnreachableGoalError,
+    goal_distance_field,
+)
+from lrognav.world.motion import AGENT_RADIUS_M, DiscFootprint, wrap_angle
+
+EPISODES_SUFFIX = "_episodes.json.gz"
+_REQUIRED = ("episode_id", "scene_id", "start_position", "start_rotation", "object_category")
+
+
+class EpisodeFormatError(ValueError):
+    """An episode file or record that is not in the SemExp format."""
+
+
+# ---- frame conversion ----------------------------------------------------------------------
+
+
+def world_xy_from_habitat(position: Sequence[float]) -> tuple[float, float]:
+    """World (x, y) of a Habitat position [x_h, y_h, z_h]."""
+    x_h, _, z_h = (float(v) for v in position)
+    return z_h, x_h
+
+
+def habitat_position(x_m: float, y_m: float, height_m: float = 0.0) -> list[float]:
+    """Habitat [x_h, y_h, z_h] of a world point at ``height_m`` (the floor height)."""
+    return [float(y_m), float(height_m), float(x_m)]
+
+
+def yaw_from_habitat_rotation(rotation_xyzw: Sequence[float]) -> float:
+    """World yaw (rad, [-pi, pi)) of a Habitat agent rotation quaternion [x, y, z, w]."""
+    q = np.asarray(rotation_xyzw, dtype=float)
+    if q.shape != (4,) or not np.all(np.isfinite(q)):
+        raise EpisodeFormatError(f"start_rotation must be 4 finite numbers [x, y, z, w], got {q}")
+    norm = float(np.linalg.norm(q))
+    if norm < 1e-9:
+        raise EpisodeFormatError("start_rotation is a zero quaternion")
+    u, w = q[:3] / norm, q[3] / norm
+    v = np.array([0.0, 0.0, -1.0])
+    t = 2.0 * np.cross(u, v)
+    f = v + w * t + np.cross(u, t)
+    horizontal = math.hypot(f[0], f[2])
+    if horizontal < 0.5:
+        raise EpisodeFormatError(
+            f"start_rotation {list(q)} tilts the agent's view {math.degrees(math.acos(min(1.0, horizontal))):.0f} "
+            "deg out of the floor plane; expected a rotation about the vertical y axis"
+        )
+    return wrap_angle(math.atan2(f[0], f[2]))
+
+
+def habitat_rotation_from_yaw(yaw_rad: float) -> list[float]:
+    """Habitat quaternion [x, y, z, w] (about +y_h, w >= 0) for a world yaw."""
+    theta = wrap_angle(yaw_rad - math.pi)
+    return [0.0, math.sin(theta / 2.0), 0.0, math.cos(theta / 2.0)]
+
+
+# ---- records -------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Episode:
+    """One ObjectNav episode: start pose (world), goal category, and the SemExp fields."""
+
+    house_name: str
+    episode_id: int | str
+    start: Pose2D
+    goal_category: str
+    scene_id: str
+    start_position: tuple[float, float, float]
+    start_rotation: tuple[float, float, float, float]
+    object_id: int
+    floor_id: int = 0
+    info: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        idx = goal_index(self.goal_category)
+        if idx != self.object_id:
+            raise EpisodeFormatError(
+                f"episode {self.episode_id}: object_id {self.object_id} does not match "
+                f"object_category {self.goal_category!r} (expected object_id {idx})"
+            )
+
+    @property
+    def object_category(self) -> str:
+        return self.goal_category
+
+    def goal_mask(self, house: House) -> np.ndarray:
+        """Every cell of the goal category in ``house``."""
+        return house.category_mask(self.goal_category)
+
+    def to_semexp(self) -> dict[str, Any]:
+        record: dict[str, Any] = {
+            "episode_id": self.episode_id,
+            "scene_id": self.scene_id,
+            "start_position": list(self.start_position),
+            "start_rotation": list(self.start_rotation),
+            "object_category": self.goal_category,
+            "object_id": self.object_id,
+            "floor_id": self.floor_id,
+        }
+        if self.info:
+            record["info"] = dict(self.info)
+        return record
+
+    @classmethod
+    def from_semexp(cls, record: dict[str, Any]) -> Episode:
+        missing = [k for k in _REQUIRED if k not in record]
+        if missing:
+            raise EpisodeFormatError(
+                f"episode {record.get('episode_id', '?')}: missing {', '.join(missing)}"
+            )
+        position = record["start_position"]
+        if len(position) != 3:
+            raise EpisodeFormatError(
+                f"episode {record['episode_id']}: start_position must be [x, y, z], got {position}"
+            )
+        category = record["object_category"]
+        if category not in GOAL_CATEGORIES:
+            raise EpisodeFormatError(
+                f"episode {record['episode_id']}: object_category {category!r} is not one of "
+                f"{', '.join(GOAL_CATEGORIES)}"
+            )
+        x_m, y_m = world_xy_from_habitat(position)
+        yaw = yaw_from_habitat_rotation(record["start_rotation"])
+        return cls(
+            house_name=scene_name(record["scene_id"]),
+            episode_id=record["episode_id"],
+            start=Pose2D(x_m=x_m, y_m=y_m, yaw_rad=yaw),
+            goal_category=category,
+            scene_id=record["scene_id"],
+            start_position=tuple(float(v) for v in position),  # type: ignore[arg-type]
+            start_rotation=tuple(float(v) for v in record["start_rotation"]),  # type: ignore[arg-type]
+            object_id=int(record.get("object_id", goal_index(category))),
+            floor_id=int(record.get("floor_id", 0)),
+            info=dict(record.get("info", {})),
+        )
+
+
+def scene_name(scene_id: str) -> str:
+    """``gibson_semantic/Allensville.glb`` -> ``Allensville``."""
+    name = Path(scene_id).name
+    return name[: -len(".glb")] if name.endswith(".glb") else name
+
+
+def episodes_filename(house_name: str) -> str:
+    """``<Scene>_episodes.json.gz``, with characters unsafe in file names replaced by ``_``."""
+    return re.sub(r"[^A-Za-z0-9_.-]", "_", house_name) + EPISODES_SUFFIX
+
+
+def load_episodes(path: str | Path) -> list[Episode]:
+    """Episodes of a SemExp ``.json.gz`` (or plain ``.json``) file."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"episode file not found: {path}")
+    opener = gzip.open if path.suffix == ".gz" else open
+    try:
+        with opener(path, "rt", encoding="utf-8") as fh:
+            data = json.load(fh)
+    except (OSError, json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise EpisodeFormatError(f"{path}: not a (gzip) JSON episode file: {exc}") from exc
+    if not isinstance(data, dict) or not isinstance(data.get("episodes"), list):
+        raise EpisodeFormatError(f'{path}: expected {{"episodes": [...]}} at the top level')
+    try:
+        return [Episode.from_semexp(r) for r in data["episodes"]]
+    except (EpisodeFormatError, ValueError, TypeError) as exc:
+        raise EpisodeFormatError(f"{path}: {exc}") from exc
+
+
+def write_episodes(path: str | Path, episodes: Iterable[Episode]) -> Path:
+    """Write a SemExp episode file (gzip when the name ends in ``.gz``); returns the path."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    payload = {"episodes": [e.to_semexp() for e in episodes]}
+    opener = gzip.open if path.suffix == ".gz" else open
+    with opener(path, "wt", encoding="utf-8") as fh:
+        json.dump(payload, fh)
+    return path
+
+
+def scene_id_for(house: House) -> str:
+    """SemExp ``scene_id`` of a house: ``gibson_semantic/<name>.glb`` for Gibson floors."""
+    prefix = "gibson_semantic" if house.source == "gibson" else house.source
+    return f"{prefix}/{house.name}.glb"
+
+
+def check_episode(
+    house: House,
+    episode: Episode,
+    radius_m: float = AGENT_RADIUS_M,
+    clearance_m: float | None = None,
+) -> None:
+    """Raise ``ValueError`` unless ``episode`` starts where the agent fits and has a goal."""
+    footprint = DiscFootprint.for_agent(house, radius_m, clearance_m)
+    s = episode.start
+    if not footprint.is_valid(s.x_m, s.y_m):
+        raise ValueError(
+            f"episode {episode.episode_id}: start ({s.x_m:.3f}, {s.y_m:.3f}) m is not a valid "
+            f"position for the agent (clearance {footprint.radius_m} m) in house {house.name}"
+        )
+    if not episode.goal_mask(house).any():
+        raise UnreachableGoalError(
+            f"episode {episode.episode_id}: house {house.name} has no {episode.goal_category!r}"
+        )
+
+
+# ---- sampling ------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class SamplerConfig:
+    """Constraints of sampled episodes (SemExp: at least 1 m geodesic start distance)."""
+
+    min_geodesic_m: float = 1.0
+    max_geodesic_m: float = math.inf
+    radius_m: float = AGENT_RADIUS_M
+    # None: lrognav.world.motion.centre_clearance_m (body radius; half a cell on Gibson floors).
+    clearance_m: float | None = None
+    success_dist_m: float = SUCCESS_DIST_M
+    success_distance_m: float = SUCCESS_DISTANCE_M
+    categories: tuple[str, ...] = GOAL_CATEGORIES
+
+    def __post_init__(self) -> None:
+        if not 0 <= self.min_geodesic_m <= self.max_geodesic_m:
+            raise ValueError(
+                f"need 0 <= min_geodesic_m <= max_geodesic_m, got {self.min_geodesic_m}, "
+                f"{self.max_geodesic_m}"
+            )
+        for c in self.categories:
+            goal_index(c)
+
+
+def _start_candidates(
+    house: House, config: SamplerConfig
+) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Per usable category: (flat indices of start cells, their geodesic distances)."""
+    footprint = DiscFootprint.for_agent(house, config.radius_m, config.clearance_m)
+    valid = footprint.valid_cells
+    labels, _ = ndimage.label(valid)
+    out: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+    for category in config.categories:
+        if not house.category_mask(category).any():
+            continue
+        dist = goal_distance_field(house, category, config.success_dist_m).distance_m
+        near = valid & (dist <= config.success_distance_m + 1e-6)
+        good = np.setdiff1d(np.unique(labels[near]), [0])
+        if good.size == 0:
+            continue
+        ok = (
+            np.isin(labels, good)
+            & (dist >= config.min_geodesic_m)
+            & (dist <= config.max_geodesic_m)
+        )
+        flat = np.flatnonzero(ok)
+        if flat.size:
+            out[category] = (flat, dist.ravel()[flat])
+    return out
+
+
+def sample_episodes(
+    house: House, n: int, seed: int = 0, config: SamplerConfig | None = None
+) -> list[Episode]:
+    """``n`` episodes on ``house``, balanced over its reachable goal categories."""
+    config = config or SamplerConfig()
+    if n <= 0:
+        raise ValueError(f"n must be positive, got {n}")
+    candidates = _start_candidates(house, config)
+    if not candidates:
+        raise UnreachableGoalError(
+            f"house {house.name}: none of {', '.join(config.categories)} can be reached from a "
+            f"start at least {config.min_geodesic_m} m away"
+        )
+    rng = np.random.default_rng(seed)
+    usable = [c for c in config.categories if c in candidates]
+    order = [usable[i] for i in rng.permutation(len(usable))]
+    height_m = float(house.meta.get("floor_height_m", 0.0))
+    floor_id = int(house.meta.get("floor", 0))
+    scene_id = scene_id_for(house)
+    _, w = house.shape
+    episodes = []
+    for i in range(n):
+        category = order[i % len(order)]
+        cells, dists = candidates[category]
+        j = int(rng.integers(cells.size))
+        row, col = divmod(int(cells[j]), w)
+        x_m, y_m = house.cell_to_world(row, col)
+        yaw = wrap_angle(float(rng.uniform(-math.pi, math.pi)))
+        episodes.append(
+            Episode(
+                house_name=house.name,
+                episode_id=i,
+                start=Pose2D(x_m=x_m, y_m=y_m, yaw_rad=yaw),
+                goal_category=category,
+                scene_id=scene_id,
+                start_position=tuple(habitat_position(x_m, y_m, height_m)),  # type: ignore[arg-type]
+                start_rotation=tuple(habitat_rotation_from_yaw(yaw)),  # type: ignore[arg-type]
+                object_id=goal_index(category),
+                floor_id=floor_id,
+                info={"geodesic_distance": round(float(dists[j]), 4)},
+            )
+        )
+    return episodes
