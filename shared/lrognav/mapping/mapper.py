@@ -1,0 +1,379 @@
+"""SemExp's online semantic map (lrog_spec 2.2 ``Semantic_Mapping``), vectorised numpy.
+
+Consumes, per step, a metric depth image (H, W) float32 (metres along the optical axis, 0 = no
+reading), an optional label image (H, W) integer (``lrognav.categories`` convention:
+``LABEL_NONE`` 0, ``LABEL_OFFSET + object index`` for the 15 objects, ``LABEL_OTHER`` 16) and the
+agent's world pose ``(x_m, y_m, yaw_rad)`` (x east, y north, yaw counter-clockwise from +x).
+Produces the allocentric map :attr:`SemanticMapper.map`, (20, S, S) float32 in
+``ONLINE_MAP_CHANNELS`` order: obstacle, explored, current location, past locations, 15 objects,
+other; and :func:`model_input`, the 17-channel PONI network input built from it.
+
+Map frame: the grid rule of :mod:`lrognav.world.house`: ``map[:, row, col]`` covers the cell
+whose centre is ``(origin_x_m + (col + 0.5) * res, origin_y_m + (row + 0.5) * res)``; rows grow
+with +y (north), columns with +x (east). The map is aligned with the world axes, not with the
+start heading as SemExp's is; PONI's network is trained on randomly rotated maps, so only the
+translation matters. :meth:`SemanticMapper.reset` puts the origin so that the start position is
+the centre of cell ``(S // 2, S // 2)`` (SemExp's agent starts at 12 m, 12 m = cell 240, 240).
+
+Per step (SemExp's constants in :class:`MapperConfig`):
+1. depth -> points in the agent frame (:mod:`lrognav.mapping.projection`);
+2. keep points inside the egocentric vision window, vision_range x vision_range cells with the
+   agent at the bottom centre (5 m ahead, 2.5 m either side) and inside the height range
+   ``[z_min_m, z_max_m)``;
+3. rotate and translate the points by the pose straight into allocentric cells and count them per
+   cell with ``np.bincount`` over the window's bounding box (nearest cell, not SemExp's trilinear
+   splat; see below): all points -> explored, points with height in the obstacle band
+   ``[obstacle_min_height_m, camera_height_m + obstacle_above_camera_m)`` -> obstacle, band points
+   with label k + 1 -> object channel k, label 16 -> other;
+4. value = clamp(count / threshold, 0, 1) with SemExp's thresholds (1, 1, 5), fused into the map
+   by element-wise max;
+5. current location: a 5 x 5 stamp at the agent's cell, cleared every step; past locations: the
+   same stamp, accumulated.
+
+Differences from SemExp, all deliberate:
+- SemExp bins points into an egocentric voxel grid, then rotates the egocentric patch into the
+  map with an affine ``grid_sample`` (bilinear), which blurs and shifts edges by up to a cell and
+  costs most of its time. Rotating each point into the world grid directly is exact up to the
+  cell quantisation itself and needs no map-sized canvas.
+- Nearest-cell counting instead of trilinear splatting: each point adds 1 to the one cell that
+  contains it. SemExp's splat spreads a point over the 8 neighbouring voxel centres, so its
+  counts are smoother and an isolated point can fall below a threshold of 1; with nearest cells a
+  single point marks its cell. Height bins are not materialised: SemExp only ever sums its 5 cm
+  height bins over two bands (the obstacle band and all 80 bins), so counting the points in each
+  band is the same sum.
+- The obstacle band is used as stated in metres, ``[0.25, 0.89)`` m for a 0.88 m camera. SemExp
+  truncates the band to whole bins (``int(89 / 5) - (-8)`` = bin 25, exclusive), which with its
+  bin centres at multiples of 5 cm makes the band about ``[0.225, 0.825)`` m with soft edges.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from lrognav.categories import (
+    GIBSON_OBJECTS,
+    LABEL_OFFSET,
+    LABEL_OTHER,
+    ONLINE_CATEGORY_OFFSET,
+    ONLINE_CURRENT_LOCATION,
+    ONLINE_EXPLORED,
+    ONLINE_MAP_CHANNELS,
+    ONLINE_OBSTACLE,
+    ONLINE_PAST_LOCATIONS,
+)
+from lrognav.mapping.projection import DepthProjector, PinholeIntrinsics
+
+NUM_MAP_CHANNELS = len(ONLINE_MAP_CHANNELS)  # 20
+NUM_SEMANTIC_CHANNELS = NUM_MAP_CHANNELS - ONLINE_CATEGORY_OFFSET  # 16: 15 objects + other
+MODEL_INPUT_CHANNELS = 2 + len(GIBSON_OBJECTS)  # 17: free, obstacle, 15 objects
+
+
+@dataclass(frozen=True)
+class MapperConfig:
+    """SemExp's mapping constants (lrog_spec 2.2); defaults are the Gibson evaluation values.
+
+    Intrinsics: by default square pixels from the frame size and ``hfov_deg``; give all four of
+    ``fx_px, fy_px, cx_px, cy_px`` for a calibrated camera (they then apply to every frame size).
+    """
+
+    map_size_cells: int = 480
+    resolution_m: float = 0.05
+    vision_range_cells: int = 100
+    hfov_deg: float = 79.0
+    camera_height_m: float = 0.88
+    fx_px: float | None = None
+    fy_px: float | None = None
+    cx_px: float | None = None
+    cy_px: float | None = None
+    # Deeper pixels are dropped; SemExp's sensor range ends at 5 m (its "> 0.99" rule).
+    max_depth_m: float = 5.0
+    # SemExp's voxel grid spans 80 height bins of 5 cm from -40 cm; points outside count nowhere.
+    z_min_m: float = -0.40
+    z_max_m: float = 3.60
+    obstacle_min_height_m: float = 0.25
+    obstacle_above_camera_m: float = 0.01
+    map_pred_threshold: float = 1.0
+    exp_pred_threshold: float = 1.0
+    cat_pred_threshold: float = 5.0
+    location_stamp_cells: int = 5
+
+    def __post_init__(self) -> None:
+        for name in ("map_size_cells", "vision_range_cells", "location_stamp_cells"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+                raise ValueError(f"{name} must be a positive integer, got {value!r}")
+        for name in (
+            "resolution_m",
+            "camera_height_m",
+            "max_depth_m",
+            "map_pred_threshold",
+            "exp_pred_threshold",
+            "cat_pred_threshold",
+        ):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be positive and finite, got {value!r}")
+        if not 0.0 < self.hfov_deg < 180.0:
+            raise ValueError(f"hfov_deg must be in (0, 180), got {self.hfov_deg}")
+        if not self.z_min_m < self.z_max_m:
+            raise ValueError(f"height range [{self.z_min_m}, {self.z_max_m}) m is empty")
+        if not self.obstacle_min_height_m < self.obstacle_max_height_m:
+            raise ValueError(
+                f"obstacle band [{self.obstacle_min_height_m}, {self.obstacle_max_height_m}) m "
+                "is empty"
+            )
+        given = [v is not None for v in (self.fx_px, self.fy_px, self.cx_px, self.cy_px)]
+        if any(given) and not all(given):
+            raise ValueError("give all of fx_px, fy_px, cx_px, cy_px or none of them")
+
+    @property
+    def obstacle_max_height_m(self) -> float:
+        """Top of the obstacle band (exclusive): camera height + 1 cm by default."""
+        return self.camera_height_m + self.obstacle_above_camera_m
+
+    @property
+    def vision_range_m(self) -> float:
+        return self.vision_range_cells * self.resolution_m
+
+    @property
+    def map_size_m(self) -> float:
+        return self.map_size_cells * self.resolution_m
+
+    def intrinsics(self, width: int, height: int) -> PinholeIntrinsics:
+        """Intrinsics for frames of ``width`` x ``height`` pixels."""
+        if self.fx_px is None:
+            return PinholeIntrinsics.from_hfov(width, height, self.hfov_deg)
+        return PinholeIntrinsics(
+            int(width),
+            int(height),
+            float(self.fx_px),
+            float(self.fy_px),
+            float(self.cx_px),
+            float(self.cy_px),
+        )
+
+
+class SemanticMapper:
+    """One episode's online semantic map; :meth:`reset` at the start of each episode."""
+
+    def __init__(self, config: MapperConfig | None = None) -> None:
+        self.config = config or MapperConfig()
+        s = self.config.map_size_cells
+        self.map = np.zeros((NUM_MAP_CHANNELS, s, s), np.float32)
+        self.origin_x_m = 0.0
+        self.origin_y_m = 0.0
+        self._pose: tuple[float, float, float] | None = None
+        self._stamp: tuple[slice, slice] | None = None
+        self._projectors: dict[tuple[int, int], DepthProjector] = {}
+
+    # ---- episode ----------------------------------------------------------------------------
+    def reset(self, x_m: float, y_m: float) -> None:
+        """Clear the map and centre it on the start position (world metres).
+
+        The start cell is ``(S // 2, S // 2)`` and the start position its centre, so the map
+        covers ``S // 2 + 0.5`` cells west/south of the start and ``S - S // 2 - 0.5`` east/north.
+        """
+        x_m, y_m = _finite(x_m, "x_m"), _finite(y_m, "y_m")
+        cfg = self.config
+        half = (cfg.map_size_cells // 2 + 0.5) * cfg.resolution_m
+        self.origin_x_m = x_m - half
+        self.origin_y_m = y_m - half
+        self.map.fill(0.0)
+        self._pose = (x_m, y_m, 0.0)
+        self._stamp = None
+        self._stamp_location(x_m, y_m)
+
+    @property
+    def pose(self) -> tuple[float, float, float]:
+        """The last pose given to :meth:`update` (or the reset position with yaw 0)."""
+        return self._require_reset()
+
+    # ---- geometry ---------------------------------------------------------------------------
+    def world_to_cell(self, x_m: float, y_m: float) -> tuple[int, int]:
+        """(row, col) of the map cell containing a world point; may lie outside the map."""
+        res = self.config.resolution_m
+        return (
+            int(np.floor((y_m - self.origin_y_m) / res)),
+            int(np.floor((x_m - self.origin_x_m) / res)),
+        )
+
+    def cell_to_world(self, row: float, col: float) -> tuple[float, float]:
+        """World (x_m, y_m) of a cell centre."""
+        res = self.config.resolution_m
+        return self.origin_x_m + (col + 0.5) * res, self.origin_y_m + (row + 0.5) * res
+
+    def agent_cell(self) -> tuple[int, int]:
+        """(row, col) of the agent's current cell; may lie outside the map if it walked off."""
+        x_m, y_m, _ = self._require_reset()
+        return self.world_to_cell(x_m, y_m)
+
+    # ---- update -----------------------------------------------------------------------------
+    def update(
+        self,
+        depth_m: np.ndarray,
+        labels: np.ndarray | None,
+        pose_x_m: float,
+        pose_y_m: float,
+        pose_yaw_rad: float,
+    ) -> np.ndarray:
+        """Fuse one frame taken at the given world pose; returns :attr:`map` (not a copy).
+
+        ``labels`` ``None`` updates only the geometric channels. Points that fall outside the
+        map are dropped; the location stamps are clipped to it.
+        """
+        self._require_reset()
+        x_m, y_m = _finite(pose_x_m, "pose_x_m"), _finite(pose_y_m, "pose_y_m")
+        yaw = _finite(pose_yaw_rad, "pose_yaw_rad")
+        depth = np.asarray(depth_m)
+        if depth.ndim != 2:
+            raise ValueError(f"depth_m must be (H, W), got shape {depth.shape}")
+        label_img = None if labels is None else _check_labels(labels, depth.shape)
+        projector = self._projector(depth.shape)
+        cloud = projector.project(depth)
+
+        cfg = self.config
+        pts = cloud.points_m
+        fwd, left, z = pts[:, 0], pts[:, 1], pts[:, 2]
+        vr_m = np.float32(cfg.vision_range_m)
+        keep = (fwd < vr_m) & (np.abs(left) < vr_m / 2) & (z >= cfg.z_min_m) & (z < cfg.z_max_m)
+        fwd, left, z = fwd[keep], left[keep], z[keep]
+
+        # Each point goes straight to its allocentric cell: exact up to the cell quantisation,
+        # unlike SemExp's bilinear grid_sample of an egocentric canvas (and far cheaper).
+        res = cfg.resolution_m
+        c, s = np.float32(np.cos(yaw) / res), np.float32(np.sin(yaw) / res)
+        col_f = fwd * c - left * s
+        col_f += np.float32((x_m - self.origin_x_m) / res)
+        row_f = fwd * s + left * c
+        row_f += np.float32((y_m - self.origin_y_m) / res)
+        col = np.floor(col_f).astype(np.intp)
+        row = np.floor(row_f).astype(np.intp)
+        size = cfg.map_size_cells
+        inside = (row >= 0) & (row < size) & (col >= 0) & (col < size)
+        if not inside.all():
+            row, col, z = row[inside], col[inside], z[inside]
+            keep[np.flatnonzero(keep)[~inside]] = False
+
+        if row.size:
+            self._fuse(row, col, z, keep, cloud.pixel_index, label_img)
+        self._pose = (x_m, y_m, yaw)
+        self._stamp_location(x_m, y_m)
+        return self.map
+
+    def _fuse(
+        self,
+        row: np.ndarray,
+        col: np.ndarray,
+        z: np.ndarray,
+        keep: np.ndarray,
+        pixel_index: np.ndarray,
+        label_img: np.ndarray | None,
+    ) -> None:
+        cfg = self.config
+        # Count over the points' bounding box only: at most ~142 x 142 cells for a 100-cell
+        # window at any yaw, however large the map.
+        r0, c0 = int(row.min()), int(col.min())
+        bh, bw = int(row.max()) - r0 + 1, int(col.max()) - c0 + 1
+        n = bh * bw
+        local = (row - r0) * bw + (col - c0)
+        box = (slice(r0, r0 + bh), slice(c0, c0 + bw))
+
+        explored = np.bincount(local, minlength=n).reshape(bh, bw)
+        band = (z >= cfg.obstacle_min_height_m) & (z < cfg.obstacle_max_height_m)
+        band_local = local[band]
+        obstacle = np.bincount(band_local, minlength=n).reshape(bh, bw)
+        _fuse_counts(self.map[ONLINE_OBSTACLE][box], obstacle, cfg.map_pred_threshold)
+        _fuse_counts(self.map[ONLINE_EXPLORED][box], explored, cfg.exp_pred_threshold)
+
+        if label_img is None or band_local.size == 0:
+            return
+        lab = label_img.ravel()[pixel_index[keep][band]]
+        labelled = lab >= LABEL_OFFSET
+        if not labelled.any():
+            return
+        lab, band_local = lab[labelled], band_local[labelled]
+        # Few categories are in view at once: count each present one instead of all 16.
+        for value in np.unique(lab):
+            counts = np.bincount(band_local[lab == value], minlength=n).reshape(bh, bw)
+            channel = ONLINE_CATEGORY_OFFSET + int(value) - LABEL_OFFSET
+            _fuse_counts(self.map[channel][box], counts, cfg.cat_pred_threshold)
+
+    # ---- helpers ----------------------------------------------------------------------------
+    def _projector(self, shape: tuple[int, ...]) -> DepthProjector:
+        key = (int(shape[0]), int(shape[1]))
+        projector = self._projectors.get(key)
+        if projector is None:
+            cfg = self.config
+            intrinsics = cfg.intrinsics(width=key[1], height=key[0])
+            projector = DepthProjector(intrinsics, cfg.camera_height_m, cfg.max_depth_m)
+            self._projectors[key] = projector
+        return projector
+
+    def _stamp_location(self, x_m: float, y_m: float) -> None:
+        if self._stamp is not None:
+            self.map[(ONLINE_CURRENT_LOCATION, *self._stamp)] = 0.0
+        row, col = self.world_to_cell(x_m, y_m)
+        k = self.config.location_stamp_cells
+        lo = k // 2
+        size = self.config.map_size_cells
+        rows = slice(min(max(row - lo, 0), size), min(max(row - lo + k, 0), size))
+        cols = slice(min(max(col - lo, 0), size), min(max(col - lo + k, 0), size))
+        self.map[ONLINE_CURRENT_LOCATION, rows, cols] = 1.0
+        self.map[ONLINE_PAST_LOCATIONS, rows, cols] = 1.0
+        self._stamp = (rows, cols)
+
+    def _require_reset(self) -> tuple[float, float, float]:
+        if self._pose is None:
+            raise RuntimeError("SemanticMapper.reset(x_m, y_m) must be called before use")
+        return self._pose
+
+
+def _fuse_counts(target: np.ndarray, counts: np.ndarray, threshold: float) -> None:
+    # Counts are non-negative, so SemExp's clamp to [0, 1] is only the upper bound.
+    value = np.minimum(counts.astype(np.float32) / np.float32(threshold), np.float32(1.0))
+    np.maximum(target, value, out=target)
+
+
+def _finite(value: float, name: str) -> float:
+    v = float(value)
+    if not np.isfinite(v):
+        raise ValueError(f"{name} must be finite, got {value!r}")
+    return v
+
+
+def _check_labels(labels: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
+    arr = np.asarray(labels)
+    if arr.shape != shape:
+        raise ValueError(f"labels have shape {arr.shape}, expected the depth image's {shape}")
+    if not np.issubdtype(arr.dtype, np.integer):
+        raise ValueError(f"labels must be an integer image, got dtype {arr.dtype}")
+    if arr.size and (int(arr.min()) < 0 or int(arr.max()) > LABEL_OTHER):
+        raise ValueError(
+            f"labels must lie in [0, {LABEL_OTHER}] (0 none, object index + {LABEL_OFFSET}, "
+            f"{LABEL_OTHER} other), got [{int(arr.min())}, {int(arr.max())}]"
+        )
+    return arr
+
+
+def model_input(semantic_map: np.ndarray) -> np.ndarray:
+    """PONI's network input from the online map (lrog_spec 2.2, ``model_pf.do_proc``).
+
+    ``semantic_map``: (20, H, W) or (B, 20, H, W) in ``ONLINE_MAP_CHANNELS`` order. Returns
+    float32 (17, H, W) or (B, 17, H, W): ch0 free = (obstacle < 0.5) & (explored >= 0.5),
+    ch1 obstacle, ch2..16 the 15 object channels (the "other" channel is dropped).
+    """
+    m = np.asarray(semantic_map)
+    if m.ndim not in (3, 4) or m.shape[-3] != NUM_MAP_CHANNELS:
+        raise ValueError(
+            f"expected a ({NUM_MAP_CHANNELS}, H, W) or (B, {NUM_MAP_CHANNELS}, H, W) map, "
+            f"got shape {m.shape}"
+        )
+    out = np.empty((*m.shape[:-3], MODEL_INPUT_CHANNELS, *m.shape[-2:]), np.float32)
+    obstacle = m[..., ONLINE_OBSTACLE, :, :]
+    out[..., 0, :, :] = (obstacle < 0.5) & (m[..., ONLINE_EXPLORED, :, :] >= 0.5)
+    out[..., 1, :, :] = obstacle
+    first = ONLINE_CATEGORY_OFFSET
+    out[..., 2:, :, :] = m[..., first : first + len(GIBSON_OBJECTS), :, :]
+    return out
