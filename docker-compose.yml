@@ -42,6 +42,24 @@ services:
     volumes:
       - ./runs:/app/runs
 
+  sim:
+    <<: *lrognav-service
+    profiles: ["sim"]
+    build:
+      context: .
+      dockerfile: deploy/Dockerfile
+      target: runtime
+      args:
+        EXTRAS: "sim"
+    image: lrognav/sim:0.1.0
+    command: ["lrognav-sim"]
+    environment:
+      <<: *lrognav-env
+      LROGNAV_SIM_HOUSE: ${LROGNAV_SIM_HOUSE:-procedural:0}
+      LROGNAV_SIM_WIDTH: "160"
+      LROGNAV_SIM_HEIGHT: "120"
+      MUJOCO_GL: egl
+
   kobuki:
     <<: *lrognav-service
     profiles: ["robot"]

@@ -14,6 +14,7 @@ keeps running.
 from __future__ import annotations
 
 import collections
+import concurrent.futures
 import logging
 import os
 import queue
@@ -110,6 +111,9 @@ class Service:
         self._pubs: list[Publisher] = []
         self._timers: list[list[Any]] = []  # [period_s, next_due, fn]
         self._inbox: queue.SimpleQueue[int] = queue.SimpleQueue()
+        self._calls: queue.SimpleQueue[tuple[Callable[[], Any], concurrent.futures.Future]] = (
+            queue.SimpleQueue()
+        )
         self._stop = threading.Event()
         self._started = time.monotonic()
         self.bus: Bus | None = None
@@ -254,6 +258,16 @@ class Service:
         """Answer queries on ``key`` from Zenoh's thread (keep handlers quick and thread-safe)."""
         self._queryables.append(self._need_bus().queryable(key, handler))
 
+    def call_on_spin(self, fn: Callable[[], Any], timeout_s: float = 30.0) -> Any:
+        """Run ``fn`` on the spin thread and return its result (from a queryable's thread, say).
+
+        Raises what ``fn`` raised, or TimeoutError when the spin thread does not get to it.
+        """
+        future: concurrent.futures.Future = concurrent.futures.Future()
+        self._calls.put((fn, future))
+        self._inbox.put(-2)
+        return future.result(timeout=timeout_s)
+
     # ---- running ----------------------------------------------------------------------------
     def spin(self, *, duration_s: float | None = None) -> None:
         """Dispatch messages and timers until :meth:`stop` (or ``duration_s`` elapses)."""
@@ -276,6 +290,13 @@ class Service:
                 continue
             if index >= 0:
                 self._dispatch(self._subs[index])
+            elif index == -2:
+                fn, future = self._calls.get()
+                if future.set_running_or_notify_cancel():
+                    try:
+                        future.set_result(fn())
+                    except Exception as exc:
+                        future.set_exception(exc)
 
     def _dispatch(self, sub: _Subscription) -> None:
         with sub.lock:

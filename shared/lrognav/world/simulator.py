@@ -264,6 +264,11 @@ class Simulator:
         motion = self.agent.step_velocity(linear_mps, angular_radps, duration_s)
         return self._advance(motion, stopped=False)
 
+    @property
+    def path_length_m(self) -> float:
+        """Distance actually travelled in the current episode so far."""
+        return float(self._scorer.path_length.get()) if self._episode is not None else 0.0
+
     def _check_running(self) -> None:
         if self._episode is None:
             raise RuntimeError("no episode; call reset() first")

@@ -1,0 +1,1 @@
+"""Simulator service: the embedded world on the bus (frames, odometry, episodes, metrics)."""

@@ -1,0 +1,334 @@
+"""The simulator process (``python -m services.sim``, ``lrognav-sim``); see README.md.
+
+Consumes ``cmd/action`` and ``cmd/vel`` and reset requests on ``sim/reset``; produces
+``sensor/rgbd``, ``sensor/odom``, ``sim/semantic`` (ground-truth labels for perception ``gt``),
+``task/goal`` and ``episode/status``. The world itself is :class:`lrognav.world.simulator.Simulator`.
+
+Lock-step mode (evaluation): frame n is published, and only an action carrying ``seq`` n moves
+the agent; the next frame is n + 1. An action for any other frame is counted and ignored, and a
+frame nobody answered is sent again after ``resend_after_s`` (map fusion is a max, so a repeat
+changes nothing downstream), which makes the start order of the services irrelevant.
+Free-running mode (robot-like): the world advances every 1 / ``rate_hz`` seconds with the
+latest velocity command (zero after ``cmd_timeout_s``, as a real base's watchdog) or the latest
+discrete action, and publishes a frame each tick.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from lrognav import codec
+from lrognav import messages as m
+from lrognav.categories import GIBSON_OBJECTS
+from lrognav.config import BusConfig, load_config
+from lrognav.topics import SIM_RESET, query_key, topic
+from lrognav.transport.bus import BusError
+from lrognav.transport.service import Service, configure_logging
+from lrognav.world.episodes import Episode, episodes_filename, load_episodes, sample_episodes
+from lrognav.world.house import House
+from lrognav.world.simulator import Observation, Simulator, SimulatorConfig
+from lrognav.world.sources import load_house
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """Simulate a house, an agent and its episodes."""
+
+    house: str = field(default="procedural:0", metadata={"help": "procedural:SEED or gibson:NAME"})
+    maps: Path | None = field(
+        default=None, metadata={"help": "SemExp train_info.pbz2 for gibson houses"}
+    )
+    rooms_dir: Path | None = field(default=None, metadata={"help": "3D Scene Graph .scn directory"})
+    data_dir: Path | None = field(
+        default=None, metadata={"help": "research data root (default $LROGNAV_DATA_DIR)"}
+    )
+    episodes: Path | None = field(
+        default=None,
+        metadata={"help": "SemExp episodes file or directory (default: sample n_episodes)"},
+    )
+    n_episodes: int = field(default=20, metadata={"help": "episodes to sample when none are given"})
+    seed: int = field(default=0, metadata={"help": "sampling and odometry-noise seed"})
+    episode_index: int = field(default=0, metadata={"help": "episode to start at boot"})
+    target: str | None = field(
+        default=None, metadata={"help": "only episodes with this goal category"}
+    )
+    autostart: bool = field(default=True, metadata={"help": "start an episode at boot"})
+    width: int = field(default=640, metadata={"help": "image width, px"})
+    height: int = field(default=480, metadata={"help": "image height, px"})
+    hfov_deg: float = field(default=79.0, metadata={"help": "horizontal field of view, deg"})
+    max_steps: int = field(default=500, metadata={"help": "episode step limit"})
+    lockstep: bool = field(default=True, metadata={"help": "wait for the action for each frame"})
+    rate_hz: float = field(default=10.0, metadata={"help": "free-running step rate, Hz"})
+    cmd_timeout_s: float = field(
+        default=0.5, metadata={"help": "free-running velocity watchdog, s"}
+    )
+    resend_after_s: float = field(
+        default=2.0, metadata={"help": "lock-step: resend an unanswered frame, s"}
+    )
+
+    def __post_init__(self) -> None:
+        if self.rate_hz <= 0 or self.resend_after_s <= 0 or self.cmd_timeout_s <= 0:
+            raise ValueError("rate_hz, resend_after_s and cmd_timeout_s must be positive")
+        if self.target is not None and self.target not in GIBSON_OBJECTS:
+            raise ValueError(f"unknown target {self.target!r}")
+
+
+class SimService:
+    """Owns the simulator; every method runs on the service's spin thread."""
+
+    def __init__(self, cfg: SimConfig, svc: Service) -> None:
+        self.cfg = cfg
+        self.svc = svc
+        self.sim = Simulator(
+            SimulatorConfig(
+                width=cfg.width,
+                height=cfg.height,
+                hfov_deg=cfg.hfov_deg,
+                max_steps=cfg.max_steps,
+                seed=cfg.seed,
+            )
+        )
+        self.house: House | None = None
+        self.episodes: list[Episode] = []
+        self.episode: Episode | None = None
+        self.obs: Observation | None = None
+        self.frame_seq = 0
+        self.last_frame_s = 0.0
+        self.ignored_actions = 0
+        self.velocity: tuple[float, float, float] | None = None  # linear, angular, when
+        self.pending_action: m.DiscreteAction | None = None
+        self._pub_rgbd = svc.publisher(topic("sensor/rgbd"))
+        self._pub_odom = svc.publisher(topic("sensor/odom"))
+        self._pub_labels = svc.publisher(topic("sim/semantic"))
+        self._pub_goal = svc.publisher(topic("task/goal"))
+        self._pub_status = svc.publisher(topic("episode/status"))
+        svc.subscribe(topic("cmd/action"), self.on_action)
+        svc.subscribe(topic("cmd/vel"), self.on_velocity, latest=True)
+        svc.queryable(query_key(svc.bus_config.robot, SIM_RESET), self.on_reset_query)
+        if cfg.lockstep:
+            svc.every(min(0.25, cfg.resend_after_s / 2), self.resend_if_stale)
+        else:
+            svc.every(1.0 / cfg.rate_hz, self.tick)
+        svc.every(1.0, self.publish_status)
+
+    # ---- episodes ---------------------------------------------------------------------------
+    def _data_dir(self) -> Path | None:
+        if self.cfg.data_dir is not None:
+            return self.cfg.data_dir
+        env = os.environ.get("LROGNAV_DATA_DIR")
+        return Path(env) if env else None
+
+    def load(self, spec: str) -> None:
+        house = load_house(
+            spec, maps=self.cfg.maps, rooms_dir=self.cfg.rooms_dir, data_dir=self._data_dir()
+        )
+        if self.cfg.episodes is not None:
+            path = self.cfg.episodes
+            if path.is_dir():
+                path = path / episodes_filename(house.name)
+            episodes = load_episodes(path)
+            episodes = [e for e in episodes if e.house_name == house.name] or episodes
+        else:
+            episodes = sample_episodes(house, self.cfg.n_episodes, seed=self.cfg.seed)
+        if not episodes:
+            raise ValueError(f"house {house.name} has no usable episodes")
+        self.house, self.episodes = house, episodes
+        self.svc.log.info(
+            "house %s: %.1f m2 navigable, %d episodes",
+            house.name,
+            house.navigable_area_m2,
+            len(episodes),
+        )
+
+    def reset(self, request: m.SimReset) -> m.SimResetReply:
+        if request.house and (self.house is None or request.house != self.house.name):
+            self.load(request.house)
+        elif self.house is None:
+            self.load(self.cfg.house)
+        assert self.house is not None
+        target = request.target or self.cfg.target
+        pool = [e for e in self.episodes if target is None or e.goal_category == target]
+        if not pool:
+            raise ValueError(f"house {self.house.name} has no episode for target {target!r}")
+        index = (
+            request.episode_index if request.episode_index is not None else self.cfg.episode_index
+        )
+        episode = pool[index % len(pool)]
+        self.obs = self.sim.reset(self.house, episode)
+        self.episode = episode
+        self.frame_seq = 0
+        self.velocity = None
+        self.pending_action = None
+        reply = m.SimResetReply(
+            episode_id=self.episode_id,
+            house=self.house.name,
+            target=episode.goal_category,
+            start_pose=self.obs.pose,
+            geodesic_distance_m=self.obs.distance_to_goal_m,
+            max_steps=self.cfg.max_steps,
+        )
+        self.svc.log.info(
+            "episode %s: find a %s, %.2f m away",
+            reply.episode_id,
+            reply.target,
+            reply.geodesic_distance_m,
+        )
+        self._pub_goal.put(m.TaskGoal(target=episode.goal_category, episode_id=self.episode_id))
+        self.publish_status()
+        self.publish_frame()
+        return reply
+
+    @property
+    def episode_id(self) -> str:
+        assert self.house is not None and self.episode is not None
+        return f"{self.house.name}/{self.episode.episode_id}"
+
+    def on_reset_query(self, payload: bytes, _params: str) -> tuple[bytes, str]:
+        request = codec.decode(payload, m.SimReset) if payload else m.SimReset()
+        reply = self.svc.call_on_spin(lambda: self.reset(request))  # type: ignore[arg-type]
+        return codec.encode(reply), codec.encoding_of(m.SimResetReply)
+
+    # ---- publishing -------------------------------------------------------------------------
+    def publish_frame(self) -> None:
+        obs = self.obs
+        if obs is None or obs.rgb is None or obs.depth_m is None or obs.labels is None:
+            return
+        stamp = time.time_ns()
+        pose = obs.odometry  # what a robot knows: its odometry, not the ground truth
+        self._pub_odom.put(m.Odometry(stamp_ns=stamp, seq=self.frame_seq, pose=pose))
+        self._pub_labels.put(
+            m.SemanticFrame(stamp_ns=stamp, seq=self.frame_seq, labels=obs.labels, backend="sim")
+        )
+        self._pub_rgbd.put(
+            m.RgbdFrame(
+                stamp_ns=stamp,
+                seq=self.frame_seq,
+                rgb=obs.rgb,
+                depth_m=obs.depth_m,
+                hfov_rad=math.radians(self.cfg.hfov_deg),
+                camera_height_m=self.sim.config.camera_height_m,
+                pose=pose,
+            )
+        )
+        self.last_frame_s = time.monotonic()
+
+    def publish_status(self) -> None:
+        if self.obs is None or self.episode is None:
+            return
+        obs, result = self.obs, self.obs.result
+        self._pub_status.put(
+            m.EpisodeStatus(
+                seq=self.frame_seq,
+                episode_id=self.episode_id,
+                house=self.house.name if self.house else "",
+                target=self.episode.goal_category,
+                phase=m.EpisodePhase.ENDED if obs.done else m.EpisodePhase.RUNNING,
+                step=obs.step,
+                max_steps=self.cfg.max_steps,
+                path_length_m=result.path_length_m if result else self.sim.path_length_m,
+                distance_to_goal_m=obs.distance_to_goal_m
+                if math.isfinite(obs.distance_to_goal_m)
+                else None,
+                outcome=m.EpisodeOutcome(result.outcome.value) if result else None,
+                success=result.success if result else None,
+                spl=result.spl if result else None,
+                dts_m=result.dts_m if result else None,
+            )
+        )
+
+    # ---- acting -----------------------------------------------------------------------------
+    def on_action(self, msg: m.ActionCommand) -> None:
+        if self.obs is None or self.obs.done:
+            self.ignored_actions += 1
+            return
+        if not self.cfg.lockstep:
+            self.pending_action = msg.action
+            return
+        if msg.seq != self.frame_seq:
+            self.ignored_actions += 1
+            self.svc.log.debug(
+                "ignored %s for frame %d (current %d)", msg.action.name, msg.seq, self.frame_seq
+            )
+            return
+        self._apply(msg.action)
+
+    def _apply(self, action: m.DiscreteAction) -> None:
+        self.obs = self.sim.step(action)
+        self.frame_seq += 1
+        self._after_step()
+
+    def _after_step(self) -> None:
+        assert self.obs is not None
+        self.publish_status()
+        if self.obs.done:
+            r = self.obs.result
+            assert r is not None
+            self.svc.log.info(
+                "episode %s ended after %d steps: %s (SPL %.3f, DTS %.2f m)",
+                self.episode_id,
+                r.steps,
+                r.outcome.value,
+                r.spl,
+                r.dts_m,
+            )
+            return
+        self.publish_frame()
+
+    def on_velocity(self, msg: m.VelocityCommand) -> None:
+        self.velocity = (msg.linear_mps, msg.angular_radps, time.monotonic())
+
+    def tick(self) -> None:
+        """Free-running: advance one period with the latest command."""
+        if self.obs is None or self.obs.done:
+            return
+        if self.pending_action is not None:
+            action, self.pending_action = self.pending_action, None
+            self._apply(action)
+            return
+        linear = angular = 0.0
+        if (
+            self.velocity is not None
+            and time.monotonic() - self.velocity[2] <= self.cfg.cmd_timeout_s
+        ):
+            linear, angular = self.velocity[0], self.velocity[1]
+        self.obs = self.sim.step_velocity(linear, angular, 1.0 / self.cfg.rate_hz)
+        self.frame_seq += 1
+        self._after_step()
+
+    def resend_if_stale(self) -> None:
+        if (
+            self.obs is not None
+            and not self.obs.done
+            and time.monotonic() - self.last_frame_s > self.cfg.resend_after_s
+        ):
+            self.publish_frame()
+
+
+def run(cfg: SimConfig, bus_cfg: BusConfig, *, signals: bool = True) -> int:
+    with Service("sim", bus_cfg, cfg) as svc:
+        if signals:
+            svc.install_signal_handlers()
+        sim = SimService(cfg, svc)
+        try:
+            sim.load(cfg.house)
+            if cfg.autostart:
+                sim.reset(m.SimReset())
+            svc.spin()
+        finally:
+            sim.sim.close()
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    configure_logging()
+    try:
+        cfg, bus_cfg = load_config(SimConfig, "sim", sys.argv[1:] if argv is None else argv)
+        return run(cfg, bus_cfg)
+    except (BusError, ValueError, FileNotFoundError) as exc:
+        print(f"sim: {exc}", file=sys.stderr)
+        return 1
