@@ -337,6 +337,7 @@ class GoalSource(StrEnum):
     PREDICTOR = "predictor"
     FRONTIER = "frontier"
     TARGET = "target"
+    RANDOM = "random"  # the random-goal baseline
 
 
 class LongTermGoal(Message):
