@@ -60,6 +60,54 @@ services:
       LROGNAV_SIM_HEIGHT: "120"
       MUJOCO_GL: egl
 
+  perception:
+    <<: *lrognav-service
+    profiles: ["sim", "robot"]
+    build:
+      context: .
+      dockerfile: deploy/Dockerfile
+      target: runtime
+      args:
+        EXTRAS: "perception"
+    image: lrognav/perception:0.1.0
+    command: ["lrognav-perception"]
+
+  mapper:
+    <<: *lrognav-service
+    profiles: ["sim", "robot"]
+    build:
+      context: .
+      dockerfile: deploy/Dockerfile
+      target: runtime
+      args:
+        EXTRAS: "mapper"
+    image: lrognav/mapper:0.1.0
+    command: ["lrognav-mapper"]
+
+  goal_predictor:
+    <<: *lrognav-service
+    profiles: ["sim", "robot"]
+    build:
+      context: .
+      dockerfile: deploy/Dockerfile
+      target: runtime
+      args:
+        EXTRAS: "predictor"
+    image: lrognav/goal-predictor:0.1.0
+    command: ["lrognav-goal-predictor"]
+
+  planner:
+    <<: *lrognav-service
+    profiles: ["sim", "robot"]
+    build:
+      context: .
+      dockerfile: deploy/Dockerfile
+      target: runtime
+      args:
+        EXTRAS: "planner"
+    image: lrognav/planner:0.1.0
+    command: ["lrognav-planner"]
+
   kobuki:
     <<: *lrognav-service
     profiles: ["robot"]

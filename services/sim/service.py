@@ -98,6 +98,8 @@ class SimService:
         self.episode: Episode | None = None
         self.obs: Observation | None = None
         self.frame_seq = 0
+        self.frame_stamp: tuple[int, int] | None = None
+        self.episode_stamp = 0
         self.last_frame_s = 0.0
         self.ignored_actions = 0
         self.velocity: tuple[float, float, float] | None = None  # linear, angular, when
@@ -115,6 +117,7 @@ class SimService:
         else:
             svc.every(1.0 / cfg.rate_hz, self.tick)
         svc.every(1.0, self.publish_status)
+        svc.every(1.0, self.publish_task)
 
     # ---- episodes ---------------------------------------------------------------------------
     def _data_dir(self) -> Path | None:
@@ -162,6 +165,7 @@ class SimService:
         self.obs = self.sim.reset(self.house, episode)
         self.episode = episode
         self.frame_seq = 0
+        self.frame_stamp = None
         self.velocity = None
         self.pending_action = None
         reply = m.SimResetReply(
@@ -178,10 +182,22 @@ class SimService:
             reply.target,
             reply.geodesic_distance_m,
         )
-        self._pub_goal.put(m.TaskGoal(target=episode.goal_category, episode_id=self.episode_id))
+        # The task goal carries frame 0's stamp, so services can tell which episode it belongs to.
+        self.frame_stamp = (0, time.time_ns())
+        self.episode_stamp = self.frame_stamp[1]
+        self.publish_task()
         self.publish_status()
         self.publish_frame()
         return reply
+
+    def publish_task(self) -> None:
+        if self.episode is not None and self.frame_stamp is not None:
+            stamp = self.frame_stamp[1] if self.frame_stamp[0] == 0 else self.episode_stamp
+            self._pub_goal.put(
+                m.TaskGoal(
+                    stamp_ns=stamp, target=self.episode.goal_category, episode_id=self.episode_id
+                )
+            )
 
     @property
     def episode_id(self) -> str:
@@ -198,7 +214,10 @@ class SimService:
         obs = self.obs
         if obs is None or obs.rgb is None or obs.depth_m is None or obs.labels is None:
             return
-        stamp = time.time_ns()
+        # A resent frame keeps its capture stamp: downstream services tell repeats by it.
+        if self.frame_stamp is None or self.frame_stamp[0] != self.frame_seq:
+            self.frame_stamp = (self.frame_seq, time.time_ns())
+        stamp = self.frame_stamp[1]
         pose = obs.odometry  # what a robot knows: its odometry, not the ground truth
         self._pub_odom.put(m.Odometry(stamp_ns=stamp, seq=self.frame_seq, pose=pose))
         self._pub_labels.put(

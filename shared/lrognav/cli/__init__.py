@@ -13,10 +13,12 @@ import sys
 
 _COMMAND_MODULES: tuple[str, ...] = (
     "lrognav.cli.bus_tools",
+    "lrognav.cli.nav",
     "lrognav.cli.o2r",
     "lrognav.cli.house",
     "lrognav.cli.episodes",
     "lrognav.cli.sim",
+    "lrognav.cli.dataset",
 )
 
 

@@ -1,0 +1,5 @@
+import sys
+
+from services.goal_predictor.service import main
+
+sys.exit(main())

@@ -1,0 +1,1 @@
+"""Mapper service: the SemExp semantic map from depth, labels and pose."""

@@ -1,0 +1,113 @@
+"""The mapper process (``python -m services.mapper``, ``lrognav-mapper``); see README.md.
+
+Consumes ``sensor/rgbd`` and ``perception/semantic``; produces ``map/semantic`` (uint8 channels,
+value x 255, SemExp layout). Lock-step: a frame's depth and labels are paired by (seq, stamp);
+free-running: each frame is mapped with the newest labels, whatever frame they came from.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from dataclasses import dataclass, field
+
+from lrognav import messages as m
+from lrognav.agent import MappingStage, MapSnapshot, mapper_config_for
+from lrognav.config import BusConfig, load_config
+from lrognav.lockstep import JoinEvent, SeqJoiner
+from lrognav.topics import topic
+from lrognav.transport.bus import BusError
+from lrognav.transport.service import Service, configure_logging
+
+
+@dataclass(frozen=True)
+class MapperServiceConfig:
+    """Build the semantic map."""
+
+    map_size_cells: int = field(
+        default=480, metadata={"help": "map side, cells of 5 cm (480 = 24 m)"}
+    )
+    lockstep: bool = field(default=True, metadata={"help": "pair depth and labels by frame"})
+
+    def __post_init__(self) -> None:
+        if self.map_size_cells < 100:
+            raise ValueError("map_size_cells must be at least 100 (the 5 m vision range)")
+
+
+class MapperService:
+    def __init__(self, cfg: MapperServiceConfig, svc: Service) -> None:
+        self.cfg = cfg
+        self.svc = svc
+        self.stage: MappingStage | None = None
+        self.last: m.SemanticMap | None = None
+        self.latest_labels: m.SemanticFrame | None = None
+        self.joiner = SeqJoiner(("rgbd", "labels"))
+        self.pub = svc.publisher(topic("map/semantic"))
+        svc.subscribe(topic("sensor/rgbd"), self.on_frame)
+        svc.subscribe(topic("perception/semantic"), self.on_labels)
+
+    def on_frame(self, msg: m.RgbdFrame) -> None:
+        if self.cfg.lockstep:
+            self._joined(self.joiner.add("rgbd", msg))
+        elif (
+            self.latest_labels is not None and self.latest_labels.labels.shape == msg.depth_m.shape
+        ):
+            self._map(
+                JoinEvent.NEW_EPISODE if self.stage is None or msg.seq == 0 else JoinEvent.NEW,
+                msg,
+                self.latest_labels,
+            )
+
+    def on_labels(self, msg: m.SemanticFrame) -> None:
+        if self.cfg.lockstep:
+            self._joined(self.joiner.add("labels", msg))
+        else:
+            self.latest_labels = msg
+
+    def _joined(self, joined) -> None:
+        if joined is not None:
+            event, parts = joined
+            self._map(event, parts["rgbd"], parts["labels"])
+
+    def _map(self, event: JoinEvent, frame: m.RgbdFrame, labels: m.SemanticFrame) -> None:
+        if event == JoinEvent.REPEAT and self.last is not None:
+            self.pub.put(self.last)
+            return
+        if event == JoinEvent.NEW_EPISODE or self.stage is None:
+            self.stage = MappingStage(
+                mapper_config_for(
+                    frame.hfov_rad, frame.camera_height_m, self.cfg.map_size_cells, frame.intrinsics
+                )
+            )
+            self.stage.reset(frame.pose)
+            self.svc.log.info(
+                "new episode: map of %d cells around (%.2f, %.2f), hfov %.1f deg",
+                self.cfg.map_size_cells,
+                frame.pose.x_m,
+                frame.pose.y_m,
+                math.degrees(frame.hfov_rad),
+            )
+        snapshot: MapSnapshot = self.stage.run(frame.seq, frame.depth_m, labels.labels, frame.pose)
+        self.last = snapshot.to_message(frame.stamp_ns)
+        self.pub.put(self.last)
+
+
+def run(cfg: MapperServiceConfig, bus_cfg: BusConfig, *, signals: bool = True) -> int:
+    with Service("mapper", bus_cfg, cfg) as svc:
+        if signals:
+            svc.install_signal_handlers()
+        MapperService(cfg, svc)
+        svc.spin()
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    configure_logging()
+    try:
+        cfg, bus_cfg = load_config(
+            MapperServiceConfig, "mapper", sys.argv[1:] if argv is None else argv
+        )
+        return run(cfg, bus_cfg)
+    except (BusError, ValueError) as exc:
+        print(f"mapper: {exc}", file=sys.stderr)
+        return 1

@@ -1,0 +1,1 @@
+"""Perception service: per-pixel object labels for each camera frame."""

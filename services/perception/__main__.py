@@ -1,0 +1,5 @@
+import sys
+
+from services.perception.service import main
+
+sys.exit(main())

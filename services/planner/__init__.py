@@ -1,0 +1,1 @@
+"""Planner service: Fast-Marching local planning to the long-term goal."""

@@ -1,0 +1,115 @@
+"""The planner process (``python -m services.planner``, ``lrognav-planner``); see README.md.
+
+Consumes ``map/semantic`` and ``goal/long_term`` of the same frame; produces ``cmd/action`` (the
+discrete action for that frame, same seq) or, in velocity mode, ``cmd/vel`` for a real base.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from dataclasses import dataclass, field
+from typing import Literal
+
+from lrognav import messages as m
+from lrognav.agent import MapSnapshot, PlanningStage
+from lrognav.config import BusConfig, load_config
+from lrognav.lockstep import JoinEvent, SeqJoiner
+from lrognav.planning import VelocityConfig, VelocityController
+from lrognav.topics import topic
+from lrognav.transport.bus import BusError
+from lrognav.transport.service import Service, configure_logging
+
+
+@dataclass(frozen=True)
+class PlannerServiceConfig:
+    """Plan the next motion."""
+
+    command_mode: Literal["discrete", "velocity"] = field(
+        default="discrete",
+        metadata={"help": "discrete actions (sim, eval) or velocities (a real base)"},
+    )
+    max_linear_mps: float = field(
+        default=0.25, metadata={"help": "velocity mode: linear speed bound, m/s"}
+    )
+    max_angular_radps: float = field(
+        default=1.0, metadata={"help": "velocity mode: turn rate bound, rad/s"}
+    )
+
+
+class PlannerService:
+    def __init__(self, cfg: PlannerServiceConfig, svc: Service) -> None:
+        self.cfg = cfg
+        self.svc = svc
+        self.stage = PlanningStage()
+        self.velocity = VelocityController(
+            VelocityConfig(
+                max_linear_mps=cfg.max_linear_mps, max_angular_radps=cfg.max_angular_radps
+            )
+        )
+        self.joiner = SeqJoiner(("map", "goal"))
+        self.last_action: m.ActionCommand | None = None
+        self.last_command_s: float | None = None
+        self.pub_action = svc.publisher(topic("cmd/action"))
+        self.pub_vel = svc.publisher(topic("cmd/vel"))
+        svc.subscribe(topic("map/semantic"), lambda msg: self._joined(self.joiner.add("map", msg)))
+        svc.subscribe(
+            topic("goal/long_term"), lambda msg: self._joined(self.joiner.add("goal", msg))
+        )
+
+    def _joined(self, joined) -> None:
+        if joined is None:
+            return
+        event, parts = joined
+        if event == JoinEvent.REPEAT:
+            if self.last_action is not None and self.cfg.command_mode == "discrete":
+                self.pub_action.put(self.last_action)
+            return
+        if event == JoinEvent.NEW_EPISODE:
+            self.stage.reset()
+            self.velocity.reset()
+        map_msg: m.SemanticMap = parts["map"]
+        goal: m.LongTermGoal = parts["goal"]
+        snapshot = MapSnapshot.from_message(map_msg)
+        step = self.stage.run(snapshot, goal)
+        if self.cfg.command_mode == "discrete":
+            self.last_action = m.ActionCommand(
+                stamp_ns=map_msg.stamp_ns, seq=map_msg.seq, action=step.action
+            )
+            self.pub_action.put(self.last_action)
+            return
+        now = time.monotonic()
+        dt = 0.1 if self.last_command_s is None else max(1e-3, now - self.last_command_s)
+        self.last_command_s = now
+        twist = self.velocity.command(
+            step, snapshot.agent_row_f, snapshot.agent_col_f, snapshot.pose.yaw_rad, dt
+        )
+        self.pub_vel.put(
+            m.VelocityCommand(
+                stamp_ns=map_msg.stamp_ns,
+                seq=map_msg.seq,
+                linear_mps=twist.linear_mps,
+                angular_radps=twist.angular_radps,
+            )
+        )
+
+
+def run(cfg: PlannerServiceConfig, bus_cfg: BusConfig, *, signals: bool = True) -> int:
+    with Service("planner", bus_cfg, cfg) as svc:
+        if signals:
+            svc.install_signal_handlers()
+        PlannerService(cfg, svc)
+        svc.spin()
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    configure_logging()
+    try:
+        cfg, bus_cfg = load_config(
+            PlannerServiceConfig, "planner", sys.argv[1:] if argv is None else argv
+        )
+        return run(cfg, bus_cfg)
+    except (BusError, ValueError) as exc:
+        print(f"planner: {exc}", file=sys.stderr)
+        return 1

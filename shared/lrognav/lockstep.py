@@ -1,0 +1,54 @@
+"""Pairing messages of one frame across topics, for lock-step services.
+
+Consumes messages from several topics, each carrying the ``seq`` and ``stamp_ns`` of the frame
+it came from (derived messages copy both from their frame); produces, once per frame, one
+message per topic for that frame. A frame is identified by (seq, stamp_ns): frame numbers
+restart at 0 with each episode, and the capture stamp tells a new episode's frame 0 from a
+resent one. A frame seen again (the simulator resends frames nobody answered, with their
+original stamp) is reported as a repeat, so the service answers it with its previous output
+instead of running its stage twice.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from enum import StrEnum
+from typing import Any
+
+
+class JoinEvent(StrEnum):
+    NEW = "new"  # the first complete set of this frame: run the stage
+    REPEAT = "repeat"  # the frame was handled already: resend the last output
+    NEW_EPISODE = "new_episode"  # frame 0 of an episode: reset, then run the stage
+
+
+@dataclass
+class SeqJoiner:
+    """Collects one message per name for each frame; keeps at most ``window`` open frames."""
+
+    names: tuple[str, ...]
+    window: int = 8
+    _parts: dict[tuple[int, int], dict[str, Any]] = field(default_factory=dict)
+    last: tuple[int, int] | None = None
+
+    def add(self, name: str, message: Any) -> tuple[JoinEvent, dict[str, Any]] | None:
+        if name not in self.names:
+            raise KeyError(f"unknown part {name!r}; expected one of {self.names}")
+        frame = (int(message.seq), int(message.stamp_ns))
+        parts = self._parts.setdefault(frame, {})
+        parts[name] = message
+        if len(parts) < len(self.names):
+            while len(self._parts) > self.window:
+                del self._parts[min(self._parts, key=lambda f: f[1])]
+            return None
+        del self._parts[frame]
+        if frame == self.last:
+            return JoinEvent.REPEAT, parts
+        if frame[0] == 0:
+            event = JoinEvent.NEW_EPISODE
+        elif self.last is not None and frame[1] < self.last[1]:
+            return None  # a late copy of an older frame
+        else:
+            event = JoinEvent.NEW
+        self.last = frame
+        return event, parts

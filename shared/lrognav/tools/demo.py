@@ -1,0 +1,250 @@
+"""``lrognav demo``: one ObjectNav episode through the whole stack as separate processes.
+
+Hosts the Zenoh router, starts sim, perception (gt), mapper, goal predictor and planner (and the
+monitor if asked) as child processes, resets the sim to the requested house and target over its
+queryable, follows the episode on the bus (frames, map, long-term goal, status) while printing
+progress, and writes ``runs/<time>/episode.mp4`` (camera | map with path and goal) and
+``trajectory.png`` (the house from above with the path), then stops every process.
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from lrognav import codec
+from lrognav import messages as m
+from lrognav.config import BusConfig
+from lrognav.tools.launcher import Launcher, child_spec
+from lrognav.topics import SIM_RESET, alive_key, alive_pattern, query_key, topic
+from lrognav.transport.bus import Bus
+
+STACK = ("sim", "perception", "mapper", "goal_predictor", "planner")
+
+
+@dataclass(frozen=True)
+class DemoConfig:
+    house: str = "procedural:0"
+    target: str | None = None
+    episode_index: int = 0
+    method: str = "fbe"
+    width: int = 160
+    height: int = 120
+    max_steps: int = 500
+    listen: str = "tcp/127.0.0.1:7447"
+    robot: str = "robot0"
+    out_dir: Path | None = None
+    monitor: bool = False
+    video: bool = True
+    timeout_s: float = 600.0
+    data_dir: Path | None = None
+
+
+class _Follower:
+    """Collects what the episode publishes (on Zenoh's threads) for progress and pictures."""
+
+    def __init__(self, bus: Bus, keep_frames: bool) -> None:
+        self.lock = threading.Lock()
+        self.keep_frames = keep_frames
+        self.frames: dict[int, np.ndarray] = {}
+        self.poses: dict[int, m.Pose2D] = {}
+        self.maps: dict[int, m.SemanticMap] = {}
+        self.goals: dict[int, m.LongTermGoal] = {}
+        self.actions: dict[int, m.DiscreteAction] = {}
+        self.status: m.EpisodeStatus | None = None
+        self.ended = threading.Event()
+        bus.subscribe(topic("sensor/rgbd"), self._on_frame)
+        bus.subscribe(topic("map/semantic"), self._on_map)
+        bus.subscribe(topic("goal/long_term"), lambda g, _r: self._put(self.goals, g.seq, g))
+        bus.subscribe(topic("cmd/action"), lambda a, _r: self._put(self.actions, a.seq, a.action))
+        bus.subscribe(topic("episode/status"), self._on_status)
+
+    def _put(self, store: dict, key: int, value: object) -> None:
+        with self.lock:
+            store[key] = value
+
+    def _on_frame(self, f: m.RgbdFrame, _raw) -> None:
+        with self.lock:
+            self.poses[f.seq] = f.pose
+            if self.keep_frames:
+                self.frames[f.seq] = f.rgb
+
+    def _on_map(self, msg: m.SemanticMap, _raw) -> None:
+        with self.lock:
+            if self.keep_frames:
+                self.maps[msg.seq] = msg
+            else:  # the last one is enough for the final picture
+                self.maps = {msg.seq: msg}
+
+    def _on_status(self, s: m.EpisodeStatus, _raw) -> None:
+        with self.lock:
+            self.status = s
+        if s.phase == m.EpisodePhase.ENDED:
+            self.ended.set()
+
+
+def _wait_alive(bus: Bus, robot: str, names: tuple[str, ...], timeout_s: float) -> None:
+    deadline = time.monotonic() + timeout_s
+    missing = list(names)
+    while missing:
+        alive = set(bus.alive(alive_pattern(robot)))
+        missing = [n for n in names if alive_key(robot, n) not in alive]
+        if not missing:
+            return
+        if time.monotonic() > deadline:
+            raise RuntimeError(f"services not up after {timeout_s:.0f} s: {', '.join(missing)}")
+        time.sleep(0.2)
+
+
+def _say(text: str) -> None:
+    print(f"[demo] {text}", flush=True)
+
+
+def run_demo(cfg: DemoConfig) -> int:
+    out_dir = cfg.out_dir or Path("runs") / time.strftime("%Y%m%d-%H%M%S")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    env = {
+        "LROGNAV_SIM_HOUSE": cfg.house,
+        "LROGNAV_SIM_AUTOSTART": "false",
+        "LROGNAV_SIM_WIDTH": str(cfg.width),
+        "LROGNAV_SIM_HEIGHT": str(cfg.height),
+        "LROGNAV_SIM_MAX_STEPS": str(cfg.max_steps),
+        "LROGNAV_GOAL_PREDICTOR_METHOD": cfg.method,
+        "LROGNAV_LOG_LEVEL": "WARNING",
+    }
+    if cfg.data_dir is not None:
+        env["LROGNAV_SIM_DATA_DIR"] = str(cfg.data_dir)
+    specs = []
+    for name in (*STACK, *(("monitor",) if cfg.monitor else ())):
+        spec = child_spec(name)
+        spec.env.update(env)
+        specs.append(spec)
+    launcher = Launcher(specs, listen=(cfg.listen,), robot=cfg.robot)
+    thread = threading.Thread(target=launcher.run, name="launcher", daemon=True)
+    _say(f"starting the stack: router on {cfg.listen}, {', '.join(s.name for s in specs)}")
+    thread.start()
+    bus_cfg = BusConfig(
+        connect=(cfg.listen.replace("0.0.0.0", "127.0.0.1"),), robot=cfg.robot, connect_timeout_s=30
+    )
+    try:
+        with Bus(bus_cfg) as bus:
+            _wait_alive(bus, cfg.robot, STACK, 120)
+            follower = _Follower(bus, keep_frames=cfg.video)
+            request = m.SimReset(
+                house=cfg.house, episode_index=cfg.episode_index, target=cfg.target
+            )
+            replies = bus.get(query_key(cfg.robot, SIM_RESET), codec.encode(request), timeout_s=60)
+            if not replies or not replies[0][3]:
+                reason = replies[0][1].decode(errors="replace") if replies else "no reply"
+                raise RuntimeError(f"the sim refused the reset: {reason}")
+            reply = codec.decode(replies[0][1], m.SimResetReply)
+            assert isinstance(reply, m.SimResetReply)
+            _say(
+                f"episode {reply.episode_id}: find a {reply.target} "
+                f"({reply.geodesic_distance_m:.2f} m away by the shortest path)"
+            )
+            t0 = time.monotonic()
+            last_print = -1
+            while not follower.ended.wait(0.5):
+                s = follower.status
+                if s is not None and s.step // 10 != last_print and s.step > 0:
+                    last_print = s.step // 10
+                    goal = follower.goals.get(max(follower.goals)) if follower.goals else None
+                    how = f", heading to a {goal.source.value} goal" if goal else ""
+                    dist = (
+                        f"{s.distance_to_goal_m:.2f} m to go"
+                        if s.distance_to_goal_m is not None
+                        else ""
+                    )
+                    _say(f"step {s.step:3d}: {dist}, {s.path_length_m:.1f} m travelled{how}")
+                if time.monotonic() - t0 > cfg.timeout_s:
+                    raise RuntimeError(f"the episode did not end within {cfg.timeout_s:.0f} s")
+            wall_s = time.monotonic() - t0
+            status = follower.status
+            assert status is not None
+            time.sleep(0.3)  # let the last frame and map land
+            _say(
+                f"result: {status.outcome.value if status.outcome else '?'} after {status.step} steps "
+                f"in {wall_s:.1f} s ({wall_s / max(status.step, 1) * 1e3:.0f} ms/step); "
+                f"success {int(bool(status.success))}, SPL {status.spl:.3f}, DTS {status.dts_m:.2f} m, "
+                f"path {status.path_length_m:.2f} m"
+            )
+            _write_pictures(cfg, reply, follower, status, out_dir)
+    finally:
+        launcher.stop()
+        thread.join(30)
+    return 0 if status.success is not None else 1
+
+
+def _write_pictures(cfg, reply, follower: _Follower, status, out_dir: Path) -> None:  # noqa: ANN001
+    from lrognav import viz
+    from lrognav.world.sources import load_house
+
+    with follower.lock:
+        maps = dict(follower.maps)
+        frames = dict(follower.frames)
+        poses = dict(follower.poses)
+        goals = dict(follower.goals)
+        actions = dict(follower.actions)
+    if maps:
+        last = maps[max(maps)]
+        path_cells = []
+        video = []
+        for seq in sorted(poses):
+            p = poses[seq]
+            path_cells.append(
+                (
+                    (p.y_m - last.origin_y_m) / last.resolution_m,
+                    (p.x_m - last.origin_x_m) / last.resolution_m,
+                )
+            )
+            if cfg.video and seq in frames and seq in maps:
+                goal = goals.get(seq)
+                view = viz.map_view(
+                    maps[seq].channels,
+                    reply.target,
+                    path_cells,
+                    (goal.row, goal.col) if goal else None,
+                )
+                act = actions.get(seq)
+                caption = (
+                    f"find a {reply.target} | step {seq} | {act.name if act is not None else ''}"
+                )
+                video.append(viz.compose_frame(frames[seq], view, caption))
+        if video:
+            path = viz.write_video(video, out_dir / "episode.mp4")
+            _say(f"wrote {path}")
+        goal = goals.get(max(goals)) if goals else None
+        final = viz.map_view(
+            last.channels,
+            reply.target,
+            path_cells,
+            (goal.row, goal.col) if goal else None,
+            size_px=480,
+        )
+        from lrognav.world.draw import save_picture
+
+        save_picture(final, str(out_dir / "map.png"))
+    try:
+        data_dir = cfg.data_dir or (
+            Path(os.environ["LROGNAV_DATA_DIR"]) if os.environ.get("LROGNAV_DATA_DIR") else None
+        )
+        house = load_house(cfg.house, data_dir=data_dir)
+        title = (
+            f"{house.name}: find a {reply.target} - {status.outcome.value if status.outcome else '?'}, "
+            f"SPL {status.spl:.2f}, {status.step} steps"
+        )
+        pic = viz.trajectory_picture(
+            house, [(p.x_m, p.y_m) for _, p in sorted(poses.items())], reply.target, title
+        )
+        from lrognav.world.draw import save_picture
+
+        save_picture(pic, str(out_dir / "trajectory.png"))
+        _say(f"wrote {out_dir / 'trajectory.png'} and {out_dir / 'map.png'}")
+    except Exception as exc:  # the trajectory picture needs the house locally; say why if not
+        _say(f"no trajectory picture: {exc}")
