@@ -18,7 +18,6 @@ _COMMAND_MODULES: tuple[str, ...] = (
     "lrognav.cli.house",
     "lrognav.cli.episodes",
     "lrognav.cli.sim",
-    "lrognav.cli.dataset",
 )
 
 
