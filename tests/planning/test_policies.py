@@ -144,3 +144,30 @@ def test_errors_name_the_problem() -> None:
     policy.reset(BED)
     with pytest.raises(ValueError, match=r"\(20, H, W\)"):
         policy.select(np.zeros((17, 50, 50), np.float32), 1, 1, 0, 0)
+
+
+def test_fbe_blacklists_a_frontier_it_reached_without_clearing() -> None:
+    """The pocket stays unexplored when the agent gets there (a blind spot): never again."""
+    m = two_frontier_house()
+    policy = FrontierPolicy()
+    policy.reset(BED)
+    first = policy.select(m, 20.5, 30.5, 0.0, 0)
+    assert first.goal_col == 4
+    # Standing next to it, the map unchanged: reached, still a frontier -> blacklisted.
+    second = policy.select(m, first.goal_row + 0.5, 10.5, 0.0, 1)
+    assert (first.goal_row, first.goal_col) in policy.blacklist
+    assert second.outcome == DecisionOutcome.NEW_GOAL
+    assert abs(second.goal_col - 4) > 5 or abs(second.goal_row - first.goal_row) > 10
+
+
+def test_fbe_keeps_a_near_frontier_at_periodic_replans() -> None:
+    """A periodic re-plan must not swap a frontier inside the 1 m exclusion for another one."""
+    m = two_frontier_house()
+    policy = FrontierPolicy(FrontierPolicyConfig(replan_every_steps=2))
+    policy.reset(BED)
+    first = policy.select(m, 20.5, 30.5, 0.0, 0)
+    # 0.9 m from the goal: within the exclusion radius, not yet reached (0.75 m).
+    row, col = first.goal_row + 0.5, first.goal_col + 18.5
+    d = policy.select(m, row, col, 0.0, 2)
+    assert (d.goal_row, d.goal_col) == (first.goal_row, first.goal_col)
+    assert d.outcome == DecisionOutcome.KEPT

@@ -36,6 +36,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--no-video", action="store_true", help="skip episode.mp4")
     p.add_argument("--data-dir", type=Path, default=None, help="research data (gibson houses)")
     p.set_defaults(func=cmd_demo)
+    register_eval(sub)
 
 
 def _size(text: str) -> tuple[int, int]:
@@ -78,3 +79,154 @@ def cmd_demo(args: argparse.Namespace) -> int:
         return run_demo(cfg)
     except (BusError, RuntimeError) as exc:
         raise CliError(str(exc)) from None
+
+
+def register_eval(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "eval", help="SR / SPL / DTS of a method over an episode set, with 95% intervals"
+    )
+    p.add_argument(
+        "--method", default="fbe", choices=("fbe", "random"), help="the method to evaluate"
+    )
+    p.add_argument(
+        "--houses",
+        default="procedural",
+        choices=("procedural",),
+        help="episode source without --maps",
+    )
+    p.add_argument(
+        "--episodes",
+        type=int,
+        default=None,
+        help="episodes in total (procedural: default 200; with --episodes-dir: the first N / houses of each file)",
+    )
+    p.add_argument(
+        "--per-house", type=int, default=5, help="procedural: episodes per house (default 5)"
+    )
+    p.add_argument(
+        "--seed", type=int, default=0, help="first procedural house and the sampling / policy seed"
+    )
+    p.add_argument(
+        "--maps", type=Path, help="SemExp maps (train_info.pbz2 or the held-out val file)"
+    )
+    p.add_argument(
+        "--episodes-dir", type=Path, help="folder of <Scene>_episodes.json.gz (SemExp format)"
+    )
+    p.add_argument("--rooms-dir", type=Path, help="3D Scene Graph .scn folder (rooms; optional)")
+    p.add_argument("--size", default="160x120", help="camera WxH (default 160x120)")
+    p.add_argument("--max-steps", type=int, default=500)
+    p.add_argument("--map-size-cells", type=int, default=480, help="agent map side, 5 cm cells")
+    p.add_argument("--workers", type=int, default=1, help="parallel in-process workers")
+    p.add_argument(
+        "--distributed",
+        action="store_true",
+        help="run the episodes through the services over Zenoh",
+    )
+    p.add_argument(
+        "--listen", default=DEFAULT_ROUTER_ENDPOINT, help="router endpoint for --distributed"
+    )
+    p.add_argument("--no-failure-pictures", action="store_true")
+    p.add_argument(
+        "--out", type=Path, required=True, help="results folder (resumes if it has episodes)"
+    )
+    p.set_defaults(func=cmd_eval)
+
+
+def cmd_eval(args: argparse.Namespace) -> int:
+    import sys
+    import time
+
+    from lrognav import evaluation as ev
+
+    width, height = _size(args.size)
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    try:
+        if args.maps or args.episodes_dir:
+            if not (args.maps and args.episodes_dir):
+                raise CliError("--maps and --episodes-dir go together")
+            jobs = ev.semexp_jobs(args.maps, args.episodes_dir, args.rooms_dir, args.episodes)
+            source = f"SemExp episodes in {args.episodes_dir} on {args.maps}"
+        else:
+            n = args.episodes if args.episodes is not None else 200
+            jobs = ev.procedural_jobs(n, args.seed, args.per_house)
+            source = f"{n} episodes on procedural houses {args.seed}..{args.seed + len(jobs) - 1} ({args.per_house} per house, sampler seed {args.seed})"
+    except (FileNotFoundError, ValueError) as exc:
+        raise CliError(str(exc)) from None
+    cfg = ev.EvalConfig(
+        method=args.method,
+        seed=args.seed,
+        width=width,
+        height=height,
+        max_steps=args.max_steps,
+        map_size_cells=args.map_size_cells,
+        failure_pictures=not args.no_failure_pictures,
+    )
+    total = sum(len(j.episode_indices) for j in jobs)
+    from tqdm import tqdm
+
+    bar = tqdm(total=total, unit="ep", desc=f"{args.method}", file=sys.stderr, dynamic_ncols=True)
+    existing = ev.load_rows(args.out)
+    bar.update(len(existing))
+
+    def progress(_row, rows) -> None:
+        bar.update(1)
+        sr = sum(r.success for r in rows) / len(rows)
+        spl = sum(r.spl for r in rows) / len(rows)
+        bar.set_postfix_str(f"SR {sr * 100:.1f}  SPL {spl * 100:.1f}")
+
+    t0 = time.time()
+    try:
+        if args.distributed:
+            from lrognav.tools.eval_distributed import evaluate_distributed
+
+            args.out.mkdir(parents=True, exist_ok=True)
+            rows = list(existing)
+            done = frozenset(r.key for r in rows)
+            import json
+            from dataclasses import asdict
+
+            with open(args.out / ev.ROWS_FILE, "a") as sink:
+
+                def take(new) -> None:
+                    for row in new:
+                        sink.write(json.dumps(asdict(row)) + "\n")
+                        sink.flush()
+                        rows.append(row)
+                        progress(row, rows)
+
+                evaluate_distributed(jobs, cfg, take, done, listen=args.listen)
+        else:
+            rows = ev.evaluate(jobs, cfg, args.out, workers=args.workers, progress=progress)
+    except KeyboardInterrupt:
+        bar.close()
+        print(
+            f"interrupted; {len(ev.load_rows(args.out))} episodes are saved in {args.out} (rerun to resume)",
+            file=sys.stderr,
+        )
+        return 130
+    except RuntimeError as exc:
+        raise CliError(str(exc)) from None
+    finally:
+        bar.close()
+    rows = [r for r in rows if r.key in {(r2.house, r2.episode_id) for r2 in rows}]
+    summary = ev.summarize(rows, seed=args.seed)
+    title = f"{args.method}{' (distributed)' if args.distributed else ''}: {source}"
+    print(ev.format_summary(summary, title))
+    meta = {
+        "method": args.method,
+        "source": source,
+        "distributed": args.distributed,
+        "size": args.size,
+        "max_steps": args.max_steps,
+        "seed": args.seed,
+        "wall_s": time.time() - t0,
+        "metrics": "SemExp: success = STOP within 0.1 m geodesic of the goal cells dilated by 1 m; "
+        "SPL with the geodesic start distance (spl_poni adds PONI's 1 m); DTS to the dilated goal",
+    }
+    path = ev.write_results(rows, summary, meta, args.out)
+    ev.category_chart(summary, args.out / "per_category.png", title)
+    print(
+        f"wrote {path}, {args.out / 'per_category.png'}"
+        + (f", failures/ ({sum(not r.success for r in rows)})" if cfg.failure_pictures else "")
+    )
+    return 0

@@ -192,6 +192,9 @@ class FrontierPolicyConfig:
     obstacle_dilation_cells: int = 3
     dilate_free_cells: int = 0
     value_cutoff_m: float = 10.0
+    # A frontier the agent reached without clearing it (under furniture, behind a rail, a sensor
+    # blind spot) would pull it back forever; its surroundings are never chosen again.
+    blacklist_radius_m: float = 0.5
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -212,6 +215,7 @@ class FrontierPolicy:
         self._target: int | None = None
         self._decision: GoalDecision | None = None
         self._planned_step = 0
+        self._blacklist: list[tuple[int, int]] = []
 
     def reset(self, target_index: int, seed: int | None = None) -> None:
         self._target = check_target_index(target_index)
@@ -219,26 +223,55 @@ class FrontierPolicy:
             self._rng = np.random.default_rng(seed)
         self._decision = None
         self._planned_step = 0
+        self._blacklist = []
+
+    @property
+    def blacklist(self) -> tuple[tuple[int, int], ...]:
+        return tuple(self._blacklist)
+
+    def _goal_still_frontier(self, frontier: np.ndarray) -> bool:
+        d = self._decision
+        assert d is not None
+        g = self.config.gone_radius_cells
+        near = frontier[
+            max(d.goal_row - g, 0) : d.goal_row + g + 1, max(d.goal_col - g, 0) : d.goal_col + g + 1
+        ]
+        return bool(near.any())
 
     def _due(self, frontier: np.ndarray, ar: int, ac: int, step: int) -> bool:
         cfg = self.config
         d = self._decision
         if d is None or d.outcome == DecisionOutcome.TARGET:
             return True
-        if step - self._planned_step >= cfg.replan_every_steps:
+        distance_m = math.hypot(d.goal_row - ar, d.goal_col - ac) * cfg.resolution_m
+        if distance_m <= cfg.reached_distance_m:
+            if d.outcome != DecisionOutcome.NO_FRONTIER and self._goal_still_frontier(frontier):
+                self._blacklist.append((d.goal_row, d.goal_col))
             return True
-        if (
-            math.hypot(d.goal_row - ar, d.goal_col - ac) * cfg.resolution_m
-            <= cfg.reached_distance_m
-        ):
+        if step - self._planned_step >= cfg.replan_every_steps:
+            # Near a frontier that is still there, a periodic re-plan would drop it (it lies
+            # inside the exclusion radius) for one on the other side, and the agent would swing
+            # between the two for ever: keep it until it is reached or gone.
+            still = d.outcome != DecisionOutcome.NO_FRONTIER and self._goal_still_frontier(frontier)
+            if still and distance_m <= cfg.exclude_radius_m:
+                self._planned_step = step
+                return False
             return True
         if d.outcome == DecisionOutcome.NO_FRONTIER:
             return False
-        g = cfg.gone_radius_cells
-        near = frontier[
-            max(d.goal_row - g, 0) : d.goal_row + g + 1, max(d.goal_col - g, 0) : d.goal_col + g + 1
-        ]
-        return not bool(near.any())
+        return not self._goal_still_frontier(frontier)
+
+    def _without_blacklisted(self, frontier: np.ndarray) -> np.ndarray:
+        if not self._blacklist:
+            return frontier
+        r = max(1, round(self.config.blacklist_radius_m / self.config.resolution_m))
+        out = frontier.copy()
+        h, w = out.shape
+        for row, col in self._blacklist:
+            out[max(row - r, 0) : min(row + r + 1, h), max(col - r, 0) : min(col + r + 1, w)] = (
+                False
+            )
+        return out
 
     def select(
         self,
@@ -277,6 +310,7 @@ class FrontierPolicy:
             )
             return self._decision
 
+        frontier = self._without_blacklisted(frontier)
         trav = traversible_map(
             obstacle, obstacle_dilation_cells=cfg.obstacle_dilation_cells, agent_cell=(ar, ac)
         )

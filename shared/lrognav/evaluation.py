@@ -1,0 +1,353 @@
+"""Evaluation of an ObjectNav method over a stated episode set, with SemExp's metrics.
+
+Consumes an episode set (procedural houses with sampled episodes, or SemExp maps + episode files
+as the held-out Gibson set is given) and a method; produces one row per episode (house, episode
+id, target, success, SPL, the PONI SPL variant, DTS, steps, path length, outcome), the summary
+(SR, SPL, DTS with 95 % bootstrap intervals, per category), ``results.json``, a per-category bar
+chart and a trajectory picture per failure. Episodes run in process here (the same stages as the
+services, :mod:`lrognav.agent`); ``lrognav eval --distributed`` drives the services instead.
+Results are appended to ``episodes.jsonl`` as they finish, so an interrupted run resumes.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from lrognav.categories import GOAL_CATEGORIES
+from lrognav.world.metrics import bootstrap_ci
+
+ROWS_FILE = "episodes.jsonl"
+RESULTS_FILE = "results.json"
+
+
+@dataclass(frozen=True)
+class HouseJob:
+    """One house and the episodes to run in it (the unit a worker takes)."""
+
+    house_spec: str
+    episode_indices: tuple[int, ...]
+    n_sampled: int = 0  # procedural: sample this many episodes with `seed`
+    seed: int = 0
+    episodes_file: str | None = None  # SemExp episodes (Gibson)
+    maps: str | None = None
+    rooms_dir: str | None = None
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    method: str = "fbe"
+    seed: int = 0
+    width: int = 160
+    height: int = 120
+    max_steps: int = 500
+    map_size_cells: int = 480
+    failure_pictures: bool = True
+
+
+@dataclass
+class EpisodeRow:
+    house: str
+    episode_id: str
+    target: str
+    success: bool
+    spl: float
+    spl_poni: float
+    dts_m: float
+    steps: int
+    path_length_m: float
+    start_distance_m: float
+    outcome: str
+    wall_s: float
+    actions: list[int] = field(default_factory=list)
+
+    @property
+    def key(self) -> tuple[str, str]:
+        return self.house, self.episode_id
+
+
+# ---- episode sets -------------------------------------------------------------------------
+
+
+def procedural_jobs(n_episodes: int, seed: int, per_house: int = 5) -> list[HouseJob]:
+    """``n_episodes`` over procedural houses ``seed``, ``seed + 1``, ...; ``per_house`` each."""
+    if n_episodes <= 0 or per_house <= 0:
+        raise ValueError("n_episodes and per_house must be positive")
+    jobs = []
+    for i in range(math.ceil(n_episodes / per_house)):
+        k = min(per_house, n_episodes - i * per_house)
+        jobs.append(
+            HouseJob(f"procedural:{seed + i}", tuple(range(k)), n_sampled=per_house, seed=seed)
+        )
+    return jobs
+
+
+def semexp_jobs(
+    maps: Path, episodes_dir: Path, rooms_dir: Path | None, n_episodes: int | None
+) -> list[HouseJob]:
+    """One job per ``<Scene>_episodes.json.gz``; with ``n_episodes``, the first N / houses of
+    each file in file order."""
+    from lrognav.world.episodes import load_episodes
+
+    if not Path(maps).is_file():
+        raise FileNotFoundError(f"maps file not found: {maps}")
+    files = sorted(Path(episodes_dir).glob("*_episodes.json*"))
+    if not files:
+        raise FileNotFoundError(f"no *_episodes.json.gz files in {episodes_dir}")
+    per_house = None if n_episodes is None else max(1, n_episodes // len(files))
+    jobs = []
+    for f in files:
+        episodes = load_episodes(f)
+        count = len(episodes) if per_house is None else min(per_house, len(episodes))
+        name = episodes[0].house_name if episodes else f.name.split("_episodes")[0]
+        jobs.append(
+            HouseJob(
+                f"gibson:{name}",
+                tuple(range(count)),
+                episodes_file=str(f),
+                maps=str(maps),
+                rooms_dir=str(rooms_dir) if rooms_dir else None,
+            )
+        )
+    return jobs
+
+
+def job_episodes(job: HouseJob, data_dir: Path | None = None):  # noqa: ANN201 - (House, list[Episode])
+    from lrognav.world.episodes import load_episodes, sample_episodes
+    from lrognav.world.sources import load_house
+
+    house = load_house(
+        job.house_spec,
+        maps=Path(job.maps) if job.maps else None,
+        rooms_dir=Path(job.rooms_dir) if job.rooms_dir else None,
+        data_dir=data_dir,
+    )
+    if job.episodes_file:
+        episodes = load_episodes(job.episodes_file)
+    else:
+        episodes = sample_episodes(house, job.n_sampled, seed=job.seed)
+    return house, [episodes[i] for i in job.episode_indices if i < len(episodes)]
+
+
+# ---- running ------------------------------------------------------------------------------
+
+
+def run_job(
+    job: HouseJob, cfg: EvalConfig, out_dir: str, done: frozenset[tuple[str, str]] = frozenset()
+) -> list[EpisodeRow]:
+    """Run a house's episodes in process (a worker's task); rows in episode order."""
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    from lrognav.agent import AgentConfig, ObjectNavAgent
+    from lrognav.world.simulator import Simulator, SimulatorConfig
+
+    data_dir = Path(os.environ["LROGNAV_DATA_DIR"]) if os.environ.get("LROGNAV_DATA_DIR") else None
+    house, episodes = job_episodes(job, data_dir)
+    rows = []
+    sim_cfg = SimulatorConfig(
+        width=cfg.width, height=cfg.height, max_steps=cfg.max_steps, seed=cfg.seed
+    )
+    with Simulator(sim_cfg) as sim:
+        for ep in episodes:
+            key = (house.name, str(ep.episode_id))
+            if key in done:
+                continue
+            t0 = time.perf_counter()
+            obs = sim.reset(house, ep)
+            agent = ObjectNavAgent(
+                AgentConfig(method=cfg.method, seed=cfg.seed, map_size_cells=cfg.map_size_cells)
+            )
+            agent.reset(
+                ep.goal_category,
+                obs.odometry,
+                math.radians(sim_cfg.hfov_deg),
+                sim_cfg.camera_height_m,
+            )
+            actions, path = [], [(obs.pose.x_m, obs.pose.y_m)]
+            while not obs.done:
+                action = agent.act(obs.depth_m, obs.labels, obs.odometry).action
+                actions.append(int(action))
+                obs = sim.step(action)
+                path.append((obs.pose.x_m, obs.pose.y_m))
+            r = obs.result
+            assert r is not None
+            row = EpisodeRow(
+                house=house.name,
+                episode_id=str(ep.episode_id),
+                target=ep.goal_category,
+                success=r.success,
+                spl=r.spl,
+                spl_poni=r.spl_poni,
+                dts_m=r.dts_m,
+                steps=r.steps,
+                path_length_m=r.path_length_m,
+                start_distance_m=r.start_distance_m,
+                outcome=r.outcome.value,
+                wall_s=time.perf_counter() - t0,
+                actions=actions,
+            )
+            rows.append(row)
+            if cfg.failure_pictures and not r.success:
+                _failure_picture(house, path, row, Path(out_dir))
+    return rows
+
+
+def _failure_picture(house, path, row: EpisodeRow, out_dir: Path) -> None:  # noqa: ANN001
+    from lrognav import viz
+    from lrognav.world.draw import save_picture
+
+    folder = out_dir / "failures"
+    folder.mkdir(parents=True, exist_ok=True)
+    title = f"{row.house} #{row.episode_id}: find a {row.target} - {row.outcome}, DTS {row.dts_m:.2f} m, {row.steps} steps"
+    safe = f"{row.house}_{row.episode_id}".replace("/", "_").replace(":", "_")
+    save_picture(
+        viz.trajectory_picture(house, path, row.target, title), str(folder / f"{safe}.png")
+    )
+
+
+def load_rows(out_dir: Path) -> list[EpisodeRow]:
+    path = Path(out_dir) / ROWS_FILE
+    if not path.is_file():
+        return []
+    rows = []
+    for line in path.read_text().splitlines():
+        if line.strip():
+            rows.append(EpisodeRow(**json.loads(line)))
+    return rows
+
+
+def evaluate(
+    jobs: list[HouseJob],
+    cfg: EvalConfig,
+    out_dir: Path,
+    workers: int = 1,
+    progress: Callable[[EpisodeRow, list[EpisodeRow]], None] | None = None,
+) -> list[EpisodeRow]:
+    """Run every job (skipping episodes already in ``out_dir``), appending rows as they finish."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    rows = load_rows(out_dir)
+    done = frozenset(r.key for r in rows)
+    with open(out_dir / ROWS_FILE, "a") as sink:
+
+        def take(new: list[EpisodeRow]) -> None:
+            for row in new:
+                sink.write(json.dumps(asdict(row)) + "\n")
+                sink.flush()
+                rows.append(row)
+                if progress:
+                    progress(row, rows)
+
+        if workers <= 1:
+            for job in jobs:
+                take(run_job(job, cfg, str(out_dir), done))
+        else:
+            import multiprocessing as mp
+
+            # spawn: each worker makes its own EGL context; a forked one would share the parent's.
+            with mp.get_context("spawn").Pool(workers) as pool:
+                for new in pool.imap_unordered(
+                    _run_job_star, [(j, cfg, str(out_dir), done) for j in jobs]
+                ):
+                    take(new)
+    return rows
+
+
+def _run_job_star(args) -> list[EpisodeRow]:  # noqa: ANN001
+    return run_job(*args)
+
+
+# ---- summary ------------------------------------------------------------------------------
+
+
+def summarize(rows: list[EpisodeRow], seed: int = 0) -> dict:
+    """SR, SPL, DTS (mean and 95 % bootstrap interval), overall and per target category."""
+    if not rows:
+        raise ValueError("no episodes to summarise")
+
+    def block(rs: list[EpisodeRow]) -> dict:
+        out = {"episodes": len(rs)}
+        for name, values in (
+            ("sr", [float(r.success) for r in rs]),
+            ("spl", [r.spl for r in rs]),
+            ("spl_poni", [r.spl_poni for r in rs]),
+            ("dts_m", [r.dts_m for r in rs]),
+        ):
+            mean, lo, hi = bootstrap_ci(values, seed=seed)
+            out[name] = {"mean": mean, "ci95": [lo, hi]}
+        out["steps_mean"] = float(np.mean([r.steps for r in rs]))
+        out["wall_s_per_episode"] = float(np.mean([r.wall_s for r in rs]))
+        return out
+
+    summary = {"all": block(rows), "per_category": {}}
+    for category in GOAL_CATEGORIES:
+        rs = [r for r in rows if r.target == category]
+        if rs:
+            summary["per_category"][category] = block(rs)
+    return summary
+
+
+def format_summary(summary: dict, title: str) -> str:
+    def fmt(b: dict, key: str, scale: float = 100.0, unit: str = "") -> str:
+        v = b[key]
+        return f"{v['mean'] * scale:6.1f}{unit} [{v['ci95'][0] * scale:5.1f}, {v['ci95'][1] * scale:5.1f}]"
+
+    a = summary["all"]
+    lines = [
+        title,
+        f"  episodes {a['episodes']}   SR {fmt(a, 'sr')}   SPL {fmt(a, 'spl')}   DTS {fmt(a, 'dts_m', 1.0, ' m')}"
+        f"   (SPL with PONI's +1 m: {a['spl_poni']['mean'] * 100:.1f})",
+        f"  steps per episode {a['steps_mean']:.0f}, {a['wall_s_per_episode']:.1f} s per episode",
+        "",
+        f"  {'category':<13} {'n':>4}  {'SR % [95% CI]':>22}  {'SPL % [95% CI]':>22}  {'DTS m [95% CI]':>22}",
+    ]
+    for cat, b in summary["per_category"].items():
+        lines.append(
+            f"  {cat:<13} {b['episodes']:>4}  {fmt(b, 'sr'):>22}  {fmt(b, 'spl'):>22}  {fmt(b, 'dts_m', 1.0):>22}"
+        )
+    return "\n".join(lines)
+
+
+def category_chart(summary: dict, path: Path, title: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    cats = list(summary["per_category"])
+    fig = Figure(figsize=(8, 4), dpi=110)
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot(1, 1, 1)
+    x = np.arange(len(cats))
+    for offset, key, label in ((-0.2, "sr", "SR"), (0.2, "spl", "SPL")):
+        means = np.array([summary["per_category"][c][key]["mean"] for c in cats]) * 100
+        lo = np.array([summary["per_category"][c][key]["ci95"][0] for c in cats]) * 100
+        hi = np.array([summary["per_category"][c][key]["ci95"][1] for c in cats]) * 100
+        ax.bar(x + offset, means, 0.4, yerr=[means - lo, hi - means], capsize=3, label=label)
+    ax.set_xticks(
+        x, [f"{c}\n(n={summary['per_category'][c]['episodes']})" for c in cats], fontsize=8
+    )
+    ax.set_ylabel("% (95% bootstrap CI)")
+    ax.set_ylim(0, 100)
+    ax.set_title(title, fontsize=10)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path)
+
+
+def write_results(rows: list[EpisodeRow], summary: dict, meta: dict, out_dir: Path) -> Path:
+    path = Path(out_dir) / RESULTS_FILE
+    payload = {
+        "meta": meta,
+        "summary": summary,
+        "episodes": [{k: v for k, v in asdict(r).items() if k != "actions"} for r in rows],
+    }
+    path.write_text(json.dumps(payload, indent=2))
+    return path
