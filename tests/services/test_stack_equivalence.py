@@ -1,0 +1,26 @@
+"""The distributed stack and the in-process agent take the same actions on the same episode."""
+
+from __future__ import annotations
+
+import os
+
+from lrognav.evaluation import EvalConfig, HouseJob, run_job
+from lrognav.tools.eval_distributed import evaluate_distributed
+from tests.bus.helpers import endpoint
+
+
+def test_distributed_and_in_process_episodes_take_the_same_actions(port, tmp_path):
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    cfg = EvalConfig(method="fbe", width=160, height=120, max_steps=60, failure_pictures=False)
+    job = HouseJob("procedural:1", (3,), n_sampled=5, seed=0)
+    distributed = []
+    evaluate_distributed([job], cfg, distributed.extend, listen=endpoint(port))
+    in_process = run_job(job, cfg, str(tmp_path))
+    assert len(distributed) == len(in_process) == 1
+    d, p = distributed[0], in_process[0]
+    assert d.key == p.key
+    assert len(p.actions) >= 20  # a real episode, not a trivial one
+    assert d.actions == p.actions
+    assert (d.success, d.steps, d.outcome) == (p.success, p.steps, p.outcome)
+    assert abs(d.spl - p.spl) < 1e-9 and abs(d.dts_m - p.dts_m) < 1e-9
+    assert abs(d.path_length_m - p.path_length_m) < 1e-9

@@ -1,0 +1,71 @@
+"""``lrognav demo`` and ``lrognav eval`` end to end, as a user runs them."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+
+from tests.bus.helpers import ROOT, endpoint
+
+
+def _run(*args: str, timeout: int = 300) -> subprocess.CompletedProcess:
+    env = {**os.environ, "MUJOCO_GL": "egl", "PYTHONUNBUFFERED": "1"}
+    return subprocess.run(
+        [sys.executable, "-m", "lrognav.cli", *args],
+        cwd=ROOT,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
+
+
+def test_demo_runs_an_episode_through_the_services(port, tmp_path):
+    res = _run(
+        "demo", "--seed", "1", "--target", "bed", "--listen", endpoint(port), "--out", str(tmp_path)
+    )
+    assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
+    out = res.stdout
+    assert "[demo] episode procedural-1/" in out and "find a bed" in out
+    assert "[demo] result: success" in out
+    for name in ("episode.mp4", "trajectory.png", "map.png"):
+        assert (tmp_path / name).stat().st_size > 1000, name
+    assert "stopped 5 process(es)" in out
+
+
+def test_eval_writes_results_and_resumes(tmp_path):
+    args = (
+        "eval",
+        "--method",
+        "fbe",
+        "--episodes",
+        "3",
+        "--per-house",
+        "3",
+        "--seed",
+        "1",
+        "--max-steps",
+        "40",
+        "--out",
+        str(tmp_path),
+    )
+    res = _run(*args)
+    assert res.returncode == 0, res.stderr[-3000:]
+    assert "SR" in res.stdout and "SPL" in res.stdout
+    results = json.loads((tmp_path / "results.json").read_text())
+    assert len(results["episodes"]) == 3
+    assert set(results["summary"]["all"]) >= {"sr", "spl", "dts_m", "episodes"}
+    assert (tmp_path / "per_category.png").stat().st_size > 1000
+    failures = [e for e in results["episodes"] if not e["success"]]
+    assert len(list(tmp_path.glob("failures/*.png"))) == len(failures)
+    lines = (tmp_path / "episodes.jsonl").read_text().splitlines()
+    again = _run(*args)  # everything is done: nothing runs twice
+    assert again.returncode == 0
+    assert (tmp_path / "episodes.jsonl").read_text().splitlines() == lines
+
+
+def test_eval_rejects_half_a_semexp_set(tmp_path):
+    res = _run("eval", "--maps", str(tmp_path / "x.pbz2"), "--out", str(tmp_path))
+    assert res.returncode == 2 and "--maps and --episodes-dir go together" in res.stderr
