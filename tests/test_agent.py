@@ -117,3 +117,25 @@ def test_agent_refuses_to_act_before_reset_and_unknown_targets():
         agent.reset("unicorn", m.Pose2D(x_m=0, y_m=0, yaw_rad=0), 1.38, 0.88)
     with pytest.raises(ValueError):
         AgentConfig(method="teleport")
+
+
+def test_the_incremental_wire_map_equals_quantising_the_whole_map():
+    import math as _math
+
+    from lrognav.agent import MappingStage
+    from lrognav.world.episodes import sample_episodes
+    from lrognav.world.procedural import generate_house
+    from lrognav.world.simulator import Simulator, SimulatorConfig
+
+    house = generate_house(2)
+    ep = sample_episodes(house, 1, seed=0)[0]
+    stage = MappingStage(mapper_config_for(_math.radians(79.0), 0.88, 480))
+    with Simulator(SimulatorConfig(width=160, height=120)) as sim:
+        obs = sim.reset(house, ep)
+        stage.reset(obs.odometry)
+        for i in range(12):
+            snap = stage.run(i, obs.depth_m, obs.labels, obs.odometry)
+            assert np.array_equal(snap.channels_u8, quantize_map(stage.mapper.map))
+            assert np.array_equal(snap.channels, dequantize_map(snap.channels_u8))
+            assert not snap.channels.flags.writeable
+            obs = sim.step((1, 2, 1, 3)[i % 4])

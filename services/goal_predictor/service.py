@@ -16,7 +16,7 @@ from typing import Literal
 import numpy as np
 
 from lrognav import messages as m
-from lrognav.agent import GoalStage, MapSnapshot, goal_message
+from lrognav.agent import GoalStage, MapSnapshot, goal_channels, goal_message
 from lrognav.config import BusConfig, load_config
 from lrognav.topics import topic
 from lrognav.transport.bus import BusError
@@ -74,7 +74,7 @@ class GoalPredictorService:
             self.stage.reset(self.target)
         elif self.last_frame is not None and msg.stamp_ns < self.last_frame[1]:
             return  # a late copy of an older frame
-        snapshot = MapSnapshot.from_message(msg)
+        snapshot = MapSnapshot.from_message(msg, only=goal_channels(self.target))
         decision = self.stage.run(snapshot)
         self.last_goal = goal_message(decision, snapshot, self.target, msg.stamp_ns)
         self.last_frame = frame

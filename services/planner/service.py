@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 from lrognav import messages as m
-from lrognav.agent import MapSnapshot, PlanningStage
+from lrognav.agent import MapSnapshot, PlanningStage, goal_channels
 from lrognav.config import BusConfig, load_config
 from lrognav.lockstep import JoinEvent, SeqJoiner
 from lrognav.planning import VelocityConfig, VelocityController
@@ -70,7 +70,7 @@ class PlannerService:
             self.velocity.reset()
         map_msg: m.SemanticMap = parts["map"]
         goal: m.LongTermGoal = parts["goal"]
-        snapshot = MapSnapshot.from_message(map_msg)
+        snapshot = MapSnapshot.from_message(map_msg, only=goal_channels(goal.target))
         step = self.stage.run(snapshot, goal)
         if self.cfg.command_mode == "discrete":
             self.last_action = m.ActionCommand(

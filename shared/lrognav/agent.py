@@ -23,7 +23,14 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from lrognav import messages as m
-from lrognav.categories import GOAL_CATEGORIES, ONLINE_MAP_CHANNELS, ONLINE_OBSTACLE, goal_index
+from lrognav.categories import (
+    GOAL_CATEGORIES,
+    ONLINE_CATEGORY_OFFSET,
+    ONLINE_EXPLORED,
+    ONLINE_MAP_CHANNELS,
+    ONLINE_OBSTACLE,
+    goal_index,
+)
 from lrognav.mapping import MapperConfig, SemanticMapper
 from lrognav.perception.gt import DetectorErrorModel, GroundTruthSegmenter
 from lrognav.planning import (
@@ -68,10 +75,12 @@ class MapSnapshot:
     origin_x_m: float
     origin_y_m: float
     pose: m.Pose2D  # the agent's (odometry) pose in the world frame
-    channels: np.ndarray = field(init=False, repr=False)
+    # The dequantised map; computed from channels_u8 unless the producer already has it.
+    channels: np.ndarray | None = field(default=None, repr=False)
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "channels", dequantize_map(self.channels_u8))
+        if self.channels is None:
+            object.__setattr__(self, "channels", dequantize_map(self.channels_u8))
 
     @property
     def agent_row_f(self) -> float:
@@ -100,13 +109,21 @@ class MapSnapshot:
         )
 
     @classmethod
-    def from_message(cls, msg: m.SemanticMap) -> MapSnapshot:
+    def from_message(cls, msg: m.SemanticMap, only: tuple[int, ...] | None = None) -> MapSnapshot:
+        """The snapshot of a received map. ``only``: dequantise just these channels and leave
+        the others zero (a stage that reads three channels need not pay for twenty: 18 MB of
+        float32 per frame at 480 x 480)."""
         if msg.channels.dtype != np.uint8:
             raise ValueError(
                 f"map seq {msg.seq}: channels must be uint8 (value x 255), got {msg.channels.dtype}"
             )
         if tuple(msg.channel_names) != ONLINE_MAP_CHANNELS:
             raise ValueError(f"map seq {msg.seq}: channels are not the SemExp layout")
+        channels = None
+        if only is not None:
+            channels = np.zeros(msg.channels.shape, np.float32)  # calloc: untouched pages are free
+            for c in only:
+                channels[c] = dequantize_map(msg.channels[c])
         return cls(
             seq=msg.seq,
             channels_u8=msg.channels,
@@ -114,7 +131,13 @@ class MapSnapshot:
             origin_x_m=msg.origin_x_m,
             origin_y_m=msg.origin_y_m,
             pose=msg.agent_pose,
+            channels=channels,
         )
+
+
+def goal_channels(target: str) -> tuple[int, ...]:
+    """The map channels the goal policies and the planner read."""
+    return (ONLINE_OBSTACLE, ONLINE_EXPLORED, ONLINE_CATEGORY_OFFSET + goal_index(target))
 
 
 # ---- stages -------------------------------------------------------------------------------
@@ -135,8 +158,14 @@ class PerceptionStage:
 
 
 class MappingStage:
+    """The mapper plus its wire form, kept up to date only where the last frame changed it
+    (quantising the whole 20 x 480 x 480 map each step would cost more than mapping)."""
+
     def __init__(self, config: MapperConfig | None = None) -> None:
         self.mapper = SemanticMapper(config)
+        shape = self.mapper.map.shape
+        self._u8 = np.zeros(shape, np.uint8)
+        self._f32 = np.zeros(shape, np.float32)
 
     @property
     def config(self) -> MapperConfig:
@@ -144,18 +173,31 @@ class MappingStage:
 
     def reset(self, pose: m.Pose2D) -> None:
         self.mapper.reset(pose.x_m, pose.y_m)
+        for a in (self._u8, self._f32):
+            a.setflags(write=True)
+        self._u8[:] = quantize_map(self.mapper.map)
+        self._f32[:] = dequantize_map(self._u8)
 
     def run(
         self, seq: int, depth_m: np.ndarray, labels: np.ndarray | None, pose: m.Pose2D
     ) -> MapSnapshot:
         channels = self.mapper.update(depth_m, labels, pose.x_m, pose.y_m, pose.yaw_rad)
+        rows, cols = self.mapper.last_update_box or (slice(None), slice(None))
+        for a in (self._u8, self._f32):
+            a.setflags(write=True)
+        self._u8[:, rows, cols] = quantize_map(channels[:, rows, cols])
+        self._f32[:, rows, cols] = dequantize_map(self._u8[:, rows, cols])
+        # Consumers get read-only views: the next frame updates these arrays in place.
+        for a in (self._u8, self._f32):
+            a.setflags(write=False)
         return MapSnapshot(
             seq=seq,
-            channels_u8=quantize_map(channels),
+            channels_u8=self._u8,
             resolution_m=self.mapper.config.resolution_m,
             origin_x_m=self.mapper.origin_x_m,
             origin_y_m=self.mapper.origin_y_m,
             pose=pose,
+            channels=self._f32,
         )
 
 

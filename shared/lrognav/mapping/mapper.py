@@ -256,10 +256,15 @@ class SemanticMapper:
             row, col, z = row[inside], col[inside], z[inside]
             keep[np.flatnonzero(keep)[~inside]] = False
 
+        boxes: list[tuple[slice, slice]] = []
         if row.size:
-            self._fuse(row, col, z, keep, cloud.pixel_index, label_img)
+            boxes.append(self._fuse(row, col, z, keep, cloud.pixel_index, label_img))
         self._pose = (x_m, y_m, yaw)
+        if self._stamp is not None:
+            boxes.append(self._stamp)
         self._stamp_location(x_m, y_m)
+        boxes.append(self._stamp)
+        self.last_update_box = _union(boxes)
         return self.map
 
     def _fuse(
@@ -270,7 +275,8 @@ class SemanticMapper:
         keep: np.ndarray,
         pixel_index: np.ndarray,
         label_img: np.ndarray | None,
-    ) -> None:
+    ) -> tuple[slice, slice]:
+        """Fuse the points into the map; returns the cells it may have changed."""
         cfg = self.config
         # Count over the points' bounding box only: at most ~142 x 142 cells for a 100-cell
         # window at any yaw, however large the map.
@@ -288,19 +294,24 @@ class SemanticMapper:
         _fuse_counts(self.map[ONLINE_EXPLORED][box], explored, cfg.exp_pred_threshold)
 
         if label_img is None or band_local.size == 0:
-            return
+            return box
         lab = label_img.ravel()[pixel_index[keep][band]]
         labelled = lab >= LABEL_OFFSET
         if not labelled.any():
-            return
+            return box
         lab, band_local = lab[labelled], band_local[labelled]
         # Few categories are in view at once: count each present one instead of all 16.
         for value in np.unique(lab):
             counts = np.bincount(band_local[lab == value], minlength=n).reshape(bh, bw)
             channel = ONLINE_CATEGORY_OFFSET + int(value) - LABEL_OFFSET
             _fuse_counts(self.map[channel][box], counts, cfg.cat_pred_threshold)
+        return box
 
     # ---- helpers ----------------------------------------------------------------------------
+    last_update_box: tuple[slice, slice] | None = None
+    """Rows and columns that the last ``update`` may have changed (every channel); consumers
+    that mirror the map (the agent's wire form) copy only this window."""
+
     def _projector(self, shape: tuple[int, ...]) -> DepthProjector:
         key = (int(shape[0]), int(shape[1]))
         projector = self._projectors.get(key)
@@ -377,3 +388,11 @@ def model_input(semantic_map: np.ndarray) -> np.ndarray:
     first = ONLINE_CATEGORY_OFFSET
     out[..., 2:, :, :] = m[..., first : first + len(GIBSON_OBJECTS), :, :]
     return out
+
+
+def _union(boxes: list[tuple[slice, slice]]) -> tuple[slice, slice]:
+    r0 = min(b[0].start for b in boxes)
+    r1 = max(b[0].stop for b in boxes)
+    c0 = min(b[1].start for b in boxes)
+    c1 = max(b[1].stop for b in boxes)
+    return slice(r0, r1), slice(c0, c1)
