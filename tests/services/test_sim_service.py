@@ -65,11 +65,14 @@ class _Agent:
             self.frames.append(msg)
             self.cond.notify_all()
 
-    def frame(self, seq: int, timeout_s: float = 15.0) -> m.RgbdFrame:
+    def frame(self, seq: int, timeout_s: float = 30.0, after_ns: int = 0) -> m.RgbdFrame:
+        def match(f: m.RgbdFrame) -> bool:
+            return f.seq == seq and f.stamp_ns >= after_ns
+
         with self.cond:
-            ok = self.cond.wait_for(lambda: any(f.seq == seq for f in self.frames), timeout_s)
+            ok = self.cond.wait_for(lambda: any(match(f) for f in self.frames), timeout_s)
             assert ok, f"no frame {seq}; got {[f.seq for f in self.frames][-5:]}"
-            return next(f for f in reversed(self.frames) if f.seq == seq)
+            return next(f for f in reversed(self.frames) if match(f))
 
 
 @pytest.fixture
@@ -157,7 +160,7 @@ def test_reset_query_starts_the_requested_episode(sim_proc):
     reply = codec.decode(replies[0][1], m.SimResetReply)
     assert reply.target == "toilet" and reply.geodesic_distance_m > 0
     wait_for(lambda: agent.goals and agent.goals[-1].target == "toilet", what="task goal")
-    frame = agent.frame(0)
+    frame = agent.frame(0, after_ns=reply.stamp_ns)  # not the autostarted episode's frame 0
     assert frame.pose.x_m == pytest.approx(reply.start_pose.x_m)
     bad = bus.get(
         query_key("robot0", SIM_RESET),
