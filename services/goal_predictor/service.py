@@ -18,6 +18,7 @@ import numpy as np
 from lrognav import messages as m
 from lrognav.agent import GoalStage, MapSnapshot, goal_channels, goal_message
 from lrognav.config import BusConfig, load_config
+from lrognav.planning import DecisionOutcome
 from lrognav.topics import topic
 from lrognav.transport.bus import BusError
 from lrognav.transport.service import Service, configure_logging
@@ -79,7 +80,9 @@ class GoalPredictorService:
         self.last_goal = goal_message(decision, snapshot, self.target, msg.stamp_ns)
         self.last_frame = frame
         self.pub_goal.put(self.last_goal)
-        if self.cfg.publish_potentials and decision.value_map is not None:
+        # The value map only changes with a new decision; a kept goal repeats the last one.
+        fresh = decision.outcome != DecisionOutcome.KEPT
+        if self.cfg.publish_potentials and decision.value_map is not None and fresh:
             self.pub_potentials.put(
                 m.Potentials(
                     stamp_ns=time.time_ns(),

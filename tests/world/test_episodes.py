@@ -346,3 +346,13 @@ def test_cli_sample_and_show(tmp_path: Path, capsys: pytest.CaptureFixture[str])
     assert "not found" in capsys.readouterr().err
     assert main([*args, "--min-geodesic-m", "500"]) == 2
     assert "none of" in capsys.readouterr().err
+
+
+def test_houses_do_not_all_drop_the_same_category() -> None:
+    """n = 5 of 6 categories per house: which one is left out must vary from house to house."""
+    from lrognav.world.procedural import generate_house
+
+    seen = set()
+    for seed in range(6):
+        seen |= {e.goal_category for e in sample_episodes(generate_house(seed), 5, seed=0)}
+    assert seen == set(GOAL_CATEGORIES)

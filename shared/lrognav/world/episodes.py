@@ -317,7 +317,9 @@ def sample_episodes(
             f"house {house.name}: none of {', '.join(config.categories)} can be reached from a "
             f"start at least {config.min_geodesic_m} m away"
         )
-    rng = np.random.default_rng(seed)
+    # The house name joins the seed: with one seed for every house, houses would all drop the
+    # same categories whenever n is not a multiple of the categories in reach.
+    rng = np.random.default_rng([seed, *house.name.encode()])
     usable = [c for c in config.categories if c in candidates]
     order = [usable[i] for i in rng.permutation(len(usable))]
     height_m = float(house.meta.get("floor_height_m", 0.0))
