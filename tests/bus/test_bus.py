@@ -169,3 +169,27 @@ def test_service_process_stops_cleanly_on_sigterm(router, port, tmp_path):
         )
     out.wait_for("config:")  # the config is printed at start
     out.wait_for("recorder stopped")
+
+
+def test_a_zenoh_json5_file_configures_the_session(router, port, tmp_path):
+    conf = tmp_path / "client.json5"
+    conf.write_text(
+        "// a laptop-style client config\n"
+        f'{{ mode: "client", connect: {{ endpoints: ["{endpoint(port)}"] }}, '
+        "scouting: { multicast: { enabled: false } } }\n"
+    )
+    cfg = BusConfig.from_env(
+        {"LROGNAV_ZENOH_CONFIG": str(conf), "LROGNAV_ZENOH_CONNECT": endpoint(port)}
+    )
+    assert cfg.zenoh_config_file == conf
+    got = []
+    with Bus(cfg) as a, Bus(client_config(port)) as b:
+        b.subscribe(topic("task/goal"), lambda msg, _: got.append(msg))
+        pub = a.publisher(topic("task/goal"))
+        assert pub.wait_for_subscribers(5.0)
+        pub.put(m.TaskGoal(target="tv"))
+        wait_for(lambda: got, what="a message through the file-configured session")
+    bad = tmp_path / "bad.json5"
+    bad.write_text("{ mode: ")
+    with pytest.raises(BusError, match="cannot read zenoh config"):
+        Bus(BusConfig(zenoh_config_file=bad, connect=(endpoint(port),)))
