@@ -18,6 +18,7 @@ _COMMAND_MODULES: tuple[str, ...] = (
     "lrognav.cli.house",
     "lrognav.cli.episodes",
     "lrognav.cli.sim",
+    "lrognav.cli.dataset",
 )
 
 

@@ -83,7 +83,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 def register_eval(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
-        "eval", help="SR / SPL / DTS of a method over an episode set, with 95% intervals"
+        "eval", help="SR / SPL / DTS of a method over an episode set, with 95%% intervals"
     )
     p.add_argument(
         "--method", default="fbe", choices=("fbe", "random"), help="the method to evaluate"

@@ -1,0 +1,270 @@
+"""``lrognav dataset``: build, inspect and draw PONI-style training datasets.
+
+- ``build``: partial-map samples with object, area and O2R frontier labels and the extra
+  modalities, from ``--houses procedural:0-99 | gibson-train | gibson:NAME ...``, sharded into
+  ``--out DIR`` by ``--workers K`` processes; rerunning the same command finishes a build.
+- ``info``: what a dataset folder holds (plan, houses, config, size, progress).
+- ``show``: draw one sample (input map, the three label maps, frontiers, agent) to a PNG.
+
+Gibson houses read the research data from ``--data-dir`` or ``$LROGNAV_DATA_DIR`` (or explicit
+``--maps`` / ``--rooms-dir``), nowhere else.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from lrognav.cli import CliError
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "dataset",
+        help="build, inspect and draw PONI-style training datasets",
+        description=__doc__.split("\n\n")[0] if __doc__ else None,
+    )
+    commands = parser.add_subparsers(dest="dataset_command", metavar="SUBCOMMAND")
+    parser.set_defaults(func=lambda args: _missing_subcommand(parser))
+
+    build = commands.add_parser(
+        "build",
+        help="generate samples into a dataset folder (parallel, resumable)",
+        description="Generate PONI-style partial-map samples with frontier labels. A sample "
+        "depends only on the seed, the house and its index, so rerunning the same command "
+        "skips the shards already written and gives the same bytes.",
+    )
+    build.add_argument(
+        "--houses",
+        nargs="+",
+        required=True,
+        metavar="SPEC",
+        help="procedural:SEED, procedural:A-B (inclusive), gibson:NAME or gibson-train "
+        "(every scene of the SemExp maps file); several allowed",
+    )
+    build.add_argument("--samples", type=int, required=True, metavar="N", help="samples in total")
+    build.add_argument("--out", type=Path, required=True, metavar="DIR", help="dataset folder")
+    build.add_argument("--workers", type=int, default=1, metavar="K", help="processes (default 1)")
+    build.add_argument("--seed", type=int, default=0, metavar="S", help="dataset seed (default 0)")
+    build.add_argument(
+        "--d-max-m",
+        type=float,
+        default=10.0,
+        help="object-potential cut-off (default 10, the authors' Gibson code; the paper says 5)",
+    )
+    build.add_argument(
+        "--area-norm-m2",
+        type=float,
+        default=None,
+        help="normalise the area potential by this constant (PONI MP3D: 40) instead of half "
+        "the floor area in the crop",
+    )
+    build.add_argument(
+        "--top-k-rooms", type=int, default=3, help="LLM rooms per object (default 3)"
+    )
+    build.add_argument(
+        "--samples-per-shard", type=int, default=100, metavar="N", help="default 100"
+    )
+    build.add_argument(
+        "--o2r",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="O2R matrix JSON (default: the authors' Gibson matrix shipped with lrognav)",
+    )
+    build.add_argument(
+        "--cache-dir",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="per-house FMM distance cache (default OUT/cache/distances)",
+    )
+    build.add_argument(
+        "--maps", type=Path, default=None, metavar="FILE", help="SemExp train_info.pbz2"
+    )
+    build.add_argument(
+        "--rooms-dir",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="folder of 3D Scene Graph NAME.scn",
+    )
+    build.add_argument(
+        "--data-dir",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="research-data root (default $LROGNAV_DATA_DIR)",
+    )
+    build.add_argument("--no-progress", action="store_true", help="no progress bar")
+    build.set_defaults(func=_build)
+
+    info = commands.add_parser(
+        "info", help="summarise a dataset folder", description="Summarise a dataset folder."
+    )
+    info.add_argument("dir", type=Path, metavar="DIR")
+    info.add_argument("--json", action="store_true", help="print one JSON object")
+    info.set_defaults(func=_info)
+
+    show = commands.add_parser(
+        "show",
+        help="draw one sample to a PNG",
+        description="Draw one sample: partial input map with path, frontiers and agent; complete "
+        "map; object, area and O2R potentials; frontiers and label support.",
+    )
+    show.add_argument("dir", type=Path, metavar="DIR")
+    show.add_argument("sample_id", type=int, metavar="SAMPLE_ID")
+    show.add_argument("--out", type=Path, required=True, metavar="PNG")
+    show.add_argument(
+        "--category",
+        default=None,
+        help="object whose potentials are drawn (default: the goal category with the "
+        "strongest one)",
+    )
+    show.set_defaults(func=_show)
+
+
+def _missing_subcommand(parser: argparse.ArgumentParser) -> int:
+    parser.print_help()
+    return 2
+
+
+def _build(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from lrognav.learning.complete import HouseMapsError
+    from lrognav.learning.config import DatasetConfig
+    from lrognav.learning.dataset import BuildError, HousePaths, build_dataset, expand_house_specs
+    from lrognav.learning.storage import DatasetError
+    from lrognav.world.sources import data_dir_from_args
+
+    for flag, value in (
+        ("--samples", args.samples),
+        ("--workers", args.workers),
+        ("--samples-per-shard", args.samples_per_shard),
+    ):
+        if value <= 0:
+            raise CliError(f"{flag} must be positive, got {value}")
+    try:
+        config = DatasetConfig(
+            d_max_m=args.d_max_m, area_norm_m2=args.area_norm_m2, top_k_rooms=args.top_k_rooms
+        )
+    except ValueError as exc:
+        raise CliError(str(exc)) from None
+    paths = HousePaths(maps=args.maps, rooms_dir=args.rooms_dir, data_dir=data_dir_from_args(args))
+    score = provenance = None
+    if args.o2r is not None:
+        from lrognav.knowledge.o2r import O2RFormatError, O2RMatrix
+
+        try:
+            matrix = O2RMatrix.load(args.o2r)
+            matrix.check_vocabulary("gibson")
+        except (OSError, ValueError, O2RFormatError) as exc:
+            raise CliError(f"--o2r {args.o2r}: {exc}") from None
+        score, provenance = np.asarray(matrix.score), {"file": str(args.o2r), **matrix.provenance}
+    try:
+        specs = expand_house_specs(args.houses, paths)
+        print(
+            f"building {args.samples} samples from {len(specs)} houses into {args.out} with "
+            f"{args.workers} worker(s), seed {args.seed}; config {json.dumps(config.to_dict())}",
+            flush=True,
+        )
+        result = build_dataset(
+            args.out,
+            specs,
+            args.samples,
+            seed=args.seed,
+            config=config,
+            o2r_score=score,
+            o2r_provenance=provenance,
+            workers=args.workers,
+            samples_per_shard=args.samples_per_shard,
+            paths=paths,
+            cache_dir=args.cache_dir,
+            progress=not args.no_progress,
+            log=lambda msg: print(msg, file=sys.stderr, flush=True),
+        )
+    except (BuildError, DatasetError, HouseMapsError) as exc:
+        raise CliError(str(exc)) from None
+    rate = result.samples_per_second
+    print(
+        f"done: {result.n_samples} samples ({result.n_generated} generated, {result.n_resumed} "
+        f"resumed) in {result.shards} shards, {result.bytes / 1e6:.1f} MB, config hash "
+        f"{result.config_hash}; houses prepared in {result.prepare_seconds:.1f} s, samples in "
+        f"{result.sample_seconds:.1f} s ({rate:.1f} samples/s)"
+    )
+    if result.skipped_houses:
+        print(
+            f"skipped {len(result.skipped_houses)} houses: "
+            + "; ".join(h["error"] for h in result.skipped_houses)
+        )
+    return 0
+
+
+def _info(args: argparse.Namespace) -> int:
+    from lrognav.learning.storage import SHARDS_DIR, DatasetError, DatasetReader
+
+    try:
+        reader = DatasetReader(args.dir)
+    except DatasetError as exc:
+        raise CliError(str(exc)) from None
+    m = reader.manifest
+    shard_bytes = sum(p.stat().st_size for p in (args.dir / SHARDS_DIR).glob("*.lrs"))
+    summary = {
+        "dir": str(args.dir),
+        "complete": bool(m.get("complete")) and reader.complete,
+        "samples_planned": m["n_samples"],
+        "samples_present": len(reader),
+        "config_hash": m["config_hash"],
+        "seed": m["seed"],
+        "houses": len(m["houses"]),
+        "skipped_houses": [h["spec"] for h in m.get("skipped_houses", [])],
+        "houses_without_rooms": [h["name"] for h in m["houses"] if not h.get("has_rooms")],
+        "shards": len(m["shards"]),
+        "bytes": shard_bytes,
+        "config": m["config"],
+        "build_log": m.get("build_log", []),
+    }
+    if args.json:
+        print(json.dumps(summary))
+        return 0
+    state = "complete" if summary["complete"] else "incomplete"
+    print(
+        f"{args.dir}: {state}, {summary['samples_present']} of {summary['samples_planned']} "
+        f"samples, {summary['shards']} shards, {shard_bytes / 1e6:.1f} MB"
+    )
+    print(
+        f"config hash {summary['config_hash']}, seed {summary['seed']}, {summary['houses']} houses"
+    )
+    if summary["houses_without_rooms"]:
+        print(
+            "houses without room annotations (O2R labels zero): "
+            + ", ".join(summary["houses_without_rooms"])
+        )
+    if summary["skipped_houses"]:
+        print(f"skipped houses: {', '.join(summary['skipped_houses'])}")
+    print("config: " + ", ".join(f"{k}={v}" for k, v in summary["config"].items()))
+    for entry in summary["build_log"]:
+        print(f"build: {json.dumps(entry)}")
+    return 0
+
+
+def _show(args: argparse.Namespace) -> int:
+    from lrognav.learning.draw import draw_sample
+    from lrognav.learning.storage import DatasetError, DatasetReader
+
+    if args.out.suffix.lower() != ".png":
+        raise CliError(f"--out must end in .png, got {args.out}")
+    try:
+        sample = DatasetReader(args.dir).read(args.sample_id)
+        out = draw_sample(sample, args.out, args.category)
+    except (DatasetError, ValueError) as exc:
+        raise CliError(str(exc)) from None
+    m = sample.modalities
+    print(
+        f"wrote {out}: sample {sample.sample_id} of {sample.house}, "
+        f"{int(sample.support.sum())} label cells, agent room {m.agent_room}"
+    )
+    return 0
