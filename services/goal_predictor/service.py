@@ -8,7 +8,6 @@ here and fall back to FBE.
 
 from __future__ import annotations
 
-import sys
 import time
 from dataclasses import dataclass, field
 from typing import Literal
@@ -17,11 +16,9 @@ import numpy as np
 
 from lrognav import messages as m
 from lrognav.agent import GoalStage, MapSnapshot, goal_channels, goal_message
-from lrognav.config import BusConfig, load_config
 from lrognav.planning import DecisionOutcome
 from lrognav.topics import topic
-from lrognav.transport.bus import BusError
-from lrognav.transport.service import Service, configure_logging
+from lrognav.transport.service import Service, service_main
 
 
 @dataclass(frozen=True)
@@ -97,22 +94,5 @@ class GoalPredictorService:
             )
 
 
-def run(cfg: GoalPredictorConfig, bus_cfg: BusConfig, *, signals: bool = True) -> int:
-    with Service("goal_predictor", bus_cfg, cfg) as svc:
-        if signals:
-            svc.install_signal_handlers()
-        GoalPredictorService(cfg, svc)
-        svc.spin()
-    return 0
-
-
 def main(argv: list[str] | None = None) -> int:
-    configure_logging()
-    try:
-        cfg, bus_cfg = load_config(
-            GoalPredictorConfig, "goal_predictor", sys.argv[1:] if argv is None else argv
-        )
-        return run(cfg, bus_cfg)
-    except (BusError, ValueError) as exc:
-        print(f"goal_predictor: {exc}", file=sys.stderr)
-        return 1
+    return service_main("goal_predictor", GoalPredictorConfig, GoalPredictorService, argv)

@@ -8,16 +8,13 @@ free-running: each frame is mapped with the newest labels, whatever frame they c
 from __future__ import annotations
 
 import math
-import sys
 from dataclasses import dataclass, field
 
 from lrognav import messages as m
 from lrognav.agent import MappingStage, MapSnapshot, mapper_config_for
-from lrognav.config import BusConfig, load_config
 from lrognav.lockstep import JoinEvent, SeqJoiner
 from lrognav.topics import topic
-from lrognav.transport.bus import BusError
-from lrognav.transport.service import Service, configure_logging
+from lrognav.transport.service import Service, service_main
 
 
 @dataclass(frozen=True)
@@ -92,22 +89,5 @@ class MapperService:
         self.pub.put(self.last)
 
 
-def run(cfg: MapperServiceConfig, bus_cfg: BusConfig, *, signals: bool = True) -> int:
-    with Service("mapper", bus_cfg, cfg) as svc:
-        if signals:
-            svc.install_signal_handlers()
-        MapperService(cfg, svc)
-        svc.spin()
-    return 0
-
-
 def main(argv: list[str] | None = None) -> int:
-    configure_logging()
-    try:
-        cfg, bus_cfg = load_config(
-            MapperServiceConfig, "mapper", sys.argv[1:] if argv is None else argv
-        )
-        return run(cfg, bus_cfg)
-    except (BusError, ValueError) as exc:
-        print(f"mapper: {exc}", file=sys.stderr)
-        return 1
+    return service_main("mapper", MapperServiceConfig, MapperService, argv)

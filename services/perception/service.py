@@ -6,17 +6,14 @@ Consumes ``sim/semantic`` (the simulator's ground-truth labels) for the ``gt`` b
 
 from __future__ import annotations
 
-import sys
 from dataclasses import dataclass, field
 from typing import Literal
 
 from lrognav import messages as m
 from lrognav.agent import PerceptionStage
-from lrognav.config import BusConfig, load_config
 from lrognav.perception.gt import DetectorErrorModel
 from lrognav.topics import topic
-from lrognav.transport.bus import BusError
-from lrognav.transport.service import Service, configure_logging
+from lrognav.transport.service import Service, service_main
 
 
 @dataclass(frozen=True)
@@ -42,35 +39,20 @@ class PerceptionConfig:
         )
 
 
-def run(cfg: PerceptionConfig, bus_cfg: BusConfig, *, signals: bool = True) -> int:
+def build(cfg: PerceptionConfig, svc: Service) -> None:
     stage = PerceptionStage(cfg.errors(), cfg.seed)
-    with Service("perception", bus_cfg, cfg) as svc:
-        if signals:
-            svc.install_signal_handlers()
-        pub = svc.publisher(topic("perception/semantic"))
+    pub = svc.publisher(topic("perception/semantic"))
 
-        def on_labels(msg: m.SemanticFrame) -> None:
-            if msg.seq == 0:
-                stage.reset()
-            labels = stage.run(msg.labels)
-            pub.put(
-                m.SemanticFrame(
-                    stamp_ns=msg.stamp_ns, seq=msg.seq, labels=labels, backend=cfg.backend
-                )
-            )
+    def on_labels(msg: m.SemanticFrame) -> None:
+        if msg.seq == 0:
+            stage.reset()
+        labels = stage.run(msg.labels)
+        pub.put(
+            m.SemanticFrame(stamp_ns=msg.stamp_ns, seq=msg.seq, labels=labels, backend=cfg.backend)
+        )
 
-        svc.subscribe(topic("sim/semantic"), on_labels)
-        svc.spin()
-    return 0
+    svc.subscribe(topic("sim/semantic"), on_labels)
 
 
 def main(argv: list[str] | None = None) -> int:
-    configure_logging()
-    try:
-        cfg, bus_cfg = load_config(
-            PerceptionConfig, "perception", sys.argv[1:] if argv is None else argv
-        )
-        return run(cfg, bus_cfg)
-    except (BusError, ValueError) as exc:
-        print(f"perception: {exc}", file=sys.stderr)
-        return 1
+    return service_main("perception", PerceptionConfig, build, argv)

@@ -6,19 +6,16 @@ discrete action for that frame, same seq) or, in velocity mode, ``cmd/vel`` for 
 
 from __future__ import annotations
 
-import sys
 import time
 from dataclasses import dataclass, field
 from typing import Literal
 
 from lrognav import messages as m
 from lrognav.agent import MapSnapshot, PlanningStage, goal_channels
-from lrognav.config import BusConfig, load_config
 from lrognav.lockstep import JoinEvent, SeqJoiner
 from lrognav.planning import VelocityConfig, VelocityController
 from lrognav.topics import topic
-from lrognav.transport.bus import BusError
-from lrognav.transport.service import Service, configure_logging
+from lrognav.transport.service import Service, service_main
 
 
 @dataclass(frozen=True)
@@ -94,22 +91,5 @@ class PlannerService:
         )
 
 
-def run(cfg: PlannerServiceConfig, bus_cfg: BusConfig, *, signals: bool = True) -> int:
-    with Service("planner", bus_cfg, cfg) as svc:
-        if signals:
-            svc.install_signal_handlers()
-        PlannerService(cfg, svc)
-        svc.spin()
-    return 0
-
-
 def main(argv: list[str] | None = None) -> int:
-    configure_logging()
-    try:
-        cfg, bus_cfg = load_config(
-            PlannerServiceConfig, "planner", sys.argv[1:] if argv is None else argv
-        )
-        return run(cfg, bus_cfg)
-    except (BusError, ValueError) as exc:
-        print(f"planner: {exc}", file=sys.stderr)
-        return 1
+    return service_main("planner", PlannerServiceConfig, PlannerService, argv)

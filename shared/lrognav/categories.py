@@ -157,6 +157,26 @@ COCO_TO_GIBSON: dict[int, int] = {
     39: 14,
 }
 
+# 3D Scene Graph objects carry COCO class names: those of the 15 Gibson objects (the classes of
+# COCO_TO_GIBSON, by name).
+COCO_NAME_TO_GIBSON: dict[str, str] = {
+    "chair": "chair",
+    "couch": "couch",
+    "potted plant": "potted plant",
+    "bed": "bed",
+    "toilet": "toilet",
+    "tv": "tv",
+    "dining table": "dining-table",
+    "oven": "oven",
+    "sink": "sink",
+    "refrigerator": "refrigerator",
+    "book": "book",
+    "clock": "clock",
+    "vase": "vase",
+    "cup": "cup",
+    "bottle": "bottle",
+}
+
 VOCABULARIES: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
     "gibson": (GIBSON_OBJECTS, GIBSON_ROOMS),
     "mp3d": (MP3D_OBJECTS, MP3D_ROOMS),

@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 
 from lrognav.categories import (
+    COCO_NAME_TO_GIBSON,
     GIBSON_OBJECTS,
     GIBSON_ROOMS,
     GOAL_CATEGORIES,
@@ -43,25 +44,6 @@ from lrognav.knowledge.o2r import Kind, O2RMatrix, normalize_name
 
 GIBSON_3DSG_SPLITS: tuple[str, ...] = ("tiny_verified", "tiny_automated", "medium_automated")
 
-# 3DSG objects carry COCO class names; these are the COCO classes of our 15 Gibson objects
-# (the same classes as categories.COCO_TO_GIBSON, by name instead of torchvision id).
-COCO_NAME_TO_GIBSON: dict[str, str] = {
-    "chair": "chair",
-    "couch": "couch",
-    "potted plant": "potted plant",
-    "bed": "bed",
-    "toilet": "toilet",
-    "tv": "tv",
-    "dining table": "dining-table",
-    "oven": "oven",
-    "sink": "sink",
-    "refrigerator": "refrigerator",
-    "book": "book",
-    "clock": "clock",
-    "vase": "vase",
-    "cup": "cup",
-    "bottle": "bottle",
-}
 
 # Matterport3D room labels (decoded region categories) -> our MP3D rooms. "None" (unlabelled
 # regions) maps nowhere. Our 28 rooms have neither a television room nor a balcony: a balcony is

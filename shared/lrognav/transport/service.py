@@ -357,6 +357,33 @@ class Service:
         return codec.encode(stats), codec.encoding_of(ServiceStats)
 
 
+def service_main(
+    name: str,
+    config_cls: type,
+    build: Callable[[Any, Service], Any],
+    argv: list[str] | None = None,
+) -> int:
+    """The whole life of a simple service process: config from env and flags, the bus, the
+    handlers ``build(cfg, svc)`` declares, the spin loop until SIGTERM/SIGINT; one line and
+    status 1 for a bad config or an unreachable router."""
+    import sys
+
+    from lrognav.config import load_config
+    from lrognav.transport.bus import BusError
+
+    configure_logging()
+    try:
+        cfg, bus_cfg = load_config(config_cls, name, sys.argv[1:] if argv is None else argv)
+        with Service(name, bus_cfg, cfg) as svc:
+            svc.install_signal_handlers()
+            build(cfg, svc)
+            svc.spin()
+        return 0
+    except (BusError, ValueError) as exc:
+        print(f"{name}: {exc}", file=sys.stderr)
+        return 1
+
+
 def configure_logging(level: str | None = None) -> None:
     """One log format for every process (``LROGNAV_LOG_LEVEL`` overrides the level)."""
     level = (level or os.environ.get("LROGNAV_LOG_LEVEL") or "INFO").upper()

@@ -32,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-from lrognav.categories import GIBSON_OBJECTS, GIBSON_ROOMS
+from lrognav.categories import COCO_NAME_TO_GIBSON, GIBSON_OBJECTS, GIBSON_ROOMS
 
 FORMAT = "lrognav.furniture_stats/1"
 DEFAULT_STATS_PATH = Path(__file__).resolve().parent.parent / "data" / "furniture_stats.json"
@@ -43,24 +43,6 @@ QUANTILE_LEVELS: tuple[float, ...] = (0.05, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0
 COUNT_CAP = 12
 SIZE_FIELDS: tuple[str, ...] = ("long_m", "short_m", "height_m", "z_min_m")
 
-# 3D Scene Graph object classes are COCO names; these are the 15 the Gibson maps keep.
-COCO_NAME_TO_OBJECT: dict[str, str] = {
-    "chair": "chair",
-    "couch": "couch",
-    "potted plant": "potted plant",
-    "bed": "bed",
-    "toilet": "toilet",
-    "tv": "tv",
-    "dining table": "dining-table",
-    "oven": "oven",
-    "sink": "sink",
-    "refrigerator": "refrigerator",
-    "book": "book",
-    "clock": "clock",
-    "vase": "vase",
-    "cup": "cup",
-    "bottle": "bottle",
-}
 
 # medium_automated spells some rooms differently or misspells them; unknown ones are dropped.
 ROOM_ALIASES: dict[str, str] = {
@@ -219,7 +201,7 @@ def derive_furniture_stats(data_dir: Path) -> dict:
                     room_areas[category].append(float(room["floor_area"]))
             floor_programmes.extend(per_floor.values())
             for obj in objects:
-                category = COCO_NAME_TO_OBJECT.get(obj["class_"])
+                category = COCO_NAME_TO_GIBSON.get(obj["class_"])
                 if category is None:
                     continue
                 long_m, short_m = sorted(float(s) for s in obj["size"][:2])[::-1]

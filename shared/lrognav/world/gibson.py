@@ -42,12 +42,8 @@ from pathlib import Path
 import numpy as np
 from scipy import ndimage
 
-from lrognav.categories import GIBSON_OBJECTS
-from lrognav.world.furniture_stats import (
-    COCO_NAME_TO_OBJECT,
-    FurnitureStats,
-    normalise_room_category,
-)
+from lrognav.categories import COCO_NAME_TO_GIBSON, GIBSON_OBJECTS
+from lrognav.world.furniture_stats import FurnitureStats, normalise_room_category
 from lrognav.world.house import NO_INSTANCE, House, ObjectInstance, Room
 
 RESOLUTION_M = 0.05
@@ -201,7 +197,7 @@ def _choose_floor(
             cover[_cells(_world_box(room), ox, oy, shape)] = True
         hits = total = 0
         for obj in scn["objects"]:
-            category = COCO_NAME_TO_OBJECT.get(obj.get("class_"))
+            category = COCO_NAME_TO_GIBSON.get(obj.get("class_"))
             if category is None or room_floor.get(obj.get("parent_room")) != label:
                 continue
             total += 1
@@ -379,7 +375,7 @@ def _object_heights(
     if scn is not None and scn_floor is not None:
         room_floor = {r["id"]: str(r["floor_number"]) for r in scn["rooms"]}
         for obj in scn["objects"]:
-            category = COCO_NAME_TO_OBJECT.get(obj.get("class_"))
+            category = COCO_NAME_TO_GIBSON.get(obj.get("class_"))
             if category is None or room_floor.get(obj.get("parent_room")) != scn_floor:
                 continue
             x0, x1, y0, y1, z0, z1 = _world_box(obj)
