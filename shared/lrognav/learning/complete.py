@@ -40,6 +40,7 @@ from lrognav.categories import (
     ROOM_CHANNEL_OFFSET,
     ROOM_MAP_CHANNELS,
 )
+from lrognav.grid import disk as grid_disk
 from lrognav.learning.config import DatasetConfig
 from lrognav.world.house import House
 
@@ -63,9 +64,8 @@ def publish_file(tmp: str | Path, path: str | Path) -> None:
 
 
 def disk(radius: int) -> np.ndarray:
-    """``skimage.morphology.disk(radius)`` as uint8 (the structuring element PONI dilates with)."""
-    y, x = np.mgrid[-radius : radius + 1, -radius : radius + 1]
-    return ((x * x + y * y) <= radius * radius).astype(np.uint8)
+    """The PONI disc (:func:`lrognav.grid.disk`) as a uint8 kernel."""
+    return grid_disk(radius, np.uint8)
 
 
 def pack_channels(channels: np.ndarray) -> np.ndarray:

@@ -66,6 +66,7 @@ from typing import NamedTuple
 import cv2
 import numpy as np
 
+from lrognav.grid import disk as grid_disk
 from lrognav.messages import DiscreteAction
 from lrognav.planning.geodesic import (
     DistanceField,
@@ -81,11 +82,8 @@ _REPLAN_EPS = 1e-4  # SemExp: replan when min(delta) > -0.0001
 
 
 def disk(radius_cells: int) -> np.ndarray:
-    """skimage.morphology.disk: the cells with ``dx^2 + dy^2 <= r^2``, as a uint8 kernel."""
-    if radius_cells < 0:
-        raise ValueError(f"radius_cells must be >= 0, got {radius_cells}")
-    y, x = np.mgrid[-radius_cells : radius_cells + 1, -radius_cells : radius_cells + 1]
-    return (x * x + y * y <= radius_cells * radius_cells).astype(np.uint8)
+    """The SemExp disc (:func:`lrognav.grid.disk`) as a uint8 kernel."""
+    return grid_disk(radius_cells, np.uint8)
 
 
 def dilate(mask: np.ndarray, radius_cells: int) -> np.ndarray:

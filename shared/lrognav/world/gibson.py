@@ -43,6 +43,7 @@ import numpy as np
 from scipy import ndimage
 
 from lrognav.categories import COCO_NAME_TO_GIBSON, GIBSON_OBJECTS
+from lrognav.grid import disk as grid_disk
 from lrognav.world.furniture_stats import FurnitureStats, normalise_room_category
 from lrognav.world.house import NO_INSTANCE, House, ObjectInstance, Room
 
@@ -58,9 +59,8 @@ class GibsonError(Exception):
 
 
 def disk(radius: int) -> np.ndarray:
-    """Boolean disc structuring element, identical to ``skimage.morphology.disk(radius)``."""
-    y, x = np.mgrid[-radius : radius + 1, -radius : radius + 1]
-    return (x * x + y * y) <= radius * radius
+    """The SemExp disc (:func:`lrognav.grid.disk`), bool."""
+    return grid_disk(radius)
 
 
 @lru_cache(maxsize=4)

@@ -36,6 +36,7 @@ import numpy as np
 import skfmm
 from scipy import ndimage
 
+from lrognav.grid import disk as grid_disk
 from lrognav.messages import EpisodeOutcome
 from lrognav.world.house import House
 
@@ -53,10 +54,8 @@ class UnreachableGoalError(ValueError):
 
 
 def disk(radius_cells: int) -> np.ndarray:
-    """skimage.morphology.disk: cells with x^2 + y^2 <= r^2."""
-    r = int(radius_cells)
-    yy, xx = np.mgrid[-r : r + 1, -r : r + 1]
-    return (xx * xx + yy * yy) <= r * r
+    """The SemExp disc (:func:`lrognav.grid.disk`), bool."""
+    return grid_disk(radius_cells)
 
 
 @dataclass(frozen=True, eq=False)
