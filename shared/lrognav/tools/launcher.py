@@ -104,7 +104,12 @@ class Launcher:
         # Children connect where the router listens (0.0.0.0 is not a connectable address).
         connect = connect or tuple(ep.replace("0.0.0.0", "127.0.0.1") for ep in listen)
         # All children share this host: shared memory, not compression (benchmarks/bus.py).
-        self.child_bus = BusConfig(mode="client", connect=connect, robot=robot, compression=False)
+        # LROGNAV_UP_CHILD_MODE=peer lets children talk to each other directly (found through
+        # the router's gossip) instead of every sample taking two hops through the router.
+        mode = os.environ.get("LROGNAV_UP_CHILD_MODE", "client")
+        if mode not in ("client", "peer"):
+            raise ValueError(f"LROGNAV_UP_CHILD_MODE={mode!r}: expected client or peer")
+        self.child_bus = BusConfig(mode=mode, connect=connect, robot=robot, compression=False)
 
     def say(self, name: str, color: str, line: str) -> None:
         prefix = f"\x1b[{color}m[{name}]\x1b[0m " if self.out.isatty() else f"[{name}] "
