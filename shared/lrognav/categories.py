@@ -3,7 +3,7 @@
 Consumes nothing; produces the vocabularies (Gibson as SemExp/PONI/LROGNav use it, Matterport3D),
 the channel layouts of the learning pipeline's maps, the online SemExp map layout, the label-image
 convention, and the COCO -> Gibson mapping that the Mask R-CNN backend uses.
-Sources: ../shared/specs/lrog_spec.md sections 1.1, 1.2 and 2.2.
+Sources: the reference specs/lrog_spec.md sections 1.1, 1.2 and 2.2.
 """
 
 from __future__ import annotations

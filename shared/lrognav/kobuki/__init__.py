@@ -9,7 +9,7 @@ Typical use (see :mod:`lrognav.kobuki.driver`)::
     with KobukiDriver(config, on_output=publish) as driver:
         driver.set_velocity(0.2, 0.0)
 
-Sources: ../shared/specs/kobuki_ros.md parts A, B and D.
+Sources: the reference specs/kobuki_ros.md parts A, B and D.
 """
 
 from lrognav.kobuki.battery import BatteryLevel, BatteryMonitor, BatteryStatus, BatteryThresholds

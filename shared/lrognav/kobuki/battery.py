@@ -1,7 +1,7 @@
 """Kobuki battery level from the core sensor byte, as kobuki_core reports it.
 
 Consumes the battery voltage (``battery_dv`` / 10) and the charger state of each core packet;
-produces :class:`BatteryStatus` (volts, percent, level). Source: ../shared/specs/kobuki_ros.md A.9.
+produces :class:`BatteryStatus` (volts, percent, level). Source: the reference specs/kobuki_ros.md A.9.
 """
 
 from __future__ import annotations

@@ -7,7 +7,7 @@ link up/down notices and periodic :meth:`KobukiBridge.tick` calls.
 Produces, collected by :meth:`KobukiBridge.take_output`: command packet bytes to write, odometry
 samples, the latest :class:`BaseState`, :class:`BridgeEvent` s and :class:`ActionResult` s.
 
-Behaviour (../shared/specs/kobuki_ros.md A.5, A.7-A.10, B, D):
+Behaviour (the reference specs/kobuki_ros.md A.5, A.7-A.10, B, D):
 - Like the official driver, a Base Control packet goes out after every core feedback packet
   (50 Hz), so the firmware, which has no documented command timeout of its own, always holds a
   fresh command; nothing but stops is sent while no feedback arrives.

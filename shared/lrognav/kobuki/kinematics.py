@@ -4,7 +4,7 @@ Consumes body velocities (``linear_mps``, ``angular_radps``) or Base Control fie
 (``speed_mmps``, ``radius_mm``); produces the other one, wheel speeds, and limited set-points.
 The forward conversion is the official driver's ``DiffDrive::velocityCommands`` step for step,
 including its int16 clamp-and-truncate; the inverse is what a firmware simulator needs.
-Source: ../shared/specs/kobuki_ros.md A.5, A.7 and part B (limits).
+Source: the reference specs/kobuki_ros.md A.5, A.7 and part B (limits).
 """
 
 from __future__ import annotations

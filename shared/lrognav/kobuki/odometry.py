@@ -5,7 +5,7 @@ ticks that wrap, the firmware's uint16 millisecond clock) and optionally the pac
 :class:`~lrognav.kobuki.protocol.Inertia`; produces :class:`OdometryState`: pose
 ``x_m, y_m, yaw_rad`` in the odometry frame (origin and heading zero where it started) and body
 rates ``linear_mps, angular_radps``, plus the wheel angles for joint states.
-Source: ../shared/specs/kobuki_ros.md A.7.
+Source: the reference specs/kobuki_ros.md A.7.
 """
 
 from __future__ import annotations

@@ -7,7 +7,7 @@ hundredths of a degree, ``battery_dv`` for tenths of a volt); properties give SI
 
 Packet: ``0xAA 0x55 LENGTH PAYLOAD CHECKSUM`` where PAYLOAD is LENGTH bytes of sub-payloads
 ``[ID][SIZE][DATA]`` and CHECKSUM is the XOR of LENGTH and every payload byte.
-Source: ../shared/specs/kobuki_ros.md part A (A.2-A.6).
+Source: the reference specs/kobuki_ros.md part A (A.2-A.6).
 
 Command IDs (host -> robot) and feedback IDs (robot -> host) overlap (ID 1 is Base Control one
 way and Basic Sensor Data the other), so every decoder takes a :class:`Direction`.

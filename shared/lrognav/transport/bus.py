@@ -4,7 +4,7 @@ Consumes a :class:`~lrognav.config.BusConfig` and the topic table; produces an o
 wrapped in :class:`Bus`. This package (``lrognav.transport``) and the bus tools are the only code
 that imports Zenoh; the algorithms never do.
 
-Pitfalls handled here (measured, ../shared/specs/platform_probe.md): sessions are always closed
+Pitfalls handled here (measured, the reference specs/platform_probe.md): sessions are always closed
 (an unclosed callback subscriber hangs the process at exit); multicast scouting is off and peers
 listen on 127.0.0.1 unless told otherwise; a client with no reachable router fails at once, so
 opening retries until ``connect_timeout_s``; ``put()`` takes bytes only; large payloads go through
