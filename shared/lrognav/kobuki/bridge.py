@@ -64,6 +64,7 @@ from lrognav.kobuki.protocol import (
     SubPayload,
     encode_command,
 )
+from lrognav.messages import BaseEventKind
 
 _TIME_EPS_S = 1e-9
 
@@ -99,23 +100,8 @@ class CommandSource(Enum):
     ACTION = "action"
 
 
-class EventKind(Enum):
-    BUMPER_PRESSED = "bumper_pressed"
-    BUMPER_RELEASED = "bumper_released"
-    CLIFF_DETECTED = "cliff_detected"
-    CLIFF_CLEARED = "cliff_cleared"
-    WHEEL_DROPPED = "wheel_dropped"
-    WHEEL_RAISED = "wheel_raised"
-    BUTTON_PRESSED = "button_pressed"
-    BUTTON_RELEASED = "button_released"
-    OVER_CURRENT = "over_current"
-    CHARGER_CHANGED = "charger_changed"
-    BATTERY_LEVEL_CHANGED = "battery_level_changed"
-    WATCHDOG_STOP = "watchdog_stop"
-    FEEDBACK_LOST = "feedback_lost"
-    FEEDBACK_RESTORED = "feedback_restored"
-    LINK_DOWN = "link_down"
-    LINK_UP = "link_up"
+# The bus contract's enum itself: the events the bridge emits are the ones the stack publishes.
+EventKind = BaseEventKind
 
 
 SAFETY_EVENTS = frozenset(
