@@ -88,6 +88,12 @@ def test_fuzzed_payloads_are_counted_and_never_crash_the_subscriber(router, port
                 return stats.topics[0]
 
             wait_for(lambda: counters().messages == sent, what="all payloads received")
+            # Received is counted on arrival, decode errors when the spin thread gets to them.
+            wait_for(lambda: counters().decode_errors >= len(bad), what="every bad payload counted")
+            wait_for(
+                lambda: len([ln for ln in out.lines if ln.startswith("{")]) >= len(valid),
+                what="valid ones printed",
+            )
             final = counters()
             assert proc.poll() is None, "the subscriber died"
     finally:
