@@ -206,7 +206,8 @@ class SimService:
 
     def on_reset_query(self, payload: bytes, _params: str) -> tuple[bytes, str]:
         request = codec.decode(payload, m.SimReset) if payload else m.SimReset()
-        reply = self.svc.call_on_spin(lambda: self.reset(request))  # type: ignore[arg-type]
+        # A Gibson house loads in seconds (its maps file is large); give the reset time.
+        reply = self.svc.call_on_spin(lambda: self.reset(request), timeout_s=120.0)  # type: ignore[arg-type]
         return codec.encode(reply), codec.encoding_of(m.SimResetReply)
 
     # ---- publishing -------------------------------------------------------------------------
