@@ -227,6 +227,10 @@ def cmd_eval(args: argparse.Namespace) -> int:
     ev.category_chart(summary, args.out / "per_category.png", title)
     print(
         f"wrote {path}, {args.out / 'per_category.png'}"
-        + (f", failures/ ({sum(not r.success for r in rows)})" if cfg.failure_pictures else "")
+        + (
+            f", failures/ ({sum(not r.success for r in rows)})"
+            if cfg.failure_pictures and not args.distributed
+            else ""
+        )
     )
     return 0
