@@ -25,6 +25,7 @@ from lrognav.world.gibson import (
 )
 from lrognav.world.house import NO_INSTANCE, House
 from lrognav.world.sources import (
+    MAPS_RELATIVE,
     HouseSpecError,
     add_house_arguments,
     house_from_args,
@@ -304,3 +305,26 @@ def test_objects_match_the_map_channels(data_dir: Path, gibson_houses: list[Hous
             assert np.array_equal(h.category_mask(GIBSON_OBJECTS[k]), sem[k + 1]), h.name
         for o in h.objects:
             assert 0.0 <= o.z_min_m < o.z_max_m <= 3.0
+
+
+def test_development_floors_are_five_held_out_training_floors() -> None:
+    from lrognav.world.gibson import DEVELOPMENT_FLOORS, GIBSON_TRAIN_SCENES, TRAINING_FLOORS
+
+    assert len(GIBSON_TRAIN_SCENES) == len(set(GIBSON_TRAIN_SCENES)) == 25
+    assert len(DEVELOPMENT_FLOORS) == 5 and set(DEVELOPMENT_FLOORS) <= set(GIBSON_TRAIN_SCENES)
+    assert len(TRAINING_FLOORS) == 20 and not set(TRAINING_FLOORS) & set(DEVELOPMENT_FLOORS)
+
+
+@pytest.mark.shared_data
+def test_scene_table_is_the_maps_file_and_development_floors_hold_every_goal(
+    data_dir: Path,
+) -> None:
+    from lrognav.categories import GOAL_CATEGORIES
+    from lrognav.world.gibson import DEVELOPMENT_FLOORS, GIBSON_TRAIN_SCENES
+
+    maps = data_dir / MAPS_RELATIVE
+    assert sorted(gibson_scene_names(maps)) == sorted(GIBSON_TRAIN_SCENES)
+    present: set[str] = set()
+    for scene in DEVELOPMENT_FLOORS:
+        present |= {g for g in GOAL_CATEGORIES if load_gibson_house(scene, maps).category_mask(g).any()}
+    assert present == set(GOAL_CATEGORIES)

@@ -53,6 +53,21 @@ WALL_BAND_M = 0.15
 # A 3D Scene Graph object further than this from a map component is not that component.
 OBJECT_MATCH_M = 1.0
 
+# The 25 SemExp Gibson training floors, and the five of them that no model ever trains on: every
+# learned model (goal predictor, segmenter, room classifier) trains on TRAINING_FLOORS only and
+# reports on DEVELOPMENT_FLOORS. Chosen once (2026-12-18) so that the development set holds every
+# goal category (bed in four floors, tv in three), mixes small and large floors (9,000-22,000
+# navigable cells), and leaves three of the five floors that have all six goals for training.
+# The Gibson validation houses are withheld from the project entirely; these are not them.
+GIBSON_TRAIN_SCENES = (
+    "Allensville", "Beechwood", "Benevolence", "Coffeen", "Cosmos", "Forkland", "Hanson",
+    "Hiteman", "Klickitat", "Lakeville", "Leonardo", "Lindenwood", "Marstons", "Merom",
+    "Mifflinburg", "Newfields", "Onaga", "Pinesdale", "Pomaria", "Ranchester", "Shelbyville",
+    "Stockman", "Tolstoy", "Wainscott", "Woodbine",
+)  # fmt: skip
+DEVELOPMENT_FLOORS = ("Cosmos", "Merom", "Mifflinburg", "Pinesdale", "Tolstoy")
+TRAINING_FLOORS = tuple(s for s in GIBSON_TRAIN_SCENES if s not in DEVELOPMENT_FLOORS)
+
 
 class GibsonError(Exception):
     """A maps file, scene, floor or ``.scn`` file is missing or malformed."""
