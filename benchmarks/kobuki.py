@@ -32,11 +32,11 @@ from lrognav.kobuki.protocol import (
     CliffAdc,
     CoreSensors,
     Current,
-    Direction,
     DockInfrared,
     FeedbackFrame,
     GeneralPurposeInput,
     Inertia,
+    PacketDirection,
     PacketParser,
     RawGyro,
     encode_packet,
@@ -85,7 +85,7 @@ def bench_parser(n_packets: int) -> None:
     for chunk in (64, 4096):
         best = float("inf")
         for _ in range(3):
-            parser = PacketParser(Direction.FEEDBACK)
+            parser = PacketParser(PacketDirection.FEEDBACK)
             t0 = time.perf_counter()
             count = 0
             for i in range(0, len(stream), chunk):
@@ -100,7 +100,7 @@ def bench_parser(n_packets: int) -> None:
     rate_50hz = 83 * 50
     print(f"  a real Kobuki streams about {rate_50hz / 1000:.1f} kB/s (83 B x 50 Hz)")
 
-    packets = PacketParser(Direction.FEEDBACK).feed(stream)
+    packets = PacketParser(PacketDirection.FEEDBACK).feed(stream)
     frames = [FeedbackFrame.from_packet(p) for p in packets]
     bridge = KobukiBridge()
     bridge.set_velocity(0.2, 0.1, 0.0)

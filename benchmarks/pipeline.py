@@ -14,7 +14,6 @@ Both share this machine's cores with each other's processes. Read the ratios.
 from __future__ import annotations
 
 import argparse
-import math
 import os
 import socket
 import statistics
@@ -24,7 +23,13 @@ import numpy as np
 
 
 def in_process(jobs, cfg) -> dict:  # noqa: ANN001
-    from lrognav.agent import AgentConfig, ObjectNavAgent, goal_message
+    from lrognav.agent import (
+        AgentConfig,
+        MappingStage,
+        ObjectNavAgent,
+        goal_message,
+        mapper_config_for_frame,
+    )
     from lrognav.evaluation import job_episodes
     from lrognav.world.simulator import Simulator, SimulatorConfig
 
@@ -39,25 +44,23 @@ def in_process(jobs, cfg) -> dict:  # noqa: ANN001
             for ep in episodes:
                 obs = sim.reset(house, ep)
                 agent = ObjectNavAgent(AgentConfig(method=cfg.method, seed=cfg.seed))
-                agent.reset(
-                    ep.goal_category,
-                    obs.odometry,
-                    math.radians(sim_cfg.hfov_deg),
-                    sim_cfg.camera_height_m,
-                )
+                agent.reset(ep.goal_category)
+                frame = sim.frame(obs)
+                agent.mapping = MappingStage(mapper_config_for_frame(frame, cfg.map_size_cells))
+                agent.mapping.reset(frame.pose)
                 while not obs.done:
+                    frame = sim.frame(obs)
                     t0 = time.perf_counter()
-                    labels = agent.perception.run(obs.labels)
+                    labels = agent.segmenter.segment(frame)
                     t1 = time.perf_counter()
-                    snap = agent.mapping.run(agent.seq, obs.depth_m, labels, obs.odometry)
+                    snap = agent.mapping.run(frame, labels)
                     t2 = time.perf_counter()
-                    decision = agent.goal.run(snap)
+                    decision = agent.policy.select(snap, ep.goal_category, None)
                     t3 = time.perf_counter()
                     plan = agent.planning.run(
                         snap, goal_message(decision, snap, ep.goal_category, 0)
                     )
                     t4 = time.perf_counter()
-                    agent.seq += 1
                     obs = sim.step(plan.action)
                     t5 = time.perf_counter()
                     for k, dt in zip(

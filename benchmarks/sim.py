@@ -57,7 +57,8 @@ class RenderResult:
 
 
 def load_houses(specs: list[str]):  # noqa: ANN201 - list[House], imported lazily
-    from lrognav.world.sources import DATA_DIR_ENV, load_house
+    from lrognav.cli.house_args import DATA_DIR_ENV
+    from lrognav.world.sources import load_house
 
     data_dir = os.environ.get(DATA_DIR_ENV)
     return [load_house(spec, data_dir=Path(data_dir) if data_dir else None) for spec in specs]

@@ -21,6 +21,7 @@ from lrognav.agent import (
 )
 from lrognav.categories import ONLINE_CATEGORY_OFFSET, goal_index
 from lrognav.lockstep import JoinEvent, SeqJoiner
+from lrognav.stages import Frame
 
 
 def test_semexp_map_values_survive_the_uint8_wire_exactly():
@@ -107,16 +108,22 @@ def test_mapper_config_is_derived_identically_for_both_ways():
 
 def test_agent_refuses_to_act_before_reset_and_unknown_targets():
     agent = ObjectNavAgent(AgentConfig())
+    frame = Frame(
+        seq=0,
+        depth_m=np.zeros((120, 160), np.float32),
+        pose=m.Pose2D(x_m=0, y_m=0, yaw_rad=0),
+        hfov_rad=1.38,
+        camera_height_m=0.88,
+        truth_labels=np.zeros((120, 160), np.uint8),
+    )
     with pytest.raises(RuntimeError):
-        agent.act(
-            np.zeros((120, 160), np.float32),
-            np.zeros((120, 160), np.uint8),
-            m.Pose2D(x_m=0, y_m=0, yaw_rad=0),
-        )
+        agent.act(frame)
     with pytest.raises(ValueError):
-        agent.reset("unicorn", m.Pose2D(x_m=0, y_m=0, yaw_rad=0), 1.38, 0.88)
-    with pytest.raises(ValueError):
+        agent.reset("unicorn")
+    with pytest.raises(ValueError, match="known: fbe, random"):
         AgentConfig(method="teleport")
+    with pytest.raises(ValueError, match="known: gt"):
+        AgentConfig(segmenter="oracle")
 
 
 def test_the_incremental_wire_map_equals_quantising_the_whole_map():
@@ -134,7 +141,7 @@ def test_the_incremental_wire_map_equals_quantising_the_whole_map():
         obs = sim.reset(house, ep)
         stage.reset(obs.odometry)
         for i in range(12):
-            snap = stage.run(i, obs.depth_m, obs.labels, obs.odometry)
+            snap = stage.run(sim.frame(obs), obs.labels)
             assert np.array_equal(snap.channels_u8, quantize_map(stage.mapper.map))
             assert np.array_equal(snap.channels, dequantize_map(snap.channels_u8))
             assert not snap.channels.flags.writeable

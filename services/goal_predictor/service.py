@@ -2,44 +2,57 @@
 
 Consumes ``map/semantic`` and ``task/goal``; produces ``goal/long_term`` (same seq and stamp as
 the map) and, when the policy has one, ``goal/potentials`` (the value map it chose from). Its
-policy is frontier-based exploration (FBE) or the random baseline; learned predictors plug in
-here and fall back to FBE.
+policy is a goal backend of :data:`lrognav.stages.BACKENDS` (``method``); the latest
+``perception/room`` belief, when a room classifier runs, goes to the policy as a side input.
 """
 
 from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
-from typing import Literal
 
 import numpy as np
 
 from lrognav import messages as m
-from lrognav.agent import GoalStage, MapSnapshot, goal_channels, goal_message
+from lrognav import stages
+from lrognav.agent import MapSnapshot, goal_message
 from lrognav.planning import DecisionOutcome
+from lrognav.stages import StageKind
 from lrognav.topics import topic
 from lrognav.transport.service import Service, service_main
 
 
 @dataclass(frozen=True)
-class GoalPredictorConfig:
+class _GoalPredictorBase:
     """Choose the long-term goal."""
 
-    method: Literal["fbe", "random"] = field(default="fbe", metadata={"help": "goal policy"})
+    method: str = field(
+        default="fbe",
+        metadata={"help": "goal policy: " + ", ".join(stages.backend_names(StageKind.GOAL))},
+    )
     seed: int = field(default=0, metadata={"help": "policy seed"})
     replan_every_steps: int = field(
-        default=10, metadata={"help": "FBE: pick a new frontier every T steps"}
+        default=10, metadata={"help": "fbe: pick a new frontier every T steps"}
     )
     publish_potentials: bool = field(
         default=True, metadata={"help": "publish the value map for monitoring"}
     )
+
+    def __post_init__(self) -> None:
+        stages.backend(StageKind.GOAL, self.method)
+
+
+GoalPredictorConfig = stages.with_backend_settings(
+    StageKind.GOAL, _GoalPredictorBase, "GoalPredictorConfig"
+)
 
 
 class GoalPredictorService:
     def __init__(self, cfg: GoalPredictorConfig, svc: Service) -> None:
         self.cfg = cfg
         self.svc = svc
-        self.stage = GoalStage(cfg.method, cfg.seed, cfg.replan_every_steps)
+        self.policy = stages.build(StageKind.GOAL, cfg.method, cfg)
+        self.room_belief: m.RoomBelief | None = None
         self.target: str | None = None
         self.task_stamp_ns: int | None = None  # = the stamp of its episode's frame 0
         self.pending: m.SemanticMap | None = None  # a map that came before its task goal
@@ -49,6 +62,10 @@ class GoalPredictorService:
         self.pub_potentials = svc.publisher(topic("goal/potentials"))
         svc.subscribe(topic("task/goal"), self.on_task)
         svc.subscribe(topic("map/semantic"), self.on_map)
+        svc.subscribe(topic("perception/room"), self.on_room, latest=True)
+
+    def on_room(self, msg: m.RoomBelief) -> None:
+        self.room_belief = msg  # a side input: the latest belief, not joined to a frame
 
     def on_task(self, msg: m.TaskGoal) -> None:
         if msg.stamp_ns != self.task_stamp_ns:
@@ -69,11 +86,12 @@ class GoalPredictorService:
             self.pub_goal.put(self.last_goal)  # a resent frame: same answer, no second decision
             return
         if msg.seq == 0:
-            self.stage.reset(self.target)
+            self.policy.reset(self.target)
         elif self.last_frame is not None and msg.stamp_ns < self.last_frame[1]:
             return  # a late copy of an older frame
-        snapshot = MapSnapshot.from_message(msg, only=goal_channels(self.target))
-        decision = self.stage.run(snapshot)
+        reads = getattr(self.policy, "map_channels", None)
+        snapshot = MapSnapshot.from_message(msg, only=reads(self.target) if reads else None)
+        decision = self.policy.select(snapshot, self.target, self.room_belief)
         self.last_goal = goal_message(decision, snapshot, self.target, msg.stamp_ns)
         self.last_frame = frame
         self.pub_goal.put(self.last_goal)

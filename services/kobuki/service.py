@@ -31,8 +31,7 @@ from lrognav.kobuki import (
     SerialLinkConfig,
     VelocityLimits,
 )
-from lrognav.kobuki.bridge import BaseState as DriverBaseState
-from lrognav.kobuki.bridge import DiscreteAction as DriverAction
+from lrognav.kobuki.bridge import KobukiState
 from lrognav.kobuki.protocol import BumperFlag, ChargerState, CliffFlag, WheelDropFlag
 from lrognav.kobuki.virtual import VirtualKobuki, VirtualKobukiConfig
 from lrognav.topics import topic
@@ -67,7 +66,7 @@ class KobukiConfig:
             raise ValueError("cmd_timeout_ms and the speed limits must be positive")
 
 
-def _state_message(s: DriverBaseState, seq: int) -> m.BaseState:
+def _state_message(s: KobukiState, seq: int) -> m.BaseState:
     return m.BaseState(
         seq=seq,
         bumper_left=bool(s.bumper & BumperFlag.LEFT),
@@ -126,7 +125,7 @@ class KobukiBridgeService:
         if msg.action == m.DiscreteAction.STOP:
             self.driver.stop()
             return
-        self.driver.start_action(DriverAction(int(msg.action)))
+        self.driver.start_action(msg.action)
 
     # ---- base -> bus ------------------------------------------------------------------------
     def _on_output(self, out: BridgeOutput) -> None:

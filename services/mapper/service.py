@@ -11,8 +11,9 @@ import math
 from dataclasses import dataclass, field
 
 from lrognav import messages as m
-from lrognav.agent import MappingStage, MapSnapshot, mapper_config_for
+from lrognav.agent import MappingStage, MapSnapshot, mapper_config_for_frame
 from lrognav.lockstep import JoinEvent, SeqJoiner
+from lrognav.stages import Frame
 from lrognav.topics import topic
 from lrognav.transport.service import Service, service_main
 
@@ -66,16 +67,13 @@ class MapperService:
             event, parts = joined
             self._map(event, parts["rgbd"], parts["labels"])
 
-    def _map(self, event: JoinEvent, frame: m.RgbdFrame, labels: m.SemanticFrame) -> None:
+    def _map(self, event: JoinEvent, msg: m.RgbdFrame, labels: m.SemanticFrame) -> None:
         if event == JoinEvent.REPEAT and self.last is not None:
             self.pub.put(self.last)
             return
+        frame = Frame.from_message(msg)
         if event == JoinEvent.NEW_EPISODE or self.stage is None:
-            self.stage = MappingStage(
-                mapper_config_for(
-                    frame.hfov_rad, frame.camera_height_m, self.cfg.map_size_cells, frame.intrinsics
-                )
-            )
+            self.stage = MappingStage(mapper_config_for_frame(frame, self.cfg.map_size_cells))
             self.stage.reset(frame.pose)
             self.svc.log.info(
                 "new episode: map of %d cells around (%.2f, %.2f), hfov %.1f deg",
@@ -84,8 +82,8 @@ class MapperService:
                 frame.pose.y_m,
                 math.degrees(frame.hfov_rad),
             )
-        snapshot: MapSnapshot = self.stage.run(frame.seq, frame.depth_m, labels.labels, frame.pose)
-        self.last = snapshot.to_message(frame.stamp_ns)
+        snapshot: MapSnapshot = self.stage.run(frame, labels.labels)
+        self.last = snapshot.to_message(msg.stamp_ns)
         self.pub.put(self.last)
 
 

@@ -1,57 +1,66 @@
 """The perception process (``python -m services.perception``, ``lrognav-perception``); see README.md.
 
-Consumes ``sim/semantic`` (the simulator's ground-truth labels) for the ``gt`` backend; produces
-``perception/semantic`` with the same ``seq`` and ``stamp_ns``, after the detector-error model.
+Runs one segmenter backend of :data:`lrognav.stages.BACKENDS` (``backend``). A backend that reads
+``sensor/rgbd`` gets each frame (latest wins: a slow model labels the newest frame, never a
+backlog); the ``gt`` backend reads the simulator's labels on ``sim/semantic``. Produces
+``perception/semantic`` with the frame's ``seq`` and ``stamp_ns`` and the backend's name.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Literal
 
 from lrognav import messages as m
-from lrognav.agent import PerceptionStage
-from lrognav.perception.gt import DetectorErrorModel
+from lrognav import stages
+from lrognav.stages import Frame, StageKind
 from lrognav.topics import topic
 from lrognav.transport.service import Service, service_main
 
 
 @dataclass(frozen=True)
-class PerceptionConfig:
+class _PerceptionBase:
     """Label each frame."""
 
-    backend: Literal["gt"] = field(
-        default="gt", metadata={"help": "gt: simulator labels (+ errors)"}
+    backend: str = field(
+        default="gt",
+        metadata={"help": "segmenter: " + ", ".join(stages.backend_names(StageKind.SEGMENTER))},
     )
-    miss_probability: float = field(
-        default=0.0, metadata={"help": "gt: drop a segment with this probability"}
-    )
-    confusion_probability: float = field(default=0.0, metadata={"help": "gt: relabel a segment"})
-    min_area_px: int = field(
-        default=0, metadata={"help": "gt: segments smaller than this are missed"}
-    )
-    erode_px: int = field(default=0, metadata={"help": "gt: erode masks by this many pixels"})
-    seed: int = field(default=0, metadata={"help": "error-model seed"})
 
-    def errors(self) -> DetectorErrorModel:
-        return DetectorErrorModel(
-            self.miss_probability, self.confusion_probability, self.min_area_px, self.erode_px
-        )
+    def __post_init__(self) -> None:
+        stages.backend(StageKind.SEGMENTER, self.backend)
+
+
+# The backends' own settings (gt: miss_probability, ...) join as fields: env and flags for free.
+PerceptionConfig = stages.with_backend_settings(
+    StageKind.SEGMENTER, _PerceptionBase, "PerceptionConfig"
+)
 
 
 def build(cfg: PerceptionConfig, svc: Service) -> None:
-    stage = PerceptionStage(cfg.errors(), cfg.seed)
+    entry = stages.backend(StageKind.SEGMENTER, cfg.backend)
+    segmenter = stages.build(StageKind.SEGMENTER, cfg.backend, cfg)
     pub = svc.publisher(topic("perception/semantic"))
 
-    def on_labels(msg: m.SemanticFrame) -> None:
-        if msg.seq == 0:
-            stage.reset()
-        labels = stage.run(msg.labels)
+    def publish(frame: Frame) -> None:
+        if frame.seq == 0:
+            segmenter.reset()
+        labels = segmenter.segment(frame)
         pub.put(
-            m.SemanticFrame(stamp_ns=msg.stamp_ns, seq=msg.seq, labels=labels, backend=cfg.backend)
+            m.SemanticFrame(
+                stamp_ns=frame.stamp_ns, seq=frame.seq, labels=labels, backend=cfg.backend
+            )
         )
 
-    svc.subscribe(topic("sim/semantic"), on_labels)
+    if "sensor/rgbd" in entry.inputs:
+        svc.subscribe(topic("sensor/rgbd"), lambda msg: publish(Frame.from_message(msg)))
+    elif "sim/semantic" in entry.inputs:
+        # Ground truth needs only the simulator's labels.
+        svc.subscribe(
+            topic("sim/semantic"),
+            lambda msg: publish(Frame(msg.seq, truth_labels=msg.labels, stamp_ns=msg.stamp_ns)),
+        )
+    else:
+        raise ValueError(f"segmenter {cfg.backend!r} reads neither sensor/rgbd nor sim/semantic")
 
 
 def main(argv: list[str] | None = None) -> int:

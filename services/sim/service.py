@@ -15,6 +15,7 @@ discrete action, and publishes a frame each tick.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 import sys
@@ -224,17 +225,8 @@ class SimService:
         self._pub_labels.put(
             m.SemanticFrame(stamp_ns=stamp, seq=self.frame_seq, labels=obs.labels, backend="sim")
         )
-        self._pub_rgbd.put(
-            m.RgbdFrame(
-                stamp_ns=stamp,
-                seq=self.frame_seq,
-                rgb=obs.rgb,
-                depth_m=obs.depth_m,
-                hfov_rad=math.radians(self.cfg.hfov_deg),
-                camera_height_m=self.sim.config.camera_height_m,
-                pose=pose,
-            )
-        )
+        frame = dataclasses.replace(self.sim.frame(obs, stamp), seq=self.frame_seq)
+        self._pub_rgbd.put(frame.to_message())
         self.last_frame_s = time.monotonic()
 
     def publish_status(self) -> None:
@@ -346,6 +338,8 @@ def run(cfg: SimConfig, bus_cfg: BusConfig, *, signals: bool = True) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     configure_logging()
+    # MuJoCo picks its GL backend at import: on a headless host only EGL (or OSMesa) works.
+    os.environ.setdefault("MUJOCO_GL", "egl")
     try:
         cfg, bus_cfg = load_config(SimConfig, "sim", sys.argv[1:] if argv is None else argv)
         return run(cfg, bus_cfg)

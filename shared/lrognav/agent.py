@@ -1,160 +1,73 @@
 """The ObjectNav agent as four stages, composed in one process or run as four services.
 
-Consumes frames (depth, ground-truth or predicted labels, odometry pose) and a target category;
-produces discrete actions. Each stage is exactly what one service runs, and the messages between
-services carry exactly a stage's inputs, so a distributed episode and an in-process episode take
-the same actions:
+Consumes :class:`~lrognav.stages.Frame` s (RGB, depth, odometry pose, camera; in simulation the
+ground-truth labels too), an optional room belief and a target category; produces discrete
+actions. Each stage is exactly what one service runs, and the messages between services carry
+exactly a stage's inputs, so a distributed episode and an in-process episode take the same
+actions:
 
-    perception  labels -> labels                      (services/perception)
-    mapping     depth, labels, pose -> MapSnapshot    (services/mapper, publishes SemanticMap)
-    goal        MapSnapshot -> GoalDecision           (services/goal_predictor, LongTermGoal)
-    planning    MapSnapshot, goal -> action           (services/planner, ActionCommand)
+    perception  Frame -> labels                        (services/perception, a Segmenter backend)
+    mapping     Frame, labels -> MapSnapshot           (services/mapper, publishes SemanticMap)
+    goal        MapSnapshot, room belief -> decision   (services/goal_predictor, a GoalPolicy backend)
+    planning    MapSnapshot, goal -> action            (services/planner, ActionCommand)
 
-The map travels as uint8 (value x 255; SemExp's channels only take the values k/5 and 0/1 with
-the default thresholds, all exact in uint8) and every stage downstream of the mapper, in process
-too, reads the dequantised map, so both ways see bit-identical inputs. No Zenoh here.
+Backends come from :data:`lrognav.stages.BACKENDS`; the map snapshot and its uint8 wire form are
+:mod:`lrognav.mapping.snapshot`. No Zenoh here.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
 from lrognav import messages as m
+from lrognav import stages
 from lrognav.categories import (
     GOAL_CATEGORIES,
     ONLINE_CATEGORY_OFFSET,
     ONLINE_EXPLORED,
-    ONLINE_MAP_CHANNELS,
     ONLINE_OBSTACLE,
     goal_index,
 )
 from lrognav.mapping import MapperConfig, SemanticMapper
-from lrognav.perception.gt import DetectorErrorModel, GroundTruthSegmenter
+from lrognav.mapping.snapshot import MAP_SCALE, MapSnapshot, dequantize_map, quantize_map
 from lrognav.planning import (
-    FrontierPolicy,
-    FrontierPolicyConfig,
     GoalDecision,
     GridPose,
     LocalPlanner,
     PlannerConfig,
     PlanStep,
-    RandomPolicy,
-    RandomPolicyConfig,
     target_cells,
 )
+from lrognav.stages import Frame, StageKind
 
-METHODS = ("random", "fbe")
-MAP_SCALE = 255.0
-
-
-# ---- the map on the wire ------------------------------------------------------------------
-
-
-def quantize_map(channels: np.ndarray) -> np.ndarray:
-    """float [0, 1] map -> uint8, as the mapper publishes it."""
-    return np.rint(np.clip(channels, 0.0, 1.0) * MAP_SCALE).astype(np.uint8)
-
-
-def dequantize_map(channels: np.ndarray) -> np.ndarray:
-    """uint8 map as received -> the float32 map every downstream stage reads."""
-    if channels.dtype != np.uint8:
-        raise ValueError(f"a wire map is uint8, got {channels.dtype}")
-    return channels.astype(np.float32) / np.float32(MAP_SCALE)
-
-
-@dataclass(frozen=True)
-class MapSnapshot:
-    """The semantic map after one frame, as downstream stages see it."""
-
-    seq: int
-    channels_u8: np.ndarray  # (20, H, W) uint8, the wire form
-    resolution_m: float
-    origin_x_m: float
-    origin_y_m: float
-    pose: m.Pose2D  # the agent's (odometry) pose in the world frame
-    # The dequantised map; computed from channels_u8 unless the producer already has it.
-    channels: np.ndarray | None = field(default=None, repr=False)
-
-    def __post_init__(self) -> None:
-        if self.channels is None:
-            object.__setattr__(self, "channels", dequantize_map(self.channels_u8))
-
-    @property
-    def agent_row_f(self) -> float:
-        """Fractional cell coordinates; ``int()`` gives the agent's cell."""
-        return (self.pose.y_m - self.origin_y_m) / self.resolution_m
-
-    @property
-    def agent_col_f(self) -> float:
-        return (self.pose.x_m - self.origin_x_m) / self.resolution_m
-
-    def grid_pose(self) -> GridPose:
-        return GridPose(self.agent_row_f, self.agent_col_f, self.pose.yaw_rad)
-
-    def to_message(self, stamp_ns: int) -> m.SemanticMap:
-        return m.SemanticMap(
-            stamp_ns=stamp_ns,
-            seq=self.seq,
-            channels=self.channels_u8,
-            channel_names=ONLINE_MAP_CHANNELS,
-            resolution_m=self.resolution_m,
-            origin_x_m=self.origin_x_m,
-            origin_y_m=self.origin_y_m,
-            agent_pose=self.pose,
-            agent_row=int(math.floor(self.agent_row_f)),
-            agent_col=int(math.floor(self.agent_col_f)),
-        )
-
-    @classmethod
-    def from_message(cls, msg: m.SemanticMap, only: tuple[int, ...] | None = None) -> MapSnapshot:
-        """The snapshot of a received map. ``only``: dequantise just these channels and leave
-        the others zero (a stage that reads three channels need not pay for twenty: 18 MB of
-        float32 per frame at 480 x 480)."""
-        if msg.channels.dtype != np.uint8:
-            raise ValueError(
-                f"map seq {msg.seq}: channels must be uint8 (value x 255), got {msg.channels.dtype}"
-            )
-        if tuple(msg.channel_names) != ONLINE_MAP_CHANNELS:
-            raise ValueError(f"map seq {msg.seq}: channels are not the SemExp layout")
-        channels = None
-        if only is not None:
-            channels = np.zeros(msg.channels.shape, np.float32)  # calloc: untouched pages are free
-            for c in only:
-                channels[c] = dequantize_map(msg.channels[c])
-        return cls(
-            seq=msg.seq,
-            channels_u8=msg.channels,
-            resolution_m=msg.resolution_m,
-            origin_x_m=msg.origin_x_m,
-            origin_y_m=msg.origin_y_m,
-            pose=msg.agent_pose,
-            channels=channels,
-        )
+__all__ = [
+    "MAP_SCALE",
+    "AgentConfig",
+    "Frame",
+    "MapSnapshot",
+    "MappingStage",
+    "ObjectNavAgent",
+    "PlanningStage",
+    "StepRecord",
+    "dequantize_map",
+    "goal_channels",
+    "goal_mask_for",
+    "goal_message",
+    "mapper_config_for",
+    "quantize_map",
+]
 
 
 def goal_channels(target: str) -> tuple[int, ...]:
-    """The map channels the goal policies and the planner read."""
+    """The map channels the map-reading goal policies and the planner read."""
     return (ONLINE_OBSTACLE, ONLINE_EXPLORED, ONLINE_CATEGORY_OFFSET + goal_index(target))
 
 
 # ---- stages -------------------------------------------------------------------------------
-
-
-class PerceptionStage:
-    """Ground-truth labels with an optional detector-error model (the ``gt`` backend)."""
-
-    def __init__(self, errors: DetectorErrorModel | None = None, seed: int = 0) -> None:
-        self.seed = seed
-        self.segmenter = GroundTruthSegmenter(errors, seed)
-
-    def reset(self, episode_seed: int = 0) -> None:
-        self.segmenter.reset(self.seed + episode_seed)
-
-    def run(self, labels: np.ndarray) -> np.ndarray:
-        return self.segmenter.segment(labels)
 
 
 class MappingStage:
@@ -178,10 +91,11 @@ class MappingStage:
         self._u8[:] = quantize_map(self.mapper.map)
         self._f32[:] = dequantize_map(self._u8)
 
-    def run(
-        self, seq: int, depth_m: np.ndarray, labels: np.ndarray | None, pose: m.Pose2D
-    ) -> MapSnapshot:
-        channels = self.mapper.update(depth_m, labels, pose.x_m, pose.y_m, pose.yaw_rad)
+    def run(self, frame: Frame, labels: np.ndarray | None) -> MapSnapshot:
+        if frame.depth_m is None or frame.pose is None:
+            raise ValueError(f"frame {frame.seq}: the mapper needs depth and a pose")
+        pose = frame.pose
+        channels = self.mapper.update(frame.depth_m, labels, pose.x_m, pose.y_m, pose.yaw_rad)
         rows, cols = self.mapper.last_update_box or (slice(None), slice(None))
         for a in (self._u8, self._f32):
             a.setflags(write=True)
@@ -191,7 +105,7 @@ class MappingStage:
         for a in (self._u8, self._f32):
             a.setflags(write=False)
         return MapSnapshot(
-            seq=seq,
+            seq=frame.seq,
             channels_u8=self._u8,
             resolution_m=self.mapper.config.resolution_m,
             origin_x_m=self.mapper.origin_x_m,
@@ -225,38 +139,13 @@ def mapper_config_for(
     )
 
 
-def make_policy(method: str, seed: int = 0, replan_every_steps: int = 10):  # noqa: ANN201
-    """The long-term-goal policy of a method name (``random``, ``fbe``)."""
-    if method == "fbe":
-        return FrontierPolicy(
-            FrontierPolicyConfig(replan_every_steps=replan_every_steps, seed=seed)
-        )
-    if method == "random":
-        return RandomPolicy(RandomPolicyConfig(seed=seed))
-    raise ValueError(f"unknown method {method!r}; expected one of {', '.join(METHODS)}")
-
-
-class GoalStage:
-    def __init__(self, method: str = "fbe", seed: int = 0, replan_every_steps: int = 10) -> None:
-        self.method = method
-        self.seed = seed
-        self.policy = make_policy(method, seed, replan_every_steps)
-        self.step = 0
-
-    def reset(self, target: str, episode_seed: int = 0) -> None:
-        self.policy.reset(goal_index(target), seed=self.seed + episode_seed)
-        self.step = 0
-
-    def run(self, snapshot: MapSnapshot) -> GoalDecision:
-        decision = self.policy.select(
-            snapshot.channels,
-            snapshot.agent_row_f,
-            snapshot.agent_col_f,
-            snapshot.pose.yaw_rad,
-            self.step,
-        )
-        self.step += 1
-        return decision
+def mapper_config_for_frame(frame: Frame, map_size_cells: int = 480) -> MapperConfig:
+    """The mapper's settings for the camera that took ``frame``."""
+    if frame.hfov_rad is None or frame.camera_height_m is None:
+        raise ValueError(f"frame {frame.seq}: the mapper needs the camera's hfov and height")
+    return mapper_config_for(
+        frame.hfov_rad, frame.camera_height_m, map_size_cells, frame.intrinsics
+    )
 
 
 def goal_message(
@@ -322,17 +211,22 @@ class PlanningStage:
 
 @dataclass(frozen=True)
 class AgentConfig:
+    """Which backends the in-process agent runs, and their settings.
+
+    ``segmenter_settings`` / ``policy_settings``: fields of the backends' settings dataclasses
+    (:mod:`lrognav.stages`); ``seed`` fills each one's ``seed`` unless given there.
+    """
+
     method: str = "fbe"
+    segmenter: str = "gt"
     seed: int = 0
-    replan_every_steps: int = 10
     map_size_cells: int = 480
-    errors: DetectorErrorModel = DetectorErrorModel()
+    segmenter_settings: dict[str, Any] = field(default_factory=dict)
+    policy_settings: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        if self.method not in METHODS:
-            raise ValueError(
-                f"unknown method {self.method!r}; expected one of {', '.join(METHODS)}"
-            )
+        stages.backend(StageKind.GOAL, self.method)  # an unknown name fails here, listing the known
+        stages.backend(StageKind.SEGMENTER, self.segmenter)
 
 
 @dataclass
@@ -348,42 +242,39 @@ class ObjectNavAgent:
     """All four stages in one process (batch evaluation, data generation)."""
 
     def __init__(self, config: AgentConfig | None = None) -> None:
-        self.config = config or AgentConfig()
-        c = self.config
-        self.perception = PerceptionStage(c.errors, c.seed)
+        self.config = c = config or AgentConfig()
+        self.segmenter = stages.build(
+            StageKind.SEGMENTER, c.segmenter, {"seed": c.seed, **c.segmenter_settings}
+        )
+        self.policy = stages.build(StageKind.GOAL, c.method, {"seed": c.seed, **c.policy_settings})
         self.mapping: MappingStage | None = None
-        self.goal = GoalStage(c.method, c.seed, c.replan_every_steps)
         self.planning = PlanningStage()
         self.target: str | None = None
-        self.seq = 0
+        self.episode_seed = 0
 
-    def reset(
-        self,
-        target: str,
-        start_pose: m.Pose2D,
-        hfov_rad: float,
-        camera_height_m: float,
-        episode_seed: int = 0,
-    ) -> None:
+    def reset(self, target: str, episode_seed: int = 0) -> None:
+        """A new episode; the map starts with the next frame (sized for its camera)."""
         if target not in GOAL_CATEGORIES:
-            raise ValueError(f"unknown goal category {target!r}")
+            raise ValueError(
+                f"unknown goal category {target!r}; expected one of {', '.join(GOAL_CATEGORIES)}"
+            )
         self.target = target
-        self.perception.reset(episode_seed)
-        self.mapping = MappingStage(
-            mapper_config_for(hfov_rad, camera_height_m, self.config.map_size_cells)
-        )
-        self.mapping.reset(start_pose)
-        self.goal.reset(target, episode_seed)
+        self.episode_seed = episode_seed
+        self.segmenter.reset(episode_seed)
+        self.policy.reset(target, episode_seed)
         self.planning.reset()
-        self.seq = 0
+        self.mapping = None
 
-    def act(self, depth_m: np.ndarray, labels: np.ndarray, pose: m.Pose2D) -> StepRecord:
-        if self.target is None or self.mapping is None:
+    def act(self, frame: Frame, room_belief: m.RoomBelief | None = None) -> StepRecord:
+        """The action for ``frame``; ``room_belief`` is the latest room estimate, if any."""
+        if self.target is None:
             raise RuntimeError("ObjectNavAgent.act before reset")
-        seen = self.perception.run(labels)
-        snapshot = self.mapping.run(self.seq, depth_m, seen, pose)
-        decision = self.goal.run(snapshot)
-        goal = goal_message(decision, snapshot, self.target, 0)
+        if self.mapping is None:
+            self.mapping = MappingStage(mapper_config_for_frame(frame, self.config.map_size_cells))
+            self.mapping.reset(frame.pose)
+        labels = self.segmenter.segment(frame)
+        snapshot = self.mapping.run(frame, labels)
+        decision = self.policy.select(snapshot, self.target, room_belief)
+        goal = goal_message(decision, snapshot, self.target, frame.stamp_ns)
         plan = self.planning.run(snapshot, goal)
-        self.seq += 1
         return StepRecord(plan.action, snapshot, decision, goal, plan)

@@ -55,6 +55,32 @@ GIBSON_ROOMS: tuple[str, ...] = (
     "utility_room",
 )
 
+# Matterport3D room labels (the co-occurrence data's ``rooms``) -> Gibson (3DSG) rooms, only where
+# the two name the same kind of room: MP3D's lounge and family room are everyday living rooms,
+# its laundry room what the 3DSG calls a utility room. Gibson's child's room, empty room, pantry
+# and storage room have no Matterport3D counterpart. The one table for every reader (the O2R
+# statistics and the derived furniture statistics).
+MP3D_ROOM_TO_GIBSON: dict[str, str] = {
+    "bathroom": "bathroom",
+    "bedroom": "bedroom",
+    "closet": "closet",
+    "dining room": "dining_room",
+    "family room": "living_room",
+    "living room": "living_room",
+    "lounge": "living_room",
+    "game room": "playroom",
+    "garage": "garage",
+    "gym": "exercise_room",
+    "hallway": "corridor",
+    "kitchen": "kitchen",
+    "laundry room": "utility_room",
+    "utility room": "utility_room",
+    "lobby": "lobby",
+    "office": "home_office",
+    "staircase": "staircase",
+    "television room": "television_room",
+}
+
 MP3D_OBJECTS: tuple[str, ...] = (
     "chair",
     "table",

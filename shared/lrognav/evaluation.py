@@ -6,14 +6,15 @@ id, target, success, SPL, the PONI SPL variant, DTS, steps, path length, outcome
 (SR, SPL, DTS with 95 % bootstrap intervals, per category), ``results.json``, a per-category bar
 chart and a trajectory picture per failure. Episodes run in process here (the same stages as the
 services, :mod:`lrognav.agent`); ``lrognav eval --distributed`` drives the services instead.
-Results are appended to ``episodes.jsonl`` as they finish, so an interrupted run resumes.
+Every episode's row is appended to ``episodes.jsonl`` the moment it finishes (with
+``--workers`` too: the workers take single episodes and keep each house loaded between them), so
+an interrupted run loses at most the episodes in flight and resumes from the rest.
 """
 
 from __future__ import annotations
 
 import json
 import math
-import os
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
@@ -43,13 +44,24 @@ class HouseJob:
 
 @dataclass(frozen=True)
 class EvalConfig:
+    """``method``: a goal backend, ``perception``: a segmenter backend (:mod:`lrognav.stages`);
+    ``data_dir``: the research-data root for ``gibson:`` houses named without a maps file."""
+
     method: str = "fbe"
+    perception: str = "gt"
     seed: int = 0
     width: int = 160
     height: int = 120
     max_steps: int = 500
     map_size_cells: int = 480
     failure_pictures: bool = True
+    data_dir: str | None = None
+
+    def __post_init__(self) -> None:
+        from lrognav import stages
+
+        stages.backend(stages.StageKind.GOAL, self.method)
+        stages.backend(stages.StageKind.SEGMENTER, self.perception)
 
 
 @dataclass
@@ -119,7 +131,9 @@ def semexp_jobs(
     return jobs
 
 
-def job_episodes(job: HouseJob, data_dir: Path | None = None):  # noqa: ANN201 - (House, list[Episode])
+def job_episodes(job: HouseJob, data_dir: Path | None = None, indices: bool = True):  # noqa: ANN201 - (House, list[Episode])
+    """The job's house and its episodes: those of ``job.episode_indices``, or all with
+    ``indices=False``."""
     from lrognav.world.episodes import load_episodes, sample_episodes
     from lrognav.world.sources import load_house
 
@@ -133,69 +147,111 @@ def job_episodes(job: HouseJob, data_dir: Path | None = None):  # noqa: ANN201 -
         episodes = load_episodes(job.episodes_file)
     else:
         episodes = sample_episodes(house, job.n_sampled, seed=job.seed)
+    if not indices:
+        return house, list(episodes)
     return house, [episodes[i] for i in job.episode_indices if i < len(episodes)]
 
 
 # ---- running ------------------------------------------------------------------------------
 
 
+class _EpisodeRunner:
+    """Runs single episodes, keeping the last house, its episodes and the simulator loaded
+    (a Gibson house takes seconds to load; a worker gets the episodes of a house in turn)."""
+
+    def __init__(self) -> None:
+        self._key: tuple | None = None
+        self._house = None
+        self._episodes: list = []
+        self._sim = None
+        self._sim_cfg = None
+
+    def close(self) -> None:
+        if self._sim is not None:
+            self._sim.close()
+            self._sim = None
+
+    def _load(self, job: HouseJob, cfg: EvalConfig) -> None:
+        from lrognav.world.simulator import Simulator, SimulatorConfig
+
+        key = (job.house_spec, job.n_sampled, job.seed, job.episodes_file, job.maps, job.rooms_dir)
+        if key != self._key:
+            data_dir = Path(cfg.data_dir) if cfg.data_dir else None
+            self._house, self._episodes = job_episodes(job, data_dir, indices=False)
+            self._key = key
+        sim_cfg = SimulatorConfig(
+            width=cfg.width, height=cfg.height, max_steps=cfg.max_steps, seed=cfg.seed
+        )
+        if self._sim is None or sim_cfg != self._sim_cfg:
+            self.close()
+            self._sim, self._sim_cfg = Simulator(sim_cfg), sim_cfg
+
+    def run(
+        self,
+        job: HouseJob,
+        index: int,
+        cfg: EvalConfig,
+        out_dir: str,
+        done: frozenset[tuple[str, str]] = frozenset(),
+    ) -> EpisodeRow | None:
+        """Episode ``index`` of ``job``; None when the job has no such episode or it is done."""
+        from lrognav.agent import AgentConfig, ObjectNavAgent
+
+        self._load(job, cfg)
+        if index >= len(self._episodes):
+            return None
+        house, ep, sim = self._house, self._episodes[index], self._sim
+        if (house.name, str(ep.episode_id)) in done:
+            return None
+        t0 = time.perf_counter()
+        obs = sim.reset(house, ep)
+        agent = ObjectNavAgent(
+            AgentConfig(
+                method=cfg.method,
+                segmenter=cfg.perception,
+                seed=cfg.seed,
+                map_size_cells=cfg.map_size_cells,
+            )
+        )
+        agent.reset(ep.goal_category)
+        actions, path = [], [(obs.pose.x_m, obs.pose.y_m)]
+        while not obs.done:
+            action = agent.act(sim.frame(obs)).action
+            actions.append(int(action))
+            obs = sim.step(action)
+            path.append((obs.pose.x_m, obs.pose.y_m))
+        r = obs.result
+        assert r is not None
+        row = EpisodeRow(
+            house=house.name,
+            episode_id=str(ep.episode_id),
+            target=ep.goal_category,
+            success=r.success,
+            spl=r.spl,
+            spl_poni=r.spl_poni,
+            dts_m=r.dts_m,
+            steps=r.steps,
+            path_length_m=r.path_length_m,
+            start_distance_m=r.start_distance_m,
+            outcome=r.outcome.value,
+            wall_s=time.perf_counter() - t0,
+            actions=actions,
+        )
+        if cfg.failure_pictures and not r.success:
+            _failure_picture(house, path, row, Path(out_dir))
+        return row
+
+
 def run_job(
     job: HouseJob, cfg: EvalConfig, out_dir: str, done: frozenset[tuple[str, str]] = frozenset()
 ) -> list[EpisodeRow]:
-    """Run a house's episodes in process (a worker's task); rows in episode order."""
-    os.environ.setdefault("MUJOCO_GL", "egl")
-    from lrognav.agent import AgentConfig, ObjectNavAgent
-    from lrognav.world.simulator import Simulator, SimulatorConfig
-
-    data_dir = Path(os.environ["LROGNAV_DATA_DIR"]) if os.environ.get("LROGNAV_DATA_DIR") else None
-    house, episodes = job_episodes(job, data_dir)
-    rows = []
-    sim_cfg = SimulatorConfig(
-        width=cfg.width, height=cfg.height, max_steps=cfg.max_steps, seed=cfg.seed
-    )
-    with Simulator(sim_cfg) as sim:
-        for ep in episodes:
-            key = (house.name, str(ep.episode_id))
-            if key in done:
-                continue
-            t0 = time.perf_counter()
-            obs = sim.reset(house, ep)
-            agent = ObjectNavAgent(
-                AgentConfig(method=cfg.method, seed=cfg.seed, map_size_cells=cfg.map_size_cells)
-            )
-            agent.reset(
-                ep.goal_category,
-                obs.odometry,
-                math.radians(sim_cfg.hfov_deg),
-                sim_cfg.camera_height_m,
-            )
-            actions, path = [], [(obs.pose.x_m, obs.pose.y_m)]
-            while not obs.done:
-                action = agent.act(obs.depth_m, obs.labels, obs.odometry).action
-                actions.append(int(action))
-                obs = sim.step(action)
-                path.append((obs.pose.x_m, obs.pose.y_m))
-            r = obs.result
-            assert r is not None
-            row = EpisodeRow(
-                house=house.name,
-                episode_id=str(ep.episode_id),
-                target=ep.goal_category,
-                success=r.success,
-                spl=r.spl,
-                spl_poni=r.spl_poni,
-                dts_m=r.dts_m,
-                steps=r.steps,
-                path_length_m=r.path_length_m,
-                start_distance_m=r.start_distance_m,
-                outcome=r.outcome.value,
-                wall_s=time.perf_counter() - t0,
-                actions=actions,
-            )
-            rows.append(row)
-            if cfg.failure_pictures and not r.success:
-                _failure_picture(house, path, row, Path(out_dir))
-    return rows
+    """Run a house's episodes in process; rows in episode order (skipping those in ``done``)."""
+    runner = _EpisodeRunner()
+    try:
+        rows = [runner.run(job, i, cfg, out_dir, done) for i in job.episode_indices]
+        return [r for r in rows if r is not None]
+    finally:
+        runner.close()
 
 
 def _failure_picture(house, path, row: EpisodeRow, out_dir: Path) -> None:  # noqa: ANN001
@@ -236,31 +292,42 @@ def evaluate(
     done = frozenset(r.key for r in rows)
     with open(out_dir / ROWS_FILE, "a") as sink:
 
-        def take(new: list[EpisodeRow]) -> None:
-            for row in new:
-                sink.write(json.dumps(asdict(row)) + "\n")
-                sink.flush()
-                rows.append(row)
-                if progress:
-                    progress(row, rows)
+        def take(row: EpisodeRow | None) -> None:
+            if row is None:
+                return
+            sink.write(json.dumps(asdict(row)) + "\n")
+            sink.flush()
+            rows.append(row)
+            if progress:
+                progress(row, rows)
 
+        tasks = [(job, i, cfg, str(out_dir), done) for job in jobs for i in job.episode_indices]
         if workers <= 1:
-            for job in jobs:
-                take(run_job(job, cfg, str(out_dir), done))
+            runner = _EpisodeRunner()
+            try:
+                for job, i, *rest in tasks:
+                    take(runner.run(job, i, *rest))
+            finally:
+                runner.close()
         else:
             import multiprocessing as mp
 
             # spawn: each worker makes its own EGL context; a forked one would share the parent's.
+            # One episode per task, in order, so rows land (and the bar moves) per episode.
             with mp.get_context("spawn").Pool(workers) as pool:
-                for new in pool.imap_unordered(
-                    _run_job_star, [(j, cfg, str(out_dir), done) for j in jobs]
-                ):
-                    take(new)
+                for row in pool.imap_unordered(_run_task, tasks, chunksize=1):
+                    take(row)
     return rows
 
 
-def _run_job_star(args) -> list[EpisodeRow]:  # noqa: ANN001
-    return run_job(*args)
+_WORKER_RUNNER: _EpisodeRunner | None = None
+
+
+def _run_task(args) -> EpisodeRow | None:  # noqa: ANN001
+    global _WORKER_RUNNER
+    if _WORKER_RUNNER is None:
+        _WORKER_RUNNER = _EpisodeRunner()
+    return _WORKER_RUNNER.run(*args)
 
 
 # ---- summary ------------------------------------------------------------------------------

@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import json
 import signal
+import subprocess
 import sys
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -193,3 +195,73 @@ def test_a_zenoh_json5_file_configures_the_session(router, port, tmp_path):
     bad.write_text("{ mode: ")
     with pytest.raises(BusError, match="cannot read zenoh config"):
         Bus(BusConfig(zenoh_config_file=bad, connect=(endpoint(port),)))
+
+
+_FLOOD_PUBLISHER = """
+import sys, numpy as np
+from lrognav import messages as m
+from lrognav.topics import topic
+from lrognav.transport.bus import Bus
+from tests.bus.helpers import client_config
+n = int(sys.argv[2])
+rgb = np.random.default_rng(1).integers(0, 256, (480, 640, 3), dtype=np.uint8)
+depth = np.ones((480, 640), np.float32)
+with Bus(client_config(int(sys.argv[1]))) as bus:
+    pub = bus.publisher(topic("sensor/rgbd"))
+    assert pub.wait_for_subscribers(10.0)
+    for i in range(n):
+        pub.put(m.RgbdFrame(seq=i, rgb=rgb, depth_m=depth, hfov_rad=1.38, camera_height_m=0.88,
+                            pose=m.Pose2D(x_m=0, y_m=0, yaw_rad=0)))
+print("published", n, flush=True)
+"""
+
+
+def _anon_rss_mb() -> float:
+    # Anonymous memory only: the publisher's shared-memory pool mapped here is not ours.
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith("RssAnon:"):
+            return int(line.split()[1]) / 1024
+    raise RuntimeError("no RssAnon in /proc/self/status")
+
+
+def _flood(port: int, n: int, **subscribe) -> tuple[float, list[int], m.TopicCounters, str]:
+    """``n`` 640x480 frames from another process, as fast as it can put them, into a consumer
+    needing 0.2 s per frame; the consumer's memory growth, the frames it handled, its counters
+    and what ``lrognav stats`` printed."""
+    handled: list[int] = []
+
+    def slow(msg: m.RgbdFrame) -> None:
+        time.sleep(0.2)
+        handled.append(msg.seq)
+
+    with Service("slowmodel", client_config(port)) as svc:
+        svc.subscribe(topic("sensor/rgbd"), slow, **subscribe)
+        spin = threading.Thread(target=svc.spin)
+        spin.start()
+        before = _anon_rss_mb()
+        publisher = subprocess.run(
+            [sys.executable, "-c", _FLOOD_PUBLISHER, str(port), str(n)],
+            cwd=ROOT, env=child_env(port), capture_output=True, text=True, timeout=120,
+        )  # fmt: skip
+        assert publisher.returncode == 0, publisher.stderr
+        wait_for(lambda: svc.stats().topics[0].messages == n, timeout_s=30, what="all frames")
+        growth_mb = _anon_rss_mb() - before
+        shown = lrognav("stats", "slowmodel", port=port)
+        out, err = shown.communicate(timeout=30)
+        assert shown.returncode == 0, err
+        svc.stop()
+        spin.join(30)
+        return growth_mb, handled, svc.stats().topics[0], out
+
+
+def test_a_flooded_slow_subscriber_of_a_large_topic_stays_bounded_and_counts_drops(router, port):
+    n = 200  # 430 MB of frames
+    growth_mb, handled, counters, out = _flood(port, n)
+    assert counters.messages == n
+    assert len(handled) < n / 5  # it could not keep up, and did not try to
+    assert counters.dropped == n - len(handled) > 0
+    assert f"dropped {counters.dropped}," in out
+    assert growth_mb < 50, f"the consumer grew {growth_mb:.0f} MB"
+    # The same flood into a deep queue: the backlog is what the bound prevents.
+    growth_deep_mb, handled_deep, deep, _ = _flood(port, 60, queue_length=1024)
+    assert deep.dropped == 0 and growth_deep_mb > 60

@@ -21,7 +21,6 @@ from lrognav.kobuki.bridge import (
     BridgeEvent,
     CommandOutcome,
     CommandSource,
-    DiscreteAction,
     EventKind,
     KobukiBridge,
     Led,
@@ -39,14 +38,15 @@ from lrognav.kobuki.protocol import (
     BumperFlag,
     CliffFlag,
     CoreSensors,
-    Direction,
     FeedbackFrame,
     GeneralPurposeOutput,
     GpOutputBit,
     Inertia,
+    PacketDirection,
     PacketParser,
     WheelDropFlag,
 )
+from lrognav.messages import DiscreteAction
 
 PERIOD_S = 0.02
 
@@ -55,7 +55,7 @@ class Plant:
     """A kinematic Kobuki: last Base Control in, encoder ticks and gyro angle out."""
 
     def __init__(self, heading_rad: float = 0.0, tau_s: float = 0.0, frozen: bool = False):
-        self.parser = PacketParser(Direction.COMMAND)
+        self.parser = PacketParser(PacketDirection.COMMAND)
         self.command = BaseControl(0, 0)
         self.commands: list[BaseControl] = []
         self.x = self.y = self.yaw = 0.0
@@ -450,7 +450,7 @@ def test_commands_are_clamped_to_the_limits() -> None:
 def test_noise_on_the_feedback_line_never_moves_the_base() -> None:
     rng = random.Random(3)
     bridge = KobukiBridge()
-    parser = PacketParser(Direction.FEEDBACK)
+    parser = PacketParser(PacketDirection.FEEDBACK)
     now = 0.0
     sent = []
     noise = rng.randbytes(200_000) + b"".join(
@@ -464,7 +464,9 @@ def test_noise_on_the_feedback_line_never_moves_the_base() -> None:
         bridge.tick(now)
         sent += bridge.take_output().writes
     commands = [
-        sp for p in PacketParser(Direction.COMMAND).feed(b"".join(sent)) for sp in p.sub_payloads
+        sp
+        for p in PacketParser(PacketDirection.COMMAND).feed(b"".join(sent))
+        for sp in p.sub_payloads
     ]
     assert all(c == BaseControl(0, 0) for c in commands if isinstance(c, BaseControl))
 
@@ -525,7 +527,7 @@ def test_leds_keep_the_other_gp_output_bits() -> None:
     bridge.set_led(Led.LED2, LedColour.GREEN)
     bridge.set_led(Led.LED1, LedColour.OFF)
     writes = bridge.take_output().writes
-    sent = [p.sub_payloads[0] for p in PacketParser(Direction.COMMAND).feed(b"".join(writes))]
+    sent = [p.sub_payloads[0] for p in PacketParser(PacketDirection.COMMAND).feed(b"".join(writes))]
     assert sent[-1] == GeneralPurposeOutput(0x00F0 | GpOutputBit.LED2_GREEN)
     with pytest.raises(ValueError, match="set_velocity"):
         bridge.write_command(BaseControl(100, 0))

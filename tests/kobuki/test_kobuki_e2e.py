@@ -18,7 +18,6 @@ from lrognav.kobuki import (
     BridgeOutput,
     CommandOutcome,
     DeviceInfo,
-    DiscreteAction,
     EventKind,
     FaultConfig,
     KobukiDriver,
@@ -32,6 +31,7 @@ from lrognav.kobuki import (
 )
 from lrognav.kobuki.odometry import wrap_angle
 from lrognav.kobuki.protocol import BumperFlag, Version
+from lrognav.messages import DiscreteAction
 
 pytestmark = pytest.mark.timeout(30)
 

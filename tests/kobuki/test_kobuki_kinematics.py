@@ -21,8 +21,8 @@ from lrognav.kobuki.kinematics import (
 )
 from lrognav.kobuki.odometry import (
     HeadingSource,
-    Odometry,
     OdometryConfig,
+    OdometryIntegrator,
     wrap_angle,
     wrap_int16_delta,
 )
@@ -124,7 +124,7 @@ def test_wrap_helpers() -> None:
 
 
 def test_straight_line_one_metre() -> None:
-    odom = Odometry(OdometryConfig(heading_source=HeadingSource.ENCODERS))
+    odom = OdometryIntegrator(OdometryConfig(heading_source=HeadingSource.ENCODERS))
     ticks_per_step = 117  # about 0.5 m/s at 50 Hz
     steps = round(TICKS_PER_M / ticks_per_step)
     for i in range(steps + 1):
@@ -137,7 +137,7 @@ def test_straight_line_one_metre() -> None:
 
 
 def test_pure_rotation_quarter_turn_from_encoders() -> None:
-    odom = Odometry(OdometryConfig(heading_source=HeadingSource.ENCODERS))
+    odom = OdometryIntegrator(OdometryConfig(heading_source=HeadingSource.ENCODERS))
     # Each wheel travels b/2 * pi/2 for a quarter turn on the spot.
     arc_ticks = 0.115 * (math.pi / 2) * TICKS_PER_M
     steps = 100
@@ -150,7 +150,7 @@ def test_pure_rotation_quarter_turn_from_encoders() -> None:
 
 
 def test_wrap_around_at_65535_is_continuous() -> None:
-    odom = Odometry(OdometryConfig(heading_source=HeadingSource.ENCODERS))
+    odom = OdometryIntegrator(OdometryConfig(heading_source=HeadingSource.ENCODERS))
     start = 65535 - 500
     for i in range(21):
         # Left counts up through 65535 -> 0; right counts down through 0 -> 65535 (reverse).
@@ -163,8 +163,8 @@ def test_wrap_around_at_65535_is_continuous() -> None:
 
 
 def test_wrap_around_straight_line_matches_unwrapped() -> None:
-    a = Odometry(OdometryConfig(heading_source=HeadingSource.ENCODERS))
-    b = Odometry(OdometryConfig(heading_source=HeadingSource.ENCODERS))
+    a = OdometryIntegrator(OdometryConfig(heading_source=HeadingSource.ENCODERS))
+    b = OdometryIntegrator(OdometryConfig(heading_source=HeadingSource.ENCODERS))
     for i in range(200):
         sa = a.update(core(65000 + 37 * i, 65000 + 41 * i, 20 * i))
         sb = b.update(core(1000 + 37 * i, 1000 + 41 * i, 20 * i))
@@ -172,7 +172,7 @@ def test_wrap_around_straight_line_matches_unwrapped() -> None:
 
 
 def test_gyro_heading_overrides_encoders_with_offset_from_first_sample() -> None:
-    odom = Odometry()  # GYRO is the default, like use_imu_heading
+    odom = OdometryIntegrator()  # GYRO is the default, like use_imu_heading
     odom.update(core(0, 0, 0), Inertia(angle_cdeg=4500, angle_rate_cdegps=0))
     state = odom.update(core(100, 100, 20), Inertia(angle_cdeg=7500, angle_rate_cdegps=1000))
     assert state.yaw_rad == pytest.approx(math.radians(30.0))
@@ -188,7 +188,7 @@ def test_gyro_heading_overrides_encoders_with_offset_from_first_sample() -> None
 
 
 def test_gyro_heading_falls_back_to_encoders_without_inertia() -> None:
-    odom = Odometry()
+    odom = OdometryIntegrator()
     odom.update(core(0, 0, 0))
     state = odom.update(core(-100, 100, 20))
     assert not state.heading_from_gyro

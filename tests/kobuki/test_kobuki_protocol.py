@@ -19,7 +19,6 @@ from lrognav.kobuki.protocol import (
     ControllerInfo,
     CoreSensors,
     Current,
-    Direction,
     DockInfrared,
     Eeprom,
     FeedbackFrame,
@@ -29,6 +28,7 @@ from lrognav.kobuki.protocol import (
     GetControllerGain,
     HardwareVersion,
     Inertia,
+    PacketDirection,
     PacketParser,
     RawGyro,
     RequestEeprom,
@@ -82,27 +82,27 @@ GOLDEN_FEEDBACK = bytes.fromhex(
 def test_base_control_golden(linear_mps: float, angular_radps: float, hex_bytes: str) -> None:
     packet = encode_command(velocity_to_base_control(linear_mps, angular_radps))
     assert packet == bytes.fromhex(hex_bytes)
-    (decoded,) = PacketParser(Direction.COMMAND).feed(packet)
+    (decoded,) = PacketParser(PacketDirection.COMMAND).feed(packet)
     assert decoded.sub_payloads == (velocity_to_base_control(linear_mps, angular_radps),)
 
 
 @pytest.mark.parametrize(("command", "hex_bytes"), GOLDEN_COMMANDS)
 def test_command_golden(command, hex_bytes: str) -> None:
     assert encode_command(command) == bytes.fromhex(hex_bytes)
-    (decoded,) = PacketParser(Direction.COMMAND).feed(bytes.fromhex(hex_bytes))
+    (decoded,) = PacketParser(PacketDirection.COMMAND).feed(bytes.fromhex(hex_bytes))
     assert decoded.sub_payloads == (command,)
 
 
 def test_two_sub_payloads_golden() -> None:
     packet = encode_packet([BaseControl(0, 0), SoundSequence(SoundSequenceId.BUTTON)])
     assert packet == bytes.fromhex("AA 55 09 01 04 00 00 00 00 04 01 03 0A")
-    (decoded,) = PacketParser(Direction.COMMAND).feed(packet)
+    (decoded,) = PacketParser(PacketDirection.COMMAND).feed(packet)
     assert decoded.sub_payloads == (BaseControl(0, 0), SoundSequence(SoundSequenceId.BUTTON))
 
 
 def test_feedback_golden() -> None:
     assert checksum(GOLDEN_FEEDBACK[2:]) == 0
-    (packet,) = PacketParser(Direction.FEEDBACK).feed(GOLDEN_FEEDBACK)
+    (packet,) = PacketParser(PacketDirection.FEEDBACK).feed(GOLDEN_FEEDBACK)
     frame = FeedbackFrame.from_packet(packet)
     assert frame.core == CoreSensors(
         timestamp_ms=0x1234, left_encoder=1000, right_encoder=2000, battery_dv=160
@@ -120,11 +120,11 @@ def test_sound_note_matches_driver() -> None:
 
 
 def test_legacy_two_byte_versions() -> None:
-    parts = decode_payload(bytes([10, 2]) + (104).to_bytes(2, "little"), Direction.FEEDBACK)
+    parts = decode_payload(bytes([10, 2]) + (104).to_bytes(2, "little"), PacketDirection.FEEDBACK)
     assert parts is not None
     assert parts[0] == [HardwareVersion(1, 0, 4)]
     for raw, expected in ((123, (1, 0, 0)), (10100, (1, 1, 0)), (111, (1, 1, 1))):
-        parts = decode_payload(bytes([11, 2]) + raw.to_bytes(2, "little"), Direction.FEEDBACK)
+        parts = decode_payload(bytes([11, 2]) + raw.to_bytes(2, "little"), PacketDirection.FEEDBACK)
         assert parts is not None
         assert parts[0] == [FirmwareVersion(*expected)]
 
@@ -196,7 +196,7 @@ feedback_packets = st.lists(any_feedback, min_size=1, max_size=6).filter(_fits)
 @SETTINGS
 @given(st.one_of(*(s.map(lambda x: [x]) for s in COMMAND_STRATEGIES.values())))
 def test_every_command_type_round_trips(subs) -> None:
-    (packet,) = PacketParser(Direction.COMMAND).feed(encode_packet(subs))
+    (packet,) = PacketParser(PacketDirection.COMMAND).feed(encode_packet(subs))
     assert list(packet.sub_payloads) == subs
     assert packet.skipped_sub_payloads == 0
 
@@ -204,21 +204,21 @@ def test_every_command_type_round_trips(subs) -> None:
 @SETTINGS
 @given(st.one_of(*(s.map(lambda x: [x]) for s in FEEDBACK_STRATEGIES.values())).filter(_fits))
 def test_every_feedback_type_round_trips(subs) -> None:
-    (packet,) = PacketParser(Direction.FEEDBACK).feed(encode_packet(subs))
+    (packet,) = PacketParser(PacketDirection.FEEDBACK).feed(encode_packet(subs))
     assert list(packet.sub_payloads) == subs
 
 
 @SETTINGS
 @given(command_packets)
 def test_multi_sub_payload_command_packets_round_trip(subs) -> None:
-    (packet,) = PacketParser(Direction.COMMAND).feed(encode_packet(subs))
+    (packet,) = PacketParser(PacketDirection.COMMAND).feed(encode_packet(subs))
     assert list(packet.sub_payloads) == subs
 
 
 @SETTINGS
 @given(feedback_packets)
 def test_multi_sub_payload_feedback_packets_round_trip(subs) -> None:
-    (packet,) = PacketParser(Direction.FEEDBACK).feed(encode_packet(subs))
+    (packet,) = PacketParser(PacketDirection.FEEDBACK).feed(encode_packet(subs))
     assert list(packet.sub_payloads) == subs
 
 
@@ -243,7 +243,7 @@ def test_unknown_and_wrong_size_sub_payloads_are_skipped() -> None:
         + core.encode()
         + bytes([13, 4, 0, 3, 0, 0])  # raw gyro whose n_values disagrees with SIZE
     )
-    (packet,) = PacketParser(Direction.FEEDBACK).feed(frame_payload(payload))
+    (packet,) = PacketParser(PacketDirection.FEEDBACK).feed(frame_payload(payload))
     assert packet.sub_payloads == (core,)
     assert packet.skipped_sub_payloads == 3
 
@@ -252,7 +252,7 @@ def test_a_false_header_cannot_swallow_a_packet_and_zero_padding() -> None:
     # "AA 55 FF" + a real packet + zeros passes the XOR (FF ^ AA ^ 55 = 0) and would tile as
     # 00 00 pairs if SIZE 0 were allowed.
     real = encode_command(SoundSequence(SoundSequenceId.ON))
-    parser = PacketParser(Direction.COMMAND)
+    parser = PacketParser(PacketDirection.COMMAND)
     out = parser.feed(b"\xaa\x55\xff" + real + bytes(260))
     assert [p.payload for p in out] == [real[3:-1]]
     assert parser.stats.malformed == 1
@@ -262,7 +262,7 @@ def test_a_false_header_cannot_swallow_a_packet_and_zero_padding() -> None:
 def test_a_chain_that_overruns_the_payload_is_rejected_as_malformed() -> None:
     good = encode_command(BaseControl(100, 0))
     bad = frame_payload(bytes([1, 9, 0, 0]))  # SIZE 9 runs past a 4-byte payload
-    parser = PacketParser(Direction.COMMAND)
+    parser = PacketParser(PacketDirection.COMMAND)
     out = parser.feed(bad + good)
     assert [p.sub_payloads for p in out] == [(BaseControl(100, 0),)]
     assert parser.stats.malformed == 1
@@ -274,7 +274,7 @@ def test_bad_checksum_truncation_and_short_length_are_counted() -> None:
     corrupt = bytearray(good)
     corrupt[5] ^= 0x40
     truncated = good[:6]
-    parser = PacketParser(Direction.COMMAND)
+    parser = PacketParser(PacketDirection.COMMAND)
     out = parser.feed(bytes(corrupt) + truncated + b"\xaa\x55\x01\x00" + good)
     assert [p.sub_payloads for p in out] == [(BaseControl(1, 0),)]
     assert parser.stats.bad_checksums >= 1
@@ -286,7 +286,7 @@ def test_bad_checksum_truncation_and_short_length_are_counted() -> None:
 
 def test_never_yields_half_a_packet() -> None:
     packet = GOLDEN_FEEDBACK
-    parser = PacketParser(Direction.FEEDBACK)
+    parser = PacketParser(PacketDirection.FEEDBACK)
     for i in range(len(packet) - 1):
         assert parser.feed(packet[i : i + 1]) == []
     (done,) = parser.feed(packet[-1:])
@@ -296,7 +296,7 @@ def test_never_yields_half_a_packet() -> None:
 # ---------------------------------------------------------------------------- resynchronisation
 
 
-def reference_parse(stream: bytes, direction: Direction) -> list[bytes]:
+def reference_parse(stream: bytes, direction: PacketDirection) -> list[bytes]:
     """Obviously-correct whole-stream version of the rule, stopping at the first candidate that
     runs past the end (a streaming parser must wait there for more bytes)."""
     out = []
@@ -356,7 +356,7 @@ def test_every_valid_packet_survives_garbage_between_packets(segments, cuts) -> 
     packets = [encode_packet(subs) for _, subs in segments]
     # Trailing zeros resolve any false header whose LENGTH reaches past the last packet.
     stream = b"".join(g + p for (g, _), p in zip(segments, packets, strict=True)) + bytes(260)
-    parser = PacketParser(Direction.COMMAND)
+    parser = PacketParser(PacketDirection.COMMAND)
     out = []
     for piece in chunked(stream, cuts):
         out.extend(parser.feed(piece))
@@ -380,11 +380,11 @@ def test_streaming_matches_whole_stream_reference_for_any_chunking(noise: bytes,
         if rng.random() < 0.5:
             parts.append(encode_command(BaseControl(rng.randint(-500, 500), 0)))
     stream = b"".join(parts)
-    parser = PacketParser(Direction.COMMAND)
+    parser = PacketParser(PacketDirection.COMMAND)
     out = []
     for piece in chunked(stream, cuts):
         out.extend(parser.feed(piece))
-    assert [p.payload for p in out] == reference_parse(stream, Direction.COMMAND)
+    assert [p.payload for p in out] == reference_parse(stream, PacketDirection.COMMAND)
     assert parser.stats.bytes_in == len(stream)
     consumed = sum(len(p.payload) + 4 for p in out)
     assert consumed + parser.stats.bytes_discarded + parser.pending_bytes == len(stream)
@@ -407,7 +407,7 @@ def test_no_command_is_decoded_from_noise(kind: str) -> None:
     rng = random.Random(20261213)
     n = 1_000_000 if kind == "uniform" else 400_000
     noise = rng.randbytes(n) if kind == "uniform" else _header_heavy_noise(rng, n)
-    parser = PacketParser(Direction.COMMAND)
+    parser = PacketParser(PacketDirection.COMMAND)
     decoded = []
     for i in range(0, len(noise), 4096):
         for packet in parser.feed(noise[i : i + 4096]):
@@ -430,7 +430,7 @@ def test_checksum_is_the_only_guard_against_a_well_formed_random_frame() -> None
     rng = random.Random(7)
     trials = 20_000
     stream = b"".join(b"\xaa\x55\x06\x01\x04" + rng.randbytes(5) for _ in range(trials))
-    parser = PacketParser(Direction.COMMAND)
+    parser = PacketParser(PacketDirection.COMMAND)
     passed = len(parser.feed(stream + bytes(16)))
     assert passed < 2 * trials / 256
 
@@ -438,7 +438,7 @@ def test_checksum_is_the_only_guard_against_a_well_formed_random_frame() -> None
 @SETTINGS
 @given(st.binary(min_size=1, max_size=2000))
 def test_random_bytes_never_crash_and_yield_only_valid_packets(data: bytes) -> None:
-    for direction in Direction:
+    for direction in PacketDirection:
         parser = PacketParser(direction)
         for packet in parser.feed(data):
             assert 3 <= len(packet.payload) <= 255

@@ -18,11 +18,11 @@ def _scene() -> np.ndarray:
 
 def test_identity_by_default():
     labels = _scene()
-    assert GroundTruthSegmenter().segment(labels) is labels
+    assert GroundTruthSegmenter().corrupt(labels) is labels
 
 
 def test_small_segments_are_missed_and_erosion_shrinks_masks():
-    out = GroundTruthSegmenter(DetectorErrorModel(min_area_px=10, erode_px=2)).segment(_scene())
+    out = GroundTruthSegmenter(DetectorErrorModel(min_area_px=10, erode_px=2)).corrupt(_scene())
     assert not (out == 1).any()
     assert (out == 4).sum() == (30 - 4) * (40 - 4)
 
@@ -33,15 +33,15 @@ def test_miss_rate_is_seeded_and_close_to_the_probability():
         for j in range(10):
             labels[i * 10 + 1 : i * 10 + 9, j * 10 + 1 : j * 10 + 9] = 1
     seg = GroundTruthSegmenter(DetectorErrorModel(miss_probability=0.3), seed=5)
-    a = seg.segment(labels)
-    seg.reset(5)
-    assert np.array_equal(a, seg.segment(labels))
+    a = seg.corrupt(labels)
+    seg.reset(0)
+    assert np.array_equal(a, seg.corrupt(labels))
     kept = (a == 1).sum() / (labels == 1).sum()
     assert 0.55 < kept < 0.85
 
 
 def test_confusions_change_category_only():
-    out = GroundTruthSegmenter(DetectorErrorModel(confusion_probability=1.0), seed=1).segment(
+    out = GroundTruthSegmenter(DetectorErrorModel(confusion_probability=1.0), seed=1).corrupt(
         _scene()
     )
     assert ((out > 0) == (_scene() > 0)).all()
@@ -56,4 +56,15 @@ def test_bad_parameters(bad):
 
 def test_bad_input_shape():
     with pytest.raises(ValueError, match="HxW uint8"):
-        GroundTruthSegmenter(DetectorErrorModel(erode_px=1)).segment(np.zeros((4, 4, 3), np.uint8))
+        GroundTruthSegmenter(DetectorErrorModel(erode_px=1)).corrupt(np.zeros((4, 4, 3), np.uint8))
+
+
+def test_backend_reads_the_frames_simulator_labels():
+    from lrognav import messages as m
+    from lrognav import stages
+
+    seg = stages.build("segmenter", "gt", {"min_area_px": 10, "seed": 3})
+    frame = stages.Frame(seq=0, pose=m.Pose2D(x_m=0, y_m=0, yaw_rad=0), truth_labels=_scene())
+    assert not (seg.segment(frame) == 1).any() and (seg.segment(frame) == 4).any()
+    with pytest.raises(ValueError, match="sim/semantic"):
+        seg.segment(stages.Frame(0, rgb=np.zeros((120, 160, 3), np.uint8)))

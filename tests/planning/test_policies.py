@@ -11,7 +11,7 @@ from lrognav.planning import (
     DecisionOutcome,
     FrontierPolicy,
     FrontierPolicyConfig,
-    GoalPolicy,
+    MapPolicy,
     RandomPolicy,
     RandomPolicyConfig,
     target_cells,
@@ -36,8 +36,8 @@ def two_frontier_house() -> np.ndarray:
 
 
 def test_protocol_is_satisfied() -> None:
-    assert isinstance(FrontierPolicy(), GoalPolicy)
-    assert isinstance(RandomPolicy(), GoalPolicy)
+    assert isinstance(FrontierPolicy(), MapPolicy)
+    assert isinstance(RandomPolicy(), MapPolicy)
 
 
 def test_fbe_goes_to_the_geodesically_nearest_frontier() -> None:

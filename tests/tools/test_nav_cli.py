@@ -69,3 +69,24 @@ def test_eval_writes_results_and_resumes(tmp_path):
 def test_eval_rejects_half_a_semexp_set(tmp_path):
     res = _run("eval", "--maps", str(tmp_path / "x.pbz2"), "--out", str(tmp_path))
     assert res.returncode == 2 and "--maps and --episodes-dir go together" in res.stderr
+
+
+def test_eval_with_workers_saves_each_episode_the_moment_it_ends(tmp_path):
+    """Two workers, one house: every progress callback finds its row already on disk (a house's
+    episodes are not held back until the house is done), and the bar moves per episode."""
+    from lrognav import evaluation as ev
+
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    cfg = ev.EvalConfig(method="fbe", max_steps=30, failure_pictures=False)
+    jobs = ev.procedural_jobs(4, seed=2, per_house=4)
+    assert len(jobs) == 1
+    seen: list[int] = []
+
+    def progress(row, rows) -> None:  # noqa: ANN001
+        on_disk = (tmp_path / ev.ROWS_FILE).read_text().splitlines()
+        assert json.loads(on_disk[-1])["episode_id"] == row.episode_id
+        seen.append(len(on_disk))
+
+    rows = ev.evaluate(jobs, cfg, tmp_path, workers=2, progress=progress)
+    assert seen == [1, 2, 3, 4] and len(rows) == 4
+    assert len({r.key for r in rows}) == 4

@@ -14,6 +14,7 @@ from scipy import ndimage
 
 from lrognav.categories import GIBSON_OBJECTS, OBJECT_CHANNEL_OFFSET
 from lrognav.cli import CliError, main
+from lrognav.cli.house_args import add_house_arguments, house_from_args
 from lrognav.world.draw import OBJECT_RGB, WALL_RGB, draw_house, house_raster
 from lrognav.world.gibson import (
     GibsonError,
@@ -24,14 +25,7 @@ from lrognav.world.gibson import (
     load_gibson_houses,
 )
 from lrognav.world.house import NO_INSTANCE, House
-from lrognav.world.sources import (
-    MAPS_RELATIVE,
-    HouseSpecError,
-    add_house_arguments,
-    house_from_args,
-    load_house,
-    parse_house_spec,
-)
+from lrognav.world.sources import MAPS_RELATIVE, HouseSpecError, load_house, parse_house_spec
 
 CHAIR, COUCH, TV = (GIBSON_OBJECTS.index(c) + 1 for c in ("chair", "couch", "tv"))
 ORIGIN_CM = (-150, 200)  # [for columns (world x), for rows (world y)]
@@ -326,5 +320,7 @@ def test_scene_table_is_the_maps_file_and_development_floors_hold_every_goal(
     assert sorted(gibson_scene_names(maps)) == sorted(GIBSON_TRAIN_SCENES)
     present: set[str] = set()
     for scene in DEVELOPMENT_FLOORS:
-        present |= {g for g in GOAL_CATEGORIES if load_gibson_house(scene, maps).category_mask(g).any()}
+        present |= {
+            g for g in GOAL_CATEGORIES if load_gibson_house(scene, maps).category_mask(g).any()
+        }
     assert present == set(GOAL_CATEGORIES)

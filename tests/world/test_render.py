@@ -364,7 +364,7 @@ def test_hfov_object_column_and_wall_top_row(hfov_deg: float, size) -> None:
         expected_v = k.cy_px - k.fy_px * (WALL_H - CAMERA_H) / wall_d
         assert abs(top_row - expected_v) <= 1.0
     assert k.fx_px == pytest.approx((width / 2) / np.tan(np.deg2rad(hfov_deg) / 2))
-    assert np.tan(np.deg2rad(k.vfov_deg) / 2) == pytest.approx(
+    assert np.tan(np.deg2rad(r.vfov_deg) / 2) == pytest.approx(
         np.tan(np.deg2rad(hfov_deg) / 2) * height / width
     )
 

@@ -134,11 +134,11 @@ def _missing_subcommand(parser: argparse.ArgumentParser) -> int:
 def _build(args: argparse.Namespace) -> int:
     import numpy as np
 
+    from lrognav.cli.house_args import data_dir_from_args
     from lrognav.learning.complete import HouseMapsError
     from lrognav.learning.config import DatasetConfig
     from lrognav.learning.dataset import BuildError, HousePaths, build_dataset, expand_house_specs
     from lrognav.learning.storage import DatasetError
-    from lrognav.world.sources import data_dir_from_args
 
     for flag, value in (
         ("--samples", args.samples),

@@ -18,7 +18,7 @@ from lrognav.cli import CliError
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    from lrognav.world.sources import add_house_arguments
+    from lrognav.cli.house_args import add_house_arguments
 
     parser = subparsers.add_parser(
         "episodes",
@@ -74,6 +74,7 @@ def _missing_subcommand(parser: argparse.ArgumentParser) -> int:
 
 
 def _sample(args: argparse.Namespace) -> int:
+    from lrognav.cli.house_args import house_from_args
     from lrognav.world.episodes import (
         SamplerConfig,
         episodes_filename,
@@ -81,7 +82,6 @@ def _sample(args: argparse.Namespace) -> int:
         write_episodes,
     )
     from lrognav.world.metrics import UnreachableGoalError
-    from lrognav.world.sources import house_from_args
 
     if args.n <= 0:
         raise CliError(f"--n must be positive, got {args.n}")

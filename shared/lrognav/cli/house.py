@@ -18,7 +18,7 @@ from lrognav.cli import CliError
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    from lrognav.world.sources import add_house_arguments
+    from lrognav.cli.house_args import add_house_arguments
 
     parser = subparsers.add_parser(
         "house",
@@ -87,8 +87,8 @@ def _missing_subcommand(parser: argparse.ArgumentParser) -> int:
 
 
 def _show(args: argparse.Namespace) -> int:
+    from lrognav.cli.house_args import house_from_args
     from lrognav.world.draw import draw_house, save_picture
-    from lrognav.world.sources import house_from_args
 
     house = house_from_args(args)
     image = draw_house(house, title=args.title)
@@ -144,7 +144,7 @@ def house_summary(house, agent_radius_m: float = 0.18) -> dict:  # noqa: ANN001
 
 
 def _stats(args: argparse.Namespace) -> int:
-    from lrognav.world.sources import house_from_args
+    from lrognav.cli.house_args import house_from_args
 
     if args.agent_radius_m < 0:
         raise CliError(f"--agent-radius-m must be non-negative, got {args.agent_radius_m}")
@@ -172,7 +172,7 @@ def _stats(args: argparse.Namespace) -> int:
 
 
 def _save(args: argparse.Namespace) -> int:
-    from lrognav.world.sources import house_from_args
+    from lrognav.cli.house_args import house_from_args
 
     house = house_from_args(args)
     out = Path(args.out)

@@ -6,8 +6,30 @@ import argparse
 import os
 from pathlib import Path
 
+from lrognav import stages
 from lrognav.cli import CliError
 from lrognav.config import DEFAULT_ROUTER_ENDPOINT
+from lrognav.stages import StageKind
+
+
+def _backend_help(kind: StageKind) -> str:
+    return "; ".join(f"{b.name}: {b.help}" for b in stages.backends(kind))
+
+
+def add_backend_arguments(p: argparse.ArgumentParser) -> None:
+    """``--method`` (goal backend) and ``--perception`` (segmenter backend), from the table."""
+    p.add_argument(
+        "--method",
+        default="fbe",
+        choices=stages.backend_names(StageKind.GOAL),
+        help=f"long-term goal policy (default fbe). {_backend_help(StageKind.GOAL)}",
+    )
+    p.add_argument(
+        "--perception",
+        default="gt",
+        choices=stages.backend_names(StageKind.SEGMENTER),
+        help=f"segmenter (default gt). {_backend_help(StageKind.SEGMENTER)}",
+    )
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -22,9 +44,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--episode-index", type=int, default=0, help="which of the house's episodes (default 0)"
     )
-    p.add_argument(
-        "--method", default="fbe", choices=("fbe", "random"), help="long-term goal policy"
-    )
+    add_backend_arguments(p)
     p.add_argument(
         "--size", default="160x120", help="camera WxH (default 160x120, what the mapper consumes)"
     )
@@ -37,6 +57,36 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--data-dir", type=Path, default=None, help="research data (gibson houses)")
     p.set_defaults(func=cmd_demo)
     register_eval(sub)
+
+    p = sub.add_parser(
+        "backends", help="the stage backends (segmenters, room classifiers, goal policies)"
+    )
+    p.add_argument("--kind", choices=[k.value for k in StageKind], help="only this stage kind")
+    p.add_argument("--markdown", action="store_true", help="print as a Markdown table")
+    p.set_defaults(func=cmd_backends)
+
+
+def cmd_backends(args: argparse.Namespace) -> int:
+    if args.markdown:
+        print(stages.markdown_table(args.kind))
+        return 0
+    for kind in [StageKind(args.kind)] if args.kind else list(StageKind):
+        service, setting = stages.SERVICE_OF_KIND[kind]
+        print(f"{kind.value} (service {service}, setting {setting}):")
+        entries = stages.backends(kind)
+        if not entries:
+            print("  (none yet)")
+        for b in entries:
+            extra = f' [pip install "lrognav[{b.extra}]"]' if b.extra else ""
+            print(f"  {b.name:<10} {b.help}{extra}")
+    return 0
+
+
+def _env_data_dir() -> Path | None:
+    from lrognav.cli.house_args import DATA_DIR_ENV
+
+    value = os.environ.get(DATA_DIR_ENV)
+    return Path(value) if value else None
 
 
 def _size(text: str) -> tuple[int, int]:
@@ -65,6 +115,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
         target=args.target,
         episode_index=args.episode_index,
         method=args.method,
+        perception=args.perception,
         width=width,
         height=height,
         max_steps=args.max_steps,
@@ -73,7 +124,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
         out_dir=args.out,
         monitor=args.monitor,
         video=not args.no_video,
-        data_dir=args.data_dir,
+        data_dir=args.data_dir or _env_data_dir(),
     )
     try:
         return run_demo(cfg)
@@ -85,9 +136,7 @@ def register_eval(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "eval", help="SR / SPL / DTS of a method over an episode set, with 95%% intervals"
     )
-    p.add_argument(
-        "--method", default="fbe", choices=("fbe", "random"), help="the method to evaluate"
-    )
+    add_backend_arguments(p)
     p.add_argument(
         "--houses",
         default="procedural",
@@ -152,8 +201,11 @@ def cmd_eval(args: argparse.Namespace) -> int:
             source = f"{n} episodes on procedural houses {args.seed}..{args.seed + len(jobs) - 1} ({args.per_house} per house, sampler seed {args.seed})"
     except (FileNotFoundError, ValueError) as exc:
         raise CliError(str(exc)) from None
+    data_dir = _env_data_dir()
     cfg = ev.EvalConfig(
         method=args.method,
+        perception=args.perception,
+        data_dir=str(data_dir) if data_dir else None,
         seed=args.seed,
         width=width,
         height=height,
@@ -214,6 +266,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
     print(ev.format_summary(summary, title))
     meta = {
         "method": args.method,
+        "perception": args.perception,
         "source": source,
         "distributed": args.distributed,
         "size": args.size,

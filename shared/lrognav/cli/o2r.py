@@ -22,8 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from lrognav.cli import CliError
-
-DATA_DIR_ENV = "LROGNAV_DATA_DIR"
+from lrognav.cli.house_args import DATA_DIR_ENV
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:

@@ -19,7 +19,7 @@ from lrognav.cli import CliError
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    from lrognav.world.sources import add_house_arguments
+    from lrognav.cli.house_args import add_house_arguments
 
     parser = subparsers.add_parser(
         "sim",
@@ -108,9 +108,9 @@ def _default_pose(house) -> tuple[float, float, float]:  # noqa: ANN001
 def _render(args: argparse.Namespace) -> int:
     os.environ.setdefault("MUJOCO_GL", "egl")
     from lrognav.categories import GIBSON_OBJECTS, LABEL_OFFSET
+    from lrognav.cli.house_args import house_from_args
     from lrognav.world.draw import save_picture
     from lrognav.world.render import Renderer, RenderError, frame_mosaic
-    from lrognav.world.sources import house_from_args
 
     out = Path(args.out)
     if out.suffix.lower() != ".png":

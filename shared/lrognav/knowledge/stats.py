@@ -37,6 +37,7 @@ from lrognav.categories import (
     GIBSON_ROOMS,
     GOAL_CATEGORIES,
     MP3D_OBJECTS,
+    MP3D_ROOM_TO_GIBSON,
     MP3D_ROOMS,
     VOCABULARIES,
 )
@@ -76,29 +77,6 @@ MP3D_DATA_ROOMS_TO_MP3D: dict[str, str] = {
     "yard": "outdoor",
 }
 
-# Matterport3D room labels -> Gibson (3DSG) rooms, only where the two name the same kind of room.
-# MP3D's laundry room/mudroom is what the 3DSG calls a utility room; its family room is the
-# everyday living room. Gibson's child's room, empty room, pantry and storage room have no
-# Matterport3D counterpart.
-MP3D_DATA_ROOMS_TO_GIBSON: dict[str, str] = {
-    "bathroom": "bathroom",
-    "bedroom": "bedroom",
-    "closet": "closet",
-    "dining room": "dining_room",
-    "family room": "living_room",
-    "game room": "playroom",
-    "garage": "garage",
-    "gym": "exercise_room",
-    "hallway": "corridor",
-    "kitchen": "kitchen",
-    "laundry room": "utility_room",
-    "living room": "living_room",
-    "lobby": "lobby",
-    "office": "home_office",
-    "staircase": "staircase",
-    "television room": "television_room",
-    "utility room": "utility_room",
-}
 
 MP3D_DATA_OBJECTS_TO_MP3D: dict[str, str] = {name: name for name in MP3D_OBJECTS}
 
@@ -361,7 +339,7 @@ def load_mp3d(data_dir: str | Path, vocabulary: str = "mp3d") -> CooccurrenceSta
         room_map, object_map = MP3D_DATA_ROOMS_TO_MP3D, MP3D_DATA_OBJECTS_TO_MP3D
         name, title = "mp3d", "Matterport3D (90 buildings)"
     elif vocabulary == "gibson":
-        room_map, object_map = MP3D_DATA_ROOMS_TO_GIBSON, MP3D_DATA_OBJECTS_TO_GIBSON
+        room_map, object_map = MP3D_ROOM_TO_GIBSON, MP3D_DATA_OBJECTS_TO_GIBSON
         objects = tuple(o for o in GIBSON_OBJECTS if o in object_map.values())
         rooms = tuple(r for r in GIBSON_ROOMS if r in room_map.values())
         name, title = "mp3d_gibson", "Matterport3D mapped to Gibson (90 buildings)"

@@ -2,10 +2,10 @@
 
 Consumes, each call stamped with an injected ``now_s`` (monotonic seconds; no threads, no I/O):
 decoded feedback (:class:`~lrognav.kobuki.protocol.FeedbackFrame` or a parsed ``Packet``),
-velocity commands (``linear_mps``, ``angular_radps``), discrete actions (:class:`DiscreteAction`),
+velocity commands (``linear_mps``, ``angular_radps``), discrete actions (:class:`lrognav.messages.DiscreteAction`),
 link up/down notices and periodic :meth:`KobukiBridge.tick` calls.
 Produces, collected by :meth:`KobukiBridge.take_output`: command packet bytes to write, odometry
-samples, the latest :class:`BaseState`, :class:`BridgeEvent` s and :class:`ActionResult` s.
+samples, the latest :class:`KobukiState`, :class:`BridgeEvent` s and :class:`ActionResult` s.
 
 Behaviour (the reference specs/kobuki_ros.md A.5, A.7-A.10, B, D):
 - Like the official driver, a Base Control packet goes out after every core feedback packet
@@ -39,8 +39,8 @@ from lrognav.kobuki.kinematics import (
 )
 from lrognav.kobuki.odometry import (
     HeadingSource,
-    Odometry,
     OdometryConfig,
+    OdometryIntegrator,
     OdometryState,
     wrap_angle,
 )
@@ -64,18 +64,9 @@ from lrognav.kobuki.protocol import (
     SubPayload,
     encode_command,
 )
-from lrognav.messages import BaseEventKind
+from lrognav.messages import BaseEventKind, DiscreteAction
 
 _TIME_EPS_S = 1e-9
-
-
-class DiscreteAction(IntEnum):
-    """Habitat / ROS4VSN action ids."""
-
-    STOP = 0
-    MOVE_FORWARD = 1
-    TURN_LEFT = 2
-    TURN_RIGHT = 3
 
 
 class CommandOutcome(Enum):
@@ -197,7 +188,7 @@ class OdometrySample:
 
 
 @dataclass(frozen=True, slots=True)
-class BaseState:
+class KobukiState:
     stamp_s: float
     bumper: int  # BumperFlag bits
     cliff: int  # CliffFlag bits
@@ -227,7 +218,7 @@ class BaseState:
 class BridgeOutput:
     writes: list[bytes] = field(default_factory=list)
     odometry: list[OdometrySample] = field(default_factory=list)
-    base_state: BaseState | None = None  # the latest, if any core packet arrived since
+    base_state: KobukiState | None = None  # the latest, if any core packet arrived since
     events: list[BridgeEvent] = field(default_factory=list)
     action_results: list[ActionResult] = field(default_factory=list)
 
@@ -256,7 +247,7 @@ class KobukiBridge:
     def __init__(self, config: BridgeConfig | None = None) -> None:
         self.config = config or BridgeConfig()
         cfg = self.config
-        self._odometry = Odometry(OdometryConfig(heading_source=cfg.heading_source))
+        self._odometry = OdometryIntegrator(OdometryConfig(heading_source=cfg.heading_source))
         self._battery = BatteryMonitor(cfg.battery)
         self._limiter = AccelerationLimiter(cfg.acceleration) if cfg.acceleration else None
         self._gp_out = cfg.gp_output_bits
@@ -277,7 +268,7 @@ class KobukiBridge:
         self._sent_linear = 0.0
         self._sent_angular = 0.0
         self._sent = _STOP
-        self._base_state: BaseState | None = None
+        self._base_state: KobukiState | None = None
 
     # ---------------------------------------------------------------- read-only state
 
@@ -286,7 +277,7 @@ class KobukiBridge:
         return self._odometry.state
 
     @property
-    def base_state(self) -> BaseState | None:
+    def base_state(self) -> KobukiState | None:
         return self._base_state
 
     @property
@@ -677,7 +668,7 @@ class KobukiBridge:
             if self._battery_level is not None:
                 self._event(EventKind.BATTERY_LEVEL_CHANGED, now_s, detail=battery.level.value)
             self._battery_level = battery.level
-        self._base_state = BaseState(
+        self._base_state = KobukiState(
             stamp_s=now_s,
             bumper=core.bumper,
             cliff=core.cliff,

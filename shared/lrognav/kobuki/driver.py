@@ -22,12 +22,11 @@ from dataclasses import dataclass
 
 from lrognav.kobuki.bridge import (
     ActionResult,
-    BaseState,
     BridgeConfig,
     BridgeOutput,
     CommandOutcome,
-    DiscreteAction,
     KobukiBridge,
+    KobukiState,
     Led,
     LedColour,
 )
@@ -41,6 +40,7 @@ from lrognav.kobuki.serial_link import (
     SerialLink,
     SerialLinkConfig,
 )
+from lrognav.messages import DiscreteAction
 
 log = logging.getLogger(__name__)
 
@@ -177,7 +177,7 @@ class KobukiDriver:
             return self._bridge.odometry
 
     @property
-    def base_state(self) -> BaseState | None:
+    def base_state(self) -> KobukiState | None:
         with self._lock:
             return self._bridge.base_state
 

@@ -60,7 +60,7 @@ class OdometryState:
     heading_from_gyro: bool = False
 
 
-class Odometry:
+class OdometryIntegrator:
     """Integrates encoder ticks into a pose; heading from the gyro or the encoders."""
 
     def __init__(self, config: OdometryConfig | None = None) -> None:

@@ -10,7 +10,7 @@ Packet: ``0xAA 0x55 LENGTH PAYLOAD CHECKSUM`` where PAYLOAD is LENGTH bytes of s
 Source: the reference specs/kobuki_ros.md part A (A.2-A.6).
 
 Command IDs (host -> robot) and feedback IDs (robot -> host) overlap (ID 1 is Base Control one
-way and Basic Sensor Data the other), so every decoder takes a :class:`Direction`.
+way and Basic Sensor Data the other), so every decoder takes a :class:`PacketDirection`.
 """
 
 from __future__ import annotations
@@ -35,7 +35,7 @@ FRAME_OVERHEAD = 4
 SOUND_NOTE_FACTOR = 0.00000275  # note = 1 / (frequency_hz * factor), A.3
 
 
-class Direction(Enum):
+class PacketDirection(Enum):
     """Which way a packet travels; it decides which ID table decodes its sub-payloads."""
 
     COMMAND = "command"  # host -> robot
@@ -725,7 +725,7 @@ FEEDBACK_TYPES: dict[int, type[SubPayload]] = {
     )
 }
 
-_TYPES = {Direction.COMMAND: COMMAND_TYPES, Direction.FEEDBACK: FEEDBACK_TYPES}
+_TYPES = {PacketDirection.COMMAND: COMMAND_TYPES, PacketDirection.FEEDBACK: FEEDBACK_TYPES}
 
 
 def encode_packet(sub_payloads: Iterable[SubPayload]) -> bytes:
@@ -774,7 +774,7 @@ def split_payload(payload: bytes | memoryview) -> list[tuple[int, memoryview]] |
 
 
 def decode_payload(
-    payload: bytes | memoryview, direction: Direction
+    payload: bytes | memoryview, direction: PacketDirection
 ) -> tuple[list[SubPayload], int] | None:
     """Decoded sub-payloads and how many were skipped (unknown ID, wrong SIZE, bad content).
 
@@ -837,7 +837,7 @@ class PacketParser:
     packet or known to be garbage, so no half packet is ever returned.
     """
 
-    direction: Direction = Direction.FEEDBACK
+    direction: PacketDirection = PacketDirection.FEEDBACK
     stats: ParserStats = field(default_factory=ParserStats)
     _buf: bytearray = field(default_factory=bytearray, repr=False)
     _pos: int = field(default=0, repr=False)

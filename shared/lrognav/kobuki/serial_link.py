@@ -27,10 +27,10 @@ import serial
 
 from lrognav.kobuki.protocol import (
     REQUEST_EXTRA_ALL,
-    Direction,
     FirmwareVersion,
     HardwareVersion,
     Packet,
+    PacketDirection,
     PacketParser,
     ParserStats,
     RequestExtra,
@@ -135,7 +135,7 @@ class SerialLink:
         self._on_event = on_event
         self._on_device_info = on_device_info
         self._clock = clock
-        self._parser = PacketParser(Direction.FEEDBACK)
+        self._parser = PacketParser(PacketDirection.FEEDBACK)
         self._ser: serial.Serial | None = None
         self._ser_id: tuple[int, int, int] | None = None
         self._write_lock = threading.Lock()

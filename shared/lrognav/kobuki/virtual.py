@@ -47,7 +47,6 @@ from lrognav.kobuki.protocol import (
     ControllerInfo,
     CoreSensors,
     Current,
-    Direction,
     DockInfrared,
     FirmwareVersion,
     GeneralPurposeInput,
@@ -55,6 +54,7 @@ from lrognav.kobuki.protocol import (
     GetControllerGain,
     HardwareVersion,
     Inertia,
+    PacketDirection,
     PacketParser,
     ParserStats,
     RawGyro,
@@ -143,7 +143,7 @@ class VirtualKobuki:
         self._master: int | None = None
         self._slave: int | None = None
         self._slave_name: str | None = None
-        self._parser = PacketParser(Direction.COMMAND)
+        self._parser = PacketParser(PacketDirection.COMMAND)
         self._faults = FaultConfig()
         self._rng = random.Random(0)
         self._streaming = True

@@ -6,7 +6,7 @@ and pinhole intrinsics; produces a :class:`PointCloud`: points ``(N, 3)`` float3
 frame (x forward, y left, z up from the floor, metres) and, per point, the flat index of the
 pixel it came from so label images can be looked up without a second projection.
 
-Pixel rule (the renderer's :class:`~lrognav.world.render.CameraIntrinsics`, which is SemExp's
+Pixel rule (the renderer's :attr:`~lrognav.world.render.Renderer.intrinsics`, which is SemExp's
 ``get_camera_matrix``): pixel (row v, col u) sees the camera direction ``((u - cx) / fx,
 (v - cy) / fy, 1)`` with x right, y down, z forward; from frame size and hfov,
 ``cx = (W - 1) / 2``, ``cy = (H - 1) / 2``, ``fx = fy = (W / 2) / tan(hfov / 2)``. The camera is
@@ -67,6 +67,13 @@ class PinholeIntrinsics:
     def shape(self) -> tuple[int, int]:
         """(H, W) of the images these intrinsics describe."""
         return self.height, self.width
+
+    def to_message(self):  # noqa: ANN201 - messages.CameraIntrinsics, the wire form (no size)
+        from lrognav.messages import CameraIntrinsics
+
+        return CameraIntrinsics(
+            fx_px=self.fx_px, fy_px=self.fy_px, cx_px=self.cx_px, cy_px=self.cy_px
+        )
 
 
 @dataclass(frozen=True)

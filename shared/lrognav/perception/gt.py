@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from lrognav.categories import GIBSON_OBJECTS, LABEL_NONE, LABEL_OFFSET
+from lrognav.stages import Frame, GroundTruthSegmenterSettings
 
 
 @dataclass(frozen=True)
@@ -42,16 +43,27 @@ class DetectorErrorModel:
 
 
 class GroundTruthSegmenter:
-    """``segment(labels) -> labels`` with the error model applied (identity by default)."""
+    """The ``gt`` segmenter backend: the frame's simulator labels with the error model applied
+    (identity by default). ``seed + episode_seed`` seeds each episode's errors."""
 
     def __init__(self, errors: DetectorErrorModel | None = None, seed: int = 0) -> None:
         self.errors = errors or DetectorErrorModel()
+        self.seed = seed
         self._rng = np.random.default_rng(seed)
 
-    def reset(self, seed: int) -> None:
-        self._rng = np.random.default_rng(seed)
+    def reset(self, episode_seed: int = 0) -> None:
+        self._rng = np.random.default_rng(self.seed + episode_seed)
 
-    def segment(self, labels: np.ndarray) -> np.ndarray:
+    def segment(self, frame: Frame) -> np.ndarray:
+        if frame.truth_labels is None:
+            raise ValueError(
+                f"frame {frame.seq} has no simulator labels: the gt segmenter reads sim/semantic, "
+                "which only a simulator (or the virtual camera) publishes"
+            )
+        return self.corrupt(frame.truth_labels)
+
+    def corrupt(self, labels: np.ndarray) -> np.ndarray:
+        """``labels`` after the detector errors (the same array when there are none)."""
         if labels.ndim != 2 or labels.dtype != np.uint8:
             raise ValueError(
                 f"labels must be an HxW uint8 image, got {labels.dtype} {labels.shape}"
@@ -85,3 +97,14 @@ class GroundTruthSegmenter:
                     new_value = int(self._rng.choice(others)) + LABEL_OFFSET
                 out[comp == i] = new_value
         return out
+
+
+def build_segmenter(settings: GroundTruthSegmenterSettings) -> GroundTruthSegmenter:
+    """The :data:`lrognav.stages.BACKENDS` factory of ``gt``."""
+    errors = DetectorErrorModel(
+        settings.miss_probability,
+        settings.confusion_probability,
+        settings.min_area_px,
+        settings.erode_px,
+    )
+    return GroundTruthSegmenter(errors, settings.seed)

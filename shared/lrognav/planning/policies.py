@@ -73,8 +73,9 @@ class GoalDecision:
 
 
 @runtime_checkable
-class GoalPolicy(Protocol):
-    """What the goal-predictor service and the in-process agent call, once per step."""
+class MapPolicy(Protocol):
+    """A goal policy that reads only the map and the agent's pose, once per step (the goal
+    stages of :mod:`lrognav.planning.goal_backends` wrap these)."""
 
     def reset(self, target_index: int, seed: int | None = None) -> None:
         """Start an episode looking for object ``target_index`` (``GIBSON_OBJECTS`` order)."""

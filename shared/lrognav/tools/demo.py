@@ -1,6 +1,6 @@
 """``lrognav demo``: one ObjectNav episode through the whole stack as separate processes.
 
-Hosts the Zenoh router, starts sim, perception (gt), mapper, goal predictor and planner (and the
+Hosts the Zenoh router, starts sim, perception, mapper, goal predictor and planner (and the
 monitor if asked) as child processes, resets the sim to the requested house and target over its
 queryable, follows the episode on the bus (frames, map, long-term goal, status) while printing
 progress, and writes ``runs/<time>/episode.mp4`` (camera | map with path and goal) and
@@ -9,7 +9,6 @@ progress, and writes ``runs/<time>/episode.mp4`` (camera | map with path and goa
 
 from __future__ import annotations
 
-import os
 import threading
 import time
 from dataclasses import dataclass
@@ -33,6 +32,7 @@ class DemoConfig:
     target: str | None = None
     episode_index: int = 0
     method: str = "fbe"
+    perception: str = "gt"
     width: int = 160
     height: int = 120
     max_steps: int = 500
@@ -115,6 +115,7 @@ def run_demo(cfg: DemoConfig) -> int:
         "LROGNAV_SIM_HEIGHT": str(cfg.height),
         "LROGNAV_SIM_MAX_STEPS": str(cfg.max_steps),
         "LROGNAV_GOAL_PREDICTOR_METHOD": cfg.method,
+        "LROGNAV_PERCEPTION_BACKEND": cfg.perception,
         "LROGNAV_LOG_LEVEL": "WARNING",
     }
     if cfg.data_dir is not None:
@@ -231,10 +232,7 @@ def _write_pictures(cfg, reply, follower: _Follower, status, out_dir: Path) -> N
 
         save_picture(final, str(out_dir / "map.png"))
     try:
-        data_dir = cfg.data_dir or (
-            Path(os.environ["LROGNAV_DATA_DIR"]) if os.environ.get("LROGNAV_DATA_DIR") else None
-        )
-        house = load_house(cfg.house, data_dir=data_dir)
+        house = load_house(cfg.house, data_dir=cfg.data_dir)
         title = (
             f"{house.name}: find a {reply.target} - {status.outcome.value if status.outcome else '?'}, "
             f"SPL {status.spl:.2f}, {status.step} steps"

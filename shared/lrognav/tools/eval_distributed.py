@@ -72,6 +72,8 @@ def evaluate_distributed(
         "LROGNAV_SIM_SEED": str(cfg.seed),
         "LROGNAV_GOAL_PREDICTOR_METHOD": cfg.method,
         "LROGNAV_GOAL_PREDICTOR_SEED": str(cfg.seed),
+        "LROGNAV_PERCEPTION_BACKEND": cfg.perception,
+        "LROGNAV_PERCEPTION_SEED": str(cfg.seed),
         "LROGNAV_MAPPER_MAP_SIZE_CELLS": str(cfg.map_size_cells),
         "LROGNAV_LOG_LEVEL": "WARNING",
     }

@@ -5,8 +5,11 @@ that prints its config at start, declares ``lrognav/<robot>/alive/<service>``, a
 counters on ``lrognav/<robot>/stats/<service>``, stops cleanly on SIGTERM and SIGINT, and runs
 every handler on one thread (the one that calls :meth:`Service.spin`), so handlers need no locks.
 
-Zenoh callbacks only copy the sample into a bounded per-subscription queue (length 1 for
-keep-latest subscriptions, whose overwritten samples count as dropped). A payload that does not
+Zenoh callbacks only copy the sample into a bounded per-subscription queue; a full queue drops
+its oldest sample and counts it (``dropped`` in ``lrognav stats``). Subscriptions to the topic
+table's large topics (frames, maps, potentials) keep only the newest sample by default: a slow
+consumer (a model on a CPU) then acts on the latest frame, and its memory stays at one payload
+instead of a backlog of megabytes. A payload that does not
 decode, or a handler that raises, is logged (rate-limited), counted and dropped; the service
 keeps running.
 """
@@ -33,9 +36,9 @@ from lrognav.topics import Topic, alive_key, check_name, stats_key, stats_patter
 from lrognav.transport.bus import Bus, Publisher, RawSample
 
 # Queued samples per subscription before the oldest is dropped: generous for small messages
-# (a command must not be lost to a burst), short for large frames (each is megabytes).
+# (a command must not be lost to a burst); large topics keep the newest one only (latest wins).
 DEFAULT_QUEUE_LENGTH = 1024
-LARGE_QUEUE_LENGTH = 8
+LARGE_QUEUE_LENGTH = 1
 LOG_EVERY_S = 5.0
 
 
@@ -205,17 +208,22 @@ class Service:
         topic: Topic,
         handler: Callable[[Message], None],
         *,
-        latest: bool = False,
-        queue_length: int = DEFAULT_QUEUE_LENGTH,
+        latest: bool | None = None,
+        queue_length: int | None = None,
     ) -> None:
         """Run ``handler(message)`` on the spin thread for each valid message of ``topic``.
 
         ``latest=True`` keeps only the newest unhandled message (for consumers slower than the
-        producer); otherwise up to ``queue_length`` wait, and older ones are dropped beyond that.
+        producer); it is the default for ``topic.large``. Otherwise up to ``queue_length``
+        (default :data:`DEFAULT_QUEUE_LENGTH`) wait, and older ones are dropped beyond that.
         """
-        self._add_sub(
-            topic.key(self.bus_config.robot), topic, handler, 1 if latest else queue_length, False
-        )
+        if latest is None:
+            latest = topic.large and queue_length is None
+        if latest:
+            maxlen = LARGE_QUEUE_LENGTH if topic.large else 1
+        else:
+            maxlen = DEFAULT_QUEUE_LENGTH if queue_length is None else queue_length
+        self._add_sub(topic.key(self.bus_config.robot), topic, handler, maxlen, False)
 
     def subscribe_raw(
         self,

@@ -32,7 +32,12 @@ from pathlib import Path
 
 import numpy as np
 
-from lrognav.categories import COCO_NAME_TO_GIBSON, GIBSON_OBJECTS, GIBSON_ROOMS
+from lrognav.categories import (
+    COCO_NAME_TO_GIBSON,
+    GIBSON_OBJECTS,
+    GIBSON_ROOMS,
+    MP3D_ROOM_TO_GIBSON,
+)
 
 FORMAT = "lrognav.furniture_stats/1"
 DEFAULT_STATS_PATH = Path(__file__).resolve().parent.parent / "data" / "furniture_stats.json"
@@ -62,28 +67,9 @@ ROOM_ALIASES: dict[str, str] = {
     "reception": "lobby",
 }
 
-# Matterport3D labels -> ours, only where the meaning is the same (mpcat40 "table" is every table,
-# the closest to Gibson's dining-table; "appliances" mixes ovens and fridges, so it is left out).
-MP3D_ROOM_TO_GIBSON: dict[str, str] = {
-    "bathroom": "bathroom",
-    "bedroom": "bedroom",
-    "closet": "closet",
-    "dining room": "dining_room",
-    "family room": "living_room",
-    "living room": "living_room",
-    "lounge": "living_room",
-    "game room": "playroom",
-    "garage": "garage",
-    "gym": "exercise_room",
-    "hallway": "corridor",
-    "kitchen": "kitchen",
-    "laundry room": "utility_room",
-    "utility room": "utility_room",
-    "lobby": "lobby",
-    "office": "home_office",
-    "staircase": "staircase",
-    "television room": "television_room",
-}
+# Matterport3D object labels -> ours, only where the meaning is the same (mpcat40 "table" is every
+# table, the closest to Gibson's dining-table; "appliances" mixes ovens and fridges, so it is left
+# out). Rooms: lrognav.categories.MP3D_ROOM_TO_GIBSON.
 MP3D_OBJECT_TO_GIBSON: dict[str, str] = {
     "chair": "chair",
     "sofa": "couch",

@@ -8,7 +8,7 @@ world frame (x east, y north, z up; yaw counter-clockwise from +x); produces
 Camera: pinhole at ``(x_m, y_m, camera_height_m)``, optical axis horizontal along the yaw, image
 ``width`` x ``height`` with square pixels and horizontal field of view ``hfov_deg`` (MuJoCo wants
 the vertical one; :func:`lrognav.world.scene.vertical_fov_deg` converts). Row 0 is the top of the
-image, column 0 its left; see :class:`CameraIntrinsics` for the pixel <-> ray rule.
+image, column 0 its left; see :attr:`Renderer.intrinsics` for the pixel <-> ray rule.
 
 Depth convention (lrog_spec 2.2 describes Habitat's sensor as SemExp consumes it):
 ``depth_m`` is metric depth **along the optical axis** (the z of the camera frame, not the ray
@@ -42,6 +42,7 @@ from types import TracebackType
 import numpy as np
 
 from lrognav.categories import GIBSON_OBJECTS, LABEL_NONE, LABEL_OFFSET, LABEL_OTHER
+from lrognav.mapping.projection import PinholeIntrinsics
 from lrognav.world.house import House
 from lrognav.world.scene import (
     SCENERY_GROUP,
@@ -75,25 +76,6 @@ class DepthNoise:
             raise ValueError("depth noise standard deviations must be >= 0")
         if not 0.0 <= self.dropout_prob <= 1.0:
             raise ValueError(f"dropout_prob must be in [0, 1], got {self.dropout_prob}")
-
-
-@dataclass(frozen=True)
-class CameraIntrinsics:
-    """Pinhole intrinsics in pixel-index coordinates.
-
-    Pixel ``(row v, col u)`` sees the camera-frame direction ``((u - cx_px) / fx_px,
-    (v - cy_px) / fy_px, 1)`` with x right, y down, z forward; ``cx_px = (W - 1) / 2``,
-    ``fx_px = (W / 2) / tan(hfov / 2)`` (SemExp's ``get_camera_matrix`` uses the same rule).
-    """
-
-    width: int
-    height: int
-    fx_px: float
-    fy_px: float
-    cx_px: float
-    cy_px: float
-    hfov_deg: float
-    vfov_deg: float
 
 
 @dataclass(frozen=True)
@@ -335,18 +317,16 @@ class Renderer:
         return gl, con
 
     @property
-    def intrinsics(self) -> CameraIntrinsics:
-        f = (self.width / 2.0) / np.tan(np.deg2rad(self.hfov_deg) / 2.0)
-        return CameraIntrinsics(
-            width=self.width,
-            height=self.height,
-            fx_px=float(f),
-            fy_px=float(f),
-            cx_px=(self.width - 1) / 2.0,
-            cy_px=(self.height - 1) / 2.0,
-            hfov_deg=self.hfov_deg,
-            vfov_deg=vertical_fov_deg(self.hfov_deg, self.width, self.height),
-        )
+    def intrinsics(self) -> PinholeIntrinsics:
+        """The camera's pinhole model: pixel ``(row v, col u)`` sees the camera-frame direction
+        ``((u - cx_px) / fx_px, (v - cy_px) / fy_px, 1)``, x right, y down, z forward, with
+        ``cx_px = (W - 1) / 2`` and ``fx_px = (W / 2) / tan(hfov / 2)`` (SemExp's
+        ``get_camera_matrix`` rule), the mapper's projection rule too."""
+        return PinholeIntrinsics.from_hfov(self.width, self.height, self.hfov_deg)
+
+    @property
+    def vfov_deg(self) -> float:
+        return vertical_fov_deg(self.hfov_deg, self.width, self.height)
 
     # ---- rendering --------------------------------------------------------------------------
     def _place_camera(self, x_m: float, y_m: float, yaw_rad: float) -> None:

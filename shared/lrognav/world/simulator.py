@@ -52,6 +52,7 @@ from lrognav.world.motion import (
 )
 
 if TYPE_CHECKING:
+    from lrognav.stages import Frame
     from lrognav.world.render import RenderedFrame
 
 
@@ -310,4 +311,23 @@ class Simulator:
             goal_category=self.episode.goal_category if self._episode else "",
             distance_to_goal_m=dist,
             result=self._scorer.result() if done else None,
+        )
+
+    # ---- what a robot would see ---------------------------------------------------------------
+    def frame(self, obs: Observation, stamp_ns: int = 0) -> Frame:
+        """``obs`` as the agent's stages read it: the odometry pose (never the true one), the
+        camera with its intrinsics, and the ground-truth labels for ``gt`` backends."""
+        from lrognav.stages import Frame
+
+        intrinsics = getattr(self._renderer, "intrinsics", None)
+        return Frame(
+            seq=obs.step,
+            depth_m=obs.depth_m,
+            pose=obs.odometry,
+            hfov_rad=math.radians(self.config.hfov_deg),
+            camera_height_m=self.config.camera_height_m,
+            rgb=obs.rgb,
+            intrinsics=intrinsics.to_message() if intrinsics is not None else None,
+            truth_labels=obs.labels,
+            stamp_ns=stamp_ns,
         )

@@ -1,10 +1,9 @@
 """One way to name a house everywhere: ``procedural:SEED`` or ``gibson:NAME``.
 
 Consumes a house spec string and optional paths (SemExp maps file, 3D Scene Graph folder,
-research-data root); produces a :class:`~lrognav.world.house.House`. The library function
-:func:`load_house` takes every path explicitly; :func:`add_house_arguments` and
-:func:`house_from_args` are the command-line glue every house-taking command shares, and only
-they read ``LROGNAV_DATA_DIR`` (as the default of ``--data-dir``).
+research-data root); produces a :class:`~lrognav.world.house.House`. :func:`load_house` takes
+every path explicitly and reads no environment; the command-line glue that fills them from
+flags and ``LROGNAV_DATA_DIR`` is :mod:`lrognav.cli.house_args`.
 
 Defaults under the data root (``--data-dir`` / ``LROGNAV_DATA_DIR``):
 - maps: ``gibson_semexp_v1.1/train/train_info.pbz2``
@@ -13,13 +12,10 @@ Defaults under the data root (``--data-dir`` / ``LROGNAV_DATA_DIR``):
 
 from __future__ import annotations
 
-import argparse
-import os
 from pathlib import Path
 
 from lrognav.world.house import House
 
-DATA_DIR_ENV = "LROGNAV_DATA_DIR"
 DEFAULT_HOUSE = "procedural:0"
 MAPS_RELATIVE = Path("gibson_semexp_v1.1/train/train_info.pbz2")
 ROOMS_RELATIVE = Path("gibson_3dsg/tiny_verified")
@@ -71,7 +67,7 @@ def load_house(
         if data_dir is None:
             raise HouseSpecError(
                 f"house {spec!r} needs the SemExp maps: pass --maps FILE, or --data-dir DIR "
-                f"(or set {DATA_DIR_ENV}) holding {MAPS_RELATIVE}"
+                f"(or set LROGNAV_DATA_DIR) holding {MAPS_RELATIVE}"
             )
         maps = Path(data_dir) / MAPS_RELATIVE
     maps = Path(maps)
@@ -94,62 +90,3 @@ def load_house(
         return load_gibson_house(arg, maps, rooms_dir)
     except GibsonError as exc:
         raise HouseSpecError(str(exc)) from exc
-
-
-def add_house_arguments(parser: argparse.ArgumentParser) -> None:
-    """``--house``, ``--maps``, ``--rooms-dir``, ``--data-dir`` for a house-taking command."""
-    group = parser.add_argument_group("house")
-    group.add_argument(
-        "--house",
-        default=DEFAULT_HOUSE,
-        metavar="SPEC",
-        help=f"procedural:SEED or gibson:NAME (default {DEFAULT_HOUSE})",
-    )
-    group.add_argument(
-        "--maps",
-        type=Path,
-        default=None,
-        metavar="FILE",
-        help=f"SemExp train_info.pbz2 for gibson: houses (default DATA/{MAPS_RELATIVE})",
-    )
-    group.add_argument(
-        "--rooms-dir",
-        type=Path,
-        default=None,
-        metavar="DIR",
-        help=f"folder of 3D Scene Graph NAME.scn files (default DATA/{ROOMS_RELATIVE} if present)",
-    )
-    group.add_argument(
-        "--data-dir",
-        type=Path,
-        default=None,
-        metavar="DIR",
-        help=f"research-data root (default ${DATA_DIR_ENV})",
-    )
-
-
-def data_dir_from_args(args: argparse.Namespace) -> Path | None:
-    """``--data-dir``, else ``$LROGNAV_DATA_DIR``, else None."""
-    if getattr(args, "data_dir", None) is not None:
-        return Path(args.data_dir)
-    env = os.environ.get(DATA_DIR_ENV)
-    return Path(env) if env else None
-
-
-def house_from_args(args: argparse.Namespace) -> House:
-    """The house the arguments added by :func:`add_house_arguments` name.
-
-    Raises :class:`lrognav.cli.CliError` (one line, no traceback) for a wrong spec or path.
-    """
-    from lrognav.cli import CliError
-    from lrognav.world.procedural import GenerationError
-
-    try:
-        return load_house(
-            args.house,
-            maps=getattr(args, "maps", None),
-            rooms_dir=getattr(args, "rooms_dir", None),
-            data_dir=data_dir_from_args(args),
-        )
-    except (HouseSpecError, GenerationError) as exc:
-        raise CliError(str(exc)) from None

@@ -1,0 +1,334 @@
+"""The stage protocols and the one table of their backends.
+
+Consumes nothing; produces the typed :class:`Frame` every stage reads, the three stage protocols
+(:class:`Segmenter`, :class:`RoomClassifier`, :class:`GoalPolicy`) and :data:`BACKENDS`, the
+table that the services, ``lrognav eval``, ``lrognav demo``, the CLI help and the contract cards
+all read, the way :mod:`lrognav.topics` serves keys. Nothing else names a backend.
+
+Adding a backend is one :class:`Backend` entry here plus its module: the entry names the factory
+as ``"module:function"`` (imported only when the backend is built, so the table itself pulls in
+neither onnxruntime nor torch), the dataclass of its settings (defaults in code; a service passes
+its config and the factory receives the fields it declares), the topics its service reads, the
+pip extra it needs and one line of help.
+
+Stage kinds:
+- ``segmenter``: ``segment(frame) -> labels`` (H, W) uint8 in the :mod:`lrognav.categories` label
+  convention; reads ``frame.rgb`` and ``frame.depth_m`` (the ``gt`` backend reads the simulator's
+  ``frame.truth_labels`` instead).
+- ``rooms``: ``classify(frame) -> RoomBelief`` (most likely rooms first). The perception issue
+  adds its backends; the goal predictor already takes the belief as a side input.
+- ``goal``: ``select(snapshot, target, room_belief) -> GoalDecision``; ``room_belief`` is the
+  latest ``perception/room`` value (not joined to the frame) or None.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib
+from collections.abc import Mapping
+from dataclasses import dataclass
+from enum import StrEnum
+from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
+
+import numpy as np
+
+from lrognav import messages as m
+
+if TYPE_CHECKING:  # the table must not pull in the planner's or a model's dependencies
+    from lrognav.mapping.snapshot import MapSnapshot
+    from lrognav.planning.policies import GoalDecision
+
+
+class StageKind(StrEnum):
+    SEGMENTER = "segmenter"
+    ROOMS = "rooms"
+    GOAL = "goal"
+
+
+# ---- the frame every stage reads --------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Frame:
+    """One capture as the stages see it, in process and behind ``sensor/rgbd`` alike.
+
+    ``rgb`` (H, W, 3) uint8 (None where a stage runs without it: the ``gt`` segmenter service
+    sees only the simulator's labels); ``depth_m`` (H, W) float32, 0 = no reading; ``pose`` the
+    odometry pose the frame was taken at; ``intrinsics`` as the camera reports them (None: the
+    mapper derives them from ``hfov_rad``). ``truth_labels``: the simulator's per-pixel labels,
+    present only in simulation, read only by ground-truth backends. Fields a stage does not
+    read may be None (the ``gt`` segmenter service sees only labels).
+    """
+
+    seq: int
+    depth_m: np.ndarray | None = None
+    pose: m.Pose2D | None = None
+    hfov_rad: float | None = None
+    camera_height_m: float | None = None
+    rgb: np.ndarray | None = None
+    intrinsics: m.CameraIntrinsics | None = None
+    truth_labels: np.ndarray | None = None
+    stamp_ns: int = 0
+
+    @classmethod
+    def from_message(cls, msg: m.RgbdFrame, truth: m.SemanticFrame | None = None) -> Frame:
+        """The frame of a received ``RgbdFrame`` (and, in simulation, its ground-truth labels)."""
+        return cls(
+            seq=msg.seq,
+            depth_m=msg.depth_m,
+            pose=msg.pose,
+            hfov_rad=msg.hfov_rad,
+            camera_height_m=msg.camera_height_m,
+            rgb=msg.rgb,
+            intrinsics=msg.intrinsics,
+            truth_labels=None if truth is None else truth.labels,
+            stamp_ns=msg.stamp_ns,
+        )
+
+    def to_message(self) -> m.RgbdFrame:
+        if self.rgb is None or self.depth_m is None or self.pose is None:
+            raise ValueError(f"frame {self.seq}: an RgbdFrame needs rgb, depth and a pose")
+        return m.RgbdFrame(
+            stamp_ns=self.stamp_ns,
+            seq=self.seq,
+            rgb=self.rgb,
+            depth_m=self.depth_m,
+            hfov_rad=self.hfov_rad,
+            camera_height_m=self.camera_height_m,
+            pose=self.pose,
+            intrinsics=self.intrinsics,
+        )
+
+
+# ---- the stage protocols ----------------------------------------------------------------------
+
+
+@runtime_checkable
+class Segmenter(Protocol):
+    def reset(self, episode_seed: int = 0) -> None:
+        """A new episode (seeded backends restart their random stream)."""
+        ...
+
+    def segment(self, frame: Frame) -> np.ndarray:
+        """Per-pixel labels (H, W) uint8 for ``frame``."""
+        ...
+
+
+@runtime_checkable
+class RoomClassifier(Protocol):
+    def reset(self, episode_seed: int = 0) -> None: ...
+
+    def classify(self, frame: Frame) -> m.RoomBelief:
+        """The rooms the camera most likely sees, most likely first."""
+        ...
+
+
+@runtime_checkable
+class GoalPolicy(Protocol):
+    def reset(self, target: str, episode_seed: int = 0) -> None:
+        """Start an episode looking for ``target`` (a goal category)."""
+        ...
+
+    def select(
+        self, snapshot: MapSnapshot, target: str, room_belief: m.RoomBelief | None
+    ) -> GoalDecision:
+        """The long-term goal for this frame's map."""
+        ...
+
+
+PROTOCOLS: Mapping[StageKind, type] = {
+    StageKind.SEGMENTER: Segmenter,
+    StageKind.ROOMS: RoomClassifier,
+    StageKind.GOAL: GoalPolicy,
+}
+
+# The service that runs each kind of stage, and the config field that picks the backend.
+SERVICE_OF_KIND: Mapping[StageKind, tuple[str, str]] = {
+    StageKind.SEGMENTER: ("perception", "backend"),
+    StageKind.ROOMS: ("room_clip", "backend"),
+    StageKind.GOAL: ("goal_predictor", "method"),
+}
+
+
+# ---- backend settings -------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class GroundTruthSegmenterSettings:
+    """``gt``: the simulator's labels through a seeded detector-error model (identity at 0)."""
+
+    miss_probability: float = dataclasses.field(
+        default=0.0, metadata={"help": "gt: drop a segment with this probability"}
+    )
+    confusion_probability: float = dataclasses.field(
+        default=0.0, metadata={"help": "gt: relabel a segment"}
+    )
+    min_area_px: int = dataclasses.field(
+        default=0, metadata={"help": "gt: segments smaller than this are missed"}
+    )
+    erode_px: int = dataclasses.field(
+        default=0, metadata={"help": "gt: erode masks by this many pixels"}
+    )
+    seed: int = dataclasses.field(default=0, metadata={"help": "error-model seed"})
+
+
+@dataclass(frozen=True)
+class FrontierSettings:
+    seed: int = 0
+    replan_every_steps: int = 10
+
+
+@dataclass(frozen=True)
+class RandomGoalSettings:
+    seed: int = 0
+
+
+# ---- the table --------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Backend:
+    """One implementation of one stage kind."""
+
+    kind: StageKind
+    name: str
+    factory: str  # "module:function", called with an instance of ``settings``
+    settings: type
+    help: str
+    inputs: tuple[str, ...] = ()  # topics its service subscribes for it
+    extra: str | None = None  # pip install "lrognav[<extra>]" provides what it imports
+
+
+BACKENDS: tuple[Backend, ...] = (
+    Backend(
+        StageKind.SEGMENTER,
+        "gt",
+        "lrognav.perception.gt:build_segmenter",
+        GroundTruthSegmenterSettings,
+        "simulator ground-truth labels, optionally through a detector-error model",
+        inputs=("sim/semantic",),
+    ),
+    Backend(
+        StageKind.GOAL,
+        "fbe",
+        "lrognav.planning.goal_backends:build_frontier",
+        FrontierSettings,
+        "frontier-based exploration: the nearest reachable frontier, re-chosen every T steps",
+        inputs=("map/semantic", "task/goal"),
+        extra="planner",
+    ),
+    Backend(
+        StageKind.GOAL,
+        "random",
+        "lrognav.planning.goal_backends:build_random",
+        RandomGoalSettings,
+        "random baseline: a uniformly random reachable cell",
+        inputs=("map/semantic", "task/goal"),
+        extra="planner",
+    ),
+)
+
+
+class UnknownBackendError(ValueError):
+    """A backend name that the table does not hold; the message lists the known ones."""
+
+
+def backends(kind: StageKind | str) -> tuple[Backend, ...]:
+    kind = StageKind(kind)
+    return tuple(b for b in BACKENDS if b.kind == kind)
+
+
+def backend_names(kind: StageKind | str) -> tuple[str, ...]:
+    return tuple(b.name for b in backends(kind))
+
+
+def backend(kind: StageKind | str, name: str) -> Backend:
+    """The entry for ``name``; :class:`UnknownBackendError` lists the known names."""
+    kind = StageKind(kind)
+    for b in backends(kind):
+        if b.name == name:
+            return b
+    known = ", ".join(backend_names(kind)) or "none yet"
+    raise UnknownBackendError(f"unknown {kind.value} backend {name!r}; known: {known}")
+
+
+def settings_for(entry: Backend, config: Any = None) -> Any:
+    """``entry.settings`` filled from the same-named fields of ``config`` (a dataclass or a
+    mapping); fields the config lacks keep their defaults."""
+    if config is None:
+        values: Mapping[str, Any] = {}
+    elif isinstance(config, Mapping):
+        values = config
+    elif dataclasses.is_dataclass(config):
+        values = {f.name: getattr(config, f.name) for f in dataclasses.fields(config)}
+    else:
+        raise TypeError(f"settings come from a dataclass or a mapping, not {type(config)}")
+    names = {f.name for f in dataclasses.fields(entry.settings)}
+    return entry.settings(**{k: v for k, v in values.items() if k in names})
+
+
+def build(kind: StageKind | str, name: str, config: Any = None) -> Any:
+    """Build backend ``name`` of ``kind`` with settings taken from ``config``.
+
+    Raises :class:`UnknownBackendError` for an unknown name and ``ImportError`` naming the pip
+    extra when the backend's dependencies are not installed.
+    """
+    entry = backend(kind, name)
+    module_name, _, function = entry.factory.partition(":")
+    try:
+        module = importlib.import_module(module_name)
+    except ImportError as exc:
+        hint = f' (pip install "lrognav[{entry.extra}]")' if entry.extra else ""
+        raise ImportError(
+            f"{entry.kind.value} backend {entry.name!r} needs {exc.name}{hint}"
+        ) from exc
+    stage = getattr(module, function)(settings_for(entry, config))
+    protocol = PROTOCOLS[entry.kind]
+    if not isinstance(stage, protocol):
+        raise TypeError(f"{entry.factory} built {type(stage).__name__}, not a {protocol.__name__}")
+    return stage
+
+
+def markdown_table(kind: StageKind | str | None = None) -> str:
+    """The backends as Markdown (README, contract cards, ``lrognav backends --markdown``)."""
+    rows = [
+        "| stage | backend | service setting | reads | extra | what |",
+        "|---|---|---|---|---|---|",
+    ]
+    for b in BACKENDS if kind is None else backends(kind):
+        service, field_name = SERVICE_OF_KIND[b.kind]
+        env = f"`LROGNAV_{service.upper()}_{field_name.upper()}={b.name}`"
+        reads = ", ".join(f"`{t}`" for t in b.inputs) or "-"
+        rows.append(
+            f"| {b.kind.value} | `{b.name}` | {env} | {reads} | {b.extra or '-'} | {b.help} |"
+        )
+    return "\n".join(rows)
+
+
+def with_backend_settings(kind: StageKind | str, base: type, name: str) -> type:
+    """``base`` (a service's frozen config dataclass) plus every field of the settings of
+    ``kind``'s backends that ``base`` does not have, with their defaults and help, so a new
+    backend's settings reach the service's environment variables and flags with no edit there.
+    Fields of the same name are one setting (``seed``); the first backend's default wins."""
+    import typing
+
+    have = {f.name for f in dataclasses.fields(base)}
+    extra: list[tuple[str, Any, Any]] = []
+    for entry in backends(kind):
+        hints = typing.get_type_hints(entry.settings)
+        for f in dataclasses.fields(entry.settings):
+            if f.name in have:
+                continue
+            have.add(f.name)
+            help_text = f.metadata.get("help") or f"{entry.name}: {f.name.replace('_', ' ')}"
+            extra.append(
+                (
+                    f.name,
+                    hints[f.name],
+                    dataclasses.field(default=f.default, metadata={"help": help_text}),
+                )
+            )
+    cls = dataclasses.make_dataclass(name, extra, bases=(base,), frozen=True)
+    cls.__module__ = base.__module__
+    cls.__doc__ = base.__doc__
+    return cls

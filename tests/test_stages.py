@@ -1,0 +1,218 @@
+"""The stage registry: every backend is reachable from every entry point, unknown names are one
+clear error, the cards show the table, and no backend is named outside it and its module."""
+
+from __future__ import annotations
+
+import argparse
+import ast
+import dataclasses
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from lrognav import messages as m
+from lrognav import stages
+from lrognav.agent import AgentConfig, ObjectNavAgent
+from lrognav.cli import build_parser
+from lrognav.config import load_config
+from lrognav.evaluation import EvalConfig
+from lrognav.stages import BACKENDS, Frame, StageKind, UnknownBackendError
+from lrognav.tools.demo import DemoConfig
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _service_config(kind: StageKind):  # noqa: ANN202
+    if kind == StageKind.SEGMENTER:
+        from services.perception.service import PerceptionConfig
+
+        return PerceptionConfig
+    if kind == StageKind.GOAL:
+        from services.goal_predictor.service import GoalPredictorConfig
+
+        return GoalPredictorConfig
+    pytest.skip(f"no service runs {kind.value} backends yet")
+
+
+def _subparser(command: str) -> argparse.ArgumentParser:
+    parser = build_parser()
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    return sub.choices[command]
+
+
+@pytest.mark.parametrize("entry", BACKENDS, ids=lambda b: f"{b.kind.value}-{b.name}")
+def test_every_backend_is_reachable_from_every_entry_point(entry: stages.Backend) -> None:
+    # the library: built, and it honours its protocol
+    stage = stages.build(entry.kind, entry.name)
+    assert isinstance(stage, stages.PROTOCOLS[entry.kind])
+    # its service: the environment variable and the flag the card names
+    service, setting = stages.SERVICE_OF_KIND[entry.kind]
+    cfg_cls = _service_config(entry.kind)
+    env = {f"LROGNAV_{service.upper()}_{setting.upper()}": entry.name}
+    cfg, _ = load_config(cfg_cls, service, [], env=env)
+    assert getattr(cfg, setting) == entry.name
+    cfg, _ = load_config(cfg_cls, service, [f"--{setting}", entry.name], env={})
+    assert getattr(cfg, setting) == entry.name
+    # every settings field of the backend is a field of its service's config
+    names = {f.name for f in dataclasses.fields(cfg_cls)}
+    assert {f.name for f in dataclasses.fields(entry.settings)} <= names
+    # lrognav eval / lrognav demo, the in-process agent
+    flag = {StageKind.GOAL: "--method", StageKind.SEGMENTER: "--perception"}[entry.kind]
+    for command in ("eval", "demo"):
+        argv = [flag, entry.name] + (["--out", "x"] if command == "eval" else [])
+        ns = _subparser(command).parse_args(argv)
+        assert getattr(ns, flag.lstrip("-")) == entry.name
+        assert entry.name in _subparser(command).format_help()
+    field_name = {StageKind.GOAL: "method", StageKind.SEGMENTER: "perception"}[entry.kind]
+    EvalConfig(**{field_name: entry.name})
+    DemoConfig(**{field_name: entry.name})
+    agent_field = {StageKind.GOAL: "method", StageKind.SEGMENTER: "segmenter"}[entry.kind]
+    ObjectNavAgent(AgentConfig(**{agent_field: entry.name}))
+    # the contract card
+    card = (ROOT / "services" / service / "README.md").read_text()
+    assert f"| `{entry.name}` |" in card
+
+
+@pytest.mark.parametrize("kind", [StageKind.SEGMENTER, StageKind.GOAL])
+def test_an_unknown_backend_is_one_error_listing_the_known(kind: StageKind) -> None:
+    known = ", ".join(stages.backend_names(kind))
+    with pytest.raises(
+        UnknownBackendError, match=f"unknown {kind.value} backend 'nope'; known: {known}"
+    ):
+        stages.build(kind, "nope")
+    service, setting = stages.SERVICE_OF_KIND[kind]
+    with pytest.raises(ValueError, match=f"known: {known}"):
+        load_config(_service_config(kind), service, [f"--{setting}", "nope"], env={})
+    flag = {StageKind.GOAL: "--method", StageKind.SEGMENTER: "--perception"}[kind]
+    with pytest.raises(SystemExit):
+        _subparser("eval").parse_args([flag, "nope", "--out", "x"])
+    with pytest.raises(ValueError, match="known"):
+        EvalConfig(**{"method" if kind == StageKind.GOAL else "perception": "nope"})
+    with pytest.raises(UnknownBackendError, match="known: none yet"):
+        stages.backend(StageKind.ROOMS, "clip")
+
+
+def test_settings_come_from_the_services_config_and_defaults() -> None:
+    from services.perception.service import PerceptionConfig
+
+    cfg, _ = load_config(PerceptionConfig, "perception", ["--min-area-px", "7"], env={})
+    seg = stages.build(StageKind.SEGMENTER, "gt", cfg)
+    assert seg.errors.min_area_px == 7 and seg.errors.miss_probability == 0.0
+    assert stages.settings_for(stages.backend("goal", "fbe"), {"seed": 4}).replan_every_steps == 10
+    with pytest.raises(TypeError):
+        stages.settings_for(stages.backend("goal", "fbe"), 3)
+
+
+def test_a_missing_dependency_names_the_extra(monkeypatch: pytest.MonkeyPatch) -> None:
+    fake = dataclasses.replace(
+        stages.backend("goal", "fbe"), name="ghost", factory="lrognav_no_such_module:build"
+    )
+    monkeypatch.setattr(stages, "BACKENDS", (*stages.BACKENDS, fake))
+    with pytest.raises(ImportError, match=r"lrognav\[planner\]"):
+        stages.build("goal", "ghost")
+
+
+def test_frames_round_trip_through_the_wire_message() -> None:
+    rgb = np.zeros((12, 16, 3), np.uint8)
+    frame = Frame(
+        seq=3,
+        depth_m=np.ones((12, 16), np.float32),
+        pose=m.Pose2D(x_m=1, y_m=2, yaw_rad=0.5),
+        hfov_rad=1.38,
+        camera_height_m=0.88,
+        rgb=rgb,
+        intrinsics=m.CameraIntrinsics(fx_px=9.5, fy_px=9.5, cx_px=7.5, cy_px=5.5),
+        stamp_ns=42,
+    )
+    back = Frame.from_message(frame.to_message())
+    assert back.intrinsics == frame.intrinsics and back.pose == frame.pose
+    assert (back.seq, back.stamp_ns, back.truth_labels) == (3, 42, None)
+    with pytest.raises(ValueError, match="needs rgb"):
+        Frame(seq=0).to_message()
+
+
+def test_readme_and_cards_show_the_backend_table() -> None:
+    readme = (ROOT / "README.md").read_text()
+    table = readme.split("<!-- backends:begin -->")[1].split("<!-- backends:end -->")[0].strip()
+    assert table == stages.markdown_table()
+    for kind in (StageKind.SEGMENTER, StageKind.GOAL):
+        card = (ROOT / "services" / stages.SERVICE_OF_KIND[kind][0] / "README.md").read_text()
+        part = card.split("<!-- backends:begin -->")[1].split("<!-- backends:end -->")[0].strip()
+        assert part == stages.markdown_table(kind)
+
+
+# ---- import rules -------------------------------------------------------------------------------
+
+
+def _imports(path: Path) -> list[str]:
+    names: list[str] = []
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Import):
+            names += [a.name for a in node.names]
+        elif isinstance(node, ast.ImportFrom) and node.module:
+            names.append(node.module)
+    return names
+
+
+def test_the_library_never_imports_cli_tools_or_transport() -> None:
+    lib = ROOT / "shared" / "lrognav"
+    offenders = []
+    for path in lib.rglob("*.py"):
+        rel = path.relative_to(lib)
+        if rel.parts[0] in ("cli", "tools", "transport") or rel.name == "__main__.py":
+            continue
+        bad = [n for n in _imports(path) if re.match(r"lrognav\.(cli|tools|transport)(\.|$)", n)]
+        if bad:
+            offenders.append(f"{rel}: {bad}")
+    assert not offenders, offenders
+
+
+def test_library_code_reads_no_environment() -> None:
+    """Only the CLI, the bus tools, the transport (bus settings) and the service entry points
+    read the environment; library functions take paths and settings as arguments."""
+    lib = ROOT / "shared" / "lrognav"
+    allowed = {"cli", "tools", "transport", "config.py"}
+    offenders = []
+    for path in lib.rglob("*.py"):
+        rel = path.relative_to(lib)
+        if rel.parts[0] in allowed:
+            continue
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Attribute) and node.attr in ("environ", "getenv", "putenv"):
+                # the renderer names MUJOCO_GL in its error messages only
+                if rel.name == "render.py" and isinstance(node.value, ast.Name):
+                    continue
+                offenders.append(f"{rel}:{node.lineno}")
+    assert not offenders, offenders
+
+
+def test_no_backend_is_named_outside_the_registry_and_its_module() -> None:
+    """A backend name as a string literal in a choice list, Literal or comparison would be a
+    second table; only stages.py, the backend's own module and tests may spell them."""
+    names = {b.name for b in BACKENDS}
+    own_modules = {b.factory.split(":")[0] for b in BACKENDS}
+    files = [*(ROOT / "shared" / "lrognav").rglob("*.py"), *(ROOT / "services").rglob("*.py")]
+    offenders = []
+    for path in files:
+        module = (
+            ".".join(path.relative_to(ROOT / "shared").with_suffix("").parts)
+            if "shared" in path.parts
+            else ""
+        )
+        if path.name == "stages.py" or module in own_modules:
+            continue
+        for node in ast.walk(ast.parse(path.read_text())):
+            literal_sets = []
+            if isinstance(node, (ast.Tuple, ast.List, ast.Set)):
+                literal_sets.append([e.value for e in node.elts if isinstance(e, ast.Constant)])
+            if isinstance(node, ast.Compare):
+                literal_sets.append(
+                    [c.value for c in node.comparators if isinstance(c, ast.Constant)]
+                )
+            for values in literal_sets:
+                hit = [v for v in values if isinstance(v, str) and v in names]
+                if hit:
+                    offenders.append(f"{path.relative_to(ROOT)}:{node.lineno}: {hit}")
+    assert not offenders, offenders
