@@ -55,6 +55,7 @@ class GoalPredictorService:
         self.room_belief: m.RoomBelief | None = None
         self.target: str | None = None
         self.task_stamp_ns: int | None = None  # = the stamp of its episode's frame 0
+        self.policy_episode: int | None = None  # the task stamp the policy was last reset for
         self.pending: m.SemanticMap | None = None  # a map that came before its task goal
         self.last_frame: tuple[int, int] | None = None
         self.last_goal: m.LongTermGoal | None = None
@@ -85,10 +86,15 @@ class GoalPredictorService:
         if frame == self.last_frame and self.last_goal is not None:
             self.pub_goal.put(self.last_goal)  # a resent frame: same answer, no second decision
             return
-        if msg.seq == 0:
-            self.policy.reset(self.target)
-        elif self.last_frame is not None and msg.stamp_ns < self.last_frame[1]:
+        if self.last_frame is not None and msg.seq > 0 and msg.stamp_ns < self.last_frame[1]:
             return  # a late copy of an older frame
+        # A new episode starts at frame 0; a (re)started process joins one in its middle, so the
+        # policy is also reset the first time it sees a map of a task it was not reset for.
+        if msg.seq == 0 or self.policy_episode != self.task_stamp_ns:
+            self.policy.reset(self.target)
+            self.policy_episode = self.task_stamp_ns
+            if msg.seq > 0:
+                self.svc.log.info("joined the episode at frame %d: policy reset", msg.seq)
         reads = getattr(self.policy, "map_channels", None)
         snapshot = MapSnapshot.from_message(msg, only=reads(self.target) if reads else None)
         decision = self.policy.select(snapshot, self.target, self.room_belief)
