@@ -99,10 +99,12 @@ class RawSample:
     arrival_ns: int
     shm: bool = False
     deleted: bool = False
+    attachment: bytes | None = None  # rmw_zenoh samples carry their sequence number and GID here
 
 
 def _raw(sample: zenoh.Sample) -> RawSample:
     payload = sample.payload
+    attachment = sample.attachment
     return RawSample(
         key=str(sample.key_expr),
         payload=payload.to_bytes(),
@@ -110,6 +112,7 @@ def _raw(sample: zenoh.Sample) -> RawSample:
         arrival_ns=time.time_ns(),
         shm=payload.as_shm() is not None,
         deleted=sample.kind == zenoh.SampleKind.DELETE,
+        attachment=None if attachment is None else attachment.to_bytes(),
     )
 
 
