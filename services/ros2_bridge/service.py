@@ -1,0 +1,225 @@
+"""The ROS 2 bridge process (``python -m services.ros2_bridge``, ``lrognav-ros2-bridge``); see
+README.md.
+
+Consumes ``sensor/odom``, ``sensor/rgbd``, ``map/semantic``, ``goal/long_term`` and
+``episode/status`` from the bus, and ``/cmd_vel`` and ``/lrognav/target`` from ROS 2 nodes on
+rmw_zenoh; produces the ROS 2 topics (``lrognav.ros2.bridge.TOPICS``) and ``cmd/vel`` and
+``task/goal``. The node and each endpoint hold rmw_zenoh liveliness tokens, so ``ros2 node
+list`` and ``ros2 topic list`` show them. The bridge only forwards: it never repeats a velocity
+command, so when ROS stops sending, the base's watchdog stops the base. A ROS sample with a bad
+attachment, malformed CDR or an impossible value is counted by reason, logged and dropped.
+"""
+
+from __future__ import annotations
+
+import collections
+import os
+from dataclasses import dataclass, field
+from typing import Literal, NoReturn
+
+from lrognav import messages as m
+from lrognav.ros2 import bridge as b
+from lrognav.ros2.convert import CdrError, Frames, RosCodec
+from lrognav.ros2.wire import (
+    Attachment,
+    AttachmentError,
+    Distro,
+    History,
+    RosNode,
+    check_domain_id,
+    check_namespace,
+    check_node_name,
+    parse_qos_overrides,
+)
+from lrognav.topics import topic
+from lrognav.transport.bus import RawSample
+from lrognav.transport.rmw_zenoh import RmwPublisher, declare_tokens, session_zid
+from lrognav.transport.service import Service, service_main
+
+NAME = "ros2_bridge"
+
+
+@dataclass(frozen=True)
+class Ros2BridgeConfig:
+    """Show the stack to ROS 2 nodes on rmw_zenoh, and take /cmd_vel and a target from them."""
+
+    distro: Literal["humble", "jazzy"] = field(
+        default="jazzy", metadata={"help": "rmw_zenoh key form: humble (no type hash) or jazzy"}
+    )
+    domain_id: int | None = field(
+        default=None, metadata={"help": "ROS domain id (default $ROS_DOMAIN_ID, else 0)"}
+    )
+    namespace: str = field(default="/", metadata={"help": "ROS namespace of the node and topics"})
+    node_name: str = field(default="lrognav_bridge", metadata={"help": "ROS node name"})
+    qos: tuple[str, ...] = field(
+        default=(),
+        metadata={
+            "help": "per-topic QoS, e.g. camera/color/image_raw=sensor_data,odom=best_effort/10"
+        },
+    )
+    odom_frame: str = field(default="odom", metadata={"help": "odometry frame id"})
+    base_frame: str = field(default="base_link", metadata={"help": "robot body frame id"})
+    camera_frame: str = field(
+        default="camera_color_optical_frame", metadata={"help": "camera optical frame id"}
+    )
+    map_frame: str = field(
+        default="odom", metadata={"help": "frame of /lrognav/map and /lrognav/goal"}
+    )
+
+    def __post_init__(self) -> None:
+        if self.domain_id is not None:
+            check_domain_id(self.domain_id)
+        check_namespace(self.namespace)
+        check_node_name(self.node_name)
+        b.endpoints(  # validates the overrides against the topic table
+            RosNode(Distro(self.distro), 0, self.namespace, self.node_name, "0"),
+            RosCodec(Distro(self.distro)),
+            parse_qos_overrides(self.qos),
+        )
+
+    def resolved_domain_id(self) -> int:
+        if self.domain_id is not None:
+            return self.domain_id
+        text = os.environ.get("ROS_DOMAIN_ID", "").strip()
+        try:
+            return check_domain_id(int(text)) if text else 0
+        except ValueError:
+            raise ValueError(f"ROS_DOMAIN_ID={text!r} is not a domain id in 0..232") from None
+
+
+class RejectedSample(ValueError):
+    """A ROS sample the bridge dropped (the details are in the message)."""
+
+    reason = "rejected"
+
+
+class BadAttachment(RejectedSample):
+    reason = "attachment"
+
+
+class BadPayload(RejectedSample):
+    """Malformed CDR, or a value the stack cannot take (a NaN speed, an unknown category)."""
+
+    reason = "payload"
+
+
+class Ros2Bridge:
+    """Every handler runs on the service's spin thread."""
+
+    def __init__(self, cfg: Ros2BridgeConfig, svc: Service) -> None:
+        self.cfg = cfg
+        self.svc = svc
+        bus = svc.bus
+        assert bus is not None
+        self.codec = RosCodec(Distro(cfg.distro))
+        self.frames = Frames(cfg.odom_frame, cfg.base_frame, cfg.camera_frame, cfg.map_frame)
+        self.node = RosNode(
+            Distro(cfg.distro),
+            cfg.resolved_domain_id(),
+            cfg.namespace,
+            cfg.node_name,
+            session_zid(bus),
+        )
+        self.endpoints = b.endpoints(self.node, self.codec, parse_qos_overrides(cfg.qos))
+        self.rejected: collections.Counter[str] = collections.Counter()
+        self._cmd_seq = 0
+        self._target_seq = 0
+        self.pubs = {
+            name: RmwPublisher(bus, ep)
+            for name, ep in self.endpoints.items()
+            if ep.kind == b.ODOM.kind
+        }
+        for name, handler in ((b.CMD_VEL.name, self.on_cmd_vel), (b.TARGET.name, self.on_target)):
+            ep = self.endpoints[name]
+            depth = ep.qos.depth if ep.qos.history == History.KEEP_LAST and ep.qos.depth else 1024
+            svc.subscribe_raw(ep.key, handler, queue_length=depth)
+        self._cmd_vel = svc.publisher(topic("cmd/vel"))
+        self._task = svc.publisher(topic("task/goal"))
+        svc.subscribe(topic("sensor/odom"), self.on_odom, latest=True)
+        svc.subscribe(topic("sensor/rgbd"), self.on_rgbd, latest=True)
+        svc.subscribe(topic("map/semantic"), self.on_map, latest=True)
+        svc.subscribe(topic("goal/long_term"), self.on_goal)
+        svc.subscribe(topic("episode/status"), self.on_status)
+        # Tokens last: a ROS tool that sees the node can subscribe at once and get data.
+        tokens = [self.node.token, *(ep.token for ep in self.endpoints.values())]
+        self._tokens = declare_tokens(bus, tokens)
+        svc.log.info(
+            "ROS 2 node %s%s%s on domain %d (%s keys); /cmd_vel key %s",
+            cfg.namespace.rstrip("/"),
+            "/",
+            cfg.node_name,
+            self.node.domain_id,
+            cfg.distro,
+            self.endpoints[b.CMD_VEL.name].key,
+        )
+
+    def _put(self, ros_topic: b.RosTopic, msg: object) -> None:
+        self.pubs[ros_topic.name].put(self.codec.encode(msg))
+
+    def _wanted(self, ros_topic: b.RosTopic) -> bool:
+        return self.pubs[ros_topic.name].has_subscribers()
+
+    # ---- lrognav -> ROS ---------------------------------------------------------------------
+    def on_odom(self, msg: m.Odometry) -> None:
+        self._put(b.ODOM, self.codec.odometry(msg, self.frames))
+        self._put(b.TF, self.codec.odometry_tf(msg, self.frames))
+
+    def on_rgbd(self, msg: m.RgbdFrame) -> None:
+        # Images are megabytes of CDR: build them only for a subscriber.
+        if self._wanted(b.COLOR):
+            self._put(b.COLOR, self.codec.color_image(msg, self.frames))
+        if self._wanted(b.DEPTH):
+            self._put(b.DEPTH, self.codec.depth_image(msg, self.frames))
+        self._put(b.CAMERA_INFO, self.codec.camera_info(msg, self.frames))
+        self._put(b.TF, self.codec.camera_tf(msg, self.frames))
+
+    def on_map(self, msg: m.SemanticMap) -> None:
+        if self._wanted(b.MAP):
+            self._put(b.MAP, self.codec.occupancy_grid(msg, self.frames))
+
+    def on_goal(self, msg: m.LongTermGoal) -> None:
+        self._put(b.GOAL, self.codec.goal_pose(msg, self.frames))
+
+    def on_status(self, msg: m.EpisodeStatus) -> None:
+        self._put(b.STATUS, self.codec.status_string(msg))
+
+    # ---- ROS -> lrognav -----------------------------------------------------------------------
+    def _reject(self, what: str, error: type[RejectedSample], exc: Exception) -> NoReturn:
+        """Count, then raise for the service's rate-limited log (one line per kind of error)
+        and its handler_errors counter."""
+        self.rejected[f"{what}:{error.reason}"] += 1
+        raise error(f"{what}: {error.reason}: {exc}") from None
+
+    def _check_attachment(self, what: str, sample: RawSample) -> None:
+        try:
+            Attachment.decode(sample.attachment)
+        except AttachmentError as exc:
+            # rmw_zenoh's own subscribers drop such samples too.
+            self._reject(what, BadAttachment, exc)
+
+    def on_cmd_vel(self, sample: RawSample) -> None:
+        self._check_attachment(b.CMD_VEL.name, sample)
+        try:
+            cmd = self.codec.velocity_command(sample.payload, seq=self._cmd_seq)
+        except CdrError as exc:
+            self._reject(b.CMD_VEL.name, BadPayload, exc)
+        self._cmd_vel.put(cmd)
+        self._cmd_seq += 1
+
+    def on_target(self, sample: RawSample) -> None:
+        self._check_attachment(b.TARGET.name, sample)
+        try:
+            goal = self.codec.task_goal(sample.payload, seq=self._target_seq)
+        except CdrError as exc:
+            self._reject(b.TARGET.name, BadPayload, exc)
+        self._task.put(goal)
+        self._target_seq += 1
+        self.svc.log.info("target from ROS: %s", goal.target)
+
+
+def build(cfg: Ros2BridgeConfig, svc: Service) -> Ros2Bridge:
+    return Ros2Bridge(cfg, svc)
+
+
+def main(argv: list[str] | None = None) -> int:
+    return service_main(NAME, Ros2BridgeConfig, build, argv)
