@@ -125,3 +125,19 @@ services:
       LROGNAV_KOBUKI_CMD_TIMEOUT_MS: "500"
     devices:
       - ${LROGNAV_KOBUKI_DEVICE_HOST:-/dev/kobuki}:/dev/kobuki
+
+  ros2_bridge:
+    <<: *lrognav-service
+    profiles: ["sim", "robot"]
+    build:
+      context: .
+      dockerfile: deploy/Dockerfile
+      target: runtime
+      args:
+        EXTRAS: "ros2"
+    image: lrognav/ros2_bridge:0.1.0
+    command: ["lrognav-ros2-bridge"]
+    environment:
+      <<: *lrognav-env
+      LROGNAV_ROS2_BRIDGE_DISTRO: ${LROGNAV_ROS2_BRIDGE_DISTRO:-jazzy}
+      LROGNAV_ROS2_BRIDGE_DOMAIN_ID: ${ROS_DOMAIN_ID:-0}
