@@ -12,6 +12,7 @@ import struct
 
 import pytest
 import xxhash
+import zenoh
 import zenoh.ext as zext
 
 from lrognav.ros2 import bridge
@@ -226,3 +227,28 @@ def test_attachment_is_zenoh_ext_serialisation_of_seq_stamp_gid():
 def test_bad_attachments_are_refused(bad):
     with pytest.raises(AttachmentError):
         Attachment.decode(bad)
+
+
+@pytest.mark.parametrize("distro", list(Distro))
+def test_tokens_parse_the_way_rmw_zenohs_graph_cache_reads_them(distro):
+    """``Entity::make(keyexpr)``: split on '/', no empty part, 9 parts for a node and 13 for an
+    endpoint, the QoS chunk splits into 6 ':' fields with 2, 2, 2 and 3 ',' components."""
+    node = RosNode(distro, 0, "/robot1", "lrognav_bridge", ZID)
+    parts = node.token.split("/")
+    assert len(parts) == 9 and all(parts)
+    for ep in bridge.endpoints(node, RosCodec(distro)).values():
+        parts = ep.token.split("/")
+        assert len(parts) == 13 and all(parts), ep.token
+        assert parts[:6] == ["@ros2_lv", "0", ZID, "0", parts[4], ep.kind]
+        assert parts[9].replace("%", "/") == ep.topic
+        fields = parts[12].split(":")
+        assert [len(f.split(",")) for f in fields] == [1, 1, 2, 2, 2, 3]
+        zenoh.KeyExpr(ep.token)  # a valid key expression (no '//', '*' or '$')
+        zenoh.KeyExpr(ep.key)
+
+
+def test_humble_and_jazzy_keys_never_meet():
+    humble = bridge.endpoints(RosNode(Distro.HUMBLE, 0, "/", "n", ZID), RosCodec(Distro.HUMBLE))
+    jazzy = bridge.endpoints(RosNode(Distro.JAZZY, 0, "/", "n", ZID), RosCodec(Distro.JAZZY))
+    for name in humble:
+        assert not zenoh.KeyExpr(humble[name].key).intersects(zenoh.KeyExpr(jazzy[name].key))
