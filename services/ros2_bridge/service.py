@@ -21,6 +21,7 @@ from lrognav import messages as m
 from lrognav.ros2 import bridge as b
 from lrognav.ros2.convert import CdrError, Frames, RosCodec
 from lrognav.ros2.wire import (
+    PUBLISHER_KIND,
     Attachment,
     AttachmentError,
     Distro,
@@ -34,9 +35,10 @@ from lrognav.ros2.wire import (
 from lrognav.topics import topic
 from lrognav.transport.bus import RawSample
 from lrognav.transport.rmw_zenoh import RmwPublisher, declare_tokens, session_zid
-from lrognav.transport.service import Service, service_main
+from lrognav.transport.service import DEFAULT_QUEUE_LENGTH, Service, service_main
 
 NAME = "ros2_bridge"
+REPORT_PERIOD_S = 30.0
 
 
 @dataclass(frozen=True)
@@ -71,7 +73,7 @@ class Ros2BridgeConfig:
             check_domain_id(self.domain_id)
         check_namespace(self.namespace)
         check_node_name(self.node_name)
-        b.endpoints(  # validates the overrides against the topic table
+        b.endpoints(  # validates the overrides against the topic table (any zid will do)
             RosNode(Distro(self.distro), 0, self.namespace, self.node_name, "0"),
             RosCodec(Distro(self.distro)),
             parse_qos_overrides(self.qos),
@@ -127,11 +129,12 @@ class Ros2Bridge:
         self.pubs = {
             name: RmwPublisher(bus, ep)
             for name, ep in self.endpoints.items()
-            if ep.kind == b.ODOM.kind
+            if ep.kind == PUBLISHER_KIND
         }
         for name, handler in ((b.CMD_VEL.name, self.on_cmd_vel), (b.TARGET.name, self.on_target)):
             ep = self.endpoints[name]
-            depth = ep.qos.depth if ep.qos.history == History.KEEP_LAST and ep.qos.depth else 1024
+            keep_last = ep.qos.history == History.KEEP_LAST and ep.qos.depth > 0
+            depth = ep.qos.depth if keep_last else DEFAULT_QUEUE_LENGTH
             svc.subscribe_raw(ep.key, handler, queue_length=depth)
         self._cmd_vel = svc.publisher(topic("cmd/vel"))
         self._task = svc.publisher(topic("task/goal"))
@@ -140,6 +143,8 @@ class Ros2Bridge:
         svc.subscribe(topic("map/semantic"), self.on_map, latest=True)
         svc.subscribe(topic("goal/long_term"), self.on_goal)
         svc.subscribe(topic("episode/status"), self.on_status)
+        svc.every(REPORT_PERIOD_S, self.report_rejections)
+        self._reported = 0
         # Tokens last: a ROS tool that sees the node can subscribe at once and get data.
         tokens = [self.node.token, *(ep.token for ep in self.endpoints.values())]
         self._tokens = declare_tokens(bus, tokens)
@@ -182,6 +187,14 @@ class Ros2Bridge:
 
     def on_status(self, msg: m.EpisodeStatus) -> None:
         self._put(b.STATUS, self.codec.status_string(msg))
+
+    def report_rejections(self) -> None:
+        """One line with the totals by topic and reason, when something new was rejected."""
+        total = sum(self.rejected.values())
+        if total != self._reported:
+            self._reported = total
+            summary = ", ".join(f"{k}={v}" for k, v in sorted(self.rejected.items()))
+            self.svc.log.warning("ROS samples rejected so far: %s", summary)
 
     # ---- ROS -> lrognav -----------------------------------------------------------------------
     def _reject(self, what: str, error: type[RejectedSample], exc: Exception) -> NoReturn:
