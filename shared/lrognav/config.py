@@ -36,11 +36,19 @@ class BusConfig:
 
     Services default to ``client`` mode towards a router on ``tcp/127.0.0.1:7447`` (the one
     ``lrognav up`` hosts), with multicast scouting off so nothing leaves the host unasked.
-    ``zenoh_config_file`` is a Zenoh JSON5 file applied first; the fields here override it.
+    ``zenoh_config_file`` is a Zenoh JSON5 file applied first; the fields here override it,
+    except the endpoints: ``connect`` and ``listen`` left unset (None, or empty from the
+    environment) keep the file's, so a file such as ``deploy/zenoh/laptop-client.json5`` says
+    where to connect. Without a file, ``connect`` defaults to :data:`DEFAULT_ROUTER_ENDPOINT`.
+
+    ``tls_dir`` + ``tls_identity``: connect with ``<tls_dir>/<tls_identity>.crt`` / ``.key`` and
+    trust ``<tls_dir>/ca.crt`` (mutual TLS; the certificate's CN is the identity the router's
+    access-control list knows, see ``lrognav certs`` and ``deploy/README.md``).
     """
 
     mode: Mode = "client"
-    connect: tuple[str, ...] = (DEFAULT_ROUTER_ENDPOINT,)
+    # None: the file's endpoints, else the default router; after __post_init__ always a tuple.
+    connect: tuple[str, ...] = None  # type: ignore[assignment]
     listen: tuple[str, ...] = ()
     robot: str = DEFAULT_ROBOT
     multicast_scouting: bool = False
@@ -50,11 +58,18 @@ class BusConfig:
     compression: bool = True
     zenoh_config_file: Path | None = None
     connect_timeout_s: float = 10.0
+    tls_dir: Path | None = None
+    tls_identity: str | None = None
 
     def __post_init__(self) -> None:
         if self.mode not in ("client", "peer", "router"):
             raise ValueError(f"zenoh mode {self.mode!r}: expected client, peer or router")
-        if self.mode == "client" and not self.connect:
+        if self.connect is None:
+            default = (DEFAULT_ROUTER_ENDPOINT,) if self.mode != "router" else ()
+            object.__setattr__(self, "connect", () if self.zenoh_config_file else default)
+        object.__setattr__(self, "connect", tuple(self.connect))
+        object.__setattr__(self, "listen", tuple(self.listen))
+        if self.mode == "client" and not self.connect and self.zenoh_config_file is None:
             raise ValueError("client mode needs at least one connect endpoint")
         for endpoint in (*self.connect, *self.listen):
             proto, sep, addr = endpoint.partition("/")
@@ -69,6 +84,18 @@ class BusConfig:
             raise ValueError(f"zenoh config file not found: {self.zenoh_config_file}")
         if self.connect_timeout_s <= 0:
             raise ValueError("connect_timeout_s must be positive")
+        if (self.tls_dir is None) != (self.tls_identity is None):
+            raise ValueError(
+                "LROGNAV_ZENOH_TLS_DIR and LROGNAV_ZENOH_TLS_IDENTITY go together "
+                "(the folder of `lrognav certs` and the certificate name to connect with)"
+            )
+        if self.tls_dir is not None:
+            for name in ("ca.crt", f"{self.tls_identity}.crt", f"{self.tls_identity}.key"):
+                if not (Path(self.tls_dir) / name).is_file():
+                    raise ValueError(
+                        f"TLS file {Path(self.tls_dir) / name} not found (make it with "
+                        f"`lrognav certs {self.tls_dir} --identity {self.tls_identity}`)"
+                    )
 
     @classmethod
     def from_env(cls, env: Mapping[str, str] | None = None, **overrides: Any) -> BusConfig:
@@ -91,6 +118,10 @@ class BusConfig:
             values["compression"] = _parse_bool(v, "LROGNAV_ZENOH_COMPRESS")
         if v := env.get("LROGNAV_ZENOH_CONFIG"):
             values["zenoh_config_file"] = Path(v)
+        if v := env.get("LROGNAV_ZENOH_TLS_DIR"):
+            values["tls_dir"] = Path(v)
+        if v := env.get("LROGNAV_ZENOH_TLS_IDENTITY"):
+            values["tls_identity"] = v
         if v := env.get("LROGNAV_ZENOH_CONNECT_TIMEOUT_S"):
             try:
                 values["connect_timeout_s"] = float(v)
@@ -114,8 +145,13 @@ class BusConfig:
             "LROGNAV_ZENOH_SHM": str(self.shared_memory).lower(),
             "LROGNAV_ZENOH_COMPRESS": str(self.compression).lower(),
         }
-        if self.zenoh_config_file is not None:
-            env["LROGNAV_ZENOH_CONFIG"] = str(self.zenoh_config_file)
+        # Always written, empty when unset, so that a child never inherits a parent's file or
+        # certificate (the router's config, say) from the surrounding environment.
+        env["LROGNAV_ZENOH_CONFIG"] = (
+            "" if self.zenoh_config_file is None else str(self.zenoh_config_file)
+        )
+        env["LROGNAV_ZENOH_TLS_DIR"] = "" if self.tls_dir is None else str(self.tls_dir)
+        env["LROGNAV_ZENOH_TLS_IDENTITY"] = self.tls_identity or ""
         env["LROGNAV_ZENOH_CONNECT_TIMEOUT_S"] = f"{self.connect_timeout_s:g}"
         return env
 

@@ -19,6 +19,7 @@ _COMMAND_MODULES: tuple[str, ...] = (
     "lrognav.cli.episodes",
     "lrognav.cli.sim",
     "lrognav.cli.dataset",
+    "lrognav.cli.certs",
 )
 
 

@@ -21,7 +21,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--listen",
         action="append",
         metavar="ENDPOINT",
-        help=f"router endpoint (default {DEFAULT_ROUTER_ENDPOINT})",
+        help="router endpoint (default: those of $LROGNAV_ZENOH_CONFIG, else "
+        f"{DEFAULT_ROUTER_ENDPOINT})",
     )
     p.add_argument("--robot", help="robot name in the keys (default $LROGNAV_ROBOT or robot0)")
     p.add_argument("--restart", action="store_true", help="restart services that die")
@@ -131,9 +132,15 @@ def cmd_up(args: argparse.Namespace) -> int:
         specs = [child_spec(name) for name in args.services]
     except ValueError as exc:
         raise CliError(str(exc)) from None
-    listen = tuple(args.listen or (DEFAULT_ROUTER_ENDPOINT,))
-    robot = args.robot or os.environ.get("LROGNAV_ROBOT") or DEFAULT_ROBOT
     from lrognav.transport.bus import BusError
+    from lrognav.transport.router import effective_listen, router_config_file
+
+    # The router honours $LROGNAV_ZENOH_CONFIG; its listen endpoints stand unless --listen.
+    try:
+        listen = effective_listen(tuple(args.listen or ()) or None, router_config_file())
+    except (BusError, ValueError) as exc:
+        raise CliError(f"router config: {exc}") from None
+    robot = args.robot or os.environ.get("LROGNAV_ROBOT") or DEFAULT_ROBOT
 
     try:
         return Launcher(specs, listen=listen, robot=robot, restart=args.restart).run(args.duration)
@@ -200,6 +207,13 @@ def _message_from_json(topic, text: str):
 
 
 def cmd_pub(args: argparse.Namespace) -> int:
+    """Publish; count as published only the puts made while a subscriber matched the key.
+
+    Zenoh reports nothing when a router's access control drops a put, and a put nobody
+    subscribes to goes nowhere either. The deploy ACL lets an identity learn of subscribers
+    only on keys it may put (``lrognav.access``), so "no subscriber matched" is the signal for
+    both: such puts are reported as not delivered and the exit status is 1.
+    """
     topic = _topic(args.topic)
     template, fields = _message_from_json(topic, args.json)
     if args.rate is not None and args.rate <= 0:
@@ -207,11 +221,10 @@ def cmd_pub(args: argparse.Namespace) -> int:
     count = args.count if args.count is not None else (None if args.rate else 1)
     with _open_bus(args) as bus:
         pub = bus.publisher(topic)
-        if not pub.wait_for_subscribers(args.wait_s):
-            print(f"note: nobody subscribes to {pub.key} yet; publishing anyway", file=sys.stderr)
+        pub.wait_for_subscribers(args.wait_s)
         period = 1.0 / args.rate if args.rate else 0.0
         start = time.monotonic()
-        n = 0
+        n = delivered = 0
         try:
             while count is None or n < count:
                 if args.duration is not None and time.monotonic() - start >= args.duration:
@@ -221,15 +234,27 @@ def cmd_pub(args: argparse.Namespace) -> int:
                     update["stamp_ns"] = time.time_ns()
                 if "seq" not in fields:
                     update["seq"] = n
+                matched = pub.has_subscribers()
                 pub.put(template.model_copy(update=update))
                 n += 1
+                delivered += matched
                 if period:
                     time.sleep(max(0.0, start + n * period - time.monotonic()))
         except KeyboardInterrupt:
             pass
         time.sleep(0.1)  # let Zenoh flush the last batch before the session closes
-    print(f"published {n} {topic.message.schema_id()} on {pub.key}", file=sys.stderr)
-    return 0
+    schema = topic.message.schema_id()
+    if delivered:
+        print(f"published {delivered} {schema} on {pub.key}", file=sys.stderr)
+    if n > delivered:
+        print(
+            f"not delivered: {n - delivered} {schema} put on {pub.key} while no subscriber "
+            f"matched it (waited {args.wait_s:g} s first): nothing subscribes there, or the "
+            "router's access control refuses this identity's puts on that key "
+            "(deploy/README.md, Access control)",
+            file=sys.stderr,
+        )
+    return 0 if delivered or n == 0 else 1
 
 
 def summarize(value: Any, full: bool = False) -> Any:

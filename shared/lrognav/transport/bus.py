@@ -39,7 +39,12 @@ class BusError(RuntimeError):
 
 
 def zenoh_config(cfg: BusConfig) -> zenoh.Config:
-    """A zenoh.Config from our settings (applied over ``cfg.zenoh_config_file`` if given)."""
+    """A zenoh.Config from our settings, applied over ``cfg.zenoh_config_file`` if given.
+
+    The file's connect and listen endpoints stand unless ``cfg`` names endpoints of its own
+    (see :class:`~lrognav.config.BusConfig`); mode, scouting and shared memory always come from
+    ``cfg``, and ``cfg.tls_*`` sets the client certificate over whatever the file says.
+    """
     if cfg.zenoh_config_file is not None:
         try:
             zc = zenoh.Config.from_file(str(cfg.zenoh_config_file))
@@ -50,7 +55,7 @@ def zenoh_config(cfg: BusConfig) -> zenoh.Config:
     zc.insert_json5("mode", json.dumps(cfg.mode))
     zc.insert_json5("scouting/multicast/enabled", json.dumps(cfg.multicast_scouting))
     listen = list(cfg.listen)
-    if not listen and cfg.mode == "peer":
+    if not listen and cfg.mode == "peer" and cfg.zenoh_config_file is None:
         # Zenoh's default for a peer is every interface; peers that meet through a router
         # need their own endpoint to see each other's queryables and tokens.
         listen = ["tcp/127.0.0.1:0"]
@@ -58,8 +63,33 @@ def zenoh_config(cfg: BusConfig) -> zenoh.Config:
         zc.insert_json5("listen/endpoints", json.dumps(listen))
     if cfg.connect or cfg.zenoh_config_file is None:
         zc.insert_json5("connect/endpoints", json.dumps(list(cfg.connect)))
+    if cfg.mode == "client" and not json.loads(zc.get_json("connect/endpoints")):
+        raise BusError(
+            f"zenoh config {cfg.zenoh_config_file} has no connect endpoints for a client: "
+            "add connect.endpoints to it or set LROGNAV_ZENOH_CONNECT"
+        )
+    if cfg.tls_dir is not None:
+        d = cfg.tls_dir
+        tls = {
+            "root_ca_certificate": str(d / "ca.crt"),
+            "connect_private_key": str(d / f"{cfg.tls_identity}.key"),
+            "connect_certificate": str(d / f"{cfg.tls_identity}.crt"),
+            "enable_mtls": True,
+        }
+        for field_name, value in tls.items():
+            zc.insert_json5(f"transport/link/tls/{field_name}", json.dumps(value))
     zc.insert_json5("transport/shared_memory/enabled", json.dumps(cfg.shared_memory))
     return zc
+
+
+def connect_endpoints(cfg: BusConfig) -> list[str]:
+    """Where a session made from ``cfg`` connects (the file's endpoints when ``cfg`` has none)."""
+    return json.loads(zenoh_config(cfg).get_json("connect/endpoints"))
+
+
+def listen_endpoints(cfg: BusConfig) -> list[str]:
+    """Where a session made from ``cfg`` listens (the file's endpoints when ``cfg`` has none)."""
+    return json.loads(zenoh_config(cfg).get_json("listen/endpoints"))
 
 
 def open_session(cfg: BusConfig) -> zenoh.Session:
@@ -67,12 +97,16 @@ def open_session(cfg: BusConfig) -> zenoh.Session:
     deadline = time.monotonic() + cfg.connect_timeout_s
     delay_s = 0.05
     warned = False
+    zc = zenoh_config(cfg)
+    connect = json.loads(zc.get_json("connect/endpoints"))
     while True:
         try:
-            return zenoh.open(zenoh_config(cfg))
+            return zenoh.open(zc)
         except zenoh.ZError as exc:
             if cfg.mode != "client" or time.monotonic() + delay_s > deadline:
-                where = ", ".join(cfg.connect) or "(no endpoints)"
+                where = ", ".join(connect) or "(no endpoints)"
+                if cfg.zenoh_config_file is not None:
+                    where += f" from {cfg.zenoh_config_file}"
                 raise BusError(
                     f"cannot open a Zenoh {cfg.mode} session (connect {where}, "
                     f"listen {', '.join(cfg.listen) or '-'}): {exc}. Is the router up "
@@ -81,7 +115,7 @@ def open_session(cfg: BusConfig) -> zenoh.Session:
             if not warned:
                 log.warning(
                     "router %s not reachable yet; retrying for %.0f s",
-                    ",".join(cfg.connect),
+                    ",".join(connect),
                     cfg.connect_timeout_s,
                 )
                 warned = True
