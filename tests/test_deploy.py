@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import os
 import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -87,3 +88,88 @@ def test_zenoh_configs_parse(path):
 def test_dockerfile_has_runtime_and_gpu_targets():
     text = (ROOT / "deploy" / "Dockerfile").read_text()
     assert "AS runtime" in text and "AS gpu" in text
+
+
+# ---- configs do what they say (issue 11 item 6) -------------------------------------------
+
+
+def test_a_config_files_endpoints_stand_unless_endpoints_are_given(router, port, tmp_path):
+    from lrognav import messages as m
+    from lrognav.config import BusConfig
+    from lrognav.topics import topic
+    from lrognav.transport.bus import Bus, connect_endpoints
+    from tests.bus.helpers import client_config, wait_for
+
+    conf = tmp_path / "client.json5"
+    conf.write_text(f'{{ mode: "client", connect: {{ endpoints: ["tcp/127.0.0.1:{port}"] }} }}\n')
+    cfg = BusConfig.from_env({"LROGNAV_ZENOH_CONFIG": str(conf)})
+    assert connect_endpoints(cfg) == [f"tcp/127.0.0.1:{port}"]
+    given = BusConfig.from_env(
+        {"LROGNAV_ZENOH_CONFIG": str(conf), "LROGNAV_ZENOH_CONNECT": "tcp/10.9.9.9:7447"}
+    )
+    assert connect_endpoints(given) == ["tcp/10.9.9.9:7447"]
+    got = []
+    with Bus(cfg) as a, Bus(client_config(port)) as b:  # the file alone finds the router
+        b.subscribe(topic("task/goal"), lambda msg, _: got.append(msg.target))
+        pub = a.publisher(topic("task/goal"))
+        assert pub.wait_for_subscribers(5.0)
+        pub.put(m.TaskGoal(target="tv"))
+        wait_for(lambda: got, what="a message through the file's endpoint")
+    assert got == ["tv"]
+
+
+def test_the_laptop_client_config_says_where_to_connect():
+    from lrognav.config import BusConfig
+    from lrognav.transport.bus import connect_endpoints
+
+    laptop = ROOT / "deploy" / "zenoh" / "laptop-client.json5"
+    cfg = BusConfig.from_env({"LROGNAV_ZENOH_CONFIG": str(laptop)})
+    assert connect_endpoints(cfg) == ["tls/192.168.1.10:7447"]
+
+
+def test_a_client_file_without_endpoints_is_a_clear_error(tmp_path):
+    from lrognav.config import BusConfig
+    from lrognav.transport.bus import BusError, connect_endpoints
+
+    conf = tmp_path / "empty.json5"
+    conf.write_text('{ mode: "client" }\n')
+    with pytest.raises(BusError, match="no connect endpoints"):
+        connect_endpoints(BusConfig(zenoh_config_file=conf))
+
+
+def test_children_never_inherit_a_parents_zenoh_file(tmp_path):
+    from lrognav.config import BusConfig
+
+    conf = tmp_path / "router.json5"
+    conf.write_text('{ mode: "router" }\n')
+    child = BusConfig(connect=("tcp/127.0.0.1:7447",))
+    env = {"LROGNAV_ZENOH_CONFIG": str(conf), **child.to_env()}  # as the launcher builds it
+    assert BusConfig.from_env(env).zenoh_config_file is None
+
+
+def test_lrognav_up_hosts_the_router_its_config_file_describes(port, tmp_path):
+    from lrognav.config import BusConfig
+    from lrognav.transport.bus import Bus
+    from tests.bus.helpers import LineReader, child_env
+
+    conf = tmp_path / "router.json5"
+    conf.write_text(
+        f'{{ mode: "router", listen: {{ endpoints: ["tcp/127.0.0.1:{port}"] }},\n'
+        "  scouting: { multicast: { enabled: false } } }\n"
+    )
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "lrognav.cli", "up", "--duration", "30"],
+        cwd=ROOT,
+        env={**child_env(port), "LROGNAV_ZENOH_CONFIG": str(conf)},
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
+    out = LineReader(proc.stdout)
+    try:
+        out.wait_for(f"router listening on tcp/127.0.0.1:{port}", timeout_s=30)
+        with Bus(BusConfig(connect=(f"tcp/127.0.0.1:{port}",), connect_timeout_s=5)) as bus:
+            assert bus.session.info.routers_zid()  # connected to that router
+    finally:
+        proc.terminate()
+        proc.wait(timeout=20)
