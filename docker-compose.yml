@@ -1,6 +1,14 @@
-# The lrognav graph. `docker compose up` starts the router and the services of the default
-# profile; `--profile sim`, `--profile robot`, `--profile gpu` add the others as they exist.
-# Every service is a client of the router; config is environment (see services/*/README.md).
+# The lrognav graph, in three profiles that match the laptop/robot split (deploy/README.md):
+#
+#   docker compose --profile sim up      everything on one host with the embedded world
+#   docker compose --profile robot up    on the robot: TLS + ACL router, Kobuki bridge, camera,
+#                                        mapper, planner (certificates: `lrognav certs deploy/certs`)
+#   docker compose --profile laptop up   on the laptop: goal predictor and perception in the GPU
+#                                        image, against the robot's router (LROGNAV_ROBOT_ADDR)
+#
+# `--profile gpu` is the laptop's GPU services alone (the same entries); `--profile record` adds
+# an MCAP recorder to the sim. A plain `docker compose up` starts nothing: pick a profile.
+# Every service is a client of a router; config is environment (see services/*/README.md).
 name: lrognav
 
 x-lrognav-service: &lrognav-service
@@ -23,18 +31,71 @@ x-lrognav-service: &lrognav-service
   # one IPC namespace; drop this line to fall back to sending those frames over TCP.
   ipc: host
 
+# The robot's services: mutual TLS to the robot's router, each with its own certificate (the
+# CN is the identity the access-control list checks; LROGNAV_ZENOH_TLS_IDENTITY names it).
+x-robot-service: &robot-service
+  <<: *lrognav-service
+  profiles: ["robot"]
+  depends_on:
+    zenoh-robot:
+      condition: service_started
+  volumes:
+    - ./deploy/certs:/certs:ro
+
+x-robot-env: &robot-env
+  LROGNAV_ZENOH_CONNECT: tls/zenoh-robot:7447
+  LROGNAV_ZENOH_TLS_DIR: /certs
+  LROGNAV_ROBOT: ${LROGNAV_ROBOT:-robot0}
+  LROGNAV_LOG_LEVEL: ${LROGNAV_LOG_LEVEL:-INFO}
+
+# The laptop's services: the GPU image, no router of their own; they dial the robot's router
+# over TLS (LROGNAV_ROBOT_ADDR; its certificate must name that address: `lrognav certs
+# --router-host`). No shared memory across hosts, so the network codecs are on.
+x-laptop-service: &laptop-service
+  image: lrognav/gpu:0.1.0
+  build:
+    context: .
+    dockerfile: deploy/Dockerfile
+    target: gpu
+    args:
+      EXTRAS: "predictor,perception"
+  profiles: ["laptop", "gpu"]
+  restart: unless-stopped
+  volumes:
+    - ./deploy/certs:/certs:ro
+  deploy:
+    resources:
+      reservations:
+        devices:
+          - driver: nvidia
+            count: all
+            capabilities: [gpu]
+
+x-laptop-env: &laptop-env
+  LROGNAV_ZENOH_CONNECT: tls/${LROGNAV_ROBOT_ADDR:-192.168.1.10}:7447
+  LROGNAV_ZENOH_TLS_DIR: /certs
+  LROGNAV_ZENOH_SHM: "false"
+  LROGNAV_ZENOH_CONNECT_TIMEOUT_S: "60"
+  LROGNAV_ROBOT: ${LROGNAV_ROBOT:-robot0}
+  LROGNAV_LOG_LEVEL: ${LROGNAV_LOG_LEVEL:-INFO}
+  NVIDIA_VISIBLE_DEVICES: all
+
 services:
+  # ---- sim: one host -----------------------------------------------------------------------
   zenoh:
     image: eclipse/zenoh:1.10.2
+    profiles: ["sim", "record"]
     command: ["-c", "/etc/zenoh/router.json5"]
     volumes:
       - ./deploy/zenoh/router.json5:/etc/zenoh/router.json5:ro
+    # This router has neither TLS nor access control: reachable from this host only.
     ports:
-      - "7447:7447"
+      - "127.0.0.1:7447:7447"
     restart: unless-stopped
 
   recorder:
     <<: *lrognav-service
+    profiles: ["record"]
     command: ["lrognav-recorder"]
     environment:
       <<: *lrognav-env
@@ -62,7 +123,7 @@ services:
 
   perception:
     <<: *lrognav-service
-    profiles: ["sim", "robot"]
+    profiles: ["sim"]
     build:
       context: .
       dockerfile: deploy/Dockerfile
@@ -74,7 +135,7 @@ services:
 
   mapper:
     <<: *lrognav-service
-    profiles: ["sim", "robot"]
+    profiles: ["sim"]
     build:
       context: .
       dockerfile: deploy/Dockerfile
@@ -86,7 +147,7 @@ services:
 
   goal_predictor:
     <<: *lrognav-service
-    profiles: ["sim", "robot"]
+    profiles: ["sim"]
     build:
       context: .
       dockerfile: deploy/Dockerfile
@@ -98,7 +159,7 @@ services:
 
   planner:
     <<: *lrognav-service
-    profiles: ["sim", "robot"]
+    profiles: ["sim"]
     build:
       context: .
       dockerfile: deploy/Dockerfile
@@ -108,27 +169,9 @@ services:
     image: lrognav/planner:0.1.0
     command: ["lrognav-planner"]
 
-  kobuki:
-    <<: *lrognav-service
-    profiles: ["robot"]
-    build:
-      context: .
-      dockerfile: deploy/Dockerfile
-      target: runtime
-      args:
-        EXTRAS: "kobuki"
-    image: lrognav/kobuki:0.1.0
-    command: ["lrognav-kobuki"]
-    environment:
-      <<: *lrognav-env
-      LROGNAV_KOBUKI_DEVICE: ${LROGNAV_KOBUKI_DEVICE:-/dev/kobuki}
-      LROGNAV_KOBUKI_CMD_TIMEOUT_MS: "500"
-    devices:
-      - ${LROGNAV_KOBUKI_DEVICE_HOST:-/dev/kobuki}:/dev/kobuki
-
   ros2_bridge:
     <<: *lrognav-service
-    profiles: ["sim", "robot"]
+    profiles: ["sim"]
     build:
       context: .
       dockerfile: deploy/Dockerfile
@@ -141,3 +184,97 @@ services:
       <<: *lrognav-env
       LROGNAV_ROS2_BRIDGE_DISTRO: ${LROGNAV_ROS2_BRIDGE_DISTRO:-jazzy}
       LROGNAV_ROS2_BRIDGE_DOMAIN_ID: ${ROS_DOMAIN_ID:-0}
+
+  # ---- robot: the base side ----------------------------------------------------------------
+  zenoh-robot:
+    image: eclipse/zenoh:1.10.2
+    profiles: ["robot"]
+    command: ["-c", "/etc/zenoh/router.json5"]
+    volumes:
+      - ./deploy/zenoh/router-tls-acl.json5:/etc/zenoh/router.json5:ro
+      - ./deploy/certs:/etc/zenoh/certs:ro
+    # Mutual TLS + default-deny access control: this one may face the network.
+    ports:
+      - "7447:7447"
+    restart: unless-stopped
+
+  kobuki:
+    <<: *robot-service
+    build:
+      context: .
+      dockerfile: deploy/Dockerfile
+      target: runtime
+      args:
+        EXTRAS: "kobuki"
+    image: lrognav/kobuki:0.1.0
+    command: ["lrognav-kobuki"]
+    environment:
+      <<: *robot-env
+      LROGNAV_ZENOH_TLS_IDENTITY: kobuki
+      LROGNAV_KOBUKI_DEVICE: ${LROGNAV_KOBUKI_DEVICE:-/dev/kobuki}
+      LROGNAV_KOBUKI_CMD_TIMEOUT_MS: "500"
+    devices:
+      - ${LROGNAV_KOBUKI_DEVICE_HOST:-/dev/kobuki}:/dev/kobuki
+
+  # services/camera is being added beside this file (issue 11); the entry runs it as a module.
+  camera:
+    <<: *robot-service
+    build:
+      context: .
+      dockerfile: deploy/Dockerfile
+      target: runtime
+      args:
+        EXTRAS: "images"
+    image: lrognav/camera:0.1.0
+    command: ["python", "-m", "services.camera"]
+    environment:
+      <<: *robot-env
+      LROGNAV_ZENOH_TLS_IDENTITY: camera
+    devices:
+      - ${LROGNAV_CAMERA_DEVICE_HOST:-/dev/video0}:/dev/video0
+
+  robot-mapper:
+    <<: *robot-service
+    build:
+      context: .
+      dockerfile: deploy/Dockerfile
+      target: runtime
+      args:
+        EXTRAS: "mapper"
+    image: lrognav/mapper:0.1.0
+    command: ["lrognav-mapper"]
+    environment:
+      <<: *robot-env
+      LROGNAV_ZENOH_TLS_IDENTITY: mapper
+
+  robot-planner:
+    <<: *robot-service
+    build:
+      context: .
+      dockerfile: deploy/Dockerfile
+      target: runtime
+      args:
+        EXTRAS: "planner"
+    image: lrognav/planner:0.1.0
+    command: ["lrognav-planner"]
+    environment:
+      <<: *robot-env
+      LROGNAV_ZENOH_TLS_IDENTITY: planner
+
+  # ---- laptop: the GPU side ----------------------------------------------------------------
+  laptop-goal-predictor:
+    <<: *laptop-service
+    command: ["lrognav-goal-predictor"]
+    environment:
+      <<: *laptop-env
+      LROGNAV_ZENOH_TLS_IDENTITY: goal_predictor
+
+  laptop-perception:
+    <<: *laptop-service
+    command: ["lrognav-perception"]
+    environment:
+      <<: *laptop-env
+      LROGNAV_ZENOH_TLS_IDENTITY: perception
+  # The room model (services/room_clip, open_clip on perception/room) does not exist yet; its
+  # identity and keys are in the access-control list already, so its entry will be one more
+  # block like the two above with LROGNAV_ZENOH_TLS_IDENTITY: room_clip.

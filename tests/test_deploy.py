@@ -62,13 +62,92 @@ def _composed(*profiles: str) -> dict:
     return json.loads(res.stdout)["services"]
 
 
-def test_every_compose_service_exists_and_every_service_is_composed():
-    services = _composed("sim", "robot", "gpu", "record")
-    assert set(services) - {"zenoh"} == set(available_services())
-    assert services["zenoh"]["image"].startswith("eclipse/zenoh:")
+PROFILES = ("sim", "robot", "laptop", "gpu", "record")
+
+
+def _service_of(svc: dict) -> str:
+    """The lrognav service a compose entry runs (``lrognav-goal-predictor`` -> goal_predictor)."""
+    cmd = svc["command"]
+    if cmd[:2] == ["python", "-m"]:
+        return cmd[2].removeprefix("services.")
+    return cmd[0].removeprefix("lrognav-").replace("-", "_")
+
+
+def _routers(services: dict) -> dict:
+    return {n: s for n, s in services.items() if s["image"].startswith("eclipse/zenoh:")}
+
+
+def test_every_service_is_composed_and_every_entry_exists():
+    services = _composed(*PROFILES)
+    ran = {_service_of(s) for n, s in services.items() if n not in _routers(services)}
+    # services/camera is being added by another part of issue 11; compose runs it already.
+    assert ran == set(available_services()) | {"camera"}
+    for name, svc in _routers(services).items():
+        assert svc["image"] == "eclipse/zenoh:1.10.2", name
+
+
+def test_the_sim_profile_is_everything_on_one_host():
+    services = _composed("sim")
+    assert {_service_of(s) for n, s in services.items() if n != "zenoh"} >= {
+        "sim",
+        "perception",
+        "mapper",
+        "goal_predictor",
+        "planner",
+    }
     for name, svc in services.items():
         if name != "zenoh":
             assert svc["environment"]["LROGNAV_ZENOH_CONNECT"] == "tcp/zenoh:7447", name
+
+
+def test_the_robot_profile_is_the_base_side_behind_tls_and_acl():
+    from lrognav.access import PUBLISHES
+
+    services = _composed("robot")
+    assert set(services) == {"zenoh-robot", "kobuki", "camera", "robot-mapper", "robot-planner"}
+    for name, svc in services.items():
+        if name == "zenoh-robot":
+            continue
+        env = svc["environment"]
+        assert env["LROGNAV_ZENOH_CONNECT"] == "tls/zenoh-robot:7447", name
+        assert env["LROGNAV_ZENOH_TLS_IDENTITY"] == _service_of(svc) in PUBLISHES, name
+    assert _service_of(services["camera"]) == "camera"
+
+
+def test_the_laptop_profile_runs_the_gpu_image_against_the_robots_router():
+    services = _composed("laptop")
+    assert {_service_of(s) for s in services.values()} == {"goal_predictor", "perception"}
+    assert set(_composed("gpu")) == set(services)  # --profile gpu: these, nothing less
+    for name, svc in services.items():
+        assert svc["build"]["target"] == "gpu", name
+        devices = svc["deploy"]["resources"]["reservations"]["devices"]
+        assert any("gpu" in d["capabilities"] for d in devices), name
+        env = svc["environment"]
+        assert env["LROGNAV_ZENOH_CONNECT"].startswith("tls/"), name
+        assert env["LROGNAV_ZENOH_TLS_IDENTITY"] == _service_of(svc), name
+
+
+def _mounted_config(svc: dict) -> Path:
+    for vol in svc.get("volumes", []):
+        if vol["target"] == "/etc/zenoh/router.json5":
+            return Path(vol["source"])
+    raise AssertionError("router without a mounted config")
+
+
+def test_no_router_without_tls_and_acl_is_published_beyond_this_host():
+    exposed = 0
+    for name, svc in _routers(_composed(*PROFILES)).items():
+        conf = zenoh.Config.from_file(str(_mounted_config(svc)))
+        listen = json.loads(conf.get_json("listen/endpoints"))
+        acl = json.loads(conf.get_json("access_control"))
+        safe = all(ep.startswith(("tls/", "quic/")) for ep in listen) and (
+            acl["enabled"] and acl["default_permission"] == "deny"
+        )
+        for port in svc.get("ports", []):
+            if port.get("host_ip") not in ("127.0.0.1", "::1"):
+                exposed += 1
+                assert safe, f"{name} publishes {port['published']} on every interface"
+    assert exposed == 1  # the robot's router, which faces the laptop
 
 
 @pytest.mark.parametrize("name", available_services())

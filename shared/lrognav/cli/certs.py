@@ -38,7 +38,7 @@ DEFAULT_IDENTITIES = (
     "ros2_bridge",
     "operator",
 )
-DEFAULT_ROUTER_HOSTS = ("localhost", "127.0.0.1", "zenoh")
+DEFAULT_ROUTER_HOSTS = ("localhost", "127.0.0.1", "zenoh", "zenoh-robot")
 CA_DAYS = 3650
 CERT_DAYS = 825  # the longest validity current TLS clients accept for a leaf certificate
 
