@@ -105,9 +105,23 @@ def _stop(proc: subprocess.Popen | None, timeout_s: float = 20.0) -> None:
         proc.wait(timeout=5)
 
 
-def stack_env(episodes: int, max_steps: int, seed: int = 0) -> dict[str, str]:
-    """What ``lrognav eval --distributed`` gives the services (FBE, gt, 160x120)."""
+# Free-running: a 10 Hz tick means a base may move one tick past its watchdog, so a watchdog
+# of 0.4 s is what stops it within 0.5 s of its last command.
+FREE_RUNNING_ENV = {
+    "LROGNAV_SIM_LOCKSTEP": "false",
+    "LROGNAV_SIM_RATE_HZ": "10",
+    "LROGNAV_SIM_CMD_TIMEOUT_S": "0.4",
+    "LROGNAV_PLANNER_COMMAND_MODE": "velocity",
+}
+
+
+def stack_env(
+    episodes: int, max_steps: int, seed: int = 0, free_running: bool = False
+) -> dict[str, str]:
+    """What ``lrognav eval --distributed`` gives the services (FBE, gt, 160x120); with
+    ``free_running`` the sim ticks on its own and the planner drives by velocity."""
     return {
+        **(FREE_RUNNING_ENV if free_running else {}),
         "LROGNAV_SIM_AUTOSTART": "false",
         "LROGNAV_SIM_WIDTH": "160",
         "LROGNAV_SIM_HEIGHT": "120",
@@ -142,7 +156,7 @@ def robot_side(args: argparse.Namespace) -> int:
     from lrognav.transport.bus import Bus
 
     os.environ["LROGNAV_ZENOH_CONFIG"] = str(ROOT / "deploy" / "zenoh" / "router.json5")
-    env = stack_env(args.episodes, args.max_steps)
+    env = stack_env(args.episodes, args.max_steps, free_running=args.free_running)
     specs = []
     for name in BASE_SIDE:
         spec = child_spec(name)
@@ -155,6 +169,7 @@ def robot_side(args: argparse.Namespace) -> int:
     thread = threading.Thread(target=launcher.run, daemon=True)
     thread.start()
     odom: list[tuple[int, float, float, float]] = []
+    cmds: list[int] = []
     rows = []
 
     def say(event: str, **kw) -> None:
@@ -168,6 +183,8 @@ def robot_side(args: argparse.Namespace) -> int:
                 odom.append((time.time_ns(), o.pose.x_m, o.pose.y_m, o.pose.yaw_rad))
 
             bus.subscribe(topic("sensor/odom"), on_odom)
+            for name in ("cmd/vel", "cmd/action"):
+                bus.subscribe(topic(name), lambda _msg, _raw: cmds.append(time.time_ns()))
             _wait_alive(bus, "robot0", STACK, 180)
             say("ready")
             watch = _EpisodeWatch(bus)
@@ -197,6 +214,7 @@ def robot_side(args: argparse.Namespace) -> int:
                         for r in rows
                     ],
                     "odom": odom,
+                    "cmds": cmds,
                 }
             )
         )
@@ -208,7 +226,7 @@ def laptop_side(args: argparse.Namespace) -> int:
     from lrognav.tools.launcher import Launcher, child_spec
 
     env = {
-        **stack_env(args.episodes, args.max_steps),
+        **stack_env(args.episodes, args.max_steps, free_running=args.free_running),
         "LROGNAV_ZENOH_CONFIG": args.client_config,
         "LROGNAV_ZENOH_CONNECT": "",  # the file's endpoint stands
         "LROGNAV_ZENOH_SHM": "false",
@@ -275,6 +293,7 @@ def run_profile(
     episodes: int,
     max_steps: int,
     timeout_s: float = 600.0,
+    free_running: bool = False,
     log=None,
 ) -> dict:
     from lrognav.tools.link_emulator import PROFILES
@@ -286,6 +305,8 @@ def run_profile(
     endpoint = f"tcp/127.0.0.1:{ROUTER_PORT}" if loopback else f"tcp/127.0.0.1:{RELAY_PORT}"
     client = _client_config(tmp, endpoint)
     common = ["--episodes", str(episodes), "--max-steps", str(max_steps)]
+    if free_running:
+        common.append("--free-running")
     me = [sys.executable, str(Path(__file__).resolve())]
     robot = relay = laptop = None
     relay_events: _Lines | None = None
@@ -356,12 +377,14 @@ def run_profile(
         for e in relay_events.events:
             if e["event"] in ("stall", "cut"):
                 span = e.get("duration_s") or e.get("down_s") or 0.0
-                outages.append(_outage(e["event"], e["time_ns"] / 1e9, span, data["odom"]))
+                outages.append(
+                    _outage(e["event"], e["time_ns"] / 1e9, span, data["odom"], data["cmds"])
+                )
     shutil.rmtree(tmp, ignore_errors=True)
     rows = data["rows"]
     steps = sum(r["steps"] for r in rows)
     return {
-        "profile": profile_name,
+        "profile": profile_name + (" (free-running)" if free_running else ""),
         "episodes": len(rows),
         "sr": sum(r["success"] for r in rows) / max(len(rows), 1),
         "spl": sum(r["spl"] for r in rows) / max(len(rows), 1),
@@ -372,9 +395,9 @@ def run_profile(
     }
 
 
-def _outage(kind: str, start_s: float, span_s: float, odom: list) -> dict:
-    """When the base last moved after ``start_s`` (while the link was out) and whether it moved
-    again afterwards."""
+def _outage(kind: str, start_s: float, span_s: float, odom: list, cmds: list) -> dict:
+    """When the base last moved after ``start_s`` (while the link was out), how long after the
+    last command the base saw, and whether it moved again afterwards."""
     last_move = None
     moved_after = False
     prev = None
@@ -388,7 +411,15 @@ def _outage(kind: str, start_s: float, span_s: float, odom: list) -> dict:
                 moved_after = True
         prev = pose
     stop_s = 0.0 if last_move is None else last_move - start_s
-    return {"kind": kind, "span_s": span_s, "stop_s": stop_s, "continued": moved_after}
+    before = [t / 1e9 for t in cmds if t / 1e9 <= (last_move or start_s)]
+    after_cmd_s = 0.0 if last_move is None or not before else last_move - before[-1]
+    return {
+        "kind": kind,
+        "span_s": span_s,
+        "stop_s": stop_s,
+        "after_cmd_s": after_cmd_s,
+        "continued": moved_after,
+    }
 
 
 def print_table(results: list[dict]) -> None:
@@ -402,7 +433,9 @@ def print_table(results: list[dict]) -> None:
     for r in results:
         out = (
             "; ".join(
-                f"{o['kind']} {o['span_s']:g} s: {o['stop_s']:.2f}, {'yes' if o['continued'] else 'NO'}"
+                f"{o['kind']} {o['span_s']:g} s: {o['stop_s']:.2f} "
+                f"({o['after_cmd_s']:.2f} after its last command), "
+                f"{'continued' if o['continued'] else 'DID NOT continue'}"
                 for o in r["outages"]
             )
             or "-"
@@ -411,8 +444,9 @@ def print_table(results: list[dict]) -> None:
             f"| {r['profile']} | {r['episodes']} | {r['sr']:.2f} | {r['spl']:.3f} | {r['steps']} "
             f"| {r['step_ms']:.0f} | {out} |"
         )
-    base = results[0]["actions"] if results else None
-    same = all(r["actions"] == base for r in results)
+    locked = [r for r in results if "free-running" not in r["profile"]]
+    base = locked[0]["actions"] if locked else None
+    same = all(r["actions"] == base for r in locked)
     print(f"same actions on every link: {'yes' if same else 'no'}")
 
 
@@ -429,10 +463,16 @@ def main(argv: list[str] | None = None) -> int:
         p.add_argument("--timeout-s", type=float, default=600.0)
         p.add_argument("--veth", action="store_true")
         p.add_argument("--client-config")
+        p.add_argument("--free-running", action="store_true")
     ap.add_argument("--episodes", type=int, default=2)
     ap.add_argument("--max-steps", type=int, default=60)
     ap.add_argument("--profiles", default="loopback,wifi,bad")
     ap.add_argument("--log", type=Path, help="write the services' logs here")
+    ap.add_argument(
+        "--free-running",
+        action="store_true",
+        help="also run the bad link free-running (velocity commands, sim watchdog)",
+    )
     args = ap.parse_args(argv)
     if args.side == "_robot":
         return robot_side(args)
@@ -455,6 +495,18 @@ def main(argv: list[str] | None = None) -> int:
                     )
                 )
                 print(f"{name}: done in {time.monotonic() - t:.0f} s", file=sys.stderr)
+            if args.free_running:
+                results.append(
+                    run_profile(
+                        "bad",
+                        robot_ns,
+                        laptop_ns,
+                        episodes=1,
+                        max_steps=400,
+                        free_running=True,
+                        log=log,
+                    )
+                )
     except NamespaceError as exc:
         print(f"cannot run: {exc}", file=sys.stderr)
         return 2

@@ -4,9 +4,11 @@ predictor and perception in "laptop", connected through the deploy configs
 (``deploy/zenoh/router.json5``, ``deploy/zenoh/laptop-client.json5``) across the link emulator.
 The harness is ``benchmarks/link.py`` (its docstring says what runs where).
 
-The default suite runs one short episode on the "bad" link (100 ms, 5 Mbit/s, a 3 s stall and
-one cut); the full comparison (loopback, home Wi-Fi, bad; the same episodes; the same actions
-on every link) is slow:
+The default suite runs one free-running episode (the sim ticks at 10 Hz, the planner drives by
+velocity, the sim's watchdog zeroes a command older than 0.4 s) on the "bad" link (100 ms,
+5 Mbit/s, a 3 s stall and one cut): the base must stop within 0.5 s of each outage's start and
+move again afterwards. The full comparison (loopback, home Wi-Fi, bad, lock-step: the same
+episodes and the same actions on every link, SR / SPL / step time) is slow:
 
     LROGNAV_SLOW=1 pytest -m slow tests/test_link_split.py
 """
@@ -54,10 +56,12 @@ def _check_outages(result: dict, expected: int) -> None:
 
 @needs_netns
 @pytest.mark.timeout(280)
-def test_an_episode_survives_a_bad_link():
+def test_the_base_stops_in_an_outage_and_the_episode_goes_on():
     with link.namespaces() as (robot_ns, laptop_ns):
-        r = link.run_profile("bad", robot_ns, laptop_ns, episodes=1, max_steps=60, timeout_s=200)
-    assert r["episodes"] == 1 and r["steps"] >= 40, r  # ran on well past the outages
+        r = link.run_profile(
+            "bad", robot_ns, laptop_ns, episodes=1, max_steps=300, timeout_s=200, free_running=True
+        )
+    assert r["episodes"] == 1, r  # the episode ran to its end (it raises otherwise)
     _check_outages(r, expected=2)
 
 
