@@ -427,7 +427,8 @@ def print_table(results: list[dict]) -> None:
         f"\nlink profiles: FBE, gt perception, 160x120, procedural house 1, {os.cpu_count()} cores"
     )
     print(
-        "| link | episodes | SR | SPL | steps | step time (ms) | outages: stop time (s), continued |"
+        "| link | episodes | SR | SPL | steps | step time (ms) "
+        "| outages: base stopped after (s), episode continued |"
     )
     print("|---|---|---|---|---|---|---|")
     for r in results:
@@ -447,7 +448,9 @@ def print_table(results: list[dict]) -> None:
     locked = [r for r in results if "free-running" not in r["profile"]]
     base = locked[0]["actions"] if locked else None
     same = all(r["actions"] == base for r in locked)
-    print(f"same actions on every link: {'yes' if same else 'no'}")
+    print(f"same actions on every lock-step link: {'yes' if same else 'no'}")
+    if len(locked) < len(results):
+        print("free-running: the step time is the sim's tick; SR/SPL are not comparable")
 
 
 def main(argv: list[str] | None = None) -> int:
