@@ -223,3 +223,16 @@ def test_lrognav_pub_reports_a_refused_put(acl_router):
         wait_for(lambda: got, what="the planner's put")
         time.sleep(0.3)
     assert got == [5]
+
+
+def test_deploy_readme_says_who_may_publish_what():
+    """deploy/README.md (cited by the configs and `lrognav pub`) carries the table as it is."""
+    import re
+
+    text = (ROOT / "deploy" / "README.md").read_text()
+    rows = {}
+    for line in text.splitlines():
+        if match := re.match(r"\| `(\w+)` \| (.*?) \|", line):
+            rows[match.group(1)] = set(re.findall(r"`([a-z_]+/[a-z_]+)`", match.group(2)))
+    for identity, names in PUBLISHES.items():
+        assert rows.get(identity) == set(names), f"deploy/README.md row for {identity}"

@@ -36,10 +36,12 @@ def _why_no_namespaces() -> str | None:
         return "no ip command (iproute2)"
     if os.geteuid() != 0:
         return "network namespaces need root"
-    res = subprocess.run(["ip", "netns", "add", "lrn-probe"], capture_output=True, text=True)
+    res = subprocess.run(
+        ["ip", "netns", "add", f"lrn-probe{os.getpid()}"], capture_output=True, text=True
+    )
     if res.returncode != 0:
         return f"the kernel refuses network namespaces here: {res.stderr.strip()}"
-    subprocess.run(["ip", "netns", "del", "lrn-probe"], capture_output=True)
+    subprocess.run(["ip", "netns", "del", f"lrn-probe{os.getpid()}"], capture_output=True)
     return None
 
 
