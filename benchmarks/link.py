@@ -14,7 +14,8 @@ after the first episode starts. The loopback row runs the laptop side in the rob
 The stop time of an outage is when the base last moved after the outage began (odometry, the
 same host clock as the emulator's events); "continues" says the pose changed again afterwards.
 
-    sudo python benchmarks/link.py [--episodes 2] [--max-steps 60] [--profiles loopback,wifi,bad]
+    sudo python benchmarks/link.py [--episodes 2] [--max-steps 100] [--profiles loopback,wifi,bad] \
+        [--free-running]   # adds one free-running episode on the bad link (velocity, watchdog)
 """
 
 from __future__ import annotations
