@@ -5,6 +5,7 @@ from __future__ import annotations
 import sys
 
 from lrognav.config import load_config
+from lrognav.recording import RecordingError
 from lrognav.tools.record import RecorderConfig, run_recorder
 from lrognav.transport.bus import BusError
 from lrognav.transport.service import configure_logging
@@ -12,10 +13,12 @@ from lrognav.transport.service import configure_logging
 
 def main(argv: list[str] | None = None) -> int:
     configure_logging()
-    cfg, bus_cfg = load_config(RecorderConfig, "recorder", sys.argv[1:] if argv is None else argv)
     try:
+        cfg, bus_cfg = load_config(
+            RecorderConfig, "recorder", sys.argv[1:] if argv is None else argv
+        )
         return run_recorder(cfg, bus_cfg)
-    except BusError as exc:
+    except (BusError, RecordingError, ValueError) as exc:
         print(f"recorder: {exc}", file=sys.stderr)
         return 1
 

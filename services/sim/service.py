@@ -340,9 +340,11 @@ def main(argv: list[str] | None = None) -> int:
     configure_logging()
     # MuJoCo picks its GL backend at import: on a headless host only EGL (or OSMesa) works.
     os.environ.setdefault("MUJOCO_GL", "egl")
+    from lrognav.world.render import RenderError
+
     try:
         cfg, bus_cfg = load_config(SimConfig, "sim", sys.argv[1:] if argv is None else argv)
         return run(cfg, bus_cfg)
-    except (BusError, ValueError, FileNotFoundError) as exc:
+    except (BusError, ValueError, FileNotFoundError, RenderError) as exc:
         print(f"sim: {exc}", file=sys.stderr)
         return 1

@@ -17,6 +17,7 @@ received bytes (no copy).
 from __future__ import annotations
 
 import enum
+import typing
 import zlib
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -356,3 +357,49 @@ def decode(
             for e in exc.errors()[:5]
         )
         raise DecodeError(DecodeFailure.INVALID, f"{schema_id}: {errors}", schema_id) from None
+
+
+# ---- the wire form as JSON Schema (for MCAP schema records and other tools) --------------------
+
+
+def _array_map_schema(description: str) -> dict[str, Any]:
+    return {
+        "type": "object",
+        "description": description,
+        "properties": {
+            ARRAY_KEY: {"const": 1},
+            "dtype": {"type": "string", "description": "numpy dtype string, e.g. <f4, |u1"},
+            "shape": {"type": "array", "items": {"type": "integer", "minimum": 0}},
+            "order": {"enum": ["C", "F"]},
+            "enc": {"enum": list(typing.get_args(ArrayEncoding))},
+            "data": {
+                "type": "string",
+                "contentEncoding": "binary",
+                "description": "msgpack bin: the array's bytes in the map's encoding",
+            },
+        },
+        "required": [ARRAY_KEY, "dtype", "shape", "order", "enc", "data"],
+        "additionalProperties": False,
+    }
+
+
+def _rewrite_arrays(node: Any) -> Any:
+    """The model's JSON Schema has arrays where the wire has ``{__nd__, ...}`` maps."""
+    if isinstance(node, dict):
+        if node.get("type") == "array" and ARRAY_KEY in str(node.get("description", "")):
+            return _array_map_schema(node["description"])
+        return {k: _rewrite_arrays(v) for k, v in node.items()}
+    if isinstance(node, list):
+        return [_rewrite_arrays(v) for v in node]
+    return node
+
+
+def wire_json_schema(cls: type[Message]) -> dict[str, Any]:
+    """JSON Schema of ``cls``'s payload as it travels: the msgpack map decoded as is, with its
+    ``_schema`` field and arrays as ``{__nd__, dtype, shape, order, enc, data}`` maps (msgpack
+    ``bin`` is a binary string). Enums are their values, tuples arrays."""
+    schema = _rewrite_arrays(cls.model_json_schema())
+    schema["properties"] = {SCHEMA_KEY: {"const": cls.schema_id()}, **schema["properties"]}
+    schema["required"] = [SCHEMA_KEY, *schema.get("required", [])]
+    schema["$comment"] = "lrognav wire form (msgpack); see lrognav.codec"
+    return schema

@@ -2,8 +2,12 @@
 
 Consumes raw samples (key, payload bytes, Zenoh encoding, arrival time); produces an MCAP file
 with one channel per key, message encoding ``msgpack``, and per schema (``RgbdFrame/v1``, ...) an
-MCAP schema record holding the message type's JSON Schema, so other MCAP tools can show what each
-channel carries. Payloads are stored byte for byte, valid or not: a recording is evidence.
+MCAP schema record holding the JSON Schema of the payload as it travels
+(:func:`lrognav.codec.wire_json_schema`: the ``_schema`` field, arrays as ``__nd__`` maps), so
+other MCAP tools can show what each channel carries. Payloads are stored byte for byte, valid or
+not: a recording is evidence. :meth:`Recorder.flush` closes the chunk in progress; the recorder
+calls it every second, so a recorder killed mid-run leaves a file that :func:`read_recording`
+reads up to the last flush (MCAP without its summary is read as a stream).
 No Zenoh here; the recorder service and ``lrognav replay`` do the bus side.
 """
 
@@ -35,6 +39,10 @@ def _mcap():
     return Writer, CompressionType, make_reader
 
 
+class RecordingError(OSError):
+    """A recording cannot be written where asked (missing folder, no permission, a directory)."""
+
+
 class Recorder:
     """Writes samples to an MCAP file; ``close()`` (or ``with``) writes the index and summary."""
 
@@ -42,8 +50,11 @@ class Recorder:
         writer_cls, compression, _ = _mcap()
         self.path = Path(path)
         if self.path.parent and not self.path.parent.exists():
-            raise FileNotFoundError(f"directory {self.path.parent} does not exist")
-        self._file: IO[bytes] = open(self.path, "wb")  # noqa: SIM115 - closed in close()
+            raise RecordingError(f"cannot record to {self.path}: {self.path.parent} does not exist")
+        try:
+            self._file: IO[bytes] = open(self.path, "wb")  # noqa: SIM115 - closed in close()
+        except OSError as exc:
+            raise RecordingError(f"cannot record to {self.path}: {exc.strerror or exc}") from None
         self._writer = writer_cls(self._file, chunk_size=chunk_size, compression=compression.ZSTD)
         self._writer.start(profile=PROFILE, library="lrognav")
         self._schemas: dict[str, int] = {}
@@ -65,7 +76,7 @@ class Recorder:
         if schema not in self._schemas:
             try:
                 cls = codec.message_type(schema)
-                data = json.dumps(cls.model_json_schema()).encode()
+                data = json.dumps(codec.wire_json_schema(cls)).encode()
             except DecodeError:
                 data = b""  # unknown to this build: record the name, say nothing about it
             self._schemas[schema] = self._writer.register_schema(
@@ -106,6 +117,11 @@ class Recorder:
         self.messages += 1
         self.bytes += len(payload)
 
+    def flush(self) -> None:
+        """Write the chunk in progress to the file (what a crash after this cannot lose)."""
+        if not self._closed:
+            self._writer.flush()
+
     def close(self) -> None:
         if not self._closed:
             self._closed = True
@@ -123,28 +139,70 @@ class RecordedSample:
 
 
 def read_recording(path: str | Path, key_filter: str | None = None) -> Iterator[RecordedSample]:
-    """Samples of an MCAP recording in log-time order (``key_filter``: a prefix of the key)."""
+    """Samples of an MCAP recording in log-time order (``key_filter``: a prefix of the key).
+
+    A file whose writer was killed has no summary: it is read as a stream of records, in write
+    order, up to the last complete chunk."""
     _, _, make_reader = _mcap()
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"recording not found: {path}")
+    yielded = 0
     with open(path, "rb") as f:
         try:
-            reader = make_reader(f)
-            for schema, channel, message in reader.iter_messages(log_time_order=True):
+            for schema, channel, message in make_reader(f).iter_messages(log_time_order=True):
                 if key_filter and not channel.topic.startswith(key_filter):
                     continue
-                yield RecordedSample(
-                    key=channel.topic,
-                    payload=message.data,
-                    encoding=channel.metadata.get(ENCODING_METADATA, "application/msgpack"),
-                    log_time_ns=message.log_time,
-                    schema=schema.name if schema is not None else None,
-                )
+                yielded += 1
+                yield _sample(schema, channel, message)
+            return
         except Exception as exc:
-            if isinstance(exc, (FileNotFoundError, GeneratorExit)):
+            if isinstance(exc, (FileNotFoundError, GeneratorExit)) or yielded:
                 raise
-            raise ValueError(f"{path} is not a readable MCAP recording: {exc}") from exc
+            first_error = exc
+    yield from _read_unfinished(path, key_filter, first_error)
+
+
+def _sample(schema, channel, message) -> RecordedSample:  # noqa: ANN001 - mcap records
+    return RecordedSample(
+        key=channel.topic,
+        payload=message.data,
+        encoding=channel.metadata.get(ENCODING_METADATA, "application/msgpack"),
+        log_time_ns=message.log_time,
+        schema=schema.name if schema is not None else None,
+    )
+
+
+def _read_unfinished(
+    path: Path, key_filter: str | None, first_error: Exception
+) -> Iterator[RecordedSample]:
+    from mcap.records import Channel, Message, Schema
+    from mcap.stream_reader import StreamReader
+
+    schemas: dict[int, Schema] = {}
+    channels: dict[int, Channel] = {}
+    streamed = 0
+    with open(path, "rb") as f:
+        try:
+            for record in StreamReader(f).records:
+                if isinstance(record, Schema):
+                    schemas[record.id] = record
+                elif isinstance(record, Channel):
+                    channels[record.id] = record
+                elif isinstance(record, Message) and record.channel_id in channels:
+                    channel = channels[record.channel_id]
+                    if key_filter and not channel.topic.startswith(key_filter):
+                        continue
+                    streamed += 1
+                    yield _sample(schemas.get(channel.schema_id), channel, record)
+        except Exception as exc:
+            if isinstance(exc, GeneratorExit):
+                raise
+            if streamed == 0 and not channels:
+                raise ValueError(
+                    f"{path} is not a readable MCAP recording: {first_error}"
+                ) from first_error
+            # else: the unfinished tail after the last complete chunk of a killed writer
 
 
 def summarize(path: str | Path) -> dict[str, dict[str, int | str | None]]:

@@ -42,6 +42,10 @@ class Topic:
     ``benchmarks/bus.py``). ``large``: payloads big enough to go through shared memory on one
     host. ``droppable``: a newer sample supersedes an older one, so under congestion the
     publisher may drop rather than block (never for commands and task messages).
+    ``per_frame``: one sample per camera frame, so under lock-step (the sim waits for each
+    action) its rate is the stack's pace, not a health signal. ``capture_stamp``: ``stamp_ns``
+    is when the data was captured, so arrival minus stamp is a latency (``task/goal`` carries
+    its episode's first stamp instead, to name the episode).
     """
 
     name: str
@@ -51,6 +55,8 @@ class Topic:
     codecs: Mapping[str, ArrayCodec] = field(default_factory=dict)
     large: bool = False
     droppable: bool = True
+    per_frame: bool = False
+    capture_stamp: bool = True
 
     def key(self, robot: str = DEFAULT_ROBOT) -> str:
         return f"{ROOT}/{check_name(robot, 'robot')}/{self.name}"
@@ -65,8 +71,15 @@ _PNG = ArrayCodec("png", level=1)
 _ZLIB = ArrayCodec("zlib", level=1)
 
 TOPICS: tuple[Topic, ...] = (
-    Topic("sensor/rgbd", m.RgbdFrame, 10.0, "RGB-D frame with its capture pose", large=True),
-    Topic("sensor/odom", m.Odometry, 20.0, "base odometry pose and velocities"),
+    Topic(
+        "sensor/rgbd",
+        m.RgbdFrame,
+        10.0,
+        "RGB-D frame with its capture pose",
+        large=True,
+        per_frame=True,
+    ),
+    Topic("sensor/odom", m.Odometry, 20.0, "base odometry pose and velocities", per_frame=True),
     Topic("sensor/base", m.BaseState, 10.0, "bumpers, cliffs, wheel drops, battery"),
     Topic(
         "sensor/base_event",
@@ -81,6 +94,7 @@ TOPICS: tuple[Topic, ...] = (
         10.0,
         "per-pixel object labels for a frame",
         codecs={"labels": _PNG},
+        per_frame=True,
     ),
     Topic("perception/room", m.RoomBelief, 2.0, "top-k room categories the camera sees"),
     Topic(
@@ -90,6 +104,7 @@ TOPICS: tuple[Topic, ...] = (
         "allocentric semantic map (SemExp channels)",
         codecs={"channels": _ZLIB},
         large=True,
+        per_frame=True,
     ),
     Topic(
         "goal/potentials",
@@ -102,7 +117,14 @@ TOPICS: tuple[Topic, ...] = (
     Topic("goal/long_term", m.LongTermGoal, None, "long-term goal cell and world position"),
     Topic("cmd/action", m.ActionCommand, None, "discrete action for a frame", droppable=False),
     Topic("cmd/vel", m.VelocityCommand, 10.0, "body velocity command", droppable=False),
-    Topic("task/goal", m.TaskGoal, None, "object category to find", droppable=False),
+    Topic(
+        "task/goal",
+        m.TaskGoal,
+        None,
+        "object category to find",
+        droppable=False,
+        capture_stamp=False,
+    ),
     Topic("episode/status", m.EpisodeStatus, 1.0, "episode progress and metrics", droppable=False),
     Topic(
         "sim/semantic",
@@ -110,6 +132,7 @@ TOPICS: tuple[Topic, ...] = (
         10.0,
         "simulator ground-truth labels for a frame (input of perception gt)",
         codecs={"labels": _PNG},
+        per_frame=True,
     ),
 )
 

@@ -197,3 +197,27 @@ def test_free_running_velocity_mode(router, port):
     finally:
         proc.terminate()
         proc.wait(timeout=15)
+
+
+def test_headless_sim_defaults_to_egl_and_a_gl_failure_is_one_line(router, port):
+    base = [sys.executable, "-m", "services.sim", "--width", "64", "--height", "48"]
+    env = child_env(port)
+    env.pop("MUJOCO_GL", None)  # a fresh headless shell: the service picks EGL itself
+    proc = subprocess.Popen(base, env=env, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)  # fmt: skip
+    try:
+        with Bus(client_config(port)) as bus:
+            wait_for(
+                lambda: alive_key("robot0", "sim") in bus.alive(alive_pattern()),
+                timeout_s=60,
+                what="the sim up without MUJOCO_GL",
+            )
+    finally:
+        proc.terminate()
+        proc.communicate(timeout=30)
+    bad = subprocess.run(
+        base, env={**env, "MUJOCO_GL": "glx", "DISPLAY": ""}, cwd=ROOT,
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert bad.returncode == 1
+    assert "Traceback" not in bad.stderr, bad.stderr[-2000:]
+    assert bad.stderr.strip().splitlines()[-1].startswith("sim: ") and "MUJOCO_GL" in bad.stderr

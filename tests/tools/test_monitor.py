@@ -65,3 +65,33 @@ def test_monitor_process_shows_keys_and_alive_services(router, port):
     line = out.wait_for("lrognav/robot0/sensor/odom")
     assert "Odometry/v1" in line and " ok" in line
     out.wait_for("robot0/mapper")
+
+
+def test_lock_step_traffic_is_paced_and_reused_stamps_are_not_latencies():
+    """Lock-step at 2 steps/s: frames are 'paced', not 'slow'; a resent frame (same seq and
+    capture stamp) and the task goal (its episode's first stamp) give no latency."""
+    state = MonitorState()
+    state.started_s -= 10
+    frames, actions = topic("sensor/odom").key("r1"), topic("cmd/action").key("r1")
+    task = topic("task/goal").key("r1")
+    pose = m.Pose2D(x_m=0, y_m=0, yaw_rad=0)
+    episode_stamp = time.time_ns() - 20_000_000_000
+    state.on_sample(_raw(m.TaskGoal(stamp_ns=episode_stamp, target="bed"), task, 20_000_000_000))
+    for i in range(10):
+        odom = m.Odometry(seq=i, pose=pose)
+        state.on_sample(_raw(odom, frames, 4_000_000))
+        state.on_sample(_raw(odom, frames, 2_500_000_000))  # the same frame resent 2.5 s later
+        state.on_sample(_raw(m.ActionCommand(seq=i, action=m.DiscreteAction.MOVE_FORWARD), actions))
+    ks = state.keys[frames]
+    for i, (_, size, lat) in enumerate(ks.window):  # spread them over the window: 4 Hz < 10
+        ks.window[i] = (time.monotonic() - 5 + 0.25 * i, size, lat)
+    lats = [w[2] for w in ks.window if w[2] is not None]
+    assert len(lats) == 10 and max(lats) < 10  # only first arrivals, 4 ms each
+    assert state.keys[task].window[0][2] is None
+    text = state.render()
+    row = next(line for line in text.splitlines() if line.startswith(frames))
+    assert "paced" in row and "slow" not in row
+    # without discrete control the same rate is slow
+    state.last_action_s.clear()
+    row = next(line for line in state.render().splitlines() if line.startswith(frames))
+    assert "slow" in row

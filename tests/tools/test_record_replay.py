@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import signal
 import subprocess
 import sys
@@ -112,3 +113,92 @@ def test_replay_fast_flag(router, port, tmp_path):
         replay(str(path), client_config(port), fast=True, bus=bus)
         wait_for(lambda: len(got) == 5, what="fast replay")
         assert time.monotonic() - t0 < 1.5  # the recording spans 2 s
+
+
+def _jsonable(value):  # noqa: ANN001, ANN202 - msgpack as decoded; bin shown as a (binary) string
+    if isinstance(value, dict):
+        return {k: _jsonable(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, bytes):
+        return value.decode("latin-1")
+    return value
+
+
+def test_mcap_schemas_describe_the_payloads_on_the_wire(tmp_path):
+    """Every channel's JSON Schema accepts its recorded payloads decoded as plain msgpack (what
+    a Foxglove-style tool sees: ``_schema``, arrays as ``__nd__`` maps), and refuses a payload of
+    another type."""
+    import jsonschema
+    import msgpack
+
+    from lrognav.topics import TOPICS
+
+    path = tmp_path / "all.mcap"
+    samples = sample_messages()
+    with Recorder(path) as rec:
+        for t in TOPICS:
+            msg = samples[t.message.schema_id()]
+            payload = codec.encode(msg, t.codecs)
+            rec.write(t.key("r"), payload, codec.encoding_of(t.message), 1)
+    checked = 0
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        for schema, _channel, message in reader.iter_messages():
+            doc = json.loads(schema.data)
+            wire = _jsonable(msgpack.unpackb(message.data, raw=False))
+            jsonschema.validate(wire, doc)
+            other = {**wire, "_schema": "SomethingElse/v9"}
+            try:
+                jsonschema.validate(other, doc)
+            except jsonschema.ValidationError:
+                checked += 1
+            else:
+                raise AssertionError(f"{schema.name}: a foreign _schema passed")
+    assert checked == len(TOPICS)
+
+
+def test_a_killed_recorder_leaves_what_it_had_flushed(router, port, tmp_path):
+    path = tmp_path / "killed.mcap"
+    rec = subprocess.Popen(
+        [sys.executable, "-m", "services.recorder", "--path", str(path), "--flush-every-s", "0.2"],
+        env=child_env(port),
+        cwd=ROOT,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    try:
+        with Bus(client_config(port)) as bus:
+            wait_for(
+                lambda: alive_key("robot0", "recorder") in bus.alive(alive_pattern()),
+                what="recorder",
+            )
+            pub = bus.publisher(topic("cmd/vel"))
+            assert pub.wait_for_subscribers(5.0)
+            for i in range(20):
+                pub.put(m.VelocityCommand(seq=i, linear_mps=0.1, angular_radps=0.0))
+            time.sleep(1.0)  # several flush periods
+            rec.send_signal(signal.SIGKILL)
+            rec.wait(timeout=10)
+    finally:
+        if rec.poll() is None:
+            rec.kill()
+    seqs = [codec.decode(s.payload).seq for s in read_recording(path)]
+    assert seqs == list(range(20))
+
+
+def test_recording_to_an_unwritable_place_is_one_clear_line(tmp_path):
+    # (as root, permission bits stop nothing: these fail for everyone)
+    (tmp_path / "a_file").write_text("x")
+    for target in (tmp_path / "a_file" / "x.mcap", tmp_path, "/proc/lrognav-test.mcap"):
+        res = subprocess.run(
+            [sys.executable, "-m", "lrognav.cli", "record", str(target), "--duration", "1"],
+            env=child_env(1),  # never reaches the bus
+            cwd=ROOT,
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
+        assert res.returncode != 0
+        assert "Traceback" not in res.stderr, res.stderr
+        assert "cannot record to" in res.stderr

@@ -126,3 +126,23 @@ def test_up_rejects_unknown_services(port):
     )
     assert res.returncode == 2
     assert "unknown service 'teleporter'" in res.stderr and "recorder" in res.stderr
+
+
+def test_up_with_a_bad_listen_endpoint_is_one_clear_line(port):
+    import socket
+
+    def up(listen: str) -> subprocess.CompletedProcess:
+        return subprocess.run(
+            [sys.executable, "-m", "lrognav.cli", "up", "--listen", listen, "--duration", "2"],
+            cwd=ROOT, capture_output=True, text=True, timeout=60,
+        )  # fmt: skip
+
+    malformed = up("foo")
+    assert malformed.returncode == 2 and "Traceback" not in malformed.stderr
+    assert "endpoint 'foo' is not of the form tcp/HOST:PORT" in malformed.stderr
+    with socket.socket() as busy:  # a port someone else already listens on
+        busy.bind(("127.0.0.1", port))
+        busy.listen()
+        taken = up(endpoint(port))
+    assert taken.returncode == 2 and "Traceback" not in taken.stderr
+    assert "listening there" in taken.stderr and "router up" not in taken.stderr

@@ -165,6 +165,10 @@ def test_malformed_files_are_refused(tmp_path: Path) -> None:
         load_episodes(tmp_path / "bad.json.gz")
     with pytest.raises(EpisodeFormatError, match="top level"):
         load_episodes(write_json_gz(tmp_path / "list.json.gz", [1, 2]))
+    whole = write_json_gz(tmp_path / "whole.json.gz", HAND_WRITTEN).read_bytes()
+    (tmp_path / "cut.json.gz").write_bytes(whole[: len(whole) // 2])  # a copy cut short
+    with pytest.raises(EpisodeFormatError, match="not a \\(gzip\\) JSON episode file"):
+        load_episodes(tmp_path / "cut.json.gz")
     record = {k: v for k, v in HAND_WRITTEN["episodes"][0].items() if k != "scene_id"}
     with pytest.raises(EpisodeFormatError, match="missing scene_id"):
         load_episodes(write_json_gz(tmp_path / "m.json.gz", {"episodes": [record]}))

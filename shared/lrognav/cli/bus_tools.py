@@ -137,8 +137,8 @@ def cmd_up(args: argparse.Namespace) -> int:
 
     try:
         return Launcher(specs, listen=listen, robot=robot, restart=args.restart).run(args.duration)
-    except BusError as exc:
-        raise CliError(f"{exc} (is another `lrognav up` already listening there?)") from None
+    except (BusError, ValueError) as exc:  # ValueError: a malformed --listen endpoint
+        raise CliError(str(exc)) from None
 
 
 # ---- monitor / topics ---------------------------------------------------------------------
@@ -297,10 +297,12 @@ def cmd_record(args: argparse.Namespace) -> int:
     from lrognav.transport.service import configure_logging
 
     configure_logging()
+    from lrognav.recording import RecordingError
+
     cfg = RecorderConfig(path=args.file, key_expr=args.key_expr, duration_s=args.duration)
     try:
         return run_recorder(cfg, _bus(args), name=f"record-{os.getpid()}")
-    except BusError as exc:
+    except (BusError, RecordingError) as exc:
         raise CliError(str(exc)) from None
 
 

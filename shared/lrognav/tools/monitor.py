@@ -2,9 +2,13 @@
 
 Consumes every sample under a key expression (default ``lrognav/**``) and the liveliness tokens
 ``lrognav/*/alive/*``; produces a text table, redrawn in place on a terminal or printed every
-``--every`` seconds into a log. Latency is arrival time minus the message's ``stamp_ns``;
-staleness compares the time since the last sample with the topic's expected rate
-(``lrognav.topics``). Payloads that do not decode are counted per key, never fatal.
+``--every`` seconds into a log. Latency is arrival time minus the message's ``stamp_ns``, for
+topics whose stamp is a capture time, and not for a resent sample (same ``seq`` and stamp as
+the one before: the sim resends an unanswered frame with its capture stamp). Staleness compares
+the time since the last sample with the topic's expected rate (``lrognav.topics``). While
+``cmd/action`` flows (discrete control, lock-step evaluation) the per-frame topics run at the
+stack's pace: their rate is shown, health ``paced``, never ``slow``. Payloads that do not decode
+are counted per key, never fatal.
 """
 
 from __future__ import annotations
@@ -29,6 +33,7 @@ WINDOW_S = 5.0
 class Health:
     OK = "ok"
     SLOW = "slow"
+    PACED = "paced"  # per-frame topic under discrete control: the rate is the stack's pace
     STALE = "STALE"
     EVENT = "event"
     BAD = "BAD"
@@ -40,6 +45,9 @@ class KeyStats:
     schema: str = "?"
     expected_hz: float | None = None
     stale_after_s: float | None = None
+    per_frame: bool = False
+    capture_stamp: bool = True
+    last_frame: tuple[int, int] | None = None  # (seq, stamp_ns) of the last sample
     total: int = 0
     decode_errors: int = 0
     last_arrival_s: float = 0.0
@@ -58,7 +66,7 @@ class KeyStats:
         span = min(WINDOW_S, max(now_s - started_s, 1e-3))
         return len(self.window) / span
 
-    def health(self, now_s: float, started_s: float) -> str:
+    def health(self, now_s: float, started_s: float, paced: bool = False) -> str:
         if self.decode_errors and self.total == self.decode_errors:
             return Health.BAD
         if self.expected_hz is None:
@@ -66,6 +74,8 @@ class KeyStats:
         age = now_s - self.last_arrival_s
         if self.stale_after_s is not None and age > self.stale_after_s:
             return Health.STALE
+        if paced and self.per_frame:
+            return Health.PACED
         if now_s - started_s >= 2.0 and self.rate_hz(now_s, started_s) < 0.5 * self.expected_hz:
             return Health.SLOW
         return Health.OK
@@ -78,35 +88,49 @@ class MonitorState:
         self.keys: dict[str, KeyStats] = {}
         self.alive: set[str] = set()
         self.started_s = time.monotonic()
+        self.last_action_s: dict[str, float] = {}  # robot -> when its last cmd/action came
         self._lock = threading.Lock()
 
     def on_sample(self, raw: RawSample) -> None:
         now_s = time.monotonic()
         parsed = parse_key(raw.key)
         expected = parsed.topic.message if parsed and parsed.topic else None
-        latency_ms = None
+        topic = parsed.topic if parsed else None
+        msg = None
         schema = codec.schema_of_encoding(raw.encoding) or "?"
-        ok = True
         try:
             msg = codec.decode(raw.payload, expected, raw.encoding)
-            latency_ms = (raw.arrival_ns - msg.stamp_ns) / 1e6
             schema = msg.schema_id()
         except DecodeError:
-            ok = False
+            pass
         with self._lock:
             ks = self.keys.get(raw.key)
             if ks is None:
-                topic = parsed.topic if parsed else None
                 ks = KeyStats(
                     key=raw.key,
                     expected_hz=topic.rate_hz if topic else None,
                     stale_after_s=topic.stale_after_s if topic else None,
+                    per_frame=topic.per_frame if topic else False,
+                    capture_stamp=topic.capture_stamp if topic else True,
                 )
                 self.keys[raw.key] = ks
             ks.schema = schema
-            if not ok:
+            latency_ms = None
+            if msg is None:
                 ks.decode_errors += 1
+            else:
+                frame = (msg.seq, msg.stamp_ns)
+                if ks.capture_stamp and frame != ks.last_frame:
+                    latency_ms = (raw.arrival_ns - msg.stamp_ns) / 1e6
+                ks.last_frame = frame
+                if topic is not None and topic.name == "cmd/action" and parsed is not None:
+                    self.last_action_s[parsed.robot] = now_s
             ks.add(now_s, len(raw.payload), latency_ms)
+
+    def _paced(self, key: str, now_s: float) -> bool:
+        parsed = parse_key(key)
+        last = self.last_action_s.get(parsed.robot) if parsed else None
+        return last is not None and now_s - last <= WINDOW_S
 
     def on_liveliness(self, key: str, alive: bool) -> None:
         parsed = parse_key(key)
@@ -136,7 +160,7 @@ class MonitorState:
                         f"{now_s - ks.last_arrival_s:.1f}",
                         str(ks.total),
                         str(ks.decode_errors),
-                        ks.health(now_s, self.started_s),
+                        ks.health(now_s, self.started_s, self._paced(key, now_s)),
                     )
                 )
             alive = sorted(self.alive)

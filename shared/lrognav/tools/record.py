@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from lrognav.config import BusConfig
-from lrognav.recording import Recorder
+from lrognav.recording import Recorder, RecordingError
 from lrognav.topics import all_keys
 from lrognav.transport.bus import RawSample
 from lrognav.transport.service import Service
@@ -31,13 +31,19 @@ class RecorderConfig:
     queue_length: int = field(
         default=100_000, metadata={"help": "samples that may wait for the disk before drops"}
     )
+    flush_every_s: float = field(
+        default=1.0, metadata={"help": "write the chunk in progress this often (what a kill loses)"}
+    )
 
 
 def run_recorder(
     cfg: RecorderConfig, bus_cfg: BusConfig, *, name: str = "recorder", signals: bool = True
 ) -> int:
     path = Path(cfg.path)
-    path.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise RecordingError(f"cannot record to {path}: {exc.strerror or exc}") from None
     key_expr = cfg.key_expr or all_keys(bus_cfg.robot)
     with Recorder(path) as rec, Service(name, bus_cfg, cfg) as svc:
         if signals:
@@ -48,6 +54,7 @@ def run_recorder(
                 rec.write(sample.key, sample.payload, sample.encoding, sample.arrival_ns)
 
         svc.subscribe_raw(key_expr, on_sample, queue_length=cfg.queue_length)
+        svc.every(cfg.flush_every_s, rec.flush)
         svc.log.info("recording %s to %s", key_expr, path)
         started = time.monotonic()
         svc.spin(duration_s=cfg.duration_s or None)

@@ -73,10 +73,15 @@ def open_session(cfg: BusConfig) -> zenoh.Session:
         except zenoh.ZError as exc:
             if cfg.mode != "client" or time.monotonic() + delay_s > deadline:
                 where = ", ".join(cfg.connect) or "(no endpoints)"
+                hint = (
+                    "Is the router up (`lrognav up`), and does LROGNAV_ZENOH_CONNECT point at it?"
+                    if cfg.mode == "client"
+                    else "Is another process (another `lrognav up`?) listening there, and is "
+                    "the address one of this host's?"
+                )
                 raise BusError(
                     f"cannot open a Zenoh {cfg.mode} session (connect {where}, "
-                    f"listen {', '.join(cfg.listen) or '-'}): {exc}. Is the router up "
-                    "(`lrognav up`), and does LROGNAV_ZENOH_CONNECT point at it?"
+                    f"listen {', '.join(cfg.listen) or '-'}): {exc}. {hint}"
                 ) from None
             if not warned:
                 log.warning(

@@ -204,7 +204,8 @@ def load_episodes(path: str | Path) -> list[Episode]:
     try:
         with opener(path, "rt", encoding="utf-8") as fh:
             data = json.load(fh)
-    except (OSError, json.JSONDecodeError, UnicodeDecodeError) as exc:
+    except (OSError, EOFError, json.JSONDecodeError, UnicodeDecodeError) as exc:
+        # EOFError: a gzip stream cut short (a copy or a download that did not finish)
         raise EpisodeFormatError(f"{path}: not a (gzip) JSON episode file: {exc}") from exc
     if not isinstance(data, dict) or not isinstance(data.get("episodes"), list):
         raise EpisodeFormatError(f'{path}: expected {{"episodes": [...]}} at the top level')
