@@ -39,10 +39,11 @@ class MapperService:
         self.stage: MappingStage | None = None
         self.last: m.SemanticMap | None = None
         self.latest_labels: m.SemanticFrame | None = None
-        self.joiner = SeqJoiner(("rgbd", "labels"))
+        parts = {"rgbd": topic("sensor/rgbd"), "labels": topic("perception/semantic")}
+        self.joiner = SeqJoiner(tuple(parts), on_drop=lambda name: svc.note_dropped(parts[name]))
         self.pub = svc.publisher(topic("map/semantic"))
-        svc.subscribe(topic("sensor/rgbd"), self.on_frame)
-        svc.subscribe(topic("perception/semantic"), self.on_labels)
+        svc.subscribe(parts["rgbd"], self.on_frame)
+        svc.subscribe(parts["labels"], self.on_labels)
 
     def on_frame(self, msg: m.RgbdFrame) -> None:
         if self.cfg.lockstep:

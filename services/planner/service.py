@@ -44,7 +44,8 @@ class PlannerService:
                 max_linear_mps=cfg.max_linear_mps, max_angular_radps=cfg.max_angular_radps
             )
         )
-        self.joiner = SeqJoiner(("map", "goal"))
+        parts = {"map": topic("map/semantic"), "goal": topic("goal/long_term")}
+        self.joiner = SeqJoiner(tuple(parts), on_drop=lambda name: svc.note_dropped(parts[name]))
         self.last_action: m.ActionCommand | None = None
         self.last_command_s: float | None = None
         self.pub_action = svc.publisher(topic("cmd/action"))

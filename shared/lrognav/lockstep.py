@@ -7,10 +7,16 @@ restart at 0 with each episode, and the capture stamp tells a new episode's fram
 resent one. A frame seen again (the simulator resends frames nobody answered, with their
 original stamp) is reported as a repeat, so the service answers it with its previous output
 instead of running its stage twice.
+
+Nothing vanishes uncounted: a part whose frame never completes (evicted beyond ``window`` open
+frames, when a burst outruns the service or a frame's other part was dropped upstream) and a
+late copy of an older frame are reported to ``on_drop(name)``, which the services turn into the
+``dropped`` counter of that part's topic.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from enum import StrEnum
 from typing import Any
@@ -28,8 +34,16 @@ class SeqJoiner:
 
     names: tuple[str, ...]
     window: int = 8
+    on_drop: Callable[[str], None] | None = None
     _parts: dict[tuple[int, int], dict[str, Any]] = field(default_factory=dict)
     last: tuple[int, int] | None = None
+    dropped: dict[str, int] = field(default_factory=dict)
+
+    def _drop(self, names) -> None:  # noqa: ANN001 - iterable of part names
+        for name in names:
+            self.dropped[name] = self.dropped.get(name, 0) + 1
+            if self.on_drop is not None:
+                self.on_drop(name)
 
     def add(self, name: str, message: Any) -> tuple[JoinEvent, dict[str, Any]] | None:
         if name not in self.names:
@@ -39,7 +53,8 @@ class SeqJoiner:
         parts[name] = message
         if len(parts) < len(self.names):
             while len(self._parts) > self.window:
-                del self._parts[min(self._parts, key=lambda f: f[1])]
+                oldest = min(self._parts, key=lambda f: f[1])
+                self._drop(self._parts.pop(oldest))
             return None
         del self._parts[frame]
         if frame == self.last:
@@ -47,7 +62,8 @@ class SeqJoiner:
         if frame[0] == 0:
             event = JoinEvent.NEW_EPISODE
         elif self.last is not None and frame[1] < self.last[1]:
-            return None  # a late copy of an older frame
+            self._drop(parts)  # a late copy of an older frame
+            return None
         else:
             event = JoinEvent.NEW
         self.last = frame

@@ -256,6 +256,17 @@ class Service:
 
         sub.zenoh_sub = self._need_bus().subscribe_raw(key, on_sample)
 
+    def note_dropped(self, topic: Topic, count: int = 1) -> None:
+        """Count messages of ``topic`` that a handler received but had to discard (a frame
+        that never completed its pairing) in that subscription's ``dropped``."""
+        key = topic.key(self.bus_config.robot)
+        for sub in self._subs:
+            if sub.key == key:
+                with sub.lock:
+                    sub.dropped += count
+                return
+        raise KeyError(f"service {self.name} does not subscribe {key}")
+
     def every(self, period_s: float, fn: Callable[[], None]) -> None:
         """Call ``fn()`` on the spin thread every ``period_s`` (first call one period from now)."""
         if period_s <= 0:
