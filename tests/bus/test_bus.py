@@ -264,4 +264,8 @@ def test_a_flooded_slow_subscriber_of_a_large_topic_stays_bounded_and_counts_dro
     assert growth_mb < 50, f"the consumer grew {growth_mb:.0f} MB"
     # The same flood into a deep queue: the backlog is what the bound prevents.
     growth_deep_mb, handled_deep, deep, _ = _flood(port, 60, queue_length=1024)
+    print(
+        f"latest-wins: {n} frames, {len(handled)} handled, {counters.dropped} dropped, "
+        f"+{growth_mb:.0f} MB; deep queue: 60 frames, +{growth_deep_mb:.0f} MB"
+    )
     assert deep.dropped == 0 and growth_deep_mb > 60
