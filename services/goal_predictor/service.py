@@ -44,6 +44,7 @@ class GoalPredictorService:
         self.task_stamp_ns: int | None = None  # = the stamp of its episode's frame 0
         self.pending: m.SemanticMap | None = None  # a map that came before its task goal
         self.last_frame: tuple[int, int] | None = None
+        self.stage_task_ns: int | None = None  # the task the stage was last reset for
         self.last_goal: m.LongTermGoal | None = None
         self.pub_goal = svc.publisher(topic("goal/long_term"))
         self.pub_potentials = svc.publisher(topic("goal/potentials"))
@@ -68,8 +69,11 @@ class GoalPredictorService:
         if frame == self.last_frame and self.last_goal is not None:
             self.pub_goal.put(self.last_goal)  # a resent frame: same answer, no second decision
             return
-        if msg.seq == 0:
+        # Free-running, frame 0 may never be mapped (its labels came too late), so a new task
+        # starts the episode too.
+        if msg.seq == 0 or self.stage_task_ns != self.task_stamp_ns:
             self.stage.reset(self.target)
+            self.stage_task_ns = self.task_stamp_ns
         elif self.last_frame is not None and msg.stamp_ns < self.last_frame[1]:
             return  # a late copy of an older frame
         snapshot = MapSnapshot.from_message(msg, only=goal_channels(self.target))

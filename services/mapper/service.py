@@ -2,7 +2,10 @@
 
 Consumes ``sensor/rgbd`` and ``perception/semantic``; produces ``map/semantic`` (uint8 channels,
 value x 255, SemExp layout). Lock-step: a frame's depth and labels are paired by (seq, stamp);
-free-running: each frame is mapped with the newest labels, whatever frame they came from.
+free-running: a frame waits for its own labels until the next frame comes, and is then mapped
+with the newest labels of its episode, whatever frame they came from (a slow detector delays the
+map by one frame, never stops it). A new episode shows as frame 0 or as a frame number going
+back; labels captured before its first frame are never used in it.
 """
 
 from __future__ import annotations
@@ -38,6 +41,11 @@ class MapperService:
         self.stage: MappingStage | None = None
         self.last: m.SemanticMap | None = None
         self.latest_labels: m.SemanticFrame | None = None
+        # Free-running state: the frame waiting for its labels, the episode's first capture.
+        self.waiting: m.RgbdFrame | None = None
+        self.last_seq: int | None = None
+        self.episode_start_ns = 0
+        self.episode_mapped = False
         self.joiner = SeqJoiner(("rgbd", "labels"))
         self.pub = svc.publisher(topic("map/semantic"))
         svc.subscribe(topic("sensor/rgbd"), self.on_frame)
@@ -46,20 +54,36 @@ class MapperService:
     def on_frame(self, msg: m.RgbdFrame) -> None:
         if self.cfg.lockstep:
             self._joined(self.joiner.add("rgbd", msg))
-        elif (
-            self.latest_labels is not None and self.latest_labels.labels.shape == msg.depth_m.shape
-        ):
-            self._map(
-                JoinEvent.NEW_EPISODE if self.stage is None or msg.seq == 0 else JoinEvent.NEW,
-                msg,
-                self.latest_labels,
-            )
+            return
+        if self.waiting is not None:  # its own labels did not come before this frame
+            waiting, self.waiting = self.waiting, None
+            self._map_free(waiting, self.latest_labels)
+        if msg.seq == 0 or (self.last_seq is not None and msg.seq < self.last_seq):
+            self.episode_start_ns = msg.stamp_ns
+            self.episode_mapped = False
+        self.last_seq = msg.seq
+        self.waiting = msg
 
     def on_labels(self, msg: m.SemanticFrame) -> None:
         if self.cfg.lockstep:
             self._joined(self.joiner.add("labels", msg))
-        else:
-            self.latest_labels = msg
+            return
+        self.latest_labels = msg
+        w = self.waiting
+        if w is not None and (w.seq, w.stamp_ns) == (msg.seq, msg.stamp_ns):
+            self.waiting = None
+            self._map_free(w, msg)
+
+    def _map_free(self, frame: m.RgbdFrame, labels: m.SemanticFrame | None) -> None:
+        if (
+            labels is None
+            or labels.stamp_ns < self.episode_start_ns  # another episode's view
+            or labels.labels.shape != frame.depth_m.shape
+        ):
+            return
+        event = JoinEvent.NEW if self.episode_mapped else JoinEvent.NEW_EPISODE
+        self.episode_mapped = True
+        self._map(event, frame, labels)
 
     def _joined(self, joined) -> None:
         if joined is not None:

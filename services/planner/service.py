@@ -68,6 +68,11 @@ class PlannerService:
         map_msg: m.SemanticMap = parts["map"]
         goal: m.LongTermGoal = parts["goal"]
         snapshot = MapSnapshot.from_message(map_msg, only=goal_channels(goal.target))
+        if self.cfg.command_mode == "velocity":
+            # SemExp's collision rule reads a forward step that moved under 0.2 m as a bump; a
+            # base under velocity control moves a few cm per frame, which that rule would take
+            # for a wall ahead on every frame. A real base has bumpers (sensor/base_event).
+            self.stage.reset_motion()
         step = self.stage.run(snapshot, goal)
         if self.cfg.command_mode == "discrete":
             self.last_action = m.ActionCommand(
@@ -81,6 +86,11 @@ class PlannerService:
         twist = self.velocity.command(
             step, snapshot.agent_row_f, snapshot.agent_col_f, snapshot.pose.yaw_rad, dt
         )
+        if step.action == m.DiscreteAction.STOP:
+            # The episode ends here: command zero at once rather than the controller's braking
+            # ramp, and say STOP for this frame (the judge scores it, the bridge stops the base).
+            self.velocity.reset()
+            twist = self.velocity.last
         self.pub_vel.put(
             m.VelocityCommand(
                 stamp_ns=map_msg.stamp_ns,
@@ -89,6 +99,10 @@ class PlannerService:
                 angular_radps=twist.angular_radps,
             )
         )
+        if step.action == m.DiscreteAction.STOP:
+            self.pub_action.put(
+                m.ActionCommand(stamp_ns=map_msg.stamp_ns, seq=map_msg.seq, action=step.action)
+            )
 
 
 def main(argv: list[str] | None = None) -> int:

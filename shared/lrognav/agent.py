@@ -300,6 +300,11 @@ class PlanningStage:
         self._prev = None
         self._last_action = None
 
+    def reset_motion(self) -> None:
+        """Skip the collision check on the next run (velocity control: no discrete step)."""
+        self._prev = None
+        self._last_action = None
+
     def run(self, snapshot: MapSnapshot, goal: m.LongTermGoal) -> PlanStep:
         pose = snapshot.grid_pose()
         if self._prev is not None and self._last_action is not None:

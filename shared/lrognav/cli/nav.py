@@ -35,6 +35,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--monitor", action="store_true", help="also run the bus monitor")
     p.add_argument("--no-video", action="store_true", help="skip episode.mp4")
     p.add_argument("--data-dir", type=Path, default=None, help="research data (gibson houses)")
+    p.add_argument(
+        "--base",
+        default="sim",
+        choices=("sim", "virtual-kobuki"),  # lrognav.tools.demo.BASES (not imported: no zenoh here)
+        help="sim: the simulator in lock-step (default); virtual-kobuki: the free-running robot "
+        "profile (virtual Kobuki on a pty, virtual camera, planner in velocity mode)",
+    )
     p.set_defaults(func=cmd_demo)
     register_eval(sub)
 
@@ -74,6 +81,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
         monitor=args.monitor,
         video=not args.no_video,
         data_dir=args.data_dir,
+        base=args.base,
     )
     try:
         return run_demo(cfg)

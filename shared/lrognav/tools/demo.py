@@ -5,6 +5,11 @@ monitor if asked) as child processes, resets the sim to the requested house and 
 queryable, follows the episode on the bus (frames, map, long-term goal, status) while printing
 progress, and writes ``runs/<time>/episode.mp4`` (camera | map with path and goal) and
 ``trajectory.png`` (the house from above with the path), then stops every process.
+
+``base="virtual-kobuki"`` runs the free-running robot profile instead of the sim: a virtual
+Kobuki on a pty (the Kobuki bridge), the camera service rendering the house where the base's
+odometry says it is (and judging the episode), the mapper free-running and the planner driving
+``cmd/vel``.
 """
 
 from __future__ import annotations
@@ -25,6 +30,9 @@ from lrognav.topics import SIM_RESET, alive_key, alive_pattern, query_key, topic
 from lrognav.transport.bus import Bus
 
 STACK = ("sim", "perception", "mapper", "goal_predictor", "planner")
+# The robot profile: the base bridge and a camera instead of the sim.
+ROBOT_STACK = ("kobuki", "camera", "perception", "mapper", "goal_predictor", "planner")
+BASES = ("sim", "virtual-kobuki")
 
 
 @dataclass(frozen=True)
@@ -43,6 +51,11 @@ class DemoConfig:
     video: bool = True
     timeout_s: float = 600.0
     data_dir: Path | None = None
+    base: str = "sim"  # one of BASES
+
+    def __post_init__(self) -> None:
+        if self.base not in BASES:
+            raise ValueError(f"unknown base {self.base!r}; expected one of {', '.join(BASES)}")
 
 
 class _Follower:
@@ -56,12 +69,14 @@ class _Follower:
         self.maps: dict[int, m.SemanticMap] = {}
         self.goals: dict[int, m.LongTermGoal] = {}
         self.actions: dict[int, m.DiscreteAction] = {}
+        self.velocities: dict[int, m.VelocityCommand] = {}
         self.status: m.EpisodeStatus | None = None
         self.ended = threading.Event()
         bus.subscribe(topic("sensor/rgbd"), self._on_frame)
         bus.subscribe(topic("map/semantic"), self._on_map)
         bus.subscribe(topic("goal/long_term"), lambda g, _r: self._put(self.goals, g.seq, g))
         bus.subscribe(topic("cmd/action"), lambda a, _r: self._put(self.actions, a.seq, a.action))
+        bus.subscribe(topic("cmd/vel"), lambda v, _r: self._put(self.velocities, v.seq, v))
         bus.subscribe(topic("episode/status"), self._on_status)
 
     def _put(self, store: dict, key: int, value: object) -> None:
@@ -101,6 +116,24 @@ def _wait_alive(bus: Bus, robot: str, names: tuple[str, ...], timeout_s: float) 
         time.sleep(0.2)
 
 
+def _robot_env(cfg: DemoConfig) -> dict[str, str]:
+    """The robot profile's settings: the camera stands in for the sim, nothing is lock-step."""
+    env = {
+        "LROGNAV_KOBUKI_DEVICE": "virtual",
+        "LROGNAV_CAMERA_SOURCE": "virtual",
+        "LROGNAV_CAMERA_HOUSE": cfg.house,
+        "LROGNAV_CAMERA_AUTOSTART": "false",
+        "LROGNAV_CAMERA_WIDTH": str(cfg.width),
+        "LROGNAV_CAMERA_HEIGHT": str(cfg.height),
+        "LROGNAV_CAMERA_MAX_STEPS": str(cfg.max_steps),
+        "LROGNAV_MAPPER_LOCKSTEP": "false",
+        "LROGNAV_PLANNER_COMMAND_MODE": "velocity",
+    }
+    if cfg.data_dir is not None:
+        env["LROGNAV_CAMERA_DATA_DIR"] = str(cfg.data_dir)
+    return env
+
+
 def _say(text: str) -> None:
     print(f"[demo] {text}", flush=True)
 
@@ -119,8 +152,12 @@ def run_demo(cfg: DemoConfig) -> int:
     }
     if cfg.data_dir is not None:
         env["LROGNAV_SIM_DATA_DIR"] = str(cfg.data_dir)
+    stack = STACK
+    if cfg.base == "virtual-kobuki":
+        stack = ROBOT_STACK
+        env.update(_robot_env(cfg))
     specs = []
-    for name in (*STACK, *(("monitor",) if cfg.monitor else ())):
+    for name in (*stack, *(("monitor",) if cfg.monitor else ())):
         spec = child_spec(name)
         spec.env.update(env)
         specs.append(spec)
@@ -133,7 +170,7 @@ def run_demo(cfg: DemoConfig) -> int:
     )
     try:
         with Bus(bus_cfg) as bus:
-            _wait_alive(bus, cfg.robot, STACK, 120)
+            _wait_alive(bus, cfg.robot, stack, 120)
             follower = _Follower(bus, keep_frames=cfg.video)
             request = m.SimReset(
                 house=cfg.house, episode_index=cfg.episode_index, target=cfg.target
@@ -191,6 +228,7 @@ def _write_pictures(cfg, reply, follower: _Follower, status, out_dir: Path) -> N
         poses = dict(follower.poses)
         goals = dict(follower.goals)
         actions = dict(follower.actions)
+        velocities = dict(follower.velocities)
     if maps:
         last = maps[max(maps)]
         path_cells = []
@@ -212,9 +250,11 @@ def _write_pictures(cfg, reply, follower: _Follower, status, out_dir: Path) -> N
                     (goal.row, goal.col) if goal else None,
                 )
                 act = actions.get(seq)
-                caption = (
-                    f"find a {reply.target} | step {seq} | {act.name if act is not None else ''}"
-                )
+                vel = velocities.get(seq)
+                doing = act.name if act is not None else ""
+                if vel is not None and act is None:
+                    doing = f"{vel.linear_mps:.2f} m/s {vel.angular_radps:+.2f} rad/s"
+                caption = f"find a {reply.target} | step {seq} | {doing}"
                 video.append(viz.compose_frame(frames[seq], view, caption))
         if video:
             path = viz.write_video(video, out_dir / "episode.mp4")

@@ -1,0 +1,1 @@
+"""Camera source service: sensor/rgbd at the base odometry pose (virtual world or OpenCV RGB)."""

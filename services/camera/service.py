@@ -1,0 +1,373 @@
+"""The camera process (``python -m services.camera``, ``lrognav-camera``); see README.md.
+
+Consumes ``sensor/odom`` (the base's odometry), ``cmd/action`` (STOP ends the episode) and reset
+requests on ``sim/reset``; produces ``sensor/rgbd`` at ``rate_hz``, ``sim/semantic`` (ground-truth
+labels for perception ``gt``), ``task/goal`` and ``episode/status``. The camera itself is
+:class:`lrognav.camera.virtual.VirtualCamera`: the embedded world rendered where the odometry
+says the base is, mapped into the house frame from the episode's start pose; ``source=opencv``
+replaces its RGB with OpenCV video (:class:`lrognav.camera.video.VideoRgbSource`).
+
+This is the robot profile's stand-in for the sim: it answers the same reset query and judges
+the episode the same way, but never moves anything; the base moves (and stops) itself.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal
+
+from lrognav import codec
+from lrognav import messages as m
+from lrognav.camera.virtual import CameraFrame, VirtualCamera, VirtualCameraConfig
+from lrognav.categories import GIBSON_OBJECTS
+from lrognav.config import BusConfig, load_config
+from lrognav.topics import SIM_RESET, query_key, topic
+from lrognav.transport.bus import BusError
+from lrognav.transport.service import Service, configure_logging
+from lrognav.world.episodes import Episode, episodes_filename, load_episodes, sample_episodes
+from lrognav.world.house import House
+from lrognav.world.sources import load_house
+
+LOG_EVERY_S = 5.0
+
+
+@dataclass(frozen=True)
+class CameraConfig:
+    """Publish RGB-D frames at the base's odometry pose and judge the episode."""
+
+    source: Literal["virtual", "opencv"] = field(
+        default="virtual",
+        metadata={"help": "virtual: render the world; opencv: RGB from video, depth rendered"},
+    )
+    video: str = field(
+        default="0", metadata={"help": "opencv: device index or video file/URL"}
+    )
+    video_loop: bool = field(default=True, metadata={"help": "opencv: restart a file at its end"})
+    house: str = field(default="procedural:0", metadata={"help": "procedural:SEED or gibson:NAME"})
+    maps: Path | None = field(
+        default=None, metadata={"help": "SemExp train_info.pbz2 for gibson houses"}
+    )
+    rooms_dir: Path | None = field(default=None, metadata={"help": "3D Scene Graph .scn directory"})
+    data_dir: Path | None = field(
+        default=None, metadata={"help": "research data root (default $LROGNAV_DATA_DIR)"}
+    )
+    episodes: Path | None = field(
+        default=None,
+        metadata={"help": "SemExp episodes file or directory (default: sample n_episodes)"},
+    )
+    n_episodes: int = field(default=20, metadata={"help": "episodes to sample when none are given"})
+    seed: int = field(default=0, metadata={"help": "episode sampling seed"})
+    episode_index: int = field(default=0, metadata={"help": "episode to start at boot"})
+    target: str | None = field(
+        default=None, metadata={"help": "only episodes with this goal category"}
+    )
+    autostart: bool = field(
+        default=True, metadata={"help": "start an episode once the first odometry arrives"}
+    )
+    width: int = field(default=640, metadata={"help": "image width, px"})
+    height: int = field(default=480, metadata={"help": "image height, px"})
+    hfov_deg: float = field(default=79.0, metadata={"help": "horizontal field of view, deg"})
+    camera_height_m: float = field(default=0.88, metadata={"help": "camera height, m"})
+    max_steps: int = field(default=500, metadata={"help": "episode step limit (frames)"})
+    rate_hz: float = field(default=10.0, metadata={"help": "frame rate, Hz"})
+    odom_timeout_s: float = field(
+        default=0.5, metadata={"help": "no frame when the odometry is older than this, s"}
+    )
+
+    def __post_init__(self) -> None:
+        if self.rate_hz <= 0 or self.odom_timeout_s <= 0:
+            raise ValueError("rate_hz and odom_timeout_s must be positive")
+        if self.target is not None and self.target not in GIBSON_OBJECTS:
+            raise ValueError(
+                f"unknown target {self.target!r}; expected one of {', '.join(GIBSON_OBJECTS)}"
+            )
+        self.camera()  # image size, field of view and step limit are checked there
+
+    def camera(self) -> VirtualCameraConfig:
+        return VirtualCameraConfig(
+            width=self.width,
+            height=self.height,
+            hfov_deg=self.hfov_deg,
+            camera_height_m=self.camera_height_m,
+            max_steps=self.max_steps,
+        )
+
+
+class CameraService:
+    """Owns the camera; every method but the reset query runs on the service's spin thread."""
+
+    def __init__(self, cfg: CameraConfig, svc: Service, video=None) -> None:  # noqa: ANN001
+        self.cfg = cfg
+        self.svc = svc
+        self.camera = VirtualCamera(cfg.camera())
+        self.video = video  # a VideoRgbSource in opencv mode
+        self.intrinsics = cfg.camera().intrinsics()
+        self.house: House | None = None
+        self.episodes: list[Episode] = []
+        self.episode: Episode | None = None
+        self.odom: m.Odometry | None = None
+        self.odom_at_s = 0.0
+        self.frame_seq = 0
+        self.episode_stamp_ns = 0
+        self.autostart_pending = cfg.autostart
+        self._last_log_s: dict[str, float] = {}
+        self._pub_rgbd = svc.publisher(topic("sensor/rgbd"))
+        self._pub_labels = svc.publisher(topic("sim/semantic"))
+        self._pub_goal = svc.publisher(topic("task/goal"))
+        self._pub_status = svc.publisher(topic("episode/status"))
+        svc.subscribe(topic("sensor/odom"), self.on_odom, latest=True)
+        svc.subscribe(topic("cmd/action"), self.on_action)
+        svc.queryable(query_key(svc.bus_config.robot, SIM_RESET), self.on_reset_query)
+        svc.every(1.0 / cfg.rate_hz, self.tick)
+        svc.every(1.0, self.publish_status)
+        svc.every(1.0, self.publish_task)
+
+    def _warn_every(self, what: str, text: str, *args: object) -> None:
+        now = time.monotonic()
+        if now - self._last_log_s.get(what, -1e9) >= LOG_EVERY_S:
+            self._last_log_s[what] = now
+            self.svc.log.warning(text, *args)
+
+    # ---- episodes ---------------------------------------------------------------------------
+    def load(self, spec: str) -> None:
+        data_dir = self.cfg.data_dir
+        if data_dir is None and os.environ.get("LROGNAV_DATA_DIR"):
+            data_dir = Path(os.environ["LROGNAV_DATA_DIR"])
+        house = load_house(
+            spec, maps=self.cfg.maps, rooms_dir=self.cfg.rooms_dir, data_dir=data_dir
+        )
+        if self.cfg.episodes is not None:
+            path = self.cfg.episodes
+            if path.is_dir():
+                path = path / episodes_filename(house.name)
+            episodes = load_episodes(path)
+            episodes = [e for e in episodes if e.house_name == house.name] or episodes
+        else:
+            episodes = sample_episodes(house, self.cfg.n_episodes, seed=self.cfg.seed)
+        if not episodes:
+            raise ValueError(f"house {house.name} has no usable episodes")
+        self.camera.load(house)  # a renderer that cannot start fails here, at boot
+        self.house, self.episodes = house, episodes
+        self.svc.log.info(
+            "house %s: %.1f m2 navigable, %d episodes, %dx%d camera at %.1f Hz (%s)",
+            house.name,
+            house.navigable_area_m2,
+            len(episodes),
+            self.cfg.width,
+            self.cfg.height,
+            self.cfg.rate_hz,
+            self.cfg.source,
+        )
+
+    def fresh_odom(self) -> m.Odometry | None:
+        if self.odom is None or time.monotonic() - self.odom_at_s > self.cfg.odom_timeout_s:
+            return None
+        return self.odom
+
+    def reset(self, request: m.SimReset) -> m.SimResetReply:
+        odom = self.fresh_odom()
+        if odom is None:
+            raise RuntimeError(
+                "no fresh odometry on sensor/odom: the camera places the episode start at the "
+                "base's current pose, so the base bridge (kobuki) must be running"
+            )
+        if request.house and (self.house is None or request.house != self.house.name):
+            self.load(request.house)
+        elif self.house is None:
+            self.load(self.cfg.house)
+        assert self.house is not None
+        target = request.target or self.cfg.target
+        pool = [e for e in self.episodes if target is None or e.goal_category == target]
+        if not pool:
+            raise ValueError(f"house {self.house.name} has no episode for target {target!r}")
+        index = (
+            request.episode_index if request.episode_index is not None else self.cfg.episode_index
+        )
+        episode = pool[index % len(pool)]
+        frame = self.camera.reset(self.house, episode, odom.pose)
+        self.episode = episode
+        self.frame_seq = 0
+        self.episode_stamp_ns = time.time_ns()
+        reply = m.SimResetReply(
+            episode_id=self.episode_id,
+            house=self.house.name,
+            target=episode.goal_category,
+            start_pose=episode.start,
+            geodesic_distance_m=frame.distance_to_goal_m,
+            max_steps=self.cfg.max_steps,
+        )
+        self.svc.log.info(
+            "episode %s: find a %s, %.2f m away; odometry (%.2f, %.2f, %.0f deg) is the start",
+            reply.episode_id,
+            reply.target,
+            reply.geodesic_distance_m,
+            odom.pose.x_m,
+            odom.pose.y_m,
+            math.degrees(odom.pose.yaw_rad),
+        )
+        # The task goal carries frame 0's stamp, so services can tell which episode it is for.
+        self.publish_task()
+        self.publish_status()
+        self.publish_frame(frame, self.episode_stamp_ns)
+        return reply
+
+    @property
+    def episode_id(self) -> str:
+        assert self.house is not None and self.episode is not None
+        return f"{self.house.name}/{self.episode.episode_id}"
+
+    def on_reset_query(self, payload: bytes, _params: str) -> tuple[bytes, str]:
+        request = codec.decode(payload, m.SimReset) if payload else m.SimReset()
+        reply = self.svc.call_on_spin(lambda: self.reset(request), timeout_s=120.0)  # type: ignore[arg-type]
+        return codec.encode(reply), codec.encoding_of(m.SimResetReply)
+
+    # ---- inputs -----------------------------------------------------------------------------
+    def on_odom(self, msg: m.Odometry) -> None:
+        self.odom = msg
+        self.odom_at_s = time.monotonic()
+
+    def on_action(self, msg: m.ActionCommand) -> None:
+        # Other discrete actions are the base's to execute; the camera only sees where it went.
+        if msg.action != m.DiscreteAction.STOP or not self.camera.running:
+            return
+        odom = self.odom  # a stale pose is still where the base last was: score it there
+        if odom is None:
+            return
+        r = self.camera.stop(odom.pose)
+        self.publish_status()
+        self.svc.log.info(
+            "episode %s ended after %d steps: %s (SPL %.3f, DTS %.2f m, path %.2f m%s)",
+            self.episode_id,
+            r.steps,
+            r.outcome.value,
+            r.spl,
+            r.dts_m,
+            r.path_length_m,
+            f", {self.camera.off_floor_frames} frames off the floor"
+            if self.camera.off_floor_frames
+            else "",
+        )
+
+    # ---- frames -----------------------------------------------------------------------------
+    def tick(self) -> None:
+        odom = self.fresh_odom()
+        if self.autostart_pending and odom is not None:
+            self.autostart_pending = False
+            self.reset(m.SimReset())
+            return
+        if not self.camera.running:
+            return
+        if odom is None:
+            self._warn_every("odom", "no fresh odometry on sensor/odom: not publishing frames")
+            return
+        frame = self.camera.capture(odom.pose)
+        self.frame_seq += 1
+        if frame.off_floor:
+            self._warn_every(
+                "floor", "the base is off the floor (inside a wall or object) in the virtual world"
+            )
+        self.publish_frame(frame, time.time_ns())
+        self.publish_status()
+        if self.camera.done:
+            r = self.camera.result()
+            assert r is not None
+            self.svc.log.info(
+                "episode %s ended at the step limit (%d steps)", self.episode_id, r.steps
+            )
+
+    def publish_frame(self, frame: CameraFrame, stamp_ns: int) -> None:
+        rgb = frame.rgb
+        if self.video is not None:
+            rgb = self.video.read()
+        self._pub_labels.put(
+            m.SemanticFrame(
+                stamp_ns=stamp_ns, seq=self.frame_seq, labels=frame.labels, backend="sim"
+            )
+        )
+        self._pub_rgbd.put(
+            m.RgbdFrame(
+                stamp_ns=stamp_ns,
+                seq=self.frame_seq,
+                rgb=rgb,
+                depth_m=frame.depth_m,
+                hfov_rad=math.radians(self.cfg.hfov_deg),
+                camera_height_m=self.cfg.camera_height_m,
+                pose=frame.pose,
+                intrinsics=self.intrinsics,
+            )
+        )
+
+    def publish_task(self) -> None:
+        if self.episode is not None:
+            self._pub_goal.put(
+                m.TaskGoal(
+                    stamp_ns=self.episode_stamp_ns,
+                    target=self.episode.goal_category,
+                    episode_id=self.episode_id,
+                )
+            )
+
+    def publish_status(self) -> None:
+        if self.episode is None:
+            return
+        cam = self.camera
+        result = cam.result()
+        dist = cam.distance_to_goal_m()
+        self._pub_status.put(
+            m.EpisodeStatus(
+                seq=self.frame_seq,
+                episode_id=self.episode_id,
+                house=self.house.name if self.house else "",
+                target=self.episode.goal_category,
+                phase=m.EpisodePhase.ENDED if cam.done else m.EpisodePhase.RUNNING,
+                step=cam.steps,
+                max_steps=self.cfg.max_steps,
+                path_length_m=result.path_length_m if result else cam.path_length_m,
+                distance_to_goal_m=dist if math.isfinite(dist) else None,
+                outcome=m.EpisodeOutcome(result.outcome.value) if result else None,
+                success=result.success if result else None,
+                spl=result.spl if result else None,
+                dts_m=result.dts_m if result else None,
+            )
+        )
+
+
+def run(cfg: CameraConfig, bus_cfg: BusConfig, *, signals: bool = True) -> int:
+    from contextlib import ExitStack
+
+    with ExitStack() as stack:
+        video = None
+        if cfg.source == "opencv":
+            from lrognav.camera.video import VideoRgbSource
+
+            video = stack.enter_context(
+                VideoRgbSource(cfg.video, cfg.width, cfg.height, loop=cfg.video_loop)
+            )
+        svc = stack.enter_context(Service("camera", bus_cfg, cfg))
+        if signals:
+            svc.install_signal_handlers()
+        camera = CameraService(cfg, svc, video)
+        stack.callback(camera.camera.close)
+        camera.load(cfg.house)
+        svc.spin()
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    # Headless by default: MuJoCo picks its GL backend at import, and a robot has no display.
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    configure_logging()
+    from lrognav.camera.video import VideoSourceError
+    from lrognav.world.render import RenderError
+
+    try:
+        cfg, bus_cfg = load_config(CameraConfig, "camera", sys.argv[1:] if argv is None else argv)
+        return run(cfg, bus_cfg)
+    except (BusError, ValueError, FileNotFoundError, RenderError, VideoSourceError) as exc:
+        print(f"camera: {exc}", file=sys.stderr)
+        return 1

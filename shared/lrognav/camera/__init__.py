@@ -1,0 +1,1 @@
+"""Camera sources for the robot profile: the virtual camera and OpenCV video (RGB only)."""

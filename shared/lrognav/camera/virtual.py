@@ -1,0 +1,284 @@
+"""A virtual camera: the embedded world rendered at the pose a base's odometry reports.
+
+Consumes a :class:`~lrognav.world.house.House`, an :class:`~lrognav.world.episodes.Episode` and
+the base's odometry poses (in the odometry frame, whatever its origin); produces
+:class:`CameraFrame` records (RGB, metric depth, ground-truth labels, the pose in the house
+frame, the step index) and, once STOP is called or the step limit is reached, the episode's
+:class:`~lrognav.world.metrics.EpisodeResult` from the SemExp scorer the simulator uses.
+
+Frames: the odometry pose read at :meth:`VirtualCamera.reset` is taken to be the episode's start
+pose, so ``house = start * inverse(odom_at_reset) * odom`` (:class:`OdometryAnchor`). Unlike
+:class:`~lrognav.world.simulator.Simulator`, nothing here moves an agent: the base moves itself
+(a virtual or real Kobuki), so walls do not stop it. A frame whose pose leaves the agent's
+footprint outside the navigable floor is flagged ``off_floor`` (and counted), not corrected.
+
+Steps: frame 0 comes with the reset; every later :meth:`VirtualCamera.capture` is one step (its
+path increment is the planar distance from the previous frame's pose), and :meth:`stop` is one
+more, scored where the base stands. The episode ends at STOP or after ``max_steps`` steps.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from types import TracebackType
+
+import numpy as np
+
+from lrognav import messages as m
+from lrognav.world.episodes import Episode
+from lrognav.world.house import House
+from lrognav.world.metrics import (
+    MAX_STEPS,
+    SUCCESS_DIST_M,
+    SUCCESS_DISTANCE_M,
+    EpisodeResult,
+    EpisodeScorer,
+    StepRecord,
+    goal_distance_field,
+)
+from lrognav.world.motion import AGENT_RADIUS_M, DiscFootprint
+from lrognav.world.simulator import FrameSource
+
+
+@dataclass(frozen=True)
+class VirtualCameraConfig:
+    """Camera and episode settings; the defaults are the simulator's (SemExp's Gibson camera)."""
+
+    width: int = 640
+    height: int = 480
+    hfov_deg: float = 79.0
+    camera_height_m: float = 0.88
+    max_steps: int = MAX_STEPS
+    radius_m: float = AGENT_RADIUS_M  # for the off-floor flag only
+    success_dist_m: float = SUCCESS_DIST_M
+    success_distance_m: float = SUCCESS_DISTANCE_M
+
+    def __post_init__(self) -> None:
+        if self.width < 16 or self.height < 16:
+            raise ValueError(f"image size must be at least 16x16, got {self.width}x{self.height}")
+        if not 0.0 < self.hfov_deg < 180.0:
+            raise ValueError(f"hfov_deg must be in (0, 180), got {self.hfov_deg}")
+        if self.camera_height_m <= 0 or self.max_steps <= 0:
+            raise ValueError("camera_height_m and max_steps must be positive")
+
+    def intrinsics(self) -> m.CameraIntrinsics:
+        """Square pixels, principal point at the image centre (pixel-index coordinates); the
+        rule of ``lrognav.world.render`` and of SemExp's ``get_camera_matrix``."""
+        f = (self.width / 2.0) / math.tan(math.radians(self.hfov_deg) / 2.0)
+        return m.CameraIntrinsics(
+            fx_px=f, fy_px=f, cx_px=(self.width - 1) / 2.0, cy_px=(self.height - 1) / 2.0
+        )
+
+
+CameraRendererFactory = Callable[[House, VirtualCameraConfig], FrameSource]
+
+
+def mujoco_camera(house: House, config: VirtualCameraConfig) -> FrameSource:
+    """The default renderer: :class:`lrognav.world.render.Renderer` (MuJoCo, imported here)."""
+    from lrognav.world.render import Renderer
+
+    return Renderer(
+        house,
+        width=config.width,
+        height=config.height,
+        hfov_deg=config.hfov_deg,
+        camera_height_m=config.camera_height_m,
+    )
+
+
+def _wrap(angle_rad: float) -> float:
+    return (angle_rad + math.pi) % (2.0 * math.pi) - math.pi
+
+
+@dataclass(frozen=True)
+class OdometryAnchor:
+    """The rigid transform from the odometry frame to the house frame, fixed at a reset."""
+
+    start: m.Pose2D  # the episode's start pose (house frame)
+    odom_at_start: m.Pose2D  # what the odometry read then
+
+    def to_house(self, odom: m.Pose2D) -> m.Pose2D:
+        turn = self.start.yaw_rad - self.odom_at_start.yaw_rad
+        dx, dy = odom.x_m - self.odom_at_start.x_m, odom.y_m - self.odom_at_start.y_m
+        c, s = math.cos(turn), math.sin(turn)
+        return m.Pose2D(
+            x_m=self.start.x_m + c * dx - s * dy,
+            y_m=self.start.y_m + s * dx + c * dy,
+            yaw_rad=_wrap(odom.yaw_rad + turn),
+        )
+
+
+@dataclass(frozen=True)
+class CameraFrame:
+    """One capture. ``rgb`` (H, W, 3) uint8, ``depth_m`` (H, W) float32 (0 = no reading),
+    ``labels`` (H, W) uint8; ``pose`` is in the house frame."""
+
+    rgb: np.ndarray
+    depth_m: np.ndarray
+    labels: np.ndarray
+    pose: m.Pose2D
+    step: int
+    distance_to_goal_m: float
+    off_floor: bool
+
+
+class VirtualCamera:
+    """Renders one house at odometry poses and judges its episodes; reuse it across episodes.
+
+    One instance per thread: the renderer's OpenGL context is bound to the thread that made it.
+    """
+
+    def __init__(
+        self,
+        config: VirtualCameraConfig | None = None,
+        renderer_factory: CameraRendererFactory = mujoco_camera,
+    ) -> None:
+        self.config = config or VirtualCameraConfig()
+        self._factory = renderer_factory
+        self._renderer: FrameSource | None = None
+        self._house: House | None = None
+        self._footprint: DiscFootprint | None = None
+        self._scorer = EpisodeScorer(
+            self.config.max_steps,
+            self.config.success_distance_m,
+            object_boundary_m=self.config.success_dist_m,
+        )
+        self._field = None
+        self._episode: Episode | None = None
+        self._anchor: OdometryAnchor | None = None
+        self._pose: m.Pose2D | None = None
+        self.off_floor_frames = 0
+
+    # ---- houses and episodes ------------------------------------------------------------------
+    def load(self, house: House) -> None:
+        """Build the renderer for ``house`` (raises RenderError when rendering is impossible)."""
+        if house is self._house:
+            return
+        self.close()
+        self._renderer = self._factory(house, self.config)
+        self._footprint = DiscFootprint.for_agent(house, self.config.radius_m)
+        self._house = house
+
+    @property
+    def house(self) -> House:
+        if self._house is None:
+            raise RuntimeError("no house loaded; call load() or reset() first")
+        return self._house
+
+    @property
+    def episode(self) -> Episode:
+        if self._episode is None:
+            raise RuntimeError("no episode; call reset() first")
+        return self._episode
+
+    @property
+    def running(self) -> bool:
+        return self._episode is not None and not self._scorer.done
+
+    @property
+    def done(self) -> bool:
+        return self._episode is not None and self._scorer.done
+
+    @property
+    def steps(self) -> int:
+        return self._scorer.steps
+
+    @property
+    def path_length_m(self) -> float:
+        return float(self._scorer.path_length.get()) if self._episode is not None else 0.0
+
+    def reset(self, house: House, episode: Episode, odom: m.Pose2D) -> CameraFrame:
+        """Start ``episode``: the base, wherever its odometry says it is, is at the start pose."""
+        if episode.house_name != house.name:
+            raise ValueError(
+                f"episode {episode.episode_id} is for house {episode.house_name!r}, "
+                f"not {house.name!r}"
+            )
+        self._episode = None
+        self.load(house)
+        self._field = goal_distance_field(house, episode.goal_category, self.config.success_dist_m)
+        start = episode.start
+        self._scorer.reset(self._field, start.x_m, start.y_m)
+        self._anchor = OdometryAnchor(start=start, odom_at_start=odom)
+        self._episode = episode
+        self._pose = start
+        self.off_floor_frames = 0
+        return self._render(start)
+
+    def house_pose(self, odom: m.Pose2D) -> m.Pose2D:
+        if self._anchor is None:
+            raise RuntimeError("no episode; call reset() first")
+        return self._anchor.to_house(odom)
+
+    def capture(self, odom: m.Pose2D) -> CameraFrame:
+        """One step: the frame at the pose ``odom`` maps to."""
+        self._check_running()
+        pose = self.house_pose(odom)
+        self._record(pose, stopped=False)
+        return self._render(pose)
+
+    def stop(self, odom: m.Pose2D) -> EpisodeResult:
+        """The agent calls STOP where ``odom`` puts it: the last step, scored there."""
+        self._check_running()
+        self._record(self.house_pose(odom), stopped=True)
+        return self._scorer.result()
+
+    def result(self) -> EpisodeResult | None:
+        return self._scorer.result() if self.done else None
+
+    def distance_to_goal_m(self) -> float:
+        if self._field is None or self._pose is None:
+            return math.inf
+        return float(self._field.at(self._pose.x_m, self._pose.y_m))
+
+    def _check_running(self) -> None:
+        if self._episode is None:
+            raise RuntimeError("no episode; call reset() first")
+        if self._scorer.done:
+            raise RuntimeError(
+                f"episode {self._episode.episode_id} is over; call reset() for the next one"
+            )
+
+    def _record(self, pose: m.Pose2D, stopped: bool) -> None:
+        assert self._pose is not None
+        step = math.hypot(pose.x_m - self._pose.x_m, pose.y_m - self._pose.y_m)
+        self._scorer.update(
+            StepRecord(x_m=pose.x_m, y_m=pose.y_m, path_increment_m=step, stopped=stopped)
+        )
+        self._pose = pose
+
+    def _render(self, pose: m.Pose2D) -> CameraFrame:
+        assert self._renderer is not None and self._footprint is not None
+        frame = self._renderer.render(pose.x_m, pose.y_m, pose.yaw_rad)
+        off_floor = not self._footprint.is_valid(pose.x_m, pose.y_m)
+        self.off_floor_frames += off_floor
+        return CameraFrame(
+            rgb=frame.rgb,
+            depth_m=frame.depth_m,
+            labels=frame.labels,
+            pose=pose,
+            step=self._scorer.steps,
+            distance_to_goal_m=self.distance_to_goal_m(),
+            off_floor=off_floor,
+        )
+
+    # ---- lifetime -----------------------------------------------------------------------------
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+        self._house = None
+        self._footprint = None
+
+    def __enter__(self) -> VirtualCamera:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()
