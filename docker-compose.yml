@@ -108,6 +108,28 @@ services:
     image: lrognav/planner:0.1.0
     command: ["lrognav-planner"]
 
+  # The robot profile's camera (services/camera/README.md): the virtual world at the base's
+  # odometry pose, or LROGNAV_CAMERA_SOURCE=opencv for RGB from a device with rendered depth.
+  # That profile also wants LROGNAV_MAPPER_LOCKSTEP=false and LROGNAV_PLANNER_COMMAND_MODE=velocity.
+  camera:
+    <<: *lrognav-service
+    profiles: ["robot"]
+    build:
+      context: .
+      dockerfile: deploy/Dockerfile
+      target: runtime
+      args:
+        EXTRAS: "sim"
+    image: lrognav/camera:0.1.0
+    command: ["lrognav-camera"]
+    environment:
+      <<: *lrognav-env
+      LROGNAV_CAMERA_SOURCE: ${LROGNAV_CAMERA_SOURCE:-virtual}
+      LROGNAV_CAMERA_HOUSE: ${LROGNAV_CAMERA_HOUSE:-procedural:0}
+      LROGNAV_CAMERA_WIDTH: "160"
+      LROGNAV_CAMERA_HEIGHT: "120"
+      MUJOCO_GL: egl
+
   kobuki:
     <<: *lrognav-service
     profiles: ["robot"]
