@@ -105,6 +105,7 @@ def test_demo_on_a_virtual_kobuki_drives_to_the_goal_and_stops_the_base(port, tm
     wall_s = time.monotonic() - t0
     print(result, f"(whole demo {wall_s:.1f} s)")
     assert "result: success" in result, lines.text()
+    assert "stopped 6 process(es)" in lines.text()  # bridge, camera and the four stages
     for name in ("episode.mp4", "map.png", "trajectory.png"):
         assert (out_dir / name).stat().st_size > 1000, name
 
