@@ -19,7 +19,7 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 from lrognav import codec
 from lrognav import messages as m
@@ -33,6 +33,9 @@ from lrognav.world.episodes import Episode, episodes_filename, load_episodes, sa
 from lrognav.world.house import House
 from lrognav.world.sources import load_house
 
+if TYPE_CHECKING:
+    from lrognav.camera.video import VideoRgbSource
+
 LOG_EVERY_S = 5.0
 
 
@@ -44,9 +47,7 @@ class CameraConfig:
         default="virtual",
         metadata={"help": "virtual: render the world; opencv: RGB from video, depth rendered"},
     )
-    video: str = field(
-        default="0", metadata={"help": "opencv: device index or video file/URL"}
-    )
+    video: str = field(default="0", metadata={"help": "opencv: device index or video file/URL"})
     video_loop: bool = field(default=True, metadata={"help": "opencv: restart a file at its end"})
     house: str = field(default="procedural:0", metadata={"help": "procedural:SEED or gibson:NAME"})
     maps: Path | None = field(
@@ -101,7 +102,9 @@ class CameraConfig:
 class CameraService:
     """Owns the camera; every method but the reset query runs on the service's spin thread."""
 
-    def __init__(self, cfg: CameraConfig, svc: Service, video=None) -> None:  # noqa: ANN001
+    def __init__(
+        self, cfg: CameraConfig, svc: Service, video: VideoRgbSource | None = None
+    ) -> None:
         self.cfg = cfg
         self.svc = svc
         self.camera = VirtualCamera(cfg.camera())
