@@ -2,9 +2,10 @@
 
 Consumes ``sensor/rgbd`` and ``perception/semantic``; produces ``map/semantic`` (uint8 channels,
 value x 255, SemExp layout). Lock-step: a frame's depth and labels are paired by (seq, stamp);
-free-running: a frame waits for its own labels until the next frame comes, and is then mapped
-with the newest labels of its episode, whatever frame they came from (a slow detector delays the
-map by one frame, never stops it). A new episode shows as frame 0 or as a frame number going
+free-running: a frame is mapped with its own labels (whichever of the two comes first waits for
+the other) unless the next frame comes before them; then it is mapped with the newest labels of
+its episode, whatever frame they came from (a slow detector delays the map by one frame, never
+stops it). A new episode shows as frame 0 or as a frame number going
 back; labels captured before its first frame are never used in it.
 """
 
@@ -62,7 +63,11 @@ class MapperService:
             self.episode_start_ns = msg.stamp_ns
             self.episode_mapped = False
         self.last_seq = msg.seq
-        self.waiting = msg
+        labels = self.latest_labels
+        if labels is not None and (labels.seq, labels.stamp_ns) == (msg.seq, msg.stamp_ns):
+            self._map_free(msg, labels)  # its labels overtook it (a large frame travels slower)
+        else:
+            self.waiting = msg
 
     def on_labels(self, msg: m.SemanticFrame) -> None:
         if self.cfg.lockstep:

@@ -138,8 +138,9 @@ def test_free_running_pairing_and_episodes(mapper):
     labels.put(_labels(b5, chair=True))
     assert _chair_cells(maps.get(5, b5.stamp_ns)) > 0
     c2 = _frame(2, t + 20_000, x_m=-2.0)
+    labels.put(_labels(c2, chair=False))  # labels may overtake their (larger) frame
+    time.sleep(0.3)
     frames.put(c2)
-    labels.put(_labels(c2, chair=False))
     first_c = maps.get(2, c2.stamp_ns)
     assert _chair_cells(first_c) == 0  # B's chair is gone
     assert first_c.origin_x_m != pytest.approx(first_b.origin_x_m)  # centred on C's start
