@@ -170,8 +170,9 @@ def test_frames_follow_the_odometry_from_the_start_pose_and_stop_ends_the_episod
         assert math.remainder(last.pose.yaw_rad - expected[2], 2 * math.pi) == pytest.approx(
             0.0, abs=1e-9
         )
-        running = seen.status[-1]
-        assert running.phase == m.EpisodePhase.RUNNING and running.step == last.seq
+        wait_for(lambda: any(s.step == last.seq for s in seen.status), what="its status")
+        running = next(s for s in seen.status if s.step == last.seq)
+        assert running.phase == m.EpisodePhase.RUNNING
         assert running.path_length_m == pytest.approx(0.5, abs=1e-6)
 
         # STOP ends the episode where the base stands; no frames after it.
