@@ -118,8 +118,10 @@ def camera(router, port):
 def test_frames_follow_the_odometry_from_the_start_pose_and_stop_ends_the_episode(camera):
     bus, _out = camera()
     seen = _Seen(bus)
+    t0 = time.monotonic()
     ok, text = _reset(bus)
-    assert not ok and b"odometry" in text  # no base, no episode: a reason, not a timeout
+    assert not ok and b"odometry" in text  # no base, no episode: a reason, not a timeout ...
+    assert time.monotonic() - t0 < 10.0  # ... and at once (the query allows 60 s)
 
     # An odometry frame with its own origin: the camera anchors it to the episode start.
     odom0 = m.Pose2D(x_m=5.0, y_m=-2.0, yaw_rad=0.3)

@@ -266,7 +266,14 @@ class Service:
         future: concurrent.futures.Future = concurrent.futures.Future()
         self._calls.put((fn, future))
         self._inbox.put(-2)
-        return future.result(timeout=timeout_s)
+        try:
+            return future.result(timeout=timeout_s)
+        finally:
+            # A raised exception's traceback holds this frame, which holds the future, which
+            # holds the exception: a cycle that keeps the caller's frames alive until the garbage
+            # collector runs. A queryable's Zenoh query is one of them, and its asker waits for
+            # it to close (an error reply took the whole get timeout).
+            del future
 
     # ---- running ----------------------------------------------------------------------------
     def spin(self, *, duration_s: float | None = None) -> None:
@@ -297,6 +304,7 @@ class Service:
                         future.set_result(fn())
                     except Exception as exc:
                         future.set_exception(exc)
+                del fn, future  # only call_on_spin may hold the future (see there)
 
     def _dispatch(self, sub: _Subscription) -> None:
         with sub.lock:
