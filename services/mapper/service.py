@@ -2,7 +2,11 @@
 
 Consumes ``sensor/rgbd`` and ``perception/semantic``; produces ``map/semantic`` (uint8 channels,
 value x 255, SemExp layout). Lock-step: a frame's depth and labels are paired by (seq, stamp);
-free-running: each frame is mapped with the newest labels, whatever frame they came from.
+free-running: a frame is mapped with its own labels (whichever of the two comes first waits for
+the other) unless the next frame comes before them; then it is mapped with the newest labels of
+its episode, whatever frame they came from (a slow detector delays the map by one frame, never
+stops it). A new episode shows as frame 0 or as a frame number going
+back; labels captured before its first frame are never used in it.
 """
 
 from __future__ import annotations
@@ -39,6 +43,11 @@ class MapperService:
         self.stage: MappingStage | None = None
         self.last: m.SemanticMap | None = None
         self.latest_labels: m.SemanticFrame | None = None
+        # Free-running state: the frame waiting for its labels, the episode's first capture.
+        self.waiting: m.RgbdFrame | None = None
+        self.last_seq: int | None = None
+        self.episode_start_ns = 0
+        self.episode_mapped = False
         parts = {"rgbd": topic("sensor/rgbd"), "labels": topic("perception/semantic")}
         self.joiner = SeqJoiner(tuple(parts), on_drop=lambda name: svc.note_dropped(parts[name]))
         self.pub = svc.publisher(topic("map/semantic"))
@@ -48,20 +57,40 @@ class MapperService:
     def on_frame(self, msg: m.RgbdFrame) -> None:
         if self.cfg.lockstep:
             self._joined(self.joiner.add("rgbd", msg))
-        elif (
-            self.latest_labels is not None and self.latest_labels.labels.shape == msg.depth_m.shape
-        ):
-            self._map(
-                JoinEvent.NEW_EPISODE if self.stage is None or msg.seq == 0 else JoinEvent.NEW,
-                msg,
-                self.latest_labels,
-            )
+            return
+        if self.waiting is not None:  # its own labels did not come before this frame
+            waiting, self.waiting = self.waiting, None
+            self._map_free(waiting, self.latest_labels)
+        if msg.seq == 0 or (self.last_seq is not None and msg.seq < self.last_seq):
+            self.episode_start_ns = msg.stamp_ns
+            self.episode_mapped = False
+        self.last_seq = msg.seq
+        labels = self.latest_labels
+        if labels is not None and (labels.seq, labels.stamp_ns) == (msg.seq, msg.stamp_ns):
+            self._map_free(msg, labels)  # its labels overtook it (a large frame travels slower)
+        else:
+            self.waiting = msg
 
     def on_labels(self, msg: m.SemanticFrame) -> None:
         if self.cfg.lockstep:
             self._joined(self.joiner.add("labels", msg))
-        else:
-            self.latest_labels = msg
+            return
+        self.latest_labels = msg
+        w = self.waiting
+        if w is not None and (w.seq, w.stamp_ns) == (msg.seq, msg.stamp_ns):
+            self.waiting = None
+            self._map_free(w, msg)
+
+    def _map_free(self, frame: m.RgbdFrame, labels: m.SemanticFrame | None) -> None:
+        if (
+            labels is None
+            or labels.stamp_ns < self.episode_start_ns  # another episode's view
+            or labels.labels.shape != frame.depth_m.shape
+        ):
+            return
+        event = JoinEvent.NEW if self.episode_mapped else JoinEvent.NEW_EPISODE
+        self.episode_mapped = True
+        self._map(event, frame, labels)
 
     def _joined(self, joined) -> None:
         if joined is not None:
