@@ -90,3 +90,41 @@ def test_eval_with_workers_saves_each_episode_the_moment_it_ends(tmp_path):
     rows = ev.evaluate(jobs, cfg, tmp_path, workers=2, progress=progress)
     assert seen == [1, 2, 3, 4] and len(rows) == 4
     assert len({r.key for r in rows}) == 4
+
+
+def test_demo_fails_fast_and_in_one_line(port, tmp_path):
+    """No waiting out timeouts: a house that cannot load, a port that is taken and a service
+    that dies at start are each one line within seconds, and nothing is left running."""
+    import socket
+    import time
+
+    from tests.conftest import free_port
+
+    def demo(*args: str, at: int = port, **env: str) -> tuple[subprocess.CompletedProcess, float]:
+        t0 = time.monotonic()
+        res = subprocess.run(
+            [sys.executable, "-m", "lrognav.cli", "demo", "--listen", endpoint(at),
+             "--out", str(tmp_path), *args],
+            cwd=ROOT, env={**os.environ, "MUJOCO_GL": "egl", **env},
+            capture_output=True, text=True, timeout=200,
+        )  # fmt: skip
+        return res, time.monotonic() - t0
+
+    for house, words in (
+        ("mars:1", "unknown house spec"),
+        ("gibson:Nowhere", "needs the SemExp maps"),
+    ):
+        res, took = demo("--house", house, LROGNAV_DATA_DIR="")
+        assert res.returncode == 2 and words in res.stderr and took < 20, res.stderr[-800:]
+        assert "Traceback" not in res.stderr
+    res, took = demo(LROGNAV_MAPPER_MAP_SIZE_CELLS="50")  # the mapper refuses its config
+    assert res.returncode == 2 and took < 60, (took, res.stderr[-800:])
+    assert "mapper exited with code 1" in res.stderr and "Traceback" not in res.stderr
+    assert "stopped" in res.stdout  # the rest of the stack was stopped
+    taken = free_port()
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", taken))
+        busy.listen()
+        res, took = demo(at=taken)
+    assert res.returncode == 2 and took < 30, (took, res.stderr[-800:])
+    assert "could not start" in res.stderr and "Traceback" not in res.stderr + res.stdout

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -103,10 +104,20 @@ class _Follower:
             self.ended.set()
 
 
-def _wait_alive(bus: Bus, robot: str, names: tuple[str, ...], timeout_s: float) -> None:
+def _wait_alive(
+    bus: Bus,
+    robot: str,
+    names: tuple[str, ...],
+    timeout_s: float,
+    check: Callable[[], None] | None = None,
+) -> None:
+    """Until every service in ``names`` has declared its liveliness token; ``check()`` may
+    raise to stop waiting early (a child that died)."""
     deadline = time.monotonic() + timeout_s
     missing = list(names)
     while missing:
+        if check is not None:
+            check()
         alive = set(bus.alive(alive_pattern(robot)))
         missing = [n for n in names if alive_key(robot, n) not in alive]
         if not missing:
@@ -162,16 +173,42 @@ def run_demo(cfg: DemoConfig) -> int:
         spec = child_spec(name)
         spec.env.update(env)
         specs.append(spec)
+    _check_house(cfg)
     launcher = Launcher(specs, listen=(cfg.listen,), robot=cfg.robot)
-    thread = threading.Thread(target=launcher.run, name="launcher", daemon=True)
+    ready = threading.Event()
+    failure: list[BaseException] = []
+
+    def run_launcher() -> None:
+        try:
+            launcher.run(on_ready=ready.set)
+        except BaseException as exc:  # a busy port: report it here, not as a thread traceback
+            failure.append(exc)
+            ready.set()
+
+    def check_stack() -> None:
+        if failure:
+            raise RuntimeError(f"the stack could not start: {failure[0]}")
+        for child in launcher.children:
+            rc = child.proc.poll() if child.proc is not None else None
+            if rc is not None:
+                how = f"was killed by signal {-rc}" if rc < 0 else f"exited with code {rc}"
+                raise RuntimeError(
+                    f"{child.spec.name} {how} (its log is above); the episode cannot go on"
+                )
+
+    thread = threading.Thread(target=run_launcher, name="launcher", daemon=True)
     _say(f"starting the stack: router on {cfg.listen}, {', '.join(s.name for s in specs)}")
     thread.start()
+    status = None
+    # Connect only to our own router: with the port taken, a client would join the other one.
+    ready.wait(60)
     bus_cfg = BusConfig(
         connect=(cfg.listen.replace("0.0.0.0", "127.0.0.1"),), robot=cfg.robot, connect_timeout_s=30
     )
     try:
+        check_stack()
         with Bus(bus_cfg) as bus:
-            _wait_alive(bus, cfg.robot, stack, 120)
+            _wait_alive(bus, cfg.robot, stack, 120, check_stack)
             follower = _Follower(bus, keep_frames=cfg.video)
             request = m.SimReset(
                 house=cfg.house, episode_index=cfg.episode_index, target=cfg.target
@@ -200,6 +237,7 @@ def run_demo(cfg: DemoConfig) -> int:
                         else ""
                     )
                     _say(f"step {s.step:3d}: {dist}, {s.path_length_m:.1f} m travelled{how}")
+                check_stack()
                 if time.monotonic() - t0 > cfg.timeout_s:
                     raise RuntimeError(f"the episode did not end within {cfg.timeout_s:.0f} s")
             wall_s = time.monotonic() - t0
@@ -216,7 +254,19 @@ def run_demo(cfg: DemoConfig) -> int:
     finally:
         launcher.stop()
         thread.join(30)
-    return 0 if status.success is not None else 1
+    return 0 if status is not None and status.success is not None else 1
+
+
+def _check_house(cfg: DemoConfig) -> None:
+    """A house the sim cannot load is an error now, not after the stack is up."""
+    from lrognav.world.sources import HouseSpecError, load_house, parse_house_spec
+
+    try:
+        kind, _ = parse_house_spec(cfg.house)
+        if kind == "gibson":
+            load_house(cfg.house, data_dir=cfg.data_dir)  # the maps file and the scene exist
+    except HouseSpecError as exc:
+        raise RuntimeError(str(exc)) from None
 
 
 def _write_pictures(cfg, reply, follower: _Follower, status, out_dir: Path) -> None:  # noqa: ANN001
