@@ -24,14 +24,13 @@ from typing import TYPE_CHECKING, Literal
 from lrognav import codec
 from lrognav import messages as m
 from lrognav.camera.virtual import CameraFrame, VirtualCamera, VirtualCameraConfig
-from lrognav.categories import GIBSON_OBJECTS
 from lrognav.config import BusConfig, load_config
 from lrognav.topics import SIM_RESET, query_key, topic
 from lrognav.transport.bus import BusError
 from lrognav.transport.service import Service, configure_logging
-from lrognav.world.episodes import Episode, episodes_filename, load_episodes, sample_episodes
+from lrognav.world.episode_source import EpisodeSourceConfig, load_house_episodes, pick_episode
+from lrognav.world.episodes import Episode
 from lrognav.world.house import House
-from lrognav.world.sources import load_house
 
 if TYPE_CHECKING:
     from lrognav.camera.video import VideoRgbSource
@@ -40,7 +39,7 @@ LOG_EVERY_S = 5.0
 
 
 @dataclass(frozen=True)
-class CameraConfig:
+class CameraConfig(EpisodeSourceConfig):
     """Publish RGB-D frames at the base's odometry pose and judge the episode."""
 
     source: Literal["virtual", "opencv"] = field(
@@ -49,24 +48,6 @@ class CameraConfig:
     )
     video: str = field(default="0", metadata={"help": "opencv: device index or video file/URL"})
     video_loop: bool = field(default=True, metadata={"help": "opencv: restart a file at its end"})
-    house: str = field(default="procedural:0", metadata={"help": "procedural:SEED or gibson:NAME"})
-    maps: Path | None = field(
-        default=None, metadata={"help": "SemExp train_info.pbz2 for gibson houses"}
-    )
-    rooms_dir: Path | None = field(default=None, metadata={"help": "3D Scene Graph .scn directory"})
-    data_dir: Path | None = field(
-        default=None, metadata={"help": "research data root (default $LROGNAV_DATA_DIR)"}
-    )
-    episodes: Path | None = field(
-        default=None,
-        metadata={"help": "SemExp episodes file or directory (default: sample n_episodes)"},
-    )
-    n_episodes: int = field(default=20, metadata={"help": "episodes to sample when none are given"})
-    seed: int = field(default=0, metadata={"help": "episode sampling seed"})
-    episode_index: int = field(default=0, metadata={"help": "episode to start at boot"})
-    target: str | None = field(
-        default=None, metadata={"help": "only episodes with this goal category"}
-    )
     autostart: bool = field(
         default=True, metadata={"help": "start an episode once the first odometry arrives"}
     )
@@ -81,12 +62,9 @@ class CameraConfig:
     )
 
     def __post_init__(self) -> None:
+        super().__post_init__()
         if self.rate_hz <= 0 or self.odom_timeout_s <= 0:
             raise ValueError("rate_hz and odom_timeout_s must be positive")
-        if self.target is not None and self.target not in GIBSON_OBJECTS:
-            raise ValueError(
-                f"unknown target {self.target!r}; expected one of {', '.join(GIBSON_OBJECTS)}"
-            )
         self.camera()  # image size, field of view and step limit are checked there
 
     def camera(self) -> VirtualCameraConfig:
@@ -138,22 +116,8 @@ class CameraService:
 
     # ---- episodes ---------------------------------------------------------------------------
     def load(self, spec: str) -> None:
-        data_dir = self.cfg.data_dir
-        if data_dir is None and os.environ.get("LROGNAV_DATA_DIR"):
-            data_dir = Path(os.environ["LROGNAV_DATA_DIR"])
-        house = load_house(
-            spec, maps=self.cfg.maps, rooms_dir=self.cfg.rooms_dir, data_dir=data_dir
-        )
-        if self.cfg.episodes is not None:
-            path = self.cfg.episodes
-            if path.is_dir():
-                path = path / episodes_filename(house.name)
-            episodes = load_episodes(path)
-            episodes = [e for e in episodes if e.house_name == house.name] or episodes
-        else:
-            episodes = sample_episodes(house, self.cfg.n_episodes, seed=self.cfg.seed)
-        if not episodes:
-            raise ValueError(f"house {house.name} has no usable episodes")
+        env = os.environ.get("LROGNAV_DATA_DIR")
+        house, episodes = load_house_episodes(self.cfg, spec, Path(env) if env else None)
         self.camera.load(house)  # a renderer that cannot start fails here, at boot
         self.house, self.episodes = house, episodes
         self.svc.log.info(
@@ -184,14 +148,9 @@ class CameraService:
         elif self.house is None:
             self.load(self.cfg.house)
         assert self.house is not None
-        target = request.target or self.cfg.target
-        pool = [e for e in self.episodes if target is None or e.goal_category == target]
-        if not pool:
-            raise ValueError(f"house {self.house.name} has no episode for target {target!r}")
-        index = (
-            request.episode_index if request.episode_index is not None else self.cfg.episode_index
+        episode = pick_episode(
+            self.cfg, self.house, self.episodes, request.target, request.episode_index
         )
-        episode = pool[index % len(pool)]
         frame = self.camera.reset(self.house, episode, odom.pose)
         self.episode = episode
         self.frame_seq = 0

@@ -25,39 +25,20 @@ from pathlib import Path
 
 from lrognav import codec
 from lrognav import messages as m
-from lrognav.categories import GIBSON_OBJECTS
 from lrognav.config import BusConfig, load_config
 from lrognav.topics import SIM_RESET, query_key, topic
 from lrognav.transport.bus import BusError
 from lrognav.transport.service import Service, configure_logging
-from lrognav.world.episodes import Episode, episodes_filename, load_episodes, sample_episodes
+from lrognav.world.episode_source import EpisodeSourceConfig, load_house_episodes, pick_episode
+from lrognav.world.episodes import Episode
 from lrognav.world.house import House
 from lrognav.world.simulator import Observation, Simulator, SimulatorConfig
-from lrognav.world.sources import load_house
 
 
 @dataclass(frozen=True)
-class SimConfig:
+class SimConfig(EpisodeSourceConfig):
     """Simulate a house, an agent and its episodes."""
 
-    house: str = field(default="procedural:0", metadata={"help": "procedural:SEED or gibson:NAME"})
-    maps: Path | None = field(
-        default=None, metadata={"help": "SemExp train_info.pbz2 for gibson houses"}
-    )
-    rooms_dir: Path | None = field(default=None, metadata={"help": "3D Scene Graph .scn directory"})
-    data_dir: Path | None = field(
-        default=None, metadata={"help": "research data root (default $LROGNAV_DATA_DIR)"}
-    )
-    episodes: Path | None = field(
-        default=None,
-        metadata={"help": "SemExp episodes file or directory (default: sample n_episodes)"},
-    )
-    n_episodes: int = field(default=20, metadata={"help": "episodes to sample when none are given"})
-    seed: int = field(default=0, metadata={"help": "sampling and odometry-noise seed"})
-    episode_index: int = field(default=0, metadata={"help": "episode to start at boot"})
-    target: str | None = field(
-        default=None, metadata={"help": "only episodes with this goal category"}
-    )
     autostart: bool = field(default=True, metadata={"help": "start an episode at boot"})
     width: int = field(default=640, metadata={"help": "image width, px"})
     height: int = field(default=480, metadata={"help": "image height, px"})
@@ -73,10 +54,9 @@ class SimConfig:
     )
 
     def __post_init__(self) -> None:
+        super().__post_init__()
         if self.rate_hz <= 0 or self.resend_after_s <= 0 or self.cmd_timeout_s <= 0:
             raise ValueError("rate_hz, resend_after_s and cmd_timeout_s must be positive")
-        if self.target is not None and self.target not in GIBSON_OBJECTS:
-            raise ValueError(f"unknown target {self.target!r}")
 
 
 class SimService:
@@ -128,19 +108,7 @@ class SimService:
         return Path(env) if env else None
 
     def load(self, spec: str) -> None:
-        house = load_house(
-            spec, maps=self.cfg.maps, rooms_dir=self.cfg.rooms_dir, data_dir=self._data_dir()
-        )
-        if self.cfg.episodes is not None:
-            path = self.cfg.episodes
-            if path.is_dir():
-                path = path / episodes_filename(house.name)
-            episodes = load_episodes(path)
-            episodes = [e for e in episodes if e.house_name == house.name] or episodes
-        else:
-            episodes = sample_episodes(house, self.cfg.n_episodes, seed=self.cfg.seed)
-        if not episodes:
-            raise ValueError(f"house {house.name} has no usable episodes")
+        house, episodes = load_house_episodes(self.cfg, spec, self._data_dir())
         self.house, self.episodes = house, episodes
         self.svc.log.info(
             "house %s: %.1f m2 navigable, %d episodes",
@@ -155,14 +123,9 @@ class SimService:
         elif self.house is None:
             self.load(self.cfg.house)
         assert self.house is not None
-        target = request.target or self.cfg.target
-        pool = [e for e in self.episodes if target is None or e.goal_category == target]
-        if not pool:
-            raise ValueError(f"house {self.house.name} has no episode for target {target!r}")
-        index = (
-            request.episode_index if request.episode_index is not None else self.cfg.episode_index
+        episode = pick_episode(
+            self.cfg, self.house, self.episodes, request.target, request.episode_index
         )
-        episode = pool[index % len(pool)]
         self.obs = self.sim.reset(self.house, episode)
         self.episode = episode
         self.frame_seq = 0

@@ -27,6 +27,7 @@ from types import TracebackType
 import numpy as np
 
 from lrognav import messages as m
+from lrognav.mapping.projection import PinholeIntrinsics
 from lrognav.world.episodes import Episode
 from lrognav.world.house import House
 from lrognav.world.metrics import (
@@ -39,7 +40,7 @@ from lrognav.world.metrics import (
     goal_distance_field,
 )
 from lrognav.world.motion import AGENT_RADIUS_M, DiscFootprint
-from lrognav.world.simulator import FrameSource
+from lrognav.world.simulator import FrameSource, mujoco_renderer
 
 
 @dataclass(frozen=True)
@@ -64,28 +65,15 @@ class VirtualCameraConfig:
             raise ValueError("camera_height_m and max_steps must be positive")
 
     def intrinsics(self) -> m.CameraIntrinsics:
-        """Square pixels, principal point at the image centre (pixel-index coordinates); the
-        rule of ``lrognav.world.render`` and of SemExp's ``get_camera_matrix``."""
-        f = (self.width / 2.0) / math.tan(math.radians(self.hfov_deg) / 2.0)
-        return m.CameraIntrinsics(
-            fx_px=f, fy_px=f, cx_px=(self.width - 1) / 2.0, cy_px=(self.height - 1) / 2.0
-        )
+        """The renderer's pinhole model (SemExp's ``get_camera_matrix`` rule)."""
+        return PinholeIntrinsics.from_hfov(self.width, self.height, self.hfov_deg).to_message()
 
 
 CameraRendererFactory = Callable[[House, VirtualCameraConfig], FrameSource]
 
 
-def mujoco_camera(house: House, config: VirtualCameraConfig) -> FrameSource:
-    """The default renderer: :class:`lrognav.world.render.Renderer` (MuJoCo, imported here)."""
-    from lrognav.world.render import Renderer
-
-    return Renderer(
-        house,
-        width=config.width,
-        height=config.height,
-        hfov_deg=config.hfov_deg,
-        camera_height_m=config.camera_height_m,
-    )
+# The simulator's factory: it reads only the camera fields, which this config shares.
+mujoco_camera: CameraRendererFactory = mujoco_renderer
 
 
 def _wrap(angle_rad: float) -> float:

@@ -103,8 +103,16 @@ class SimulatorConfig:
 RendererFactory = Callable[[House, SimulatorConfig], FrameSource]
 
 
-def mujoco_renderer(house: House, config: SimulatorConfig) -> FrameSource:
-    """The default factory: :class:`lrognav.world.render.Renderer` with the config's camera."""
+class CameraSettings(Protocol):
+    width: int
+    height: int
+    hfov_deg: float
+    camera_height_m: float
+
+
+def mujoco_renderer(house: House, config: CameraSettings) -> FrameSource:
+    """The default factory: :class:`lrognav.world.render.Renderer` with the config's camera
+    (any config with these four fields: the simulator's, the virtual camera's)."""
     from lrognav.world.render import Renderer
 
     return Renderer(
