@@ -63,7 +63,12 @@ def evaluate_distributed(
     listen: str = "tcp/127.0.0.1:7447",
     robot: str = "robot0",
     episode_timeout_s: float = 900.0,
+    restart: bool = False,
+    after_episode: Callable[[Bus, EpisodeRow], None] | None = None,
 ) -> None:
+    """Run the jobs' episodes through the services; ``take([row])`` after each. ``restart``:
+    the launcher restarts a service that dies; ``after_episode(bus, row)`` (a soak's memory
+    sampling) runs after each episode on the same bus."""
     sim_env = {
         "LROGNAV_SIM_AUTOSTART": "false",
         "LROGNAV_SIM_WIDTH": str(cfg.width),
@@ -92,7 +97,7 @@ def evaluate_distributed(
         spec = child_spec(name)
         spec.env.update(sim_env)
         specs.append(spec)
-    launcher = Launcher(specs, listen=(listen,), robot=robot)
+    launcher = Launcher(specs, listen=(listen,), robot=robot, restart=restart)
     thread = threading.Thread(target=launcher.run, name="launcher", daemon=True)
     thread.start()
     try:
@@ -104,6 +109,8 @@ def evaluate_distributed(
                     row = _run_one(bus, watch, job, index, robot, done, episode_timeout_s)
                     if row is not None:
                         take([row])
+                        if after_episode is not None:
+                            after_episode(bus, row)
     finally:
         launcher.stop()
         thread.join(30)
