@@ -216,7 +216,9 @@ services:
     devices:
       - ${LROGNAV_KOBUKI_DEVICE_HOST:-/dev/kobuki}:/dev/kobuki
 
-  # services/camera is being added beside this file (issue 11); the entry runs it as a module.
+  # The camera (services/camera/README.md): the virtual world at the base's odometry pose, or
+  # LROGNAV_CAMERA_SOURCE=opencv for RGB from a device with rendered depth. It also serves the
+  # episode (sim/reset, task/goal, episode/status) as the sim would.
   camera:
     <<: *robot-service
     build:
@@ -224,14 +226,17 @@ services:
       dockerfile: deploy/Dockerfile
       target: runtime
       args:
-        EXTRAS: "images"
+        EXTRAS: "sim"
     image: lrognav/camera:0.1.0
-    command: ["python", "-m", "services.camera"]
+    command: ["lrognav-camera"]
     environment:
       <<: *robot-env
       LROGNAV_ZENOH_TLS_IDENTITY: camera
-    devices:
-      - ${LROGNAV_CAMERA_DEVICE_HOST:-/dev/video0}:/dev/video0
+      LROGNAV_CAMERA_SOURCE: ${LROGNAV_CAMERA_SOURCE:-virtual}
+      LROGNAV_CAMERA_HOUSE: ${LROGNAV_CAMERA_HOUSE:-procedural:0}
+      LROGNAV_CAMERA_WIDTH: "160"
+      LROGNAV_CAMERA_HEIGHT: "120"
+      MUJOCO_GL: egl
 
   robot-mapper:
     <<: *robot-service
@@ -246,6 +251,7 @@ services:
     environment:
       <<: *robot-env
       LROGNAV_ZENOH_TLS_IDENTITY: mapper
+      LROGNAV_MAPPER_LOCKSTEP: "false"
 
   robot-planner:
     <<: *robot-service
@@ -260,6 +266,7 @@ services:
     environment:
       <<: *robot-env
       LROGNAV_ZENOH_TLS_IDENTITY: planner
+      LROGNAV_PLANNER_COMMAND_MODE: velocity
 
   # ---- laptop: the GPU side ----------------------------------------------------------------
   laptop-goal-predictor:

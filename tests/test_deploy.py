@@ -67,10 +67,7 @@ PROFILES = ("sim", "robot", "laptop", "gpu", "record")
 
 def _service_of(svc: dict) -> str:
     """The lrognav service a compose entry runs (``lrognav-goal-predictor`` -> goal_predictor)."""
-    cmd = svc["command"]
-    if cmd[:2] == ["python", "-m"]:
-        return cmd[2].removeprefix("services.")
-    return cmd[0].removeprefix("lrognav-").replace("-", "_")
+    return svc["command"][0].removeprefix("lrognav-").replace("-", "_")
 
 
 def _routers(services: dict) -> dict:
@@ -80,8 +77,7 @@ def _routers(services: dict) -> dict:
 def test_every_service_is_composed_and_every_entry_exists():
     services = _composed(*PROFILES)
     ran = {_service_of(s) for n, s in services.items() if n not in _routers(services)}
-    # services/camera is being added by another part of issue 11; compose runs it already.
-    assert ran == set(available_services()) | {"camera"}
+    assert ran == set(available_services())
     for name, svc in _routers(services).items():
         assert svc["image"] == "eclipse/zenoh:1.10.2", name
 

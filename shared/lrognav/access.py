@@ -33,7 +33,8 @@ from lrognav.topics import ALIVE, ROOT, SIM_RESET, STATS, topic
 PUBLISHES: Mapping[str, tuple[str, ...]] = MappingProxyType(
     {
         "sim": ("sensor/rgbd", "sensor/odom", "sim/semantic", "task/goal", "episode/status"),
-        "camera": ("sensor/rgbd",),
+        # The camera plays the sim's judge too (services/camera/README.md).
+        "camera": ("sensor/rgbd", "sim/semantic", "task/goal", "episode/status"),
         "kobuki": ("sensor/odom", "sensor/base", "sensor/base_event"),
         "perception": ("perception/semantic",),
         "room_clip": ("perception/room",),
@@ -46,7 +47,9 @@ PUBLISHES: Mapping[str, tuple[str, ...]] = MappingProxyType(
     }
 )
 # Request/response endpoints: identity -> (queryables it may declare, endpoints it may ask).
-QUERYABLES: Mapping[str, tuple[str, ...]] = MappingProxyType({"sim": (SIM_RESET,)})
+QUERYABLES: Mapping[str, tuple[str, ...]] = MappingProxyType(
+    {"sim": (SIM_RESET,), "camera": (SIM_RESET,)}
+)
 ASKS: Mapping[str, tuple[str, ...]] = MappingProxyType({"operator": (SIM_RESET,)})
 
 

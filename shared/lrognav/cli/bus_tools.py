@@ -136,16 +136,18 @@ def cmd_up(args: argparse.Namespace) -> int:
     from lrognav.transport.router import effective_listen, router_config_file
 
     # The router honours $LROGNAV_ZENOH_CONFIG; its listen endpoints stand unless --listen.
+    config_file = router_config_file()
     try:
-        listen = effective_listen(tuple(args.listen or ()) or None, router_config_file())
-    except (BusError, ValueError) as exc:
-        raise CliError(f"router config: {exc}") from None
+        listen = effective_listen(tuple(args.listen or ()) or None, config_file)
+    except (BusError, ValueError) as exc:  # ValueError: a malformed --listen endpoint
+        where = f" (router config {config_file})" if config_file else ""
+        raise CliError(f"{exc}{where}") from None
     robot = args.robot or os.environ.get("LROGNAV_ROBOT") or DEFAULT_ROBOT
 
     try:
         return Launcher(specs, listen=listen, robot=robot, restart=args.restart).run(args.duration)
-    except BusError as exc:
-        raise CliError(f"{exc} (is another `lrognav up` already listening there?)") from None
+    except (BusError, ValueError) as exc:  # ValueError: a malformed --listen endpoint
+        raise CliError(str(exc)) from None
 
 
 # ---- monitor / topics ---------------------------------------------------------------------
@@ -322,10 +324,12 @@ def cmd_record(args: argparse.Namespace) -> int:
     from lrognav.transport.service import configure_logging
 
     configure_logging()
+    from lrognav.recording import RecordingError
+
     cfg = RecorderConfig(path=args.file, key_expr=args.key_expr, duration_s=args.duration)
     try:
         return run_recorder(cfg, _bus(args), name=f"record-{os.getpid()}")
-    except BusError as exc:
+    except (BusError, RecordingError) as exc:
         raise CliError(str(exc)) from None
 
 

@@ -107,10 +107,15 @@ def open_session(cfg: BusConfig) -> zenoh.Session:
                 where = ", ".join(connect) or "(no endpoints)"
                 if cfg.zenoh_config_file is not None:
                     where += f" from {cfg.zenoh_config_file}"
+                hint = (
+                    "Is the router up (`lrognav up`), and does LROGNAV_ZENOH_CONNECT point at it?"
+                    if cfg.mode == "client"
+                    else "Is another process (another `lrognav up`?) listening there, and is "
+                    "the address one of this host's?"
+                )
                 raise BusError(
                     f"cannot open a Zenoh {cfg.mode} session (connect {where}, "
-                    f"listen {', '.join(cfg.listen) or '-'}): {exc}. Is the router up "
-                    "(`lrognav up`), and does LROGNAV_ZENOH_CONNECT point at it?"
+                    f"listen {', '.join(cfg.listen) or '-'}): {exc}. {hint}"
                 ) from None
             if not warned:
                 log.warning(

@@ -256,6 +256,17 @@ class Service:
 
         sub.zenoh_sub = self._need_bus().subscribe_raw(key, on_sample)
 
+    def note_dropped(self, topic: Topic, count: int = 1) -> None:
+        """Count messages of ``topic`` that a handler received but had to discard (a frame
+        that never completed its pairing) in that subscription's ``dropped``."""
+        key = topic.key(self.bus_config.robot)
+        for sub in self._subs:
+            if sub.key == key:
+                with sub.lock:
+                    sub.dropped += count
+                return
+        raise KeyError(f"service {self.name} does not subscribe {key}")
+
     def every(self, period_s: float, fn: Callable[[], None]) -> None:
         """Call ``fn()`` on the spin thread every ``period_s`` (first call one period from now)."""
         if period_s <= 0:
@@ -274,7 +285,14 @@ class Service:
         future: concurrent.futures.Future = concurrent.futures.Future()
         self._calls.put((fn, future))
         self._inbox.put(-2)
-        return future.result(timeout=timeout_s)
+        try:
+            return future.result(timeout=timeout_s)
+        finally:
+            # A raised exception's traceback holds this frame, which holds the future, which
+            # holds the exception: a cycle that keeps the caller's frames alive until the garbage
+            # collector runs. A queryable's Zenoh query is one of them, and its asker waits for
+            # it to close (an error reply took the whole get timeout).
+            del future
 
     # ---- running ----------------------------------------------------------------------------
     def spin(self, *, duration_s: float | None = None) -> None:
@@ -305,6 +323,7 @@ class Service:
                         future.set_result(fn())
                     except Exception as exc:
                         future.set_exception(exc)
+                del fn, future  # only call_on_spin may hold the future (see there)
 
     def _dispatch(self, sub: _Subscription) -> None:
         with sub.lock:
