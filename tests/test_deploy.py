@@ -248,3 +248,23 @@ def test_lrognav_up_hosts_the_router_its_config_file_describes(port, tmp_path):
     finally:
         proc.terminate()
         proc.wait(timeout=20)
+
+
+def test_plain_docker_compose_up_runs_the_one_host_stack():
+    """The user's card says `docker compose up`: with no --profile, the project's .env picks the
+    sim profile (the embedded world on one host); a --profile on the command line replaces it."""
+    args = [str(_compose_binary()), "-f", str(ROOT / "docker-compose.yml"), "config", "--services"]
+    env = {k: v for k, v in os.environ.items() if k != "COMPOSE_PROFILES"}
+    plain = subprocess.run(args, capture_output=True, text=True, timeout=60, env=env, cwd="/")
+    assert plain.returncode == 0, plain.stderr
+    names = set(plain.stdout.split())
+    assert {"sim", "perception", "mapper", "goal_predictor", "planner"} <= names
+    assert not names & {"kobuki", "zenoh-robot"}
+    robot = subprocess.run(
+        args[:3] + ["--profile", "robot", *args[3:]],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        env=env,
+    )
+    assert "kobuki" in robot.stdout.split() and "sim" not in robot.stdout.split()
