@@ -273,7 +273,7 @@ def test_sampler_refuses_a_house_without_reachable_goals(two_rooms: House) -> No
     with pytest.raises(UnreachableGoalError, match="none of"):
         sample_episodes(two_rooms, 3, config=SamplerConfig(categories=("toilet", "potted plant")))
     with pytest.raises(UnreachableGoalError):
-        sample_episodes(two_rooms, 3, config=SamplerConfig(min_geodesic_m=50.0))
+        sample_episodes(two_rooms, 3, config=SamplerConfig(min_geodesic_m=50.0, max_geodesic_m=60.0))
     with pytest.raises(ValueError, match="positive"):
         sample_episodes(two_rooms, 0)
 
@@ -344,7 +344,7 @@ def test_cli_sample_and_show(tmp_path: Path, capsys: pytest.CaptureFixture[str])
 
     assert main(["episodes", "show", str(tmp_path / "none.json.gz")]) == 2
     assert "not found" in capsys.readouterr().err
-    assert main([*args, "--min-geodesic-m", "500"]) == 2
+    assert main([*args, "--min-geodesic-m", "500", "--max-geodesic-m", "600"]) == 2
     assert "none of" in capsys.readouterr().err
 
 

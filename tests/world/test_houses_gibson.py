@@ -102,8 +102,15 @@ def test_navigable_is_the_semexp_dilation_and_obstacles_stay_inside(maps_file: P
     outside = ~h.navigable & ~h.obstacle
     assert outside[0].all() and outside[:, 0].all()  # far from the building
     assert h.obstacle[29, 12:36].all()  # the wall between the rooms
-    # A closed shell: no navigable cell touches the outside.
-    assert not (ndimage.binary_dilation(outside) & h.navigable).any()
+    # A closed shell, the body radius beyond navigable floor: open floor lies between, and no
+    # navigable cell touches the void that reaches the grid's border.
+    labels, _ = ndimage.label(outside)
+    border = np.setdiff1d(np.unique(np.r_[labels[0], labels[-1], labels[:, 0], labels[:, -1]]), [0])
+    void = np.isin(labels, border)
+    assert not (ndimage.binary_dilation(void) & h.navigable).any()
+    d_nav_m = ndimage.distance_transform_edt(~h.navigable) * 0.05
+    assert (h.obstacle & (d_nav_m > 0.3)).any()
+    assert (outside & (d_nav_m > 0) & (d_nav_m < 0.18)).any()
     assert (h.origin_x_m, h.origin_y_m) == (-1.5, 2.0)
     assert h.world_to_cell(-1.5 + 0.05 * 12.5, 2.0 + 0.05 * 7.5) == (7, 12)
     assert h.source == "gibson" and h.meta["navigable_rule"].startswith("binary_dilation")
@@ -326,5 +333,7 @@ def test_scene_table_is_the_maps_file_and_development_floors_hold_every_goal(
     assert sorted(gibson_scene_names(maps)) == sorted(GIBSON_TRAIN_SCENES)
     present: set[str] = set()
     for scene in DEVELOPMENT_FLOORS:
-        present |= {g for g in GOAL_CATEGORIES if load_gibson_house(scene, maps).category_mask(g).any()}
+        present |= {
+            g for g in GOAL_CATEGORIES if load_gibson_house(scene, maps).category_mask(g).any()
+        }
     assert present == set(GOAL_CATEGORIES)

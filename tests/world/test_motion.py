@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 import pytest
+from scipy import ndimage
 
 from lrognav.messages import DiscreteAction, Pose2D
 from lrognav.world.house import House
@@ -302,32 +303,38 @@ def test_odometry_noise_scales_with_motion(east_wall: np.ndarray) -> None:
 
 
 def test_clearance_follows_what_navigable_means() -> None:
-    """Free floor: keep the body radius off it; a Gibson navmesh: stay inside its cells."""
-    nav = np.zeros((20, 60), bool)
-    nav[8:13, :] = True  # a 0.25 m strip: too narrow for the body, fine for navmesh centres
+    """Free floor: keep the body radius off it; a Gibson navmesh: stay inside its cells, and
+    the body radius off the walls, which a Gibson floor draws that far beyond the navmesh."""
+    nav = np.zeros((30, 60), bool)
+    nav[13:18, :] = True  # a 0.25 m strip: too narrow for the body, fine for navmesh centres
     kw = dict(
         resolution_m=RES,
         origin_x_m=0.0,
         origin_y_m=0.0,
         navigable=nav,
-        obstacle=~nav,
         room_map=np.full(nav.shape, -1, np.int32),
         rooms=(),
         object_map=np.full(nav.shape, -1, np.int32),
         objects=(),
     )
-    floor = House(name="floor", source="procedural", **kw)
-    navmesh = House(name="navmesh", source="gibson", **kw)
+    floor = House(name="floor", source="procedural", obstacle=~nav, **kw)
+    walls_at_edge = House(name="navmesh", source="gibson", obstacle=~nav, **kw)
+    far = ndimage.distance_transform_edt(~nav) * RES >= R + RES
+    navmesh = House(name="navmesh", source="gibson", obstacle=far, **kw)
     assert centre_clearance_m(floor) == R
     assert centre_clearance_m(navmesh) == RES / 2
     assert not DiscFootprint.for_agent(floor).valid_cells.any()
-    np.testing.assert_array_equal(DiscFootprint.for_agent(navmesh).valid_cells, nav)
+    assert not DiscFootprint.for_agent(walls_at_edge).valid_cells.any()
+    # Off the grid counts as geometry: the strip's last 4 cells are too near its ends.
+    np.testing.assert_array_equal(
+        DiscFootprint.for_agent(navmesh).valid_cells[:, 4:-4], nav[:, 4:-4]
+    )
     agent = KinematicAgent.for_house(navmesh)
-    agent.reset(pose(0.5, 0.525, 0.0))
+    agent.reset(pose(0.5, 0.775, 0.0))
     for _ in range(4):
         assert not agent.step(DiscreteAction.MOVE_FORWARD).collided
     assert agent.pose.x_m == pytest.approx(1.5)
     with pytest.raises(InvalidPoseError):
-        KinematicAgent.for_house(floor).reset(pose(0.5, 0.525, 0.0))
+        KinematicAgent.for_house(floor).reset(pose(0.5, 0.775, 0.0))
     explicit = KinematicAgent.for_house(floor, MotionConfig(clearance_m=0.1))
-    explicit.reset(pose(0.5, 0.525, 0.0))
+    explicit.reset(pose(0.5, 0.775, 0.0))

@@ -44,14 +44,29 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="minimum geodesic start distance to the goal region (default 1.0, as SemExp)",
     )
     sample.add_argument(
-        "--max-geodesic-m", type=float, default=math.inf, help="maximum (default: none)"
+        "--max-geodesic-m",
+        type=float,
+        default=14.8,
+        help="maximum (default 14.8, the longest SemExp Gibson val episode)",
+    )
+    sample.add_argument(
+        "--distance-profile",
+        choices=("semexp", "uniform"),
+        default="semexp",
+        help="start distances: SemExp's Gibson val distribution (default) or uniform over cells",
     )
     sample.add_argument(
         "--clearance-m",
         type=float,
         default=None,
-        help="how far start positions keep from non-navigable cells (default: the 0.18 m agent "
-        "radius; half a cell on Gibson floors, whose navigable map already holds centre positions)",
+        help="how far start positions keep from non-navigable cells, ignoring rendered geometry "
+        "(default: the body, 0.18 m from everything drawn; lrognav.world.body)",
+    )
+    sample.add_argument(
+        "--any-visibility",
+        action="store_true",
+        help="also offer goal categories no instance of which shows inside the mapper's height "
+        "band from a pose the body reaches (default: leave them out, as Habitat's view points do)",
     )
     sample.set_defaults(func=_sample)
 
@@ -90,10 +105,25 @@ def _sample(args: argparse.Namespace) -> int:
             min_geodesic_m=args.min_geodesic_m,
             max_geodesic_m=args.max_geodesic_m,
             clearance_m=args.clearance_m,
+            distance_profile=args.distance_profile,
         )
     except ValueError as exc:
         raise CliError(str(exc)) from None
     house = house_from_args(args)
+    if not args.any_visibility:
+        import dataclasses
+
+        from lrognav.world.visibility import visible_categories
+
+        seen = visible_categories(house, config.categories)
+        hidden = sorted(c for c, v in seen.items() if not v.visible)
+        if hidden:
+            print(f"house {house.name}: no visible instance of {', '.join(hidden)}; left out")
+        config = dataclasses.replace(
+            config, categories=tuple(c for c in config.categories if c in seen and seen[c].visible)
+        )
+        if not config.categories:
+            raise CliError(f"house {house.name}: no goal category is visible")
     try:
         episodes = sample_episodes(house, args.n, seed=args.seed, config=config)
     except UnreachableGoalError as exc:

@@ -254,12 +254,102 @@ def check_episode(
 # ---- sampling ------------------------------------------------------------------------------
 
 
+# SemExp's Gibson val episodes (the ones papers report on): geodesic start distance to the goal
+# region mean about 3.8 m, median about 3.0 m, max about 14.8 m (issue 14). The target is a
+# log-normal cut to [1.0, 14.8] m whose parameters were fitted (grid search, 5 mm / 0.005 steps)
+# so that the *cut* distribution has mean 3.80 m and median 3.00 m: scale 2.765 m, sigma 0.79.
+SEMEXP_MAX_GEODESIC_M = 14.8
+SEMEXP_LOG_SCALE_M = 2.765
+SEMEXP_LOG_SIGMA = 0.79
+DISTANCE_BIN_M = 0.25
+# calibrate_bin_weights over the 25 Gibson training floors, 20 episodes each, 1.0-14.8 m in
+# 0.25 m bins (2026-12-18). With them, seed 0: mean 3.85 m, median 2.92 m, max 13.96 m.
+GIBSON_TRAIN_BIN_WEIGHTS = (
+    1.0,
+    1.0,
+    1.0,
+    1.0,
+    1.0379,
+    1.0379,
+    1.0655,
+    1.0655,
+    1.0655,
+    1.1033,
+    1.1033,
+    1.1546,
+    1.1839,
+    1.2453,
+    1.2661,
+    1.3039,
+    1.3039,
+    1.3202,
+    1.379,
+    1.423,
+    1.4641,
+    1.5066,
+    1.6304,
+    1.7561,
+    1.8206,
+    1.8473,
+    1.9308,
+    2.0526,
+    2.1356,
+    2.209,
+    2.3258,
+    2.4357,
+    2.5551,
+    2.6024,
+    2.7989,
+    2.9026,
+    3.0236,
+    3.1595,
+    3.4483,
+    3.5299,
+    3.6736,
+    4.0139,
+    4.1221,
+    4.386,
+    5.1351,
+    5.6951,
+    5.6951,
+    6.1933,
+    6.1933,
+    6.3974,
+    6.6589,
+    7.7005,
+    8.7927,
+    8.7927,
+    8.7927,
+    9.2752,
+)
+
+
+def semexp_distance_cdf(
+    d_m: np.ndarray | float, lo_m: float = 1.0, hi_m: float = SEMEXP_MAX_GEODESIC_M
+) -> np.ndarray:
+    """CDF of the target start-distance distribution (log-normal cut to [lo_m, hi_m])."""
+    from scipy.stats import lognorm
+
+    dist = lognorm(s=SEMEXP_LOG_SIGMA, scale=SEMEXP_LOG_SCALE_M)
+    d = np.clip(np.asarray(d_m, float), lo_m, hi_m)
+    return (dist.cdf(d) - dist.cdf(lo_m)) / (dist.cdf(hi_m) - dist.cdf(lo_m))
+
+
 @dataclass(frozen=True)
 class SamplerConfig:
-    """Constraints of sampled episodes (SemExp: at least 1 m geodesic start distance)."""
+    """Constraints of sampled episodes (SemExp: at least 1 m geodesic start distance).
+
+    ``distance_profile``: "semexp" draws each start distance from SemExp's Gibson val
+    distribution (:func:`semexp_distance_cdf`): a 0.25 m distance bin with the target's mass,
+    renormalised over the bins the house offers for the category, then a cell of that bin;
+    "uniform" draws start cells uniformly (the rule before issue 14: mean 4.9 m, max 19.3 m).
+    """
 
     min_geodesic_m: float = 1.0
-    max_geodesic_m: float = math.inf
+    max_geodesic_m: float = SEMEXP_MAX_GEODESIC_M
+    distance_profile: str = "semexp"
+    # Per-bin weights on the target (calibrate_bin_weights); None: the target as it is.
+    bin_weights: tuple[float, ...] | None = GIBSON_TRAIN_BIN_WEIGHTS
     radius_m: float = AGENT_RADIUS_M
     # None: lrognav.world.motion.centre_clearance_m (body radius; half a cell on Gibson floors).
     clearance_m: float | None = None
@@ -275,6 +365,10 @@ class SamplerConfig:
             )
         for c in self.categories:
             goal_index(c)
+        if self.distance_profile not in ("semexp", "uniform"):
+            raise ValueError(
+                f"distance_profile must be 'semexp' or 'uniform', got {self.distance_profile!r}"
+            )
 
 
 def _start_candidates(
@@ -330,7 +424,7 @@ def sample_episodes(
     for i in range(n):
         category = order[i % len(order)]
         cells, dists = candidates[category]
-        j = int(rng.integers(cells.size))
+        j = _draw_start(rng, dists, config)
         row, col = divmod(int(cells[j]), w)
         x_m, y_m = house.cell_to_world(row, col)
         yaw = wrap_angle(float(rng.uniform(-math.pi, math.pi)))
@@ -349,3 +443,73 @@ def sample_episodes(
             )
         )
     return episodes
+
+
+def distance_bins(config: SamplerConfig) -> tuple[np.ndarray, np.ndarray]:
+    """(bin edges, target mass per bin) of the start-distance target."""
+    lo = config.min_geodesic_m
+    hi = min(config.max_geodesic_m, SEMEXP_MAX_GEODESIC_M)
+    edges = np.arange(lo, hi + DISTANCE_BIN_M - 1e-9, DISTANCE_BIN_M)
+    edges[-1] = hi
+    return edges, np.diff(semexp_distance_cdf(edges, lo, hi))
+
+
+def _bin_of(dists: np.ndarray, edges: np.ndarray) -> np.ndarray:
+    return np.clip(np.searchsorted(edges, dists, side="right") - 1, 0, edges.size - 2)
+
+
+def distance_offers(house: House, config: SamplerConfig | None = None) -> dict[str, np.ndarray]:
+    """Per usable category, which distance bins the house has start cells in."""
+    config = config or SamplerConfig()
+    edges, mass = distance_bins(config)
+    return {
+        c: np.bincount(_bin_of(d, edges), minlength=mass.size) > 0
+        for c, (_, d) in _start_candidates(house, config).items()
+    }
+
+
+def calibrate_bin_weights(
+    offers: list[tuple[dict[str, np.ndarray], int]],
+    config: SamplerConfig | None = None,
+    iterations: int = 200,
+) -> np.ndarray:
+    """Bin weights that make a whole episode set's distances follow the target.
+
+    A house offers each category only the distances its floor has, so drawing each episode
+    from the target renormalised over what is offered over-weights short distances (on the 25
+    training floors: mean 3.3 m, median 2.6 m). ``offers``: (``distance_offers`` of a house,
+    episodes it gets). Iterative proportional fitting: weight *= target / expected.
+    """
+    config = config or SamplerConfig()
+    _, mass = distance_bins(config)
+    w = np.ones_like(mass)
+    for _ in range(iterations):
+        expected = np.zeros_like(mass)
+        for by_cat, n in offers:
+            if not by_cat:
+                continue
+            for offered in by_cat.values():
+                p = np.where(offered, w * mass, 0.0)
+                if p.sum() > 0:
+                    expected += (n / len(by_cat)) * p / p.sum()
+        expected /= max(expected.sum(), 1e-12)
+        ratio = np.where(expected > 0, mass / np.maximum(expected, 1e-12), 1.0)
+        w = np.clip(w * ratio, 1e-3, 1e3)
+    return w / w[0]
+
+
+def _draw_start(rng: np.random.Generator, dists: np.ndarray, config: SamplerConfig) -> int:
+    """Index of a start among candidates at geodesic distances ``dists`` (see SamplerConfig)."""
+    if config.distance_profile == "uniform":
+        return int(rng.integers(dists.size))
+    edges, mass = distance_bins(config)
+    if config.bin_weights is not None and len(config.bin_weights) == mass.size:
+        mass = mass * np.asarray(config.bin_weights, float)
+    bins = _bin_of(dists, edges)
+    offered = np.bincount(bins, minlength=mass.size) > 0
+    p = np.where(offered, mass, 0.0)
+    if p.sum() <= 0:
+        return int(rng.integers(dists.size))
+    b = int(rng.choice(mass.size, p=p / p.sum()))
+    members = np.flatnonzero(bins == b)
+    return int(members[rng.integers(members.size)])

@@ -46,10 +46,32 @@ from lrognav.categories import COCO_NAME_TO_GIBSON, GIBSON_OBJECTS
 from lrognav.grid import disk as grid_disk
 from lrognav.world.furniture_stats import FurnitureStats, normalise_room_category
 from lrognav.world.house import NO_INSTANCE, House, ObjectInstance, Room
+from lrognav.world.motion import AGENT_RADIUS_M
 
 RESOLUTION_M = 0.05
 SEMEXP_DILATION_RADIUS_CELLS = 2
+# Wall thickness drawn beyond the body radius around navigable floor.
 WALL_BAND_M = 0.15
+# Non-navigable cells this far inside a 3D Scene Graph room box are furniture, not wall: room
+# boxes end at the walls' inner faces give or take the 5-10 cm the boxes are off by.
+ROOM_WALL_MARGIN_M = 0.15
+# Furniture is drawn from this far beyond navigable cells: Habitat's navmesh keeps the centre
+# 0.18 m off geometry and SemExp's disk(2) dilation takes 0.10 m of that back, so real furniture
+# starts about 0.08 m beyond the navigable map; the body keeps its radius from what is drawn.
+FURNITURE_OFFSET_M = 0.08
+# Objects that stand on the floor: their 3D Scene Graph boxes fix the floor's height offset, and
+# one of them starting higher than MAX_STANDING_Z_MIN_M is a mismatched box (median used instead).
+FLOOR_STANDING = frozenset({"chair", "couch", "bed", "toilet"})
+FLOOR_SHIFT_MIN_M = 0.3
+MAX_STANDING_Z_MIN_M = 0.5
+# Walls closer to navigable floor than a labelled object this near are left out (never sealed).
+OBJECT_RELIEF_M = 0.5
+# A gap between navigable areas must be this long (cells) to be a thin wall, not map speckle.
+MIN_THIN_WALL_CELLS = 10
+# Components smaller than this are map speckle, not furniture.
+MIN_FURNITURE_CELLS = 6
+# Furniture larger than this is a room without navmesh (a closet, a shaft): drawn as wall.
+MAX_FURNITURE_M2 = 4.0
 # A 3D Scene Graph object further than this from a map component is not that component.
 OBJECT_MATCH_M = 1.0
 
@@ -235,6 +257,7 @@ def house_from_semexp_floor(
     scn: dict | None = None,
     floor_index: int = 0,
     stats: FurnitureStats | None = None,
+    body_radius_m: float = AGENT_RADIUS_M,
 ) -> House:
     """Convert one decoded SemExp floor (and optionally its ``.scn``) into a House."""
     try:
@@ -252,9 +275,6 @@ def house_from_semexp_floor(
     channels = sem[1:]
 
     navigable = ndimage.binary_dilation(sem[0], disk(SEMEXP_DILATION_RADIUS_CELLS))
-    band = max(1, int(round(WALL_BAND_M / RESOLUTION_M)))
-    footprint = ndimage.binary_fill_holes(ndimage.binary_dilation(sem.any(axis=0), disk(band)))
-    obstacle = footprint & ~navigable
 
     scn_floor = None
     floor_scores: dict[str, float] = {}
@@ -318,7 +338,22 @@ def house_from_semexp_floor(
         room_map = remap[room_map + 1]
         rooms, scn_room_ids = kept_rooms, kept_ids
 
-    heights = _object_heights(components, scn, scn_floor, floor_z, ox, oy, stats)
+    interiors = np.zeros(shape, bool)
+    if scn_floor is not None:
+        margin = int(round(ROOM_WALL_MARGIN_M / RESOLUTION_M))
+        for _, _, _, box in boxes:
+            sl = _cells(box, ox, oy, shape)
+            r0, r1 = sl[0].start + margin, sl[0].stop - margin
+            c0, c1 = sl[1].start + margin, sl[1].stop - margin
+            if r1 > r0 and c1 > c0:
+                interiors[r0:r1, c0:c1] = True
+    labelled = channels.any(axis=0)
+    walls, furniture = _walls_and_furniture(navigable, labelled, interiors, body_radius_m)
+    obstacle = (walls | furniture | labelled) & ~navigable
+    heights, floor_shift_m = _object_heights(components, scn, scn_floor, floor_z, ox, oy, stats)
+    fixtures = _furniture_fixtures(
+        furniture, scn, scn_floor, floor_z + floor_shift_m, ox, oy, stats
+    )
     objects = []
     for i, (_, k, sl, _mask) in enumerate(components):
         cells = object_map[sl] == i
@@ -361,11 +396,17 @@ def house_from_semexp_floor(
             "floor_height_m": float(floor_info.get("floor_height", 0.0)),
             "origin_cm": [int(v) for v in origin_cm],
             "navigable_rule": "binary_dilation(sem_map[0], disk(2))",
-            "obstacle_rule": "not navigable within fill_holes(dilate(any channel, disk(3)))",
+            "obstacle_rule": "walls from the body radius beyond navigable, furniture in rooms, "
+            "labelled cells (lrognav.world.gibson._walls_and_furniture)",
+            "body_radius_m": float(body_radius_m),
+            "fixtures": fixtures,
+            "n_wall_cells": int(walls.sum()),
+            "n_furniture_cells": int(furniture.sum()),
             "overlap_cells": overlap_cells,
             "scn_floor": scn_floor,
             "scn_floor_scores": {k: round(v, 4) for k, v in floor_scores.items()},
             "scn_room_ids": scn_room_ids,
+            "scn_floor_shift_m": round(floor_shift_m, 3),
         },
     )
 
@@ -378,8 +419,9 @@ def _object_heights(
     ox: float,
     oy: float,
     stats: FurnitureStats | None,
-) -> list[tuple[float, float]]:
-    """(z_min, z_max) per component: its 3D Scene Graph box if one matches, else the median."""
+) -> tuple[list[tuple[float, float]], float]:
+    """((z_min, z_max) per component: its 3D Scene Graph box if one matches, else the median;
+    the floor height shift applied to the boxes)."""
     defaults = {}
     table = stats if stats is not None else FurnitureStats.load()
     for category in GIBSON_OBJECTS:
@@ -397,7 +439,7 @@ def _object_heights(
             candidates.setdefault(GIBSON_OBJECTS.index(category), []).append(
                 ((x0 + x1) / 2, (y0 + y1) / 2, z0 - floor_z, z1 - floor_z)
             )
-    out = []
+    matches = []
     for _, k, sl, mask in components:
         rows, cols = np.nonzero(mask)
         cx = ox + (sl[1].start + cols.mean() + 0.5) * RESOLUTION_M
@@ -407,11 +449,157 @@ def _object_heights(
             d = float(np.hypot(x - cx, y - cy))
             if d <= OBJECT_MATCH_M and (best is None or d < best[0]):
                 best = (d, z0, z1)
-        if best is None:
+        matches.append(best)
+    # Room boxes do not always start at the floor the objects stand on (Pinesdale's chairs came
+    # out at 1.2-2.4 m, Pomaria's at 2.8 m): shift by what floor-standing objects say.
+    standing = [
+        m[1]
+        for m, (_, k, _, _) in zip(matches, components, strict=True)
+        if m is not None and GIBSON_OBJECTS[k] in FLOOR_STANDING
+    ]
+    shift = float(np.median(standing)) if len(standing) >= 2 else 0.0
+    shift = shift if abs(shift) > FLOOR_SHIFT_MIN_M else 0.0
+    out = []
+    for best, (_, k, _, _) in zip(matches, components, strict=True):
+        if best is not None:
+            best = (best[0], best[1] - shift, best[2] - shift)
+        if (
+            best is None
+            or best[2] <= 0.05
+            or (GIBSON_OBJECTS[k] in FLOOR_STANDING and best[1] > MAX_STANDING_Z_MIN_M)
+        ):
             out.append(defaults[GIBSON_OBJECTS[k]])
             continue
         z0 = float(np.clip(best[1], 0.0, 2.8))
         z0 = 0.0 if z0 < 0.05 else z0
         z1 = float(np.clip(best[2], z0 + 0.02, 3.0))
         out.append((round(z0, 3), round(z1, 3)))
-    return out
+    return out, shift
+
+
+def _walls_and_furniture(
+    navigable: np.ndarray, labelled: np.ndarray, interiors: np.ndarray, body_radius_m: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """(walls, furniture): the unlabelled non-navigable cells the renderer draws.
+
+    The map has no wall channel. Habitat's navmesh (channel 0) holds centre positions, so the
+    geometry it avoided stands the body radius beyond it; drawing walls at the navigable edge
+    (as before) put the camera against them, under the 0.5 m depth minimum, and SemExp's
+    collision marks 0.1-0.3 m ahead behind them (issue 14: 33 % of steps were collisions).
+
+    - walls: cells between ``body_radius_m`` and ``body_radius_m + WALL_BAND_M`` beyond the
+      navigable map, everything enclosed by that shell (rooms without navmesh stay solid), and
+      the ridge of every gap narrower than the body between two navigable areas (thin walls,
+      which the distance rule alone would leave out: the agent would be stopped by nothing).
+    - furniture: unlabelled obstacles wholly inside a room box (by ``ROOM_WALL_MARGIN_M``),
+      drawn from ``FURNITURE_OFFSET_M`` beyond navigable cells, at furniture height
+      (:func:`_furniture_fixtures`) instead of as 2.5 m walls that hid the objects on them.
+    - labelled cells are never wall: the old 15 cm wall band around every labelled cell sealed
+      objects that stand next to non-navigable floor (14.4 % of sampled episodes had no visible
+      target; issue 14).
+    """
+    res = RESOLUTION_M
+    free = ~navigable & ~labelled
+    d_nav_m = ndimage.distance_transform_edt(~navigable) * res
+    shell = (d_nav_m >= body_radius_m + res) & (d_nav_m <= body_radius_m + res + WALL_BAND_M)
+    enclosed = ndimage.binary_fill_holes(navigable | shell | labelled)
+    walls = free & enclosed & (d_nav_m >= body_radius_m + res)
+    # Thin walls where rooms meet: gaps between navigable areas too narrow for the shell rule,
+    # far from any deep wall that would stop the body already; drawn whole.
+    reach = int(np.ceil((body_radius_m + res) / res)) + 1
+    near_deep = ndimage.binary_dilation(walls, disk(reach))
+    thin = free & enclosed & ~interiors & ~walls & ~near_deep
+    comp, n = ndimage.label(thin, np.ones((3, 3), bool))
+    if n:
+        sizes = ndimage.sum(np.ones_like(comp), comp, index=np.arange(1, n + 1))
+        keep = np.r_[False, sizes >= MIN_THIN_WALL_CELLS]
+        walls |= keep[comp]
+
+    inner = free & enclosed & interiors & (d_nav_m >= FURNITURE_OFFSET_M)
+    comp, n = ndimage.label(inner, np.ones((3, 3), bool))
+    furniture = np.zeros_like(inner)
+    if n:
+        outside = free & ~interiors
+        touches = ndimage.binary_dilation(outside, iterations=2)
+        sizes = ndimage.sum(np.ones_like(comp), comp, index=np.arange(1, n + 1))
+        touching = ndimage.maximum(touches, comp, index=np.arange(1, n + 1))
+        keep = np.zeros(n + 1, bool)
+        keep[1:] = (
+            (sizes >= MIN_FURNITURE_CELLS)
+            & (sizes * res * res <= MAX_FURNITURE_M2)
+            & ~np.asarray(touching, bool)
+        )
+        furniture = keep[comp]
+    walls &= ~furniture
+    if labelled.any():
+        # A labelled object beyond the shell (a tv on the wall, a toilet in a bathroom the
+        # navmesh missed) would stand behind it: no wall between it and the navigable floor.
+        d_lab, (ri, ci) = ndimage.distance_transform_edt(~labelled, return_indices=True)
+        behind = d_nav_m[ri, ci]
+        in_front = (
+            (d_lab * res <= OBJECT_RELIEF_M) & (behind >= body_radius_m + res) & (d_nav_m < behind)
+        )
+        walls &= ~in_front
+    return walls, furniture
+
+
+def _furniture_fixtures(
+    furniture: np.ndarray,
+    scn: dict | None,
+    scn_floor: str | None,
+    floor_z: float,
+    ox: float,
+    oy: float,
+    stats: FurnitureStats | None,
+) -> list[list]:
+    """Fixture rows ``[kind, row0, row1, col0, col1, top_m]`` covering the furniture cells.
+
+    Height: the tallest 3D Scene Graph object of the floor whose box overlaps the piece (any
+    class: tables, sinks, ovens carry the furniture they stand in), else the median height of a
+    dining table in the derived furniture statistics (0.67 m), the commonest unlabelled piece.
+    """
+    from lrognav.world.scene import merge_rectangles
+
+    table = stats if stats is not None else FurnitureStats.load()
+    default_m = round(float(table.size_quantile("dining-table", "height_m", 0.5)), 3)
+    boxes = []
+    if scn is not None and scn_floor is not None:
+        room_floor = {r["id"]: str(r["floor_number"]) for r in scn["rooms"]}
+        for obj in scn["objects"]:
+            if room_floor.get(obj.get("parent_room")) != scn_floor:
+                continue
+            x0, x1, y0, y1, z0, z1 = _world_box(obj)
+            if z0 - floor_z > 0.3:
+                continue
+            boxes.append((_cells((x0, x1, y0, y1), ox, oy, furniture.shape), z1 - floor_z))
+    comp, n = ndimage.label(furniture, np.ones((3, 3), bool))
+    rows: list[list] = []
+    for i, sl in enumerate(ndimage.find_objects(comp)):
+        if sl is None:
+            continue
+        mask = comp[sl] == i + 1
+        top = None
+        for bsl, z1 in boxes:
+            r0, r1 = max(bsl[0].start, sl[0].start), min(bsl[0].stop, sl[0].stop)
+            c0, c1 = max(bsl[1].start, sl[1].start), min(bsl[1].stop, sl[1].stop)
+            if (
+                r1 > r0
+                and c1 > c0
+                and mask[
+                    r0 - sl[0].start : r1 - sl[0].start, c0 - sl[1].start : c1 - sl[1].start
+                ].any()
+            ):
+                top = z1 if top is None else max(top, z1)
+        top_m = default_m if top is None else float(np.clip(top, 0.3, 2.0))
+        for r0, c0, r1, c1 in merge_rectangles(mask):
+            rows.append(
+                [
+                    "sideboard",
+                    int(sl[0].start + r0),
+                    int(sl[0].start + r1),
+                    int(sl[1].start + c0),
+                    int(sl[1].start + c1),
+                    round(top_m, 3),
+                ]
+            )
+    return rows

@@ -154,9 +154,17 @@ class DiscFootprint:
     def for_agent(
         cls, house: House, radius_m: float = AGENT_RADIUS_M, clearance_m: float | None = None
     ) -> DiscFootprint:
-        """The agent's footprint: ``clearance_m``, or :func:`centre_clearance_m` when None."""
-        c = centre_clearance_m(house, radius_m) if clearance_m is None else clearance_m
-        return cls.from_house(house, c)
+        """The agent's footprint.
+
+        ``clearance_m`` None: the body (:class:`lrognav.world.body.BodyFootprint`): ``radius_m``
+        from all rendered geometry and :func:`centre_clearance_m` inside the navigable grid.
+        Given: the navigable grid eroded by ``clearance_m`` alone (the rule before the body).
+        """
+        if clearance_m is None:
+            from lrognav.world.body import BodyFootprint
+
+            return BodyFootprint.for_house(house, radius_m)
+        return cls.from_house(house, clearance_m)
 
     @property
     def horizon_m(self) -> float:
