@@ -67,6 +67,8 @@ class EpisodeRow:
     outcome: str
     wall_s: float
     actions: list[int] = field(default_factory=list)
+    # Steps whose motion was blocked (the body touched geometry); -1 in rows from before.
+    collisions: int = -1
 
     @property
     def key(self) -> tuple[str, str]:
@@ -132,7 +134,11 @@ def job_episodes(job: HouseJob, data_dir: Path | None = None):  # noqa: ANN201 -
     if job.episodes_file:
         episodes = load_episodes(job.episodes_file)
     else:
-        episodes = sample_episodes(house, job.n_sampled, seed=job.seed)
+        from lrognav.world.episodes import SamplerConfig
+        from lrognav.world.visibility import with_visible_goals
+
+        config = with_visible_goals(house, SamplerConfig())
+        episodes = sample_episodes(house, job.n_sampled, seed=job.seed, config=config)
     return house, [episodes[i] for i in job.episode_indices if i < len(episodes)]
 
 
@@ -170,11 +176,14 @@ def run_job(
                 sim_cfg.camera_height_m,
             )
             actions, path = [], [(obs.pose.x_m, obs.pose.y_m)]
+            hits: list[int] = []
             while not obs.done:
                 action = agent.act(obs.depth_m, obs.labels, obs.odometry).action
                 actions.append(int(action))
                 obs = sim.step(action)
                 path.append((obs.pose.x_m, obs.pose.y_m))
+                if obs.collided:
+                    hits.append(len(path) - 1)
             r = obs.result
             assert r is not None
             row = EpisodeRow(
@@ -191,24 +200,35 @@ def run_job(
                 outcome=r.outcome.value,
                 wall_s=time.perf_counter() - t0,
                 actions=actions,
+                collisions=len(hits),
             )
             rows.append(row)
             if cfg.failure_pictures and not r.success:
-                _failure_picture(house, path, row, Path(out_dir))
+                _failure_picture(house, path, row, Path(out_dir), hits)
     return rows
 
 
-def _failure_picture(house, path, row: EpisodeRow, out_dir: Path) -> None:  # noqa: ANN001
-    from lrognav import viz
+def failure_reason(row: EpisodeRow) -> str:
+    """Why an episode failed, in a reviewer's words: false stop, stuck, or step limit."""
+    if row.outcome == "stopped_outside":
+        return "false stop"
+    if row.collisions >= STUCK_COLLISIONS:
+        return f"stuck ({row.collisions} collisions)"
+    return "step limit"
+
+
+def _failure_picture(house, path, row: EpisodeRow, out_dir: Path, hits=()) -> None:  # noqa: ANN001
     from lrognav.world.draw import save_picture
+    from lrognav.world.failure_picture import failure_picture
 
     folder = out_dir / "failures"
     folder.mkdir(parents=True, exist_ok=True)
-    title = f"{row.house} #{row.episode_id}: find a {row.target} - {row.outcome}, DTS {row.dts_m:.2f} m, {row.steps} steps"
-    safe = f"{row.house}_{row.episode_id}".replace("/", "_").replace(":", "_")
-    save_picture(
-        viz.trajectory_picture(house, path, row.target, title), str(folder / f"{safe}.png")
+    title = (
+        f"{row.house} #{row.episode_id}: find a {row.target} - {failure_reason(row)}; "
+        f"DTS {row.dts_m:.2f} m, {row.steps} steps, start {row.start_distance_m:.1f} m"
     )
+    safe = f"{row.house}_{row.episode_id}".replace("/", "_").replace(":", "_")
+    save_picture(failure_picture(house, path, row.target, title, hits), str(folder / f"{safe}.png"))
 
 
 def load_rows(out_dir: Path) -> list[EpisodeRow]:
@@ -266,8 +286,25 @@ def _run_job_star(args) -> list[EpisodeRow]:  # noqa: ANN001
 # ---- summary ------------------------------------------------------------------------------
 
 
+# Geodesic start-distance bands (m) for SR by distance: SemExp's val median is about 3 m.
+DISTANCE_BANDS_M = ((1.0, 2.0), (2.0, 3.0), (3.0, 5.0), (5.0, 8.0), (8.0, math.inf))
+# An episode with this many collisions counts as stuck (issue 14's bar for the closing note).
+STUCK_COLLISIONS = 150
+
+
+def band_name(lo_m: float, hi_m: float) -> str:
+    return f"{lo_m:g}+ m" if math.isinf(hi_m) else f"{lo_m:g}-{hi_m:g} m"
+
+
 def summarize(rows: list[EpisodeRow], seed: int = 0) -> dict:
-    """SR, SPL, DTS (mean and 95 % bootstrap interval), overall and per target category."""
+    """SR, both SPLs, DTS (mean and 95 % bootstrap interval), overall, per target category and
+    per start-distance band; collisions per episode.
+
+    ``spl_semexp`` is SPL as SemExp and PONI compute it, with 1 m added to the start distance
+    (the row's ``spl_poni``): use it wherever a number is compared with a paper. ``spl_strict``
+    is SPL with the plain geodesic start distance (the row's ``spl``). ``spl`` and ``spl_poni``
+    stay as aliases for readers of older results.
+    """
     if not rows:
         raise ValueError("no episodes to summarise")
 
@@ -275,21 +312,32 @@ def summarize(rows: list[EpisodeRow], seed: int = 0) -> dict:
         out = {"episodes": len(rs)}
         for name, values in (
             ("sr", [float(r.success) for r in rs]),
-            ("spl", [r.spl for r in rs]),
-            ("spl_poni", [r.spl_poni for r in rs]),
+            ("spl_semexp", [r.spl_poni for r in rs]),
+            ("spl_strict", [r.spl for r in rs]),
             ("dts_m", [r.dts_m for r in rs]),
         ):
             mean, lo, hi = bootstrap_ci(values, seed=seed)
             out[name] = {"mean": mean, "ci95": [lo, hi]}
+        out["spl"], out["spl_poni"] = out["spl_strict"], out["spl_semexp"]
         out["steps_mean"] = float(np.mean([r.steps for r in rs]))
         out["wall_s_per_episode"] = float(np.mean([r.wall_s for r in rs]))
+        counted = [r.collisions for r in rs if r.collisions >= 0]
+        if counted:
+            out["collisions_mean"] = float(np.mean(counted))
+            out["collisions_max"] = int(np.max(counted))
+            out["episodes_stuck"] = int(sum(c >= STUCK_COLLISIONS for c in counted))
+        out["start_distance_m_mean"] = float(np.mean([r.start_distance_m for r in rs]))
         return out
 
-    summary = {"all": block(rows), "per_category": {}}
+    summary = {"all": block(rows), "per_category": {}, "per_distance_band": {}}
     for category in GOAL_CATEGORIES:
         rs = [r for r in rows if r.target == category]
         if rs:
             summary["per_category"][category] = block(rs)
+    for lo, hi in DISTANCE_BANDS_M:
+        rs = [r for r in rows if lo <= r.start_distance_m < hi]
+        if rs:
+            summary["per_distance_band"][band_name(lo, hi)] = block(rs)
     return summary
 
 
@@ -298,19 +346,35 @@ def format_summary(summary: dict, title: str) -> str:
         v = b[key]
         return f"{v['mean'] * scale:6.1f}{unit} [{v['ci95'][0] * scale:5.1f}, {v['ci95'][1] * scale:5.1f}]"
 
+    def collisions(b: dict) -> str:
+        if "collisions_mean" not in b:
+            return ""
+        return f"{b['collisions_mean']:6.1f} / {b['collisions_max']:>3}"
+
     a = summary["all"]
     lines = [
         title,
-        f"  episodes {a['episodes']}   SR {fmt(a, 'sr')}   SPL {fmt(a, 'spl')}   DTS {fmt(a, 'dts_m', 1.0, ' m')}"
-        f"   (SPL with PONI's +1 m: {a['spl_poni']['mean'] * 100:.1f})",
-        f"  steps per episode {a['steps_mean']:.0f}, {a['wall_s_per_episode']:.1f} s per episode",
-        "",
-        f"  {'category':<13} {'n':>4}  {'SR % [95% CI]':>22}  {'SPL % [95% CI]':>22}  {'DTS m [95% CI]':>22}",
+        f"  episodes {a['episodes']}   SR {fmt(a, 'sr')}   SPL (SemExp, +1 m) {fmt(a, 'spl_semexp')}"
+        f"   SPL (strict) {fmt(a, 'spl_strict')}   DTS {fmt(a, 'dts_m', 1.0, ' m')}",
+        f"  steps per episode {a['steps_mean']:.0f}, {a['wall_s_per_episode']:.1f} s per episode"
+        + (
+            f"; collisions per episode {a['collisions_mean']:.1f} (max {a['collisions_max']}, "
+            f"{a['episodes_stuck']} episodes with {STUCK_COLLISIONS} or more)"
+            if "collisions_mean" in a
+            else ""
+        ),
     ]
-    for cat, b in summary["per_category"].items():
-        lines.append(
-            f"  {cat:<13} {b['episodes']:>4}  {fmt(b, 'sr'):>22}  {fmt(b, 'spl'):>22}  {fmt(b, 'dts_m', 1.0):>22}"
-        )
+    header = (
+        f"{'n':>4}  {'SR % [95% CI]':>22}  {'SPL SemExp % [95% CI]':>22}  "
+        f"{'SPL strict % [95% CI]':>22}  {'DTS m [95% CI]':>22}  {'coll. mean/max':>14}"
+    )
+    for name, key in (("category", "per_category"), ("start distance", "per_distance_band")):
+        lines += ["", f"  {name:<14} {header}"]
+        for label, b in summary.get(key, {}).items():
+            lines.append(
+                f"  {label:<14} {b['episodes']:>4}  {fmt(b, 'sr'):>22}  {fmt(b, 'spl_semexp'):>22}  "
+                f"{fmt(b, 'spl_strict'):>22}  {fmt(b, 'dts_m', 1.0):>22}  {collisions(b):>14}"
+            )
     return "\n".join(lines)
 
 
@@ -321,23 +385,31 @@ def category_chart(summary: dict, path: Path, title: str) -> None:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    cats = list(summary["per_category"])
-    fig = Figure(figsize=(8, 4), dpi=110)
+    fig = Figure(figsize=(12, 4), dpi=110)
     FigureCanvasAgg(fig)
-    ax = fig.add_subplot(1, 1, 1)
-    x = np.arange(len(cats))
-    for offset, key, label in ((-0.2, "sr", "SR"), (0.2, "spl", "SPL")):
-        means = np.array([summary["per_category"][c][key]["mean"] for c in cats]) * 100
-        lo = np.array([summary["per_category"][c][key]["ci95"][0] for c in cats]) * 100
-        hi = np.array([summary["per_category"][c][key]["ci95"][1] for c in cats]) * 100
-        ax.bar(x + offset, means, 0.4, yerr=[means - lo, hi - means], capsize=3, label=label)
-    ax.set_xticks(
-        x, [f"{c}\n(n={summary['per_category'][c]['episodes']})" for c in cats], fontsize=8
+    bars = (
+        (-0.27, "sr", "SR"),
+        (0.0, "spl_semexp", "SPL (SemExp, +1 m)"),
+        (0.27, "spl_strict", "SPL (strict)"),
     )
-    ax.set_ylabel("% (95% bootstrap CI)")
-    ax.set_ylim(0, 100)
-    ax.set_title(title, fontsize=10)
-    ax.legend()
+    panels = (("per_category", "per category"), ("per_distance_band", "per start distance"))
+    for i, (key, what) in enumerate(panels):
+        groups = summary.get(key, {})
+        ax = fig.add_subplot(1, 2, i + 1)
+        names = list(groups)
+        x = np.arange(len(names))
+        for offset, metric, label in bars:
+            blocks = [groups[c].get(metric) or groups[c]["spl"] for c in names]
+            means = np.array([b["mean"] for b in blocks]) * 100
+            lo = np.array([b["ci95"][0] for b in blocks]) * 100
+            hi = np.array([b["ci95"][1] for b in blocks]) * 100
+            ax.bar(x + offset, means, 0.27, yerr=[means - lo, hi - means], capsize=2, label=label)
+        ax.set_xticks(x, [f"{c}\n(n={groups[c]['episodes']})" for c in names], fontsize=7)
+        ax.set_ylabel("% (95% bootstrap CI)")
+        ax.set_ylim(0, 100)
+        ax.set_title(f"{title}: {what}", fontsize=9)
+        if i == 0:
+            ax.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path)
 

@@ -111,17 +111,13 @@ def _sample(args: argparse.Namespace) -> int:
         raise CliError(str(exc)) from None
     house = house_from_args(args)
     if not args.any_visibility:
-        import dataclasses
+        from lrognav.world.visibility import with_visible_goals
 
-        from lrognav.world.visibility import visible_categories
-
-        seen = visible_categories(house, config.categories)
-        hidden = sorted(c for c, v in seen.items() if not v.visible)
+        present = [c for c in config.categories if house.category_mask(c).any()]
+        config = with_visible_goals(house, config)
+        hidden = sorted(set(present) - set(config.categories))
         if hidden:
             print(f"house {house.name}: no visible instance of {', '.join(hidden)}; left out")
-        config = dataclasses.replace(
-            config, categories=tuple(c for c in config.categories if c in seen and seen[c].visible)
-        )
         if not config.categories:
             raise CliError(f"house {house.name}: no goal category is visible")
     try:

@@ -171,8 +171,8 @@ def cmd_eval(args: argparse.Namespace) -> int:
     def progress(_row, rows) -> None:
         bar.update(1)
         sr = sum(r.success for r in rows) / len(rows)
-        spl = sum(r.spl for r in rows) / len(rows)
-        bar.set_postfix_str(f"SR {sr * 100:.1f}  SPL {spl * 100:.1f}")
+        spl = sum(r.spl_poni for r in rows) / len(rows)
+        bar.set_postfix_str(f"SR {sr * 100:.1f}  SPL(SemExp) {spl * 100:.1f}")
 
     t0 = time.time()
     try:
@@ -221,10 +221,14 @@ def cmd_eval(args: argparse.Namespace) -> int:
         "seed": args.seed,
         "wall_s": time.time() - t0,
         "metrics": "SemExp: success = STOP within 0.1 m geodesic of the goal cells dilated by 1 m; "
-        "SPL with the geodesic start distance (spl_poni adds PONI's 1 m); DTS to the dilated goal",
+        "spl_semexp: SPL as SemExp and PONI compute it (start distance + 1 m; the rows' "
+        "spl_poni); spl_strict: plain geodesic start distance (the rows' spl); DTS to the "
+        "dilated goal",
     }
     path = ev.write_results(rows, summary, meta, args.out)
-    ev.category_chart(summary, args.out / "per_category.png", title)
+    kind = "Gibson floors" if (args.maps or args.episodes_dir) else "procedural houses"
+    short = f"{args.method}, {len(rows)} episodes on {len(jobs)} {kind}"
+    ev.category_chart(summary, args.out / "per_category.png", short)
     print(
         f"wrote {path}, {args.out / 'per_category.png'}"
         + (

@@ -117,6 +117,17 @@ def visible_categories(
     return out
 
 
+def with_visible_goals(house: House, config):  # noqa: ANN001, ANN201 - SamplerConfig
+    """``config`` with only the goal categories that :func:`visible_categories` finds visible:
+    Habitat's ObjectNav goals carry view points, so a goal no pose can see is no episode."""
+    import dataclasses
+
+    seen = visible_categories(house, config.categories)
+    return dataclasses.replace(
+        config, categories=tuple(c for c in config.categories if c in seen and seen[c].visible)
+    )
+
+
 def goal_reachable_by_body(
     house: House,
     category: str,
