@@ -32,6 +32,7 @@ from lrognav.categories import (
     goal_index,
 )
 from lrognav.mapping import MapperConfig, SemanticMapper
+from lrognav.mapping.mapper import HEIGHT_BAND_DEFAULT
 from lrognav.perception.gt import DetectorErrorModel, GroundTruthSegmenter
 from lrognav.planning import (
     FrontierPolicy,
@@ -206,6 +207,7 @@ def mapper_config_for(
     camera_height_m: float,
     map_size_cells: int = 480,
     intrinsics: m.CameraIntrinsics | None = None,
+    height_band: str = HEIGHT_BAND_DEFAULT,
 ) -> MapperConfig:
     """The mapper's settings for a camera, derived the same way in process and in the service
     (the same float operations, so both build bit-identical maps)."""
@@ -221,6 +223,7 @@ def mapper_config_for(
         map_size_cells=map_size_cells,
         hfov_deg=math.degrees(hfov_rad),
         camera_height_m=camera_height_m,
+        height_band=height_band,
         **kwargs,
     )
 
@@ -327,6 +330,7 @@ class AgentConfig:
     replan_every_steps: int = 10
     map_size_cells: int = 480
     errors: DetectorErrorModel = DetectorErrorModel()
+    height_band: str = HEIGHT_BAND_DEFAULT
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:
@@ -370,7 +374,12 @@ class ObjectNavAgent:
         self.target = target
         self.perception.reset(episode_seed)
         self.mapping = MappingStage(
-            mapper_config_for(hfov_rad, camera_height_m, self.config.map_size_cells)
+            mapper_config_for(
+                hfov_rad,
+                camera_height_m,
+                self.config.map_size_cells,
+                height_band=self.config.height_band,
+            )
         )
         self.mapping.reset(start_pose)
         self.goal.reset(target, episode_seed)

@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from lrognav.categories import GOAL_CATEGORIES
+from lrognav.mapping.mapper import HEIGHT_BAND_DEFAULT
 from lrognav.world.metrics import bootstrap_ci
 
 ROWS_FILE = "episodes.jsonl"
@@ -50,6 +51,7 @@ class EvalConfig:
     max_steps: int = 500
     map_size_cells: int = 480
     failure_pictures: bool = True
+    height_band: str = HEIGHT_BAND_DEFAULT
 
 
 @dataclass
@@ -167,7 +169,12 @@ def run_job(
             t0 = time.perf_counter()
             obs = sim.reset(house, ep)
             agent = ObjectNavAgent(
-                AgentConfig(method=cfg.method, seed=cfg.seed, map_size_cells=cfg.map_size_cells)
+                AgentConfig(
+                    method=cfg.method,
+                    seed=cfg.seed,
+                    map_size_cells=cfg.map_size_cells,
+                    height_band=cfg.height_band,
+                )
             )
             agent.reset(
                 ep.goal_category,

@@ -127,6 +127,12 @@ def register_eval(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--no-failure-pictures", action="store_true")
     p.add_argument(
+        "--height-band",
+        choices=("lrognav", "semexp"),
+        default=None,
+        help="mapper obstacle/category height band (default: the mapper's default profile)",
+    )
+    p.add_argument(
         "--out", type=Path, required=True, help="results folder (resumes if it has episodes)"
     )
     p.set_defaults(func=cmd_eval)
@@ -160,6 +166,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
         max_steps=args.max_steps,
         map_size_cells=args.map_size_cells,
         failure_pictures=not args.no_failure_pictures,
+        **({"height_band": args.height_band} if args.height_band else {}),
     )
     total = sum(len(j.episode_indices) for j in jobs)
     from tqdm import tqdm
@@ -219,6 +226,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
         "size": args.size,
         "max_steps": args.max_steps,
         "seed": args.seed,
+        "height_band": cfg.height_band,
         "wall_s": time.time() - t0,
         "metrics": "SemExp: success = STOP within 0.1 m geodesic of the goal cells dilated by 1 m; "
         "spl_semexp: SPL as SemExp and PONI compute it (start distance + 1 m; the rows' "

@@ -70,6 +70,19 @@ NUM_SEMANTIC_CHANNELS = NUM_MAP_CHANNELS - ONLINE_CATEGORY_OFFSET  # 16: 15 obje
 MODEL_INPUT_CHANNELS = 2 + len(GIBSON_OBJECTS)  # 17: free, obstacle, 15 objects
 
 
+# Named obstacle / category height bands: (lowest height, top relative to the camera), metres.
+# "lrognav": SemExp's constants as stated, [0.25, camera + 0.01) = [0.25, 0.89) m for the 0.88 m
+# camera. "semexp": what SemExp's code computes in effect (whole 5 cm bins, see the module
+# docstring), [0.225, camera - 0.055) = [0.225, 0.825) m: 59 % fewer obstacle cells on one
+# Gibson floor (bed 115 vs 661 cells, issue 14). Measured with FBE on the same episodes:
+# see HEIGHT_BAND_DEFAULT.
+HEIGHT_BANDS_M: dict[str, tuple[float, float]] = {
+    "lrognav": (0.25, 0.01),
+    "semexp": (0.225, -0.055),
+}
+HEIGHT_BAND_DEFAULT = "lrognav"
+
+
 @dataclass(frozen=True)
 class MapperConfig:
     """SemExp's mapping constants (lrog_spec 2.2); defaults are the Gibson evaluation values.
@@ -92,14 +105,25 @@ class MapperConfig:
     # SemExp's voxel grid spans 80 height bins of 5 cm from -40 cm; points outside count nowhere.
     z_min_m: float = -0.40
     z_max_m: float = 3.60
-    obstacle_min_height_m: float = 0.25
-    obstacle_above_camera_m: float = 0.01
+    # None: from ``height_band`` (HEIGHT_BANDS_M); a number overrides the profile.
+    obstacle_min_height_m: float | None = None
+    obstacle_above_camera_m: float | None = None
+    height_band: str = HEIGHT_BAND_DEFAULT
     map_pred_threshold: float = 1.0
     exp_pred_threshold: float = 1.0
     cat_pred_threshold: float = 5.0
     location_stamp_cells: int = 5
 
     def __post_init__(self) -> None:
+        if self.height_band not in HEIGHT_BANDS_M:
+            raise ValueError(
+                f"height_band must be one of {', '.join(HEIGHT_BANDS_M)}, got {self.height_band!r}"
+            )
+        low, above = HEIGHT_BANDS_M[self.height_band]
+        if self.obstacle_min_height_m is None:
+            object.__setattr__(self, "obstacle_min_height_m", low)
+        if self.obstacle_above_camera_m is None:
+            object.__setattr__(self, "obstacle_above_camera_m", above)
         for name in ("map_size_cells", "vision_range_cells", "location_stamp_cells"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:

@@ -43,9 +43,10 @@ from lrognav.categories import (
     ONLINE_EXPLORED,
     ONLINE_MAP_CHANNELS,
     ONLINE_OBSTACLE,
+    ONLINE_PAST_LOCATIONS,
 )
 from lrognav.messages import GoalSource
-from lrognav.planning.fmm_planner import traversible_map
+from lrognav.planning.fmm_planner import dilate, traversible_map
 from lrognav.planning.frontiers import frontier_clusters, frontier_mask, nearest_reachable_frontier
 from lrognav.planning.geodesic import connected_to_sources
 
@@ -195,6 +196,18 @@ class FrontierPolicyConfig:
     # A frontier the agent reached without clearing it (under furniture, behind a rail, a sensor
     # blind spot) would pull it back forever; its surroundings are never chosen again.
     blacklist_radius_m: float = 0.5
+    # A mapped target the agent gets no nearer to (on unreachable furniture, behind a rail) made
+    # it circle until the step limit, as SemExp's does; L3MVN gives up after repeated failed
+    # replans. Here: no 0.25 m of progress towards the target in this many steps, and the
+    # target cells seen so far (grown by ``target_ignore_radius_m``) are ignored from then on.
+    # 0 turns the rule off.
+    target_give_up_steps: int = 100
+    target_progress_m: float = 0.25
+    target_ignore_radius_m: float = 0.5
+    # Frontier reachability on the planner's own traversible map: cells the agent has stood on
+    # (the map's past-locations channel) are free, as the planner frees its visited cells.
+    # Without them FBE saw "no frontier" for hundreds of steps where the planner found a path.
+    free_visited: bool = True
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -224,6 +237,32 @@ class FrontierPolicy:
         self._decision = None
         self._planned_step = 0
         self._blacklist = []
+        self._ignored: np.ndarray | None = None
+        self._target_since = -1
+        self._target_best_cells = math.inf
+
+    @property
+    def ignored_target_cells(self) -> int:
+        return 0 if self._ignored is None else int(self._ignored.sum())
+
+    def _give_up_on(self, target: np.ndarray, ar: int, ac: int, step: int) -> bool:
+        """Track progress towards the mapped target; True when it is time to give up on it."""
+        cfg = self.config
+        if cfg.target_give_up_steps <= 0:
+            return False
+        rows, cols = np.nonzero(target)
+        d = float(np.sqrt(np.min((rows - ar) ** 2 + (cols - ac) ** 2)))
+        progress = cfg.target_progress_m / cfg.resolution_m
+        if self._target_since < 0 or d < self._target_best_cells - progress:
+            self._target_since, self._target_best_cells = step, d
+            return False
+        if step - self._target_since < cfg.target_give_up_steps:
+            return False
+        r = max(1, round(cfg.target_ignore_radius_m / cfg.resolution_m))
+        grown = dilate(target, r)
+        self._ignored = grown if self._ignored is None else self._ignored | grown
+        self._target_since, self._target_best_cells = -1, math.inf
+        return True
 
     @property
     def blacklist(self) -> tuple[tuple[int, int], ...]:
@@ -288,7 +327,9 @@ class FrontierPolicy:
         shape = semantic_map.shape[1:]
         ar, ac = _agent_cell(shape, agent_row, agent_col)
         target = semantic_map[ONLINE_CATEGORY_OFFSET + self._target] > 0
-        if target.any():
+        if self._ignored is not None:
+            target &= ~self._ignored
+        if target.any() and not self._give_up_on(target, ar, ac, step):
             self._decision = _target_decision(target, ar, ac)
             return self._decision
 
@@ -312,7 +353,10 @@ class FrontierPolicy:
 
         frontier = self._without_blacklisted(frontier)
         trav = traversible_map(
-            obstacle, obstacle_dilation_cells=cfg.obstacle_dilation_cells, agent_cell=(ar, ac)
+            obstacle,
+            obstacle_dilation_cells=cfg.obstacle_dilation_cells,
+            visited=semantic_map[ONLINE_PAST_LOCATIONS] > 0 if cfg.free_visited else None,
+            agent_cell=(ar, ac),
         )
         cutoff_cells = cfg.value_cutoff_m / cfg.resolution_m
         choice = nearest_reachable_frontier(
