@@ -171,3 +171,31 @@ def test_fbe_keeps_a_near_frontier_at_periodic_replans() -> None:
     d = policy.select(m, row, col, 0.0, 2)
     assert (d.goal_row, d.goal_col) == (first.goal_row, first.goal_col)
     assert d.outcome == DecisionOutcome.KEPT
+
+
+def test_fbe_gives_up_on_a_target_it_gets_no_nearer_to() -> None:
+    """A bed mapped where the agent cannot get closer (issue 14: agents circled it until the
+    step limit): after ``target_give_up_steps`` without progress FBE explores again, and those
+    bed cells stay ignored; a bed seen elsewhere later is taken."""
+    m = two_frontier_house()
+    m[ONLINE_CATEGORY_OFFSET + BED, 85:88, 60:64] = 1
+    policy = FrontierPolicy(FrontierPolicyConfig(target_give_up_steps=30))
+    policy.reset(BED)
+    for step in range(30):
+        assert policy.select(m, 20.5, 30.5, 0.0, step).source == GoalSource.TARGET
+    d = policy.select(m, 20.5, 30.5, 0.0, 30)
+    assert d.source == GoalSource.FRONTIER and not d.target_found
+    assert policy.ignored_target_cells >= 12
+    assert policy.select(m, 20.5, 30.5, 0.0, 31).source == GoalSource.FRONTIER
+    m[ONLINE_CATEGORY_OFFSET + BED, 20:22, 20:22] = 1
+    assert policy.select(m, 20.5, 30.5, 0.0, 32).source == GoalSource.TARGET
+
+
+def test_fbe_keeps_a_target_it_is_approaching() -> None:
+    m = two_frontier_house()
+    m[ONLINE_CATEGORY_OFFSET + BED, 85:88, 60:64] = 1
+    policy = FrontierPolicy(FrontierPolicyConfig(target_give_up_steps=30))
+    policy.reset(BED)
+    for step in range(90):
+        row = 20.5 + step * 0.7  # 3.5 cm a step: progress of 0.25 m every 8 steps
+        assert policy.select(m, row, 30.5, 0.0, step).source == GoalSource.TARGET

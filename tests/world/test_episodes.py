@@ -273,7 +273,9 @@ def test_sampler_refuses_a_house_without_reachable_goals(two_rooms: House) -> No
     with pytest.raises(UnreachableGoalError, match="none of"):
         sample_episodes(two_rooms, 3, config=SamplerConfig(categories=("toilet", "potted plant")))
     with pytest.raises(UnreachableGoalError):
-        sample_episodes(two_rooms, 3, config=SamplerConfig(min_geodesic_m=50.0, max_geodesic_m=60.0))
+        sample_episodes(
+            two_rooms, 3, config=SamplerConfig(min_geodesic_m=50.0, max_geodesic_m=60.0)
+        )
     with pytest.raises(ValueError, match="positive"):
         sample_episodes(two_rooms, 0)
 
@@ -356,3 +358,66 @@ def test_houses_do_not_all_drop_the_same_category() -> None:
     for seed in range(6):
         seen |= {e.goal_category for e in sample_episodes(generate_house(seed), 5, seed=0)}
     assert seen == set(GOAL_CATEGORIES)
+
+
+# ---- the SemExp distance target (issue 14) ---------------------------------------------------
+
+# Tolerance of the histogram checks: the largest gap between the sampled and the target CDF
+# (Kolmogorov-Smirnov statistic). For n = 600 draws from the target itself, 95 % of samples stay
+# under 1.36 / sqrt(600) = 0.056; 0.07 leaves room for the 0.25 m binning.
+KS_TOLERANCE = 0.07
+
+
+def _ks(distances: np.ndarray) -> float:
+    from lrognav.world.episodes import semexp_distance_cdf
+
+    d = np.sort(distances)
+    target = semexp_distance_cdf(d)
+    n = d.size
+    return float(max(np.max(np.arange(1, n + 1) / n - target), np.max(target - np.arange(n) / n)))
+
+
+def test_target_distribution_is_semexps() -> None:
+    from lrognav.world.episodes import SEMEXP_MAX_GEODESIC_M, semexp_distance_cdf
+
+    d = np.linspace(1.0, SEMEXP_MAX_GEODESIC_M, 100_001)
+    cdf = semexp_distance_cdf(d)
+    mean = float(np.trapezoid(d * np.gradient(cdf, d), d))
+    assert cdf[0] == 0.0 and cdf[-1] == pytest.approx(1.0)
+    assert mean == pytest.approx(3.8, abs=0.02)
+    assert d[np.searchsorted(cdf, 0.5)] == pytest.approx(3.0, abs=0.02)
+
+
+def test_sampled_distances_follow_the_target_where_the_house_offers_them() -> None:
+    """A 16 m corridor offers every distance from 1 to 14.8 m; uniform cells would not match."""
+    nav = np.zeros((24, 340), bool)
+    nav[2:22, 2:338] = True
+    house = make_house(nav, {"chair": [(slice(4, 20), slice(2, 8))]}, name="corridor")
+    cfg = SamplerConfig(bin_weights=None)
+    d = np.array([e.info["geodesic_distance"] for e in sample_episodes(house, 600, 0, cfg)])
+    assert d.min() >= 1.0 and d.max() <= 14.8
+    assert _ks(d) < KS_TOLERANCE
+    assert np.mean(d) == pytest.approx(3.8, abs=0.3) and np.median(d) == pytest.approx(3.0, abs=0.3)
+    uniform = SamplerConfig(distance_profile="uniform")
+    d_uniform = np.array(
+        [e.info["geodesic_distance"] for e in sample_episodes(house, 600, 0, uniform)]
+    )
+    assert _ks(d_uniform) > 3 * KS_TOLERANCE
+
+
+@pytest.mark.shared_data
+@pytest.mark.slow
+def test_training_floor_set_matches_semexp_distances(data_dir: Path) -> None:
+    """The 500 episodes of the closing note (20 per floor, seed 0, calibrated bin weights)."""
+    from lrognav.world.gibson import GIBSON_TRAIN_SCENES
+    from lrognav.world.sources import load_house
+
+    d = []
+    for name in GIBSON_TRAIN_SCENES:
+        house = load_house(f"gibson:{name}", data_dir=data_dir)
+        d += [e.info["geodesic_distance"] for e in sample_episodes(house, 20, seed=0)]
+    d = np.array(d)
+    assert d.size == 500 and d.max() <= 14.8
+    assert np.mean(d) == pytest.approx(3.8, abs=0.25)
+    assert np.median(d) == pytest.approx(3.0, abs=0.25)
+    assert _ks(d) < 2 * KS_TOLERANCE  # 25 floors cannot offer every distance for every goal

@@ -1,0 +1,55 @@
+"""``lrognav eval``'s summary: both SPLs named, SR by start-distance band, collisions, the
+failure reason, on hand-made rows (the numbers are easy to check by hand)."""
+
+from __future__ import annotations
+
+import pytest
+
+from lrognav.evaluation import (
+    STUCK_COLLISIONS,
+    EpisodeRow,
+    failure_reason,
+    format_summary,
+    summarize,
+)
+
+
+def _row(i: int, success: bool, start_m: float, collisions: int, outcome: str) -> EpisodeRow:
+    return EpisodeRow(
+        house="h",
+        episode_id=str(i),
+        target="chair" if i % 2 else "tv",
+        success=success,
+        spl=0.5 if success else 0.0,
+        spl_poni=0.75 if success else 0.0,
+        dts_m=0.0 if success else 2.0,
+        steps=100,
+        path_length_m=5.0,
+        start_distance_m=start_m,
+        outcome=outcome,
+        wall_s=1.0,
+        collisions=collisions,
+    )
+
+
+def test_summary_names_both_spls_and_bands_by_start_distance() -> None:
+    rows = [
+        _row(0, True, 1.5, 3, "success"),
+        _row(1, True, 2.5, 5, "success"),
+        _row(2, False, 6.0, 200, "step_limit"),
+        _row(3, False, 9.0, 10, "stopped_outside"),
+    ]
+    s = summarize(rows)
+    a = s["all"]
+    assert a["spl_semexp"]["mean"] == pytest.approx(0.375)  # (0.75 + 0.75) / 4
+    assert a["spl_strict"]["mean"] == pytest.approx(0.25)
+    assert a["collisions_mean"] == pytest.approx(54.5) and a["collisions_max"] == 200
+    assert a["episodes_stuck"] == 1
+    bands = s["per_distance_band"]
+    assert list(bands) == ["1-2 m", "2-3 m", "5-8 m", "8+ m"]
+    assert [b["sr"]["mean"] for b in bands.values()] == [1.0, 1.0, 0.0, 0.0]
+    text = format_summary(s, "t")
+    assert "SPL (SemExp, +1 m)" in text and "SPL (strict)" in text and "8+ m" in text
+    assert failure_reason(rows[2]) == "stuck (200 collisions)" and STUCK_COLLISIONS <= 200
+    assert failure_reason(rows[3]) == "false stop"
+    assert failure_reason(_row(4, False, 3.0, 20, "step_limit")) == "step limit"
