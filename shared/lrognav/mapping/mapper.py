@@ -41,9 +41,20 @@ Differences from SemExp, all deliberate:
   single point marks its cell. Height bins are not materialised: SemExp only ever sums its 5 cm
   height bins over two bands (the obstacle band and all 80 bins), so counting the points in each
   band is the same sum.
-- The obstacle band is used as stated in metres, ``[0.25, 0.89)`` m for a 0.88 m camera. SemExp
-  truncates the band to whole bins (``int(89 / 5) - (-8)`` = bin 25, exclusive), which with its
-  bin centres at multiples of 5 cm makes the band about ``[0.225, 0.825)`` m with soft edges.
+- The obstacle band is a named profile (``HEIGHT_BANDS_M``): "lrognav" uses SemExp's constants
+  as stated in metres, ``[0.25, 0.89)`` m for a 0.88 m camera; "semexp" is what SemExp's code
+  computes in effect: it truncates the band to whole bins (``int(89 / 5) - (-8)`` = bin 25,
+  exclusive), which with its bin centres at multiples of 5 cm makes the band about
+  ``[0.225, 0.825)`` m with soft edges. Effect and the default: ``HEIGHT_BAND_DEFAULT``.
+- Depth is metric (metres along the optical axis, 0 = no reading); SemExp stretches Habitat's
+  normalised depth to ``50 + 500 d`` centimetres-ish units before projecting. The projection is
+  the same after its unit conversion, so only round-off differs; not measured separately (the
+  side-by-side run of SemExp's ``Semantic_Mapping`` on our frames, issue 14, had it in place).
+- The current/past location stamp is centred on the cell that contains the agent; SemExp's is
+  centred on the floored map coordinate of its (off-centre, see the rotation above) pose, which
+  can differ by one cell. Not measured separately (same side-by-side run).
+- SemExp's rotation of the egocentric patch turns about a point up to 1.4 cells off the agent (a
+  SemExp defect); ours rotates each point about the agent exactly.
 """
 
 from __future__ import annotations

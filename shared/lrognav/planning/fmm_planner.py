@@ -36,7 +36,12 @@ Goal unreachable (:attr:`PlanStatus.NO_PATH`): SemExp does not notice; its dista
 the same "unreachable" value at the agent and at every cell not connected to the goal, and cells
 that are connected look like implausible shortcuts, so the STG is the first cell (raster order)
 of the ring-or-centre that is not connected to the goal: the agent keeps moving, mostly towards
--row. We keep exactly that action and report NO_PATH so the goal policy can choose another goal.
+-row. Here the step still reports NO_PATH, so the goal policy can choose another goal; the
+action is the first-cell rule above, which is *not* always SemExp's: running SemExp's own
+``_plan`` / ``_get_stg`` on our frames (1,394 planner states, issue 14) gave identical actions
+except at unreachable goals, where SemExp stops trying and we keep moving. A deliberate
+deviation: the agent leaves a goal it cannot reach instead of standing still (FBE gives up on
+such targets, :class:`lrognav.planning.policies.FrontierPolicyConfig`).
 SemExp's "unreachable" value is ``max(dist) + 1`` over the whole map; ours is a constant above any
 reachable distance, which picks the same STG except when a ring cell lies within 7.5 cells of the
 map's largest reachable distance (SemExp would then sometimes accept it); that case is ignored.
