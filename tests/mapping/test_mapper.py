@@ -396,3 +396,23 @@ def test_model_input_is_poni_do_proc() -> None:
     np.testing.assert_array_equal(batch[1], x)
     with pytest.raises(ValueError, match=r"\(20, H, W\)"):
         model_input(np.zeros((17, 4, 5), np.float32))
+
+
+def test_height_band_profiles() -> None:
+    """SemExp's band in effect, [0.225, 0.825) m, maps a 0.83-0.88 m shelf edge as free and a
+    0.23 m kerb as obstacle; ours, [0.25, 0.89), the other way round."""
+    import dataclasses
+
+    assert (CFG.obstacle_low_m, CFG.obstacle_max_height_m) == pytest.approx((0.25, 0.89))
+    semexp = dataclasses.replace(CFG, height_band="semexp")
+    assert (semexp.obstacle_low_m, semexp.obstacle_max_height_m) == pytest.approx((0.225, 0.825))
+    shelf = Panel(2.5, -3.0, 2.5, 3.0, 0.83, 0.88)
+    kerb = Panel(2.0, -3.0, 2.0, 3.0, 0.0, 0.235)
+    for cfg, shelf_seen, kerb_seen in ((CFG, True, False), (semexp, False, True)):
+        for panel, expected in ((shelf, shelf_seen), (kerb, kerb_seen)):
+            m = mapper_at(0.0, 0.0, cfg)
+            observe(m, [panel], (0.0, 0.0, 0.0))
+            assert bool(m.map[ONLINE_OBSTACLE].any()) is expected, (cfg.height_band, panel)
+    with pytest.raises(ValueError, match="height_band"):
+        MapperConfig(height_band="habitat")
+    assert MapperConfig(height_band="semexp", obstacle_min_height_m=0.3).obstacle_low_m == 0.3

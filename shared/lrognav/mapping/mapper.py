@@ -23,7 +23,7 @@ Per step (SemExp's constants in :class:`MapperConfig`):
 3. rotate and translate the points by the pose straight into allocentric cells and count them per
    cell with ``np.bincount`` over the window's bounding box (nearest cell, not SemExp's trilinear
    splat; see below): all points -> explored, points with height in the obstacle band
-   ``[obstacle_min_height_m, camera_height_m + obstacle_above_camera_m)`` -> obstacle, band points
+   ``[obstacle_low_m, obstacle_max_height_m)`` (:data:`HEIGHT_BANDS_M`) -> obstacle, band points
    with label k + 1 -> object channel k, label 16 -> other;
 4. value = clamp(count / threshold, 0, 1) with SemExp's thresholds (1, 1, 5), fused into the map
    by element-wise max;
@@ -116,7 +116,8 @@ class MapperConfig:
     # SemExp's voxel grid spans 80 height bins of 5 cm from -40 cm; points outside count nowhere.
     z_min_m: float = -0.40
     z_max_m: float = 3.60
-    # None: from ``height_band`` (HEIGHT_BANDS_M); a number overrides the profile.
+    # None: from ``height_band`` (HEIGHT_BANDS_M); a number overrides the profile. Read the
+    # band through ``obstacle_low_m`` / ``obstacle_max_height_m``.
     obstacle_min_height_m: float | None = None
     obstacle_above_camera_m: float | None = None
     height_band: str = HEIGHT_BAND_DEFAULT
@@ -130,11 +131,6 @@ class MapperConfig:
             raise ValueError(
                 f"height_band must be one of {', '.join(HEIGHT_BANDS_M)}, got {self.height_band!r}"
             )
-        low, above = HEIGHT_BANDS_M[self.height_band]
-        if self.obstacle_min_height_m is None:
-            object.__setattr__(self, "obstacle_min_height_m", low)
-        if self.obstacle_above_camera_m is None:
-            object.__setattr__(self, "obstacle_above_camera_m", above)
         for name in ("map_size_cells", "vision_range_cells", "location_stamp_cells"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
@@ -154,10 +150,9 @@ class MapperConfig:
             raise ValueError(f"hfov_deg must be in (0, 180), got {self.hfov_deg}")
         if not self.z_min_m < self.z_max_m:
             raise ValueError(f"height range [{self.z_min_m}, {self.z_max_m}) m is empty")
-        if not self.obstacle_min_height_m < self.obstacle_max_height_m:
+        if not self.obstacle_low_m < self.obstacle_max_height_m:
             raise ValueError(
-                f"obstacle band [{self.obstacle_min_height_m}, {self.obstacle_max_height_m}) m "
-                "is empty"
+                f"obstacle band [{self.obstacle_low_m}, {self.obstacle_max_height_m}) m is empty"
             )
         given = [v is not None for v in (self.fx_px, self.fy_px, self.cx_px, self.cy_px)]
         if any(given) and not all(given):
@@ -166,7 +161,16 @@ class MapperConfig:
     @property
     def obstacle_max_height_m(self) -> float:
         """Top of the obstacle band (exclusive): camera height + 1 cm by default."""
-        return self.camera_height_m + self.obstacle_above_camera_m
+        above = self.obstacle_above_camera_m
+        if above is None:
+            above = HEIGHT_BANDS_M[self.height_band][1]
+        return self.camera_height_m + above
+
+    @property
+    def obstacle_low_m(self) -> float:
+        """Bottom of the obstacle band (inclusive)."""
+        low = self.obstacle_min_height_m
+        return HEIGHT_BANDS_M[self.height_band][0] if low is None else low
 
     @property
     def vision_range_m(self) -> float:
@@ -322,7 +326,7 @@ class SemanticMapper:
         box = (slice(r0, r0 + bh), slice(c0, c0 + bw))
 
         explored = np.bincount(local, minlength=n).reshape(bh, bw)
-        band = (z >= cfg.obstacle_min_height_m) & (z < cfg.obstacle_max_height_m)
+        band = (z >= cfg.obstacle_low_m) & (z < cfg.obstacle_max_height_m)
         band_local = local[band]
         obstacle = np.bincount(band_local, minlength=n).reshape(bh, bw)
         _fuse_counts(self.map[ONLINE_OBSTACLE][box], obstacle, cfg.map_pred_threshold)
