@@ -85,12 +85,17 @@ MODEL_INPUT_CHANNELS = 2 + len(GIBSON_OBJECTS)  # 17: free, obstacle, 15 objects
 # "lrognav": SemExp's constants as stated, [0.25, camera + 0.01) = [0.25, 0.89) m for the 0.88 m
 # camera. "semexp": what SemExp's code computes in effect (whole 5 cm bins, see the module
 # docstring), [0.225, camera - 0.055) = [0.225, 0.825) m: 59 % fewer obstacle cells on one
-# Gibson floor (bed 115 vs 661 cells, issue 14). Measured with FBE on the same episodes:
-# see HEIGHT_BAND_DEFAULT.
+# Gibson floor (bed 115 vs 661 cells, issue 14).
 HEIGHT_BANDS_M: dict[str, tuple[float, float]] = {
     "lrognav": (0.25, 0.01),
     "semexp": (0.225, -0.055),
 }
+# Measured (2026-12-18, FBE with ground-truth labels, 160x120, 500 steps, the first 4 episodes
+# of each of the 25 training floors in /work/episodes_v2/gibson_train, 100 episodes, same code):
+# "lrognav" SR 89.0 [83.0, 95.0], SPL (SemExp) 61.8 [54.9, 68.5], strict 48.2;
+# "semexp"  SR 90.0 [84.0, 95.0], SPL (SemExp) 60.2 [53.3, 66.9], strict 47.1.
+# One success apart, intervals overlapping almost entirely: the band is not what separated us
+# from SemExp. "lrognav" stays the default for its higher SPL (both forms).
 HEIGHT_BAND_DEFAULT = "lrognav"
 
 
