@@ -8,12 +8,13 @@ Produces a :class:`~lrognav.world.house.House`:
 - ``navigable`` = ``binary_dilation(sem_map[0], disk(2))``, exactly the traversible map SemExp
   builds from the speckled channel 0 (``objectgoal_env``), so episode distances and success match
   SemExp's. The dilation reaches up to 10 cm into object footprints; those cells stay navigable.
-- ``obstacle``: the map has no wall channel, only "not navigable". Everything that is not
-  navigable inside the building's footprint is an obstacle; the footprint is every labelled cell
-  dilated by a 15 cm wall band, with holes filled. The band gives the floor a closed shell (walls
-  seen by the renderer and the mapper), the filling keeps unlabelled furniture and interior walls
-  solid, and what lies beyond stays "outside" (neither navigable nor obstacle) instead of being
-  one huge block.
+- ``obstacle``: the map has no wall channel, only "not navigable" (:func:`_walls_and_furniture`,
+  issue 14). Walls stand the body radius (0.18 m) beyond the navigable map, where Habitat's
+  geometry stands beyond its navmesh, with thin walls drawn whole where rooms meet; unlabelled
+  obstacles inside 3D Scene Graph room boxes are furniture of furniture height
+  (``meta["fixtures"]``, rendered as fixtures); labelled cells are never walled in. The body
+  (:mod:`lrognav.world.body`) keeps its radius from all of it. Before: every non-navigable cell
+  inside a 15 cm band around all labelled cells was a 2.5 m wall, right at the navigable edge.
 - objects: 8-connected components of channels 1..15. Where two channels overlap (a vase on a
   table) the smaller component wins the cell, as the higher object would in a top-down view;
   ``meta["overlap_cells"]`` counts those cells. Heights come from the matching 3D Scene Graph

@@ -18,6 +18,8 @@ kept off obstacles), sampled and dilated by disk(2); eroding it again by 0.18 m 
 the navmesh samples and cuts 16 of the 25 training floors into pieces (the largest keeps 37-89 %
 of the area; measured on train_info.pbz2), so there the centre only has to stay half a cell
 inside navigable cells, which keeps every navigable cell, and so the connectivity, on all 25.
+The body's radius is kept from what is drawn instead (:class:`lrognav.world.body.BodyFootprint`,
+the agent's footprint by default): Gibson walls are drawn the radius beyond the navigable map.
 
 Collision and sliding (the rule, mimicking Habitat's navmesh ``try_step`` with sliding on):
 a translation is cut into sub-steps no longer than ``substep_m``. A valid sub-step is taken.
