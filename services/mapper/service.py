@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 from lrognav import messages as m
 from lrognav.agent import MappingStage, MapSnapshot, mapper_config_for_frame
 from lrognav.lockstep import JoinEvent, SeqJoiner
+from lrognav.mapping.mapper import HEIGHT_BAND_DEFAULT, HEIGHT_BANDS_M
 from lrognav.stages import Frame
 from lrognav.topics import topic
 from lrognav.transport.service import Service, service_main
@@ -30,8 +31,16 @@ class MapperServiceConfig:
         default=480, metadata={"help": "map side, cells of 5 cm (480 = 24 m)"}
     )
     lockstep: bool = field(default=True, metadata={"help": "pair depth and labels by frame"})
+    height_band: str = field(
+        default=HEIGHT_BAND_DEFAULT,
+        metadata={"help": "obstacle and category height band: " + ", ".join(HEIGHT_BANDS_M)},
+    )
 
     def __post_init__(self) -> None:
+        if self.height_band not in HEIGHT_BANDS_M:
+            raise ValueError(
+                f"height_band {self.height_band!r}: expected one of {', '.join(HEIGHT_BANDS_M)}"
+            )
         if self.map_size_cells < 100:
             raise ValueError("map_size_cells must be at least 100 (the 5 m vision range)")
 
@@ -103,7 +112,9 @@ class MapperService:
             return
         frame = Frame.from_message(msg)
         if event == JoinEvent.NEW_EPISODE or self.stage is None:
-            self.stage = MappingStage(mapper_config_for_frame(frame, self.cfg.map_size_cells))
+            self.stage = MappingStage(
+                mapper_config_for_frame(frame, self.cfg.map_size_cells, self.cfg.height_band)
+            )
             self.stage.reset(frame.pose)
             self.svc.log.info(
                 "new episode: map of %d cells around (%.2f, %.2f), hfov %.1f deg",

@@ -33,6 +33,7 @@ from lrognav.categories import (
     goal_index,
 )
 from lrognav.mapping import MapperConfig, SemanticMapper
+from lrognav.mapping.mapper import HEIGHT_BAND_DEFAULT
 from lrognav.mapping.snapshot import MAP_SCALE, MapSnapshot, dequantize_map, quantize_map
 from lrognav.planning import (
     GoalDecision,
@@ -120,6 +121,7 @@ def mapper_config_for(
     camera_height_m: float,
     map_size_cells: int = 480,
     intrinsics: m.CameraIntrinsics | None = None,
+    height_band: str = HEIGHT_BAND_DEFAULT,
 ) -> MapperConfig:
     """The mapper's settings for a camera, derived the same way in process and in the service
     (the same float operations, so both build bit-identical maps)."""
@@ -135,16 +137,19 @@ def mapper_config_for(
         map_size_cells=map_size_cells,
         hfov_deg=math.degrees(hfov_rad),
         camera_height_m=camera_height_m,
+        height_band=height_band,
         **kwargs,
     )
 
 
-def mapper_config_for_frame(frame: Frame, map_size_cells: int = 480) -> MapperConfig:
+def mapper_config_for_frame(
+    frame: Frame, map_size_cells: int = 480, height_band: str = HEIGHT_BAND_DEFAULT
+) -> MapperConfig:
     """The mapper's settings for the camera that took ``frame``."""
     if frame.hfov_rad is None or frame.camera_height_m is None:
         raise ValueError(f"frame {frame.seq}: the mapper needs the camera's hfov and height")
     return mapper_config_for(
-        frame.hfov_rad, frame.camera_height_m, map_size_cells, frame.intrinsics
+        frame.hfov_rad, frame.camera_height_m, map_size_cells, frame.intrinsics, height_band
     )
 
 
@@ -226,6 +231,7 @@ class AgentConfig:
     segmenter: str = "gt"
     seed: int = 0
     map_size_cells: int = 480
+    height_band: str = HEIGHT_BAND_DEFAULT  # the mapper's obstacle/category band (profiles)
     segmenter_settings: dict[str, Any] = field(default_factory=dict)
     policy_settings: dict[str, Any] = field(default_factory=dict)
 
@@ -275,7 +281,9 @@ class ObjectNavAgent:
         if self.target is None:
             raise RuntimeError("ObjectNavAgent.act before reset")
         if self.mapping is None:
-            self.mapping = MappingStage(mapper_config_for_frame(frame, self.config.map_size_cells))
+            self.mapping = MappingStage(
+                mapper_config_for_frame(frame, self.config.map_size_cells, self.config.height_band)
+            )
             self.mapping.reset(frame.pose)
         labels = self.segmenter.segment(frame)
         snapshot = self.mapping.run(frame, labels)

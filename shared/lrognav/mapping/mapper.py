@@ -23,7 +23,7 @@ Per step (SemExp's constants in :class:`MapperConfig`):
 3. rotate and translate the points by the pose straight into allocentric cells and count them per
    cell with ``np.bincount`` over the window's bounding box (nearest cell, not SemExp's trilinear
    splat; see below): all points -> explored, points with height in the obstacle band
-   ``[obstacle_min_height_m, camera_height_m + obstacle_above_camera_m)`` -> obstacle, band points
+   ``[obstacle_low_m, obstacle_max_height_m)`` (:data:`HEIGHT_BANDS_M`) -> obstacle, band points
    with label k + 1 -> object channel k, label 16 -> other;
 4. value = clamp(count / threshold, 0, 1) with SemExp's thresholds (1, 1, 5), fused into the map
    by element-wise max;
@@ -41,9 +41,20 @@ Differences from SemExp, all deliberate:
   single point marks its cell. Height bins are not materialised: SemExp only ever sums its 5 cm
   height bins over two bands (the obstacle band and all 80 bins), so counting the points in each
   band is the same sum.
-- The obstacle band is used as stated in metres, ``[0.25, 0.89)`` m for a 0.88 m camera. SemExp
-  truncates the band to whole bins (``int(89 / 5) - (-8)`` = bin 25, exclusive), which with its
-  bin centres at multiples of 5 cm makes the band about ``[0.225, 0.825)`` m with soft edges.
+- The obstacle band is a named profile (``HEIGHT_BANDS_M``): "lrognav" uses SemExp's constants
+  as stated in metres, ``[0.25, 0.89)`` m for a 0.88 m camera; "semexp" is what SemExp's code
+  computes in effect: it truncates the band to whole bins (``int(89 / 5) - (-8)`` = bin 25,
+  exclusive), which with its bin centres at multiples of 5 cm makes the band about
+  ``[0.225, 0.825)`` m with soft edges. Effect and the default: ``HEIGHT_BAND_DEFAULT``.
+- Depth is metric (metres along the optical axis, 0 = no reading); SemExp stretches Habitat's
+  normalised depth to ``50 + 500 d`` centimetres-ish units before projecting. The projection is
+  the same after its unit conversion, so only round-off differs; not measured separately (the
+  side-by-side run of SemExp's ``Semantic_Mapping`` on our frames, issue 14, had it in place).
+- The current/past location stamp is centred on the cell that contains the agent; SemExp's is
+  centred on the floored map coordinate of its (off-centre, see the rotation above) pose, which
+  can differ by one cell. Not measured separately (same side-by-side run).
+- SemExp's rotation of the egocentric patch turns about a point up to 1.4 cells off the agent (a
+  SemExp defect); ours rotates each point about the agent exactly.
 """
 
 from __future__ import annotations
@@ -70,6 +81,24 @@ NUM_SEMANTIC_CHANNELS = NUM_MAP_CHANNELS - ONLINE_CATEGORY_OFFSET  # 16: 15 obje
 MODEL_INPUT_CHANNELS = 2 + len(GIBSON_OBJECTS)  # 17: free, obstacle, 15 objects
 
 
+# Named obstacle / category height bands: (lowest height, top relative to the camera), metres.
+# "lrognav": SemExp's constants as stated, [0.25, camera + 0.01) = [0.25, 0.89) m for the 0.88 m
+# camera. "semexp": what SemExp's code computes in effect (whole 5 cm bins, see the module
+# docstring), [0.225, camera - 0.055) = [0.225, 0.825) m: 59 % fewer obstacle cells on one
+# Gibson floor (bed 115 vs 661 cells, issue 14).
+HEIGHT_BANDS_M: dict[str, tuple[float, float]] = {
+    "lrognav": (0.25, 0.01),
+    "semexp": (0.225, -0.055),
+}
+# Measured (2026-12-18, FBE with ground-truth labels, 160x120, 500 steps, the first 4 episodes
+# of each of the 25 training floors in /work/episodes_v2/gibson_train, 100 episodes, same code):
+# "lrognav" SR 89.0 [83.0, 95.0], SPL (SemExp) 61.8 [54.9, 68.5], strict 48.2;
+# "semexp"  SR 90.0 [84.0, 95.0], SPL (SemExp) 60.2 [53.3, 66.9], strict 47.1.
+# One success apart, intervals overlapping almost entirely: the band is not what separated us
+# from SemExp. "lrognav" stays the default for its higher SPL (both forms).
+HEIGHT_BAND_DEFAULT = "lrognav"
+
+
 @dataclass(frozen=True)
 class MapperConfig:
     """SemExp's mapping constants (lrog_spec 2.2); defaults are the Gibson evaluation values.
@@ -92,14 +121,21 @@ class MapperConfig:
     # SemExp's voxel grid spans 80 height bins of 5 cm from -40 cm; points outside count nowhere.
     z_min_m: float = -0.40
     z_max_m: float = 3.60
-    obstacle_min_height_m: float = 0.25
-    obstacle_above_camera_m: float = 0.01
+    # None: from ``height_band`` (HEIGHT_BANDS_M); a number overrides the profile. Read the
+    # band through ``obstacle_low_m`` / ``obstacle_max_height_m``.
+    obstacle_min_height_m: float | None = None
+    obstacle_above_camera_m: float | None = None
+    height_band: str = HEIGHT_BAND_DEFAULT
     map_pred_threshold: float = 1.0
     exp_pred_threshold: float = 1.0
     cat_pred_threshold: float = 5.0
     location_stamp_cells: int = 5
 
     def __post_init__(self) -> None:
+        if self.height_band not in HEIGHT_BANDS_M:
+            raise ValueError(
+                f"height_band must be one of {', '.join(HEIGHT_BANDS_M)}, got {self.height_band!r}"
+            )
         for name in ("map_size_cells", "vision_range_cells", "location_stamp_cells"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
@@ -119,10 +155,9 @@ class MapperConfig:
             raise ValueError(f"hfov_deg must be in (0, 180), got {self.hfov_deg}")
         if not self.z_min_m < self.z_max_m:
             raise ValueError(f"height range [{self.z_min_m}, {self.z_max_m}) m is empty")
-        if not self.obstacle_min_height_m < self.obstacle_max_height_m:
+        if not self.obstacle_low_m < self.obstacle_max_height_m:
             raise ValueError(
-                f"obstacle band [{self.obstacle_min_height_m}, {self.obstacle_max_height_m}) m "
-                "is empty"
+                f"obstacle band [{self.obstacle_low_m}, {self.obstacle_max_height_m}) m is empty"
             )
         given = [v is not None for v in (self.fx_px, self.fy_px, self.cx_px, self.cy_px)]
         if any(given) and not all(given):
@@ -131,7 +166,16 @@ class MapperConfig:
     @property
     def obstacle_max_height_m(self) -> float:
         """Top of the obstacle band (exclusive): camera height + 1 cm by default."""
-        return self.camera_height_m + self.obstacle_above_camera_m
+        above = self.obstacle_above_camera_m
+        if above is None:
+            above = HEIGHT_BANDS_M[self.height_band][1]
+        return self.camera_height_m + above
+
+    @property
+    def obstacle_low_m(self) -> float:
+        """Bottom of the obstacle band (inclusive)."""
+        low = self.obstacle_min_height_m
+        return HEIGHT_BANDS_M[self.height_band][0] if low is None else low
 
     @property
     def vision_range_m(self) -> float:
@@ -287,7 +331,7 @@ class SemanticMapper:
         box = (slice(r0, r0 + bh), slice(c0, c0 + bw))
 
         explored = np.bincount(local, minlength=n).reshape(bh, bw)
-        band = (z >= cfg.obstacle_min_height_m) & (z < cfg.obstacle_max_height_m)
+        band = (z >= cfg.obstacle_low_m) & (z < cfg.obstacle_max_height_m)
         band_local = local[band]
         obstacle = np.bincount(band_local, minlength=n).reshape(bh, bw)
         _fuse_counts(self.map[ONLINE_OBSTACLE][box], obstacle, cfg.map_pred_threshold)

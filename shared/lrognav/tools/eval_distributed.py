@@ -80,6 +80,7 @@ def evaluate_distributed(
         "LROGNAV_PERCEPTION_BACKEND": cfg.perception,
         "LROGNAV_PERCEPTION_SEED": str(cfg.seed),
         "LROGNAV_MAPPER_MAP_SIZE_CELLS": str(cfg.map_size_cells),
+        "LROGNAV_MAPPER_HEIGHT_BAND": cfg.height_band,
         "LROGNAV_LOG_LEVEL": "WARNING",
     }
     first = jobs[0]
