@@ -31,9 +31,9 @@ from lrognav.mapping.projection import PinholeIntrinsics
 from lrognav.world.episodes import Episode
 from lrognav.world.house import House
 from lrognav.world.metrics import (
+    GOAL_RADIUS_M,
     MAX_STEPS,
-    SUCCESS_DIST_M,
-    SUCCESS_DISTANCE_M,
+    STOP_TOLERANCE_M,
     EpisodeResult,
     EpisodeScorer,
     StepRecord,
@@ -53,8 +53,8 @@ class VirtualCameraConfig:
     camera_height_m: float = 0.88
     max_steps: int = MAX_STEPS
     radius_m: float = AGENT_RADIUS_M  # for the off-floor flag only
-    success_dist_m: float = SUCCESS_DIST_M
-    success_distance_m: float = SUCCESS_DISTANCE_M
+    goal_radius_m: float = GOAL_RADIUS_M
+    stop_tolerance_m: float = STOP_TOLERANCE_M
 
     def __post_init__(self) -> None:
         if self.width < 16 or self.height < 16:
@@ -130,8 +130,8 @@ class VirtualCamera:
         self._footprint: DiscFootprint | None = None
         self._scorer = EpisodeScorer(
             self.config.max_steps,
-            self.config.success_distance_m,
-            object_boundary_m=self.config.success_dist_m,
+            self.config.stop_tolerance_m,
+            object_boundary_m=self.config.goal_radius_m,
         )
         self._field = None
         self._episode: Episode | None = None
@@ -186,7 +186,7 @@ class VirtualCamera:
             )
         self._episode = None
         self.load(house)
-        self._field = goal_distance_field(house, episode.goal_category, self.config.success_dist_m)
+        self._field = goal_distance_field(house, episode.goal_category, self.config.goal_radius_m)
         start = episode.start
         self._scorer.reset(self._field, start.x_m, start.y_m)
         self._anchor = OdometryAnchor(start=start, odom_at_start=odom)

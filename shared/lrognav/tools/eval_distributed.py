@@ -21,8 +21,7 @@ from lrognav.tools.demo import STACK, _wait_alive
 from lrognav.tools.launcher import Launcher, child_spec
 from lrognav.topics import SIM_RESET, query_key, topic
 from lrognav.transport.bus import Bus
-
-SUCCESS_DIST_M = 1.0  # PONI's SPL adds the object boundary to the start distance
+from lrognav.world.metrics import GOAL_RADIUS_M
 
 
 class _EpisodeWatch:
@@ -140,7 +139,7 @@ def _run_one(
     assert s is not None and s.success is not None and s.spl is not None and s.dts_m is not None
     start = reply.geodesic_distance_m
     spl_poni = (
-        float(s.success) * (start + SUCCESS_DIST_M) / max(s.path_length_m, start + SUCCESS_DIST_M)
+        float(s.success) * (start + GOAL_RADIUS_M) / max(s.path_length_m, start + GOAL_RADIUS_M)
     )
     return EpisodeRow(
         house=house,

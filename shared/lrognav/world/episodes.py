@@ -46,8 +46,8 @@ from lrognav.categories import GOAL_CATEGORIES, goal_index
 from lrognav.messages import Pose2D
 from lrognav.world.house import House
 from lrognav.world.metrics import (
-    SUCCESS_DIST_M,
-    SUCCESS_DISTANCE_M,
+    GOAL_RADIUS_M,
+    STOP_TOLERANCE_M,
     UnreachableGoalError,
     goal_distance_field,
 )
@@ -354,8 +354,8 @@ class SamplerConfig:
     radius_m: float = AGENT_RADIUS_M
     # None: lrognav.world.motion.centre_clearance_m (body radius; half a cell on Gibson floors).
     clearance_m: float | None = None
-    success_dist_m: float = SUCCESS_DIST_M
-    success_distance_m: float = SUCCESS_DISTANCE_M
+    goal_radius_m: float = GOAL_RADIUS_M
+    stop_tolerance_m: float = STOP_TOLERANCE_M
     categories: tuple[str, ...] = GOAL_CATEGORIES
 
     def __post_init__(self) -> None:
@@ -383,8 +383,8 @@ def _start_candidates(
     for category in config.categories:
         if not house.category_mask(category).any():
             continue
-        dist = goal_distance_field(house, category, config.success_dist_m).distance_m
-        near = valid & (dist <= config.success_distance_m + 1e-6)
+        dist = goal_distance_field(house, category, config.goal_radius_m).distance_m
+        near = valid & (dist <= config.stop_tolerance_m + 1e-6)
         good = np.setdiff1d(np.unique(labels[near]), [0])
         if good.size == 0:
             continue

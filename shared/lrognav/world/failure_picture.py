@@ -15,7 +15,7 @@ import numpy as np
 from scipy import ndimage
 
 from lrognav.world.house import House
-from lrognav.world.metrics import SUCCESS_DIST_M, goal_distance_field
+from lrognav.world.metrics import GOAL_RADIUS_M, goal_distance_field
 
 _INSTANCE_COLOURS = ("#d62728", "#ff7f0e", "#9467bd", "#8c564b", "#e377c2", "#17becf")
 
@@ -47,7 +47,7 @@ def failure_picture(
     handles: list = []
     goal = house.category_mask(target)
     if goal.any():
-        region = goal_distance_field(house, target, SUCCESS_DIST_M).distance_m <= 1e-6
+        region = goal_distance_field(house, target, GOAL_RADIUS_M).distance_m <= 1e-6
         shade = np.zeros((*goal.shape, 4), np.float32)
         shade[region & ~goal] = (0.1, 0.75, 0.2, 0.35)
         ax.imshow(shade, origin="lower", extent=extent, interpolation="nearest")

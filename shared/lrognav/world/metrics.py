@@ -6,7 +6,7 @@ step by step; produces a per-episode goal distance field, the episode's Success,
 variant), DTS and path length, and bootstrap confidence intervals over an episode set.
 
 Definitions (SemExp ``objectgoal_env.py``):
-- goal region = goal cells dilated by ``disk(round(success_dist_m / resolution))`` (1.0 m, 20
+- goal region = goal cells dilated by ``disk(round(goal_radius_m / resolution))`` (1.0 m, 20
   cells). The region's cells are added to the FMM domain even where they are not traversible
   (SemExp's ``set_multi_goal`` writes 0 into the masked array, which unmasks them), so the
   region is "within 1 m of the object, through walls".
@@ -17,7 +17,7 @@ Definitions (SemExp ``objectgoal_env.py``):
   second-order start's 0.025 m / 3**n, i.e. 0.033, 0.078, 0.126 m at n = 1, 2, 3, so "within
   0.1 m" means "at most two cells out". A position is read at the cell that contains it. Cells
   the front cannot reach are ``inf`` (SemExp fills them with max + 1).
-- Success = the agent called STOP and the distance there is <= ``success_distance_m`` (0.1 m).
+- Success = the agent called STOP and the distance there is <= ``stop_tolerance_m`` (0.1 m).
 - SPL = Success * S / max(P, S), S = geodesic start distance, P = accumulated path length
   (SemExp starts P at 1e-5; with S = 0 SPL is 0, as there). PONI's variant (``spl_poni``) adds
   ``object_boundary_m`` (1.0 m) to S, as PONI's evaluation does; reported as its own number.
@@ -40,8 +40,12 @@ from lrognav.grid import disk as grid_disk
 from lrognav.messages import EpisodeOutcome
 from lrognav.world.house import House
 
-SUCCESS_DIST_M = 1.0
-SUCCESS_DISTANCE_M = 0.1
+# The goal region: every cell of the target's channel dilated by this (SemExp's
+# ``success_dist``); also what SemExp's and PONI's SPL add to the start distance.
+GOAL_RADIUS_M = 1.0
+# A STOP counts as success within this geodesic distance of the goal region (SemExp's
+# ``success_distance``).
+STOP_TOLERANCE_M = 0.1
 MAX_STEPS = 500
 # SemExp's ``self.path_length = 1e-5`` at reset: keeps S / P finite.
 PATH_LENGTH_START_M = 1e-5
@@ -76,7 +80,7 @@ class GoalDistanceField:
         resolution_m: float,
         origin_x_m: float = 0.0,
         origin_y_m: float = 0.0,
-        success_dist_m: float = SUCCESS_DIST_M,
+        goal_radius_m: float = GOAL_RADIUS_M,
     ) -> GoalDistanceField:
         traversible = np.asarray(traversible, bool)
         goal_mask = np.asarray(goal_mask, bool)
@@ -87,7 +91,7 @@ class GoalDistanceField:
             )
         if not goal_mask.any():
             raise UnreachableGoalError("the goal mask is empty: no cell of the goal category")
-        radius_cells = int(round(success_dist_m / resolution_m))
+        radius_cells = int(round(goal_radius_m / resolution_m))
         region = (
             ndimage.binary_dilation(goal_mask, disk(radius_cells)) if radius_cells else goal_mask
         )
@@ -108,12 +112,12 @@ class GoalDistanceField:
         cls,
         house: House,
         goal_mask: np.ndarray,
-        success_dist_m: float = SUCCESS_DIST_M,
+        goal_radius_m: float = GOAL_RADIUS_M,
         traversible: np.ndarray | None = None,
     ) -> GoalDistanceField:
         trav = house.navigable if traversible is None else traversible
         return cls.compute(
-            trav, goal_mask, house.resolution_m, house.origin_x_m, house.origin_y_m, success_dist_m
+            trav, goal_mask, house.resolution_m, house.origin_x_m, house.origin_y_m, goal_radius_m
         )
 
     def cell(self, x_m: float, y_m: float) -> tuple[int, int]:
@@ -141,20 +145,20 @@ _FIELD_CACHE: weakref.WeakKeyDictionary[House, dict[tuple, GoalDistanceField]] =
 
 
 def goal_distance_field(
-    house: House, category: str, success_dist_m: float = SUCCESS_DIST_M
+    house: House, category: str, goal_radius_m: float = GOAL_RADIUS_M
 ) -> GoalDistanceField:
     """The distance field to ``category``'s goal region on ``house.navigable``, cached per house.
 
     Raises :class:`UnreachableGoalError` when the house has no instance of the category.
     """
     per_house = _FIELD_CACHE.setdefault(house, {})
-    key = (category, float(success_dist_m))
+    key = (category, float(goal_radius_m))
     field = per_house.get(key)
     if field is None:
         mask = house.category_mask(category)
         if not mask.any():
             raise UnreachableGoalError(f"house {house.name} has no {category!r}")
-        field = GoalDistanceField.for_house(house, mask, success_dist_m)
+        field = GoalDistanceField.for_house(house, mask, goal_radius_m)
         per_house[key] = field
     return field
 
@@ -219,10 +223,10 @@ class DistanceToSuccess:
 
 
 class Success:
-    """1.0 once the agent has called STOP within ``success_distance_m`` of the region."""
+    """1.0 once the agent has called STOP within ``stop_tolerance_m`` of the region."""
 
-    def __init__(self, success_distance_m: float = SUCCESS_DISTANCE_M) -> None:
-        self.success_distance_m = success_distance_m
+    def __init__(self, stop_tolerance_m: float = STOP_TOLERANCE_M) -> None:
+        self.stop_tolerance_m = stop_tolerance_m
         self._dts = DistanceToSuccess()
         self._value = 0.0
 
@@ -233,7 +237,7 @@ class Success:
     def update(self, step: StepRecord) -> None:
         self._dts.update(step)
         if step.stopped:
-            self._value = float(self._dts.get() <= self.success_distance_m + _DIST_TOL_M)
+            self._value = float(self._dts.get() <= self.stop_tolerance_m + _DIST_TOL_M)
 
     def get(self) -> float:
         return self._value
@@ -242,11 +246,9 @@ class Success:
 class SPL:
     """Success * S / max(P, S); ``boundary_m`` = 1.0 gives PONI's S + 1 m variant."""
 
-    def __init__(
-        self, success_distance_m: float = SUCCESS_DISTANCE_M, boundary_m: float = 0.0
-    ) -> None:
+    def __init__(self, stop_tolerance_m: float = STOP_TOLERANCE_M, boundary_m: float = 0.0) -> None:
         self.boundary_m = boundary_m
-        self._success = Success(success_distance_m)
+        self._success = Success(stop_tolerance_m)
         self._path = PathLength()
         self._start_m = math.inf
 
@@ -291,15 +293,15 @@ class EpisodeScorer:
     def __init__(
         self,
         max_steps: int = MAX_STEPS,
-        success_distance_m: float = SUCCESS_DISTANCE_M,
-        object_boundary_m: float = SUCCESS_DIST_M,
+        stop_tolerance_m: float = STOP_TOLERANCE_M,
+        object_boundary_m: float = GOAL_RADIUS_M,
     ) -> None:
         if max_steps <= 0:
             raise ValueError(f"max_steps must be positive, got {max_steps}")
         self.max_steps = max_steps
-        self.success = Success(success_distance_m)
-        self.spl = SPL(success_distance_m)
-        self.spl_poni = SPL(success_distance_m, boundary_m=object_boundary_m)
+        self.success = Success(stop_tolerance_m)
+        self.spl = SPL(stop_tolerance_m)
+        self.spl_poni = SPL(stop_tolerance_m, boundary_m=object_boundary_m)
         self.dts = DistanceToSuccess()
         self.path_length = PathLength()
         self._measures: tuple[Measure, ...] = (

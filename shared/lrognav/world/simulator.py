@@ -30,9 +30,9 @@ from lrognav.messages import DiscreteAction, Pose2D
 from lrognav.world.episodes import Episode
 from lrognav.world.house import House
 from lrognav.world.metrics import (
+    GOAL_RADIUS_M,
     MAX_STEPS,
-    SUCCESS_DIST_M,
-    SUCCESS_DISTANCE_M,
+    STOP_TOLERANCE_M,
     EpisodeResult,
     EpisodeScorer,
     GoalDistanceField,
@@ -81,8 +81,8 @@ class SimulatorConfig:
     control_period_s: float = 0.05
     odometry_noise: OdometryNoise = OdometryNoise()
     max_steps: int = MAX_STEPS
-    success_dist_m: float = SUCCESS_DIST_M
-    success_distance_m: float = SUCCESS_DISTANCE_M
+    goal_radius_m: float = GOAL_RADIUS_M
+    stop_tolerance_m: float = STOP_TOLERANCE_M
     # Episodes from other tools may start a little off this agent's valid set (a different
     # navmesh erosion); move such starts to the nearest valid cell centre within this distance.
     start_snap_m: float = 0.0
@@ -168,8 +168,8 @@ class Simulator:
         self._agent: KinematicAgent | None = None
         self._scorer = EpisodeScorer(
             self.config.max_steps,
-            self.config.success_distance_m,
-            object_boundary_m=self.config.success_dist_m,
+            self.config.stop_tolerance_m,
+            object_boundary_m=self.config.goal_radius_m,
         )
         self._episode: Episode | None = None
         self._field: GoalDistanceField | None = None
@@ -241,7 +241,7 @@ class Simulator:
             )
         self._load_house(house)
         agent = self.agent
-        field = goal_distance_field(house, episode.goal_category, self.config.success_dist_m)
+        field = goal_distance_field(house, episode.goal_category, self.config.goal_radius_m)
         start = episode.start
         if not agent.footprint.is_valid(start.x_m, start.y_m) and self.config.start_snap_m > 0:
             snapped = agent.footprint.nearest_valid(start.x_m, start.y_m, self.config.start_snap_m)

@@ -24,7 +24,7 @@ from scipy import ndimage
 
 from lrognav.categories import LABEL_OFFSET, object_index
 from lrognav.world.house import House
-from lrognav.world.metrics import SUCCESS_DIST_M, goal_distance_field
+from lrognav.world.metrics import GOAL_RADIUS_M, goal_distance_field
 from lrognav.world.motion import AGENT_RADIUS_M
 
 # The part of the height band that both mapper profiles map (lrognav.mapping.mapper: ours
@@ -133,14 +133,14 @@ def goal_reachable_by_body(
     category: str,
     start_xy_m: tuple[float, float],
     valid_cells: np.ndarray,
-    success_dist_m: float = SUCCESS_DIST_M,
+    goal_radius_m: float = GOAL_RADIUS_M,
 ) -> bool:
     """Whether the body can reach the goal region from the start (perfect map, 4-connected)."""
     row, col = house.world_to_cell(*start_xy_m)
     if not house.in_bounds(row, col) or not valid_cells[row, col]:
         return False
     labels, _ = ndimage.label(valid_cells)
-    region = goal_distance_field(house, category, success_dist_m).distance_m <= 1e-6
+    region = goal_distance_field(house, category, goal_radius_m).distance_m <= 1e-6
     return bool(region[labels == labels[row, col]].any())
 
 
