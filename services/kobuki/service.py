@@ -1,7 +1,11 @@
 """The Kobuki bridge process (``python -m services.kobuki``, ``lrognav-kobuki``); see README.md.
 
 Consumes ``cmd/vel`` and ``cmd/action`` from the bus and the base's serial feedback; produces
-``sensor/odom``, ``sensor/base`` and ``sensor/base_event``. The driver (``lrognav.kobuki``) owns
+``sensor/odom``, ``sensor/base`` and ``sensor/base_event``. This process is the Zenoh-facing part
+and the supervisor; the serial port belongs to a child process, the serial owner
+(:mod:`lrognav.kobuki.owner`), which runs the driver and its watchdog. So a crash or hang of this
+process stops the base (the owner sees its pipe close or its heartbeat stop), and a death or hang
+of the owner is met here with a stop written to the port and a new owner. The driver owns
 safety: its watchdog zeroes the speed ``cmd_timeout_ms`` after the last command, and bumpers,
 cliffs and wheel drops stop the base whatever the bus says. A payload that does not decode never
 reaches the driver, so it can neither move nor stop the base.
@@ -22,16 +26,15 @@ from lrognav.config import BusConfig, load_config
 from lrognav.kobuki import (
     BridgeConfig,
     BridgeOutput,
-    CommandOutcome,
     DeviceInfo,
     HeadingSource,
-    KobukiDriver,
     KobukiDriverConfig,
     LinkEvent,
     SerialLinkConfig,
     VelocityLimits,
 )
 from lrognav.kobuki.bridge import KobukiState
+from lrognav.kobuki.owner import OwnerConfig, SerialOwner
 from lrognav.kobuki.protocol import BumperFlag, ChargerState, CliffFlag, WheelDropFlag
 from lrognav.kobuki.virtual import VirtualKobuki, VirtualKobukiConfig
 from lrognav.topics import topic
@@ -106,26 +109,26 @@ class KobukiBridgeService:
                 heading_source=HeadingSource(cfg.heading_source),
             ),
         )
-        self.driver = KobukiDriver(
-            driver_cfg,
+        self.owner = SerialOwner(
+            OwnerConfig(driver=driver_cfg),
             on_output=self._on_output,
             on_link_event=self._on_link,
             on_device_info=self._on_device_info,
+            on_owner_lost=self._on_owner_lost,
         )
         svc.subscribe(topic("cmd/vel"), self._on_velocity)
         svc.subscribe(topic("cmd/action"), self._on_action)
 
     # ---- bus -> base ------------------------------------------------------------------------
+    # The owner applies the command and logs a refused one (the outcome stays on its side).
     def _on_velocity(self, msg: m.VelocityCommand) -> None:
-        outcome = self.driver.set_velocity(msg.linear_mps, msg.angular_radps)
-        if outcome not in (CommandOutcome.ACCEPTED, CommandOutcome.CLAMPED):
-            self.svc.log.warning("cmd/vel seq %d: %s", msg.seq, outcome.value)
+        self.owner.set_velocity(msg.linear_mps, msg.angular_radps, msg.seq)
 
     def _on_action(self, msg: m.ActionCommand) -> None:
         if msg.action == m.DiscreteAction.STOP:
-            self.driver.stop()
+            self.owner.stop()
             return
-        self.driver.start_action(msg.action)
+        self.owner.start_action(msg.action)
 
     # ---- base -> bus ------------------------------------------------------------------------
     def _on_output(self, out: BridgeOutput) -> None:
@@ -165,6 +168,10 @@ class KobukiBridgeService:
             f": {detail}" if detail else "",
         )
 
+    def _on_owner_lost(self, detail: str) -> None:
+        with self._lock:
+            self._publish_event(m.BaseEventKind.LINK_DOWN, True, detail)
+
     def _on_link(self, ev: LinkEvent) -> None:
         self.svc.log.info("link %s on %s %s", ev.state.value, ev.device_path, ev.detail)
 
@@ -189,8 +196,8 @@ def run(cfg: KobukiConfig, bus_cfg: BusConfig, *, signals: bool = True) -> int:
         if cfg.device == VIRTUAL:
             svc.log.info("virtual Kobuki on %s", device_path)
         bridge = KobukiBridgeService(cfg, svc, device_path)
-        # Closing the driver stops the base before the link closes, on every way out.
-        stack.enter_context(bridge.driver)
+        # Closing the owner stops the base before the port closes, on every way out.
+        stack.enter_context(bridge.owner)
         svc.spin()
     return 0
 
