@@ -24,7 +24,17 @@ def register(sub: argparse._SubParsersAction) -> None:
         help=f"router endpoint (default {DEFAULT_ROUTER_ENDPOINT})",
     )
     p.add_argument("--robot", help="robot name in the keys (default $LROGNAV_ROBOT or robot0)")
-    p.add_argument("--restart", action="store_true", help="restart services that die")
+    p.add_argument(
+        "--restart", action="store_true", help="restart services that die or hang (see below)"
+    )
+    p.add_argument(
+        "--hang-timeout",
+        type=float,
+        metavar="S",
+        help="a service that answered its stats once and then not for S seconds is hung: "
+        "reported, and with --restart killed and restarted (default "
+        "$LROGNAV_UP_HANG_TIMEOUT_S or 5; 0 = off)",
+    )
     p.add_argument("--duration", type=float, metavar="S", help="stop everything after S seconds")
     p.add_argument("--list", action="store_true", help="list the services that can be started")
     p.set_defaults(func=cmd_up)
@@ -136,8 +146,15 @@ def cmd_up(args: argparse.Namespace) -> int:
     from lrognav.transport.bus import BusError
 
     try:
-        return Launcher(specs, listen=listen, robot=robot, restart=args.restart).run(args.duration)
-    except (BusError, ValueError) as exc:  # ValueError: a malformed --listen endpoint
+        return Launcher(
+            specs,
+            listen=listen,
+            robot=robot,
+            restart=args.restart,
+            hang_timeout_s=args.hang_timeout,
+        ).run(args.duration)
+    # ValueError: a malformed --listen endpoint or --hang-timeout
+    except (BusError, ValueError) as exc:
         raise CliError(str(exc)) from None
 
 

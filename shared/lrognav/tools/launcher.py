@@ -5,6 +5,16 @@ processes that connect to the router this process hosts, their logs prefixed wit
 a report when one dies (and a restart with ``restart=True``), and a shutdown that leaves no
 process behind: SIGTERM to each child's process group, SIGKILL after a grace period, and
 ``PR_SET_PDEATHSIG`` so children die with the launcher even if it is killed outright.
+
+A child that is alive but hung (stopped, deadlocked, stuck in a loop that never lets Zenoh's
+threads run) is found through its stats queryable: every ``PROBE_PERIOD_S`` the launcher asks
+``lrognav/<robot>/stats/*`` once and notes which child pids answered. A child that has answered
+at least once (so a slow start never counts) and then answers nothing for ``hang_timeout_s``
+(default 5 s, ``LROGNAV_UP_HANG_TIMEOUT_S``, ``lrognav up --hang-timeout``) is reported as hung;
+with ``restart=True`` its process group is SIGKILLed (a stopped process takes no SIGTERM) and it
+is restarted as a dead one would be. Stats rather than liveliness: a token outlives a stopped
+session by the router's lease (10 s), while a stats answer needs the process to run. Children
+that never answer stats (``monitor``) are only watched for their exit.
 """
 
 from __future__ import annotations
@@ -19,14 +29,20 @@ import sys
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TextIO
 
+from lrognav import codec
 from lrognav.config import BusConfig
+from lrognav.messages import ServiceStats
+from lrognav.topics import stats_pattern
+from lrognav.transport.bus import Bus
 from lrognav.transport.router import host_router
 
 GRACE_S = 5.0
+PROBE_PERIOD_S = 1.0
+DEFAULT_HANG_TIMEOUT_S = 5.0
 _COLORS = ("36", "33", "35", "32", "34", "31", "96", "93")
 
 
@@ -76,6 +92,8 @@ class _Child:
         self.restarts = 0
         self.next_start_s = 0.0
         self.reported = False
+        self.last_answer_s: float | None = None  # last stats answer from this process
+        self.hung_reported = False
 
 
 class Launcher:
@@ -91,6 +109,7 @@ class Launcher:
         host_router_here: bool = True,
         connect: tuple[str, ...] | None = None,
         out: TextIO | None = None,
+        hang_timeout_s: float | None = None,
     ) -> None:
         self.listen = listen
         self.robot = robot
@@ -99,6 +118,7 @@ class Launcher:
         self.out = out or sys.stdout
         self._lock = threading.Lock()
         self._stop = threading.Event()
+        self._probe_stop = threading.Event()
         colors = itertools.cycle(_COLORS)
         self.children = [_Child(s, next(colors)) for s in specs]
         # Children connect where the router listens (0.0.0.0 is not a connectable address).
@@ -110,6 +130,14 @@ class Launcher:
         if mode not in ("client", "peer"):
             raise ValueError(f"LROGNAV_UP_CHILD_MODE={mode!r}: expected client or peer")
         self.child_bus = BusConfig(mode=mode, connect=connect, robot=robot, compression=False)
+        if hang_timeout_s is None:
+            hang_timeout_s = float(
+                os.environ.get("LROGNAV_UP_HANG_TIMEOUT_S", DEFAULT_HANG_TIMEOUT_S)
+            )
+        # 0 turns hang detection off.
+        if hang_timeout_s < 0:
+            raise ValueError(f"hang timeout must be >= 0 s, got {hang_timeout_s}")
+        self.hang_timeout_s = hang_timeout_s
 
     def say(self, name: str, color: str, line: str) -> None:
         prefix = f"\x1b[{color}m[{name}]\x1b[0m " if self.out.isatty() else f"[{name}] "
@@ -134,6 +162,8 @@ class Launcher:
             preexec_fn=_die_with_parent,
         )
         child.reported = False
+        child.last_answer_s = None
+        child.hung_reported = False
         proc = child.proc
 
         def pump() -> None:
@@ -156,12 +186,17 @@ class Launcher:
             for s in previous:
                 signal.signal(s, lambda *_: self.stop())
         router = None
+        probe: threading.Thread | None = None
+        self._probe_stop.clear()
         try:
             if self.host_router_here:
                 router = host_router(self.listen, robot=self.robot)
                 self._note(f"router listening on {', '.join(self.listen)} (robot {self.robot})")
             for child in self.children:
                 self._start(child)
+            if self.hang_timeout_s > 0:
+                probe = threading.Thread(target=self._probe_stats, name="up-probe", daemon=True)
+                probe.start()
             if on_ready:
                 on_ready()
             end = None if duration_s is None else time.monotonic() + duration_s
@@ -171,6 +206,11 @@ class Launcher:
                 self._watch()
             return 0
         finally:
+            # The probe's session closes before the router does (an open Zenoh session at
+            # interpreter exit aborts the process).
+            self._probe_stop.set()
+            if probe is not None:
+                probe.join(timeout=GRACE_S)
             self._shutdown()
             if router is not None:
                 router.close()
@@ -178,6 +218,63 @@ class Launcher:
             if threading.current_thread() is threading.main_thread():
                 for s, h in previous.items():
                     signal.signal(s, h)
+
+    def _probe_stats(self) -> None:
+        """Ask every service for its stats each PROBE_PERIOD_S; note which pids answered."""
+        timeout_s = min(PROBE_PERIOD_S, max(0.2, self.hang_timeout_s / 2))
+        try:
+            bus = Bus(replace(self.child_bus, mode="client", connect_timeout_s=30))
+        except Exception as exc:  # no router to ask: hang detection is off, exits still count
+            self._note(f"cannot probe services for hangs: {exc}")
+            return
+        with bus:
+            pattern = stats_pattern(self.robot)
+            while not self._probe_stop.is_set():
+                t0 = time.monotonic()
+                try:
+                    replies = bus.get(pattern, timeout_s=timeout_s)
+                except Exception:
+                    replies = []
+                answered = set()
+                for _key, payload, encoding, ok in replies:
+                    if not ok:
+                        continue
+                    try:
+                        stats = codec.decode(payload, ServiceStats, encoding)
+                    except codec.DecodeError:
+                        continue
+                    answered.add(stats.pid)
+                now = time.monotonic()
+                with self._lock:
+                    for child in self.children:
+                        if child.proc is not None and child.proc.pid in answered:
+                            child.last_answer_s = now
+                self._probe_stop.wait(max(0.0, PROBE_PERIOD_S - (now - t0)))
+
+    def _check_hung(self, child: _Child, now: float) -> None:
+        proc = child.proc
+        assert proc is not None
+        with self._lock:
+            last = child.last_answer_s
+        if self.hang_timeout_s <= 0 or last is None or now - last <= self.hang_timeout_s:
+            return
+        if child.hung_reported:
+            return
+        child.hung_reported = True
+        state = _proc_state(proc.pid)
+        what = (
+            f"{child.spec.name} (pid {proc.pid}{', ' + state if state else ''}) is hung: "
+            f"no stats answer for {now - last:.1f} s"
+        )
+        if not self.restart:
+            self._note(f"{what}; not restarting (use --restart)")
+            return
+        self._note(f"{what}; killing it")
+        try:
+            # SIGKILL: a stopped process never handles SIGTERM, and a hung one may not either.
+            os.killpg(proc.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
 
     def _watch(self) -> None:
         now = time.monotonic()
@@ -189,6 +286,7 @@ class Launcher:
                 continue
             rc = proc.poll()
             if rc is None:
+                self._check_hung(child, now)
                 continue
             if child.reader is not None:
                 child.reader.join(timeout=1.0)
@@ -230,3 +328,15 @@ class Launcher:
                 child.reader.join(timeout=1.0)
         if running:
             self._note(f"stopped {len(running)} process(es)")
+
+
+def _proc_state(pid: int) -> str:
+    """The kernel's word for the process state ("stopped", "sleeping", ...), or ""."""
+    try:
+        with open(f"/proc/{pid}/status") as f:
+            for line in f:
+                if line.startswith("State:"):
+                    return line.split("(", 1)[-1].rstrip(")\n")
+    except OSError:
+        pass
+    return ""
