@@ -17,6 +17,13 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    # Tests marked slow run only when asked for by a -m expression (``pytest -m slow``).
+    if not config.getoption("markexpr", ""):
+        slow = [item for item in items if item.get_closest_marker("slow")]
+        if slow:
+            config.hook.pytest_deselected(items=slow)
+            items[:] = [item for item in items if not item.get_closest_marker("slow")]
+            config._lrognav_slow = len(slow)  # type: ignore[attr-defined]
     if os.environ.get("LROGNAV_DATA_DIR"):
         return
     keep, dropped = [], []
@@ -29,6 +36,11 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
 
 
 def pytest_terminal_summary(terminalreporter, exitstatus, config) -> None:  # noqa: ANN001
+    slow = getattr(config, "_lrognav_slow", 0)
+    if slow:
+        terminalreporter.write_line(
+            f"lrognav: {slow} slow tests were deselected; run them with -m slow"
+        )
     n = getattr(config, "_lrognav_deselected", 0)
     if n:
         terminalreporter.write_line(

@@ -41,6 +41,8 @@ from lrognav.transport.bus import Bus
 from lrognav.transport.router import host_router
 
 GRACE_S = 5.0
+# A child that ran this long before dying restarts after 1 s again, not after the grown backoff.
+BACKOFF_RESET_S = 10.0
 PROBE_PERIOD_S = 1.0
 DEFAULT_HANG_TIMEOUT_S = 5.0
 _COLORS = ("36", "33", "35", "32", "34", "31", "96", "93")
@@ -90,6 +92,8 @@ class _Child:
         self.proc: subprocess.Popen[str] | None = None
         self.reader: threading.Thread | None = None
         self.restarts = 0
+        self.quick_deaths = 0  # deaths in a row, each within BACKOFF_RESET_S of its start
+        self.started_s = 0.0
         self.next_start_s = 0.0
         self.reported = False
         self.last_answer_s: float | None = None  # last stats answer from this process
@@ -162,6 +166,7 @@ class Launcher:
             preexec_fn=_die_with_parent,
         )
         child.reported = False
+        child.started_s = time.monotonic()
         child.last_answer_s = None
         child.hung_reported = False
         proc = child.proc
@@ -292,7 +297,10 @@ class Launcher:
                 child.reader.join(timeout=1.0)
             how = f"killed by {signal.Signals(-rc).name}" if rc < 0 else f"exited with code {rc}"
             if self.restart:
-                delay = min(2.0**child.restarts, 30.0)
+                if now - child.started_s >= BACKOFF_RESET_S:
+                    child.quick_deaths = 0
+                delay = min(2.0**child.quick_deaths, 30.0)
+                child.quick_deaths += 1
                 child.restarts += 1
                 self._note(
                     f"{child.spec.name} {how}; restarting in {delay:.0f} s (restart {child.restarts})"
