@@ -38,7 +38,7 @@ from lrognav import messages as m
 from lrognav.config import BusConfig
 from lrognav.kobuki.virtual import VirtualKobuki, VirtualKobukiConfig
 from lrognav.tools.demo import STACK, _wait_alive
-from lrognav.tools.launcher import Launcher, child_spec
+from lrognav.tools.launcher import BACKOFF_RESET_S, Launcher, child_spec
 from lrognav.topics import SIM_RESET, query_key, topic
 from lrognav.transport.bus import Bus
 
@@ -411,6 +411,10 @@ def _kobuki_case(vk, cmd: _Commander, child, bus: Bus, service: str, fault: str)
             raise RuntimeError("the base never moved under the bridge")
         time.sleep(0.02)
     time.sleep(1.0)
+    if service == "kobuki":
+        # Past the launcher's backoff reset, so each case measures a first restart (1 s), not
+        # the backoff grown by the previous cases.
+        time.sleep(max(0.0, child.started_s + BACKOFF_RESET_S + 0.5 - time.monotonic()))
     pid = child.proc.pid
     if fault == "stops":
         cmd.on.clear()

@@ -467,8 +467,14 @@ class SerialOwner:
         cfg = self.config
         backoff_s = cfg.respawn_initial_s
         next_hb_s = 0.0
+        last_tick_s = time.monotonic()
         while not self._stop.wait(min(cfg.heartbeat_period_s, 0.02)):
             now = time.monotonic()
+            if now - last_tick_s > cfg.owner_timeout_s / 2:
+                # This process was the one frozen (SIGSTOP, swapped out): the owner's silence
+                # is ours; give its reader a fresh timeout before calling it hung.
+                self._last_rx_s = max(self._last_rx_s, now)
+            last_tick_s = now
             if now >= next_hb_s:
                 self._send(("hb",))
                 next_hb_s = now + cfg.heartbeat_period_s
