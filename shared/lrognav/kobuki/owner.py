@@ -41,7 +41,7 @@ import sys
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 from lrognav.kobuki.bridge import BridgeOutput, CommandOutcome
 from lrognav.kobuki.driver import KobukiDriver, KobukiDriverConfig
@@ -71,6 +71,8 @@ class OwnerConfig:
     respawn_initial_s: float = 0.2
     respawn_max_s: float = 5.0
     python: str = field(default=sys.executable)
+    # The owner logs at this level (None: the supervisor's own root level at spawn).
+    log_level: int | None = None
 
     def __post_init__(self) -> None:
         if not 0 < self.heartbeat_period_s < self.parent_timeout_s:
@@ -182,11 +184,6 @@ class _OwnerOutbox:
 
 def owner_main() -> int:
     """The serial owner's loop; its parent is :class:`SerialOwner`."""
-    logging.basicConfig(
-        level=os.environ.get("LROGNAV_LOG_LEVEL", "INFO").upper(),
-        format="%(asctime)s %(levelname)s kobuki-owner: %(message)s",
-        stream=sys.stderr,
-    )
     # The parent ends us by closing our stdin; Ctrl-C at a terminal reaches the whole group,
     # and the parent's stop must be the one that runs.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
@@ -199,6 +196,11 @@ def owner_main() -> int:
     os.dup2(sys.stderr.fileno(), sys.stdout.buffer.fileno())
     deframer = _Deframer()
     cfg = _read_config(rfd, deframer)
+    logging.basicConfig(
+        level=cfg.log_level if cfg.log_level is not None else logging.INFO,
+        format="%(asctime)s %(levelname)s kobuki-owner: %(message)s",
+        stream=sys.stderr,
+    )
     outbox = _OwnerOutbox(wfd, cfg.heartbeat_period_s)
     last_outcome: list[CommandOutcome | None] = [None]
 
@@ -406,7 +408,10 @@ class SerialOwner:
         )
         assert proc.stdin is not None and proc.stdout is not None
         wfd = proc.stdin.fileno()
-        config_frame = _frame(self.config)
+        cfg = self.config
+        if cfg.log_level is None:
+            cfg = replace(cfg, log_level=logging.getLogger().getEffectiveLevel())
+        config_frame = _frame(cfg)
         os.write(wfd, config_frame)  # blocking: an empty pipe takes it whole
         os.set_blocking(wfd, False)
         eof = threading.Event()
