@@ -14,6 +14,7 @@ reaches the driver, so it can neither move nor stop the base.
 from __future__ import annotations
 
 import contextlib
+import logging
 import math
 import sys
 import threading
@@ -42,6 +43,8 @@ from lrognav.transport.bus import BusError
 from lrognav.transport.service import Service, configure_logging
 
 VIRTUAL = "virtual"
+ODOMETRY_WAIT_S = 3.0
+log = logging.getLogger("lrognav.kobuki")
 
 
 @dataclass(frozen=True)
@@ -90,13 +93,12 @@ def _state_message(s: KobukiState, seq: int) -> m.BaseState:
 class KobukiBridgeService:
     """The glue: bus messages in, driver calls; driver outputs in, bus messages out."""
 
-    def __init__(self, cfg: KobukiConfig, svc: Service, device_path: str) -> None:
+    def __init__(self, cfg: KobukiConfig, device_path: str) -> None:
         self.cfg = cfg
-        self.svc = svc
-        self._odom = svc.publisher(topic("sensor/odom"))
-        self._state = svc.publisher(topic("sensor/base"))
-        self._events = svc.publisher(topic("sensor/base_event"))
-        self._lock = threading.Lock()  # driver callbacks come from two threads
+        self.svc: Service | None = None
+        self._odom = self._state = self._events = None
+        self.first_odometry = threading.Event()
+        self._lock = threading.Lock()  # owner callbacks come from its reader and monitor threads
         self._odom_seq = 0
         self._state_seq = 0
         self._event_seq = 0
@@ -116,6 +118,14 @@ class KobukiBridgeService:
             on_device_info=self._on_device_info,
             on_owner_lost=self._on_owner_lost,
         )
+
+    def attach(self, svc: Service) -> None:
+        """Join the bus: until now the owner's outputs were dropped (the base was not on it)."""
+        with self._lock:
+            self._odom = svc.publisher(topic("sensor/odom"))
+            self._state = svc.publisher(topic("sensor/base"))
+            self._events = svc.publisher(topic("sensor/base_event"))
+            self.svc = svc
         svc.subscribe(topic("cmd/vel"), self._on_velocity)
         svc.subscribe(topic("cmd/action"), self._on_action)
 
@@ -132,7 +142,11 @@ class KobukiBridgeService:
 
     # ---- base -> bus ------------------------------------------------------------------------
     def _on_output(self, out: BridgeOutput) -> None:
+        if out.odometry:
+            self.first_odometry.set()
         with self._lock:
+            if self._odom is None or self._state is None:
+                return
             for sample in out.odometry:
                 o = sample.odometry
                 self._odom.put(
@@ -156,12 +170,15 @@ class KobukiBridgeService:
                 self._publish_event(m.BaseEventKind(ev.kind.value), ev.stopped_base, ev.detail)
 
     def _publish_event(self, kind: m.BaseEventKind, stopped: bool, detail: str) -> None:
+        if self._events is None or self.svc is None:
+            log.warning("base event before the bus was up: %s %s", kind.value, detail)
+            return
         self._events.put(
             m.BaseEvent(seq=self._event_seq, kind=kind, stopped_base=stopped, detail=detail)
         )
         self._event_seq += 1
-        log = self.svc.log.warning if stopped else self.svc.log.info
-        log(
+        say = self.svc.log.warning if stopped else self.svc.log.info
+        say(
             "base event: %s%s%s",
             kind.value,
             " (base stopped)" if stopped else "",
@@ -173,10 +190,10 @@ class KobukiBridgeService:
             self._publish_event(m.BaseEventKind.LINK_DOWN, True, detail)
 
     def _on_link(self, ev: LinkEvent) -> None:
-        self.svc.log.info("link %s on %s %s", ev.state.value, ev.device_path, ev.detail)
+        log.info("link %s on %s %s", ev.state.value, ev.device_path, ev.detail)
 
     def _on_device_info(self, info: DeviceInfo) -> None:
-        self.svc.log.info(
+        log.info(
             "Kobuki hardware %s, firmware %s, udid %s",
             info.hardware_version,
             info.firmware_version,
@@ -190,14 +207,21 @@ def run(cfg: KobukiConfig, bus_cfg: BusConfig, *, signals: bool = True) -> int:
         if cfg.device == VIRTUAL:
             virtual = stack.enter_context(VirtualKobuki(VirtualKobukiConfig()))
             device_path = virtual.device_path
+        if cfg.device == VIRTUAL:
+            log.info("virtual Kobuki on %s", device_path)
+        bridge = KobukiBridgeService(cfg, device_path)
+        # The serial owner starts before the service declares itself alive, so that whoever
+        # waits for `alive/kobuki` (demo, camera reset) finds odometry flowing. Closing the
+        # owner stops the base before the port closes, on every way out.
+        stack.enter_context(bridge.owner)
+        if bridge.owner.wait_ready(OwnerConfig().start_timeout_s):
+            # No odometry within this (no base on the port): come up anyway and report it.
+            bridge.first_odometry.wait(ODOMETRY_WAIT_S)
         svc = stack.enter_context(Service("kobuki", bus_cfg, cfg))
+        stack.callback(bridge.owner.stop)  # first on the way out, before the bus closes
         if signals:
             svc.install_signal_handlers()
-        if cfg.device == VIRTUAL:
-            svc.log.info("virtual Kobuki on %s", device_path)
-        bridge = KobukiBridgeService(cfg, svc, device_path)
-        # Closing the owner stops the base before the port closes, on every way out.
-        stack.enter_context(bridge.owner)
+        bridge.attach(svc)
         svc.spin()
     return 0
 
