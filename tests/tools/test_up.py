@@ -146,3 +146,23 @@ def test_up_with_a_bad_listen_endpoint_is_one_clear_line(port):
         taken = up(endpoint(port))
     assert taken.returncode == 2 and "Traceback" not in taken.stderr
     assert "listening there" in taken.stderr and "router up" not in taken.stderr
+
+
+def test_up_piped_into_head_keeps_its_services_running(port):
+    """`lrognav up | head`: the reader leaves after one line; the launcher keeps its services
+    up (draining their output unprinted) and ends cleanly, no broken-pipe traceback."""
+    cmd = (
+        f"{sys.executable} -m lrognav.cli up recorder monitor --listen {endpoint(port)}"
+        " --duration 8 | head -n 1"
+    )
+    proc = subprocess.Popen(
+        ["bash", "-c", f"set -o pipefail; {cmd}; echo rc=$? >&2"],
+        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    time.sleep(5)  # head has long gone; the monitor prints every 5 s into the broken pipe
+    with _plain_client(port) as session:
+        alive = _tokens(session)
+    out, err = proc.communicate(timeout=60)
+    assert "lrognav/robot0/alive/recorder" in alive, alive
+    assert "Traceback" not in err and "BrokenPipe" not in err, err[-2000:]
+    assert len(out.splitlines()) == 1 and "rc=0" in err

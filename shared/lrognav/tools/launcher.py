@@ -144,10 +144,22 @@ class Launcher:
         self.hang_timeout_s = hang_timeout_s
 
     def say(self, name: str, color: str, line: str) -> None:
-        prefix = f"\x1b[{color}m[{name}]\x1b[0m " if self.out.isatty() else f"[{name}] "
         with self._lock:
-            self.out.write(prefix + line.rstrip("\n") + "\n")
-            self.out.flush()
+            try:
+                prefix = f"\x1b[{color}m[{name}]\x1b[0m " if self.out.isatty() else f"[{name}] "
+                self.out.write(prefix + line.rstrip("\n") + "\n")
+                self.out.flush()
+            except (BrokenPipeError, ValueError):
+                # The reader left (`lrognav up | head`): the services keep running, and their
+                # output keeps being drained (a full pipe would block them), unprinted.
+                self._silence()
+
+    def _silence(self) -> None:
+        devnull = open(os.devnull, "w")  # noqa: SIM115 - lives as long as the launcher
+        if self.out is sys.stdout:
+            # so the interpreter's last flush of stdout at exit does not fail either
+            os.dup2(devnull.fileno(), sys.stdout.fileno())
+        self.out = devnull
 
     def _note(self, line: str) -> None:
         self.say("up", "1", line)
