@@ -1,5 +1,7 @@
 """Fault tests under ``lrognav up --restart``: a killed or hung service comes back and the
-episode completes as it would have without the fault (``benchmarks/faults.py``).
+episode completes (``benchmarks/faults.py``). A restarted service starts from its own empty
+state (the goal predictor forgets its frontier, the mapper its map), so the path may differ
+from the fault-free run; the episode must still end in success.
 
 The default suite runs two representative cases on one stack (SIGKILL of the planner, SIGSTOP of
 the goal predictor, which only the hang detection can bring back); the full matrix (every
@@ -19,8 +21,9 @@ def _check_episode_rows(rows) -> None:  # noqa: ANN001
     assert baseline.note == "baseline" and baseline.outcome.startswith("success"), baseline
     for row in rows[1:]:
         assert row.recovery_s is not None and row.recovery_s != float("inf"), row
-        # The restarted service resumed the same episode: same outcome, same steps.
-        assert row.outcome == baseline.outcome, row
+        # The restarted service resumed the episode and it still succeeds (the same steps only
+        # where nothing the service remembered mattered).
+        assert row.outcome.startswith("success"), row
 
 
 @pytest.mark.timeout(240)

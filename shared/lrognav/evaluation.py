@@ -138,7 +138,7 @@ def semexp_jobs(
 def job_episodes(job: HouseJob, data_dir: Path | None = None, indices: bool = True):  # noqa: ANN201 - (House, list[Episode])
     """The job's house and its episodes: those of ``job.episode_indices``, or all with
     ``indices=False``."""
-    from lrognav.world.episodes import load_episodes, sample_episodes
+    from lrognav.world.episodes import load_episodes
     from lrognav.world.sources import load_house
 
     house = load_house(
@@ -150,11 +150,9 @@ def job_episodes(job: HouseJob, data_dir: Path | None = None, indices: bool = Tr
     if job.episodes_file:
         episodes = load_episodes(job.episodes_file)
     else:
-        from lrognav.world.episodes import SamplerConfig
-        from lrognav.world.visibility import with_visible_goals
+        from lrognav.world.visibility import sample_visible_episodes
 
-        config = with_visible_goals(house, SamplerConfig())
-        episodes = sample_episodes(house, job.n_sampled, seed=job.seed, config=config)
+        episodes = sample_visible_episodes(house, job.n_sampled, seed=job.seed)
     if not indices:
         return house, list(episodes)
     return house, [episodes[i] for i in job.episode_indices if i < len(episodes)]

@@ -213,10 +213,20 @@ def run_demo(cfg: DemoConfig) -> int:
             request = m.SimReset(
                 house=cfg.house, episode_index=cfg.episode_index, target=cfg.target
             )
-            replies = bus.get(query_key(cfg.robot, SIM_RESET), codec.encode(request), timeout_s=60)
-            if not replies or not replies[0][3]:
+            # The virtual camera anchors the episode at the base's odometry: on a loaded host the
+            # first odometry may trail the bridge's liveliness token by a moment, so ask again.
+            deadline = time.monotonic() + 15.0
+            while True:
+                replies = bus.get(
+                    query_key(cfg.robot, SIM_RESET), codec.encode(request), timeout_s=60
+                )
+                if replies and replies[0][3]:
+                    break
                 reason = replies[0][1].decode(errors="replace") if replies else "no reply"
-                raise RuntimeError(f"the sim refused the reset: {reason}")
+                if "odometry" not in reason or time.monotonic() > deadline:
+                    raise RuntimeError(f"the sim refused the reset: {reason}")
+                check_stack()
+                time.sleep(0.5)
             reply = codec.decode(replies[0][1], m.SimResetReply)
             assert isinstance(reply, m.SimResetReply)
             _say(

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from lrognav.categories import GIBSON_OBJECTS
-from lrognav.world.episodes import Episode, episodes_filename, load_episodes, sample_episodes
+from lrognav.world.episodes import Episode, episodes_filename, load_episodes
 from lrognav.world.house import House
 from lrognav.world.sources import load_house
 
@@ -54,7 +54,8 @@ def load_house_episodes(
     cfg: EpisodeSourceConfig, spec: str, data_dir: Path | None = None
 ) -> tuple[House, list[Episode]]:
     """House ``spec`` and its episodes: those of ``cfg.episodes`` (a file, or a folder holding
-    ``<House>_episodes.json.gz``), else ``cfg.n_episodes`` sampled with ``cfg.seed``.
+    ``<House>_episodes.json.gz``), else ``cfg.n_episodes`` sampled with ``cfg.seed`` exactly
+    as ``lrognav eval`` samples them.
     ``data_dir``: the research-data root when ``cfg.data_dir`` is not set."""
     house = load_house(
         spec, maps=cfg.maps, rooms_dir=cfg.rooms_dir, data_dir=cfg.data_dir or data_dir
@@ -66,7 +67,9 @@ def load_house_episodes(
         episodes = load_episodes(path)
         episodes = [e for e in episodes if e.house_name == house.name] or episodes
     else:
-        episodes = sample_episodes(house, cfg.n_episodes, seed=cfg.seed)
+        from lrognav.world.visibility import sample_visible_episodes  # renders: imported late
+
+        episodes = sample_visible_episodes(house, cfg.n_episodes, seed=cfg.seed)
     if not episodes:
         raise ValueError(f"house {house.name} has no usable episodes")
     return house, episodes

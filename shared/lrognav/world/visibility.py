@@ -152,3 +152,11 @@ __all__ = [
     "target_visibility",
     "visible_categories",
 ]
+
+
+def sample_visible_episodes(house: House, n: int, seed: int = 0) -> list:  # list[Episode]
+    """The default episodes of a house, the same everywhere they are drawn (``lrognav eval``,
+    the sim, the virtual camera): SemExp-like start distances, goals some pose can see."""
+    from lrognav.world.episodes import SamplerConfig, sample_episodes
+
+    return sample_episodes(house, n, seed=seed, config=with_visible_goals(house, SamplerConfig()))
