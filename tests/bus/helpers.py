@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 import subprocess
 import sys
@@ -74,3 +75,31 @@ class LineReader:
 
     def text(self) -> str:
         return "\n".join(self.lines)
+
+
+@contextlib.contextmanager
+def running_service(
+    port: int, name: str, *args: str, env: dict[str, str] | None = None, up_timeout_s: float = 30
+):  # noqa: ANN201 - yields (Bus, LineReader)
+    """``python -m services.<name> ARGS`` on the test's router, up (its liveliness token seen);
+    yields a client bus and the service's output, then stops it and checks it exited cleanly."""
+    from lrognav.topics import alive_key, alive_pattern
+    from lrognav.transport.bus import Bus
+
+    proc = subprocess.Popen(
+        [sys.executable, "-m", f"services.{name}", *args],
+        cwd=ROOT, env={**child_env(port), **(env or {})},
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+    )  # fmt: skip
+    out = LineReader(proc.stdout)
+    try:
+        with Bus(client_config(port)) as bus:
+            wait_for(
+                lambda: alive_key("robot0", name) in bus.alive(alive_pattern()),
+                timeout_s=up_timeout_s,
+                what=f"{name} up",
+            )
+            yield bus, out
+    finally:
+        proc.terminate()
+        assert proc.wait(timeout=20) == 0, out.text()

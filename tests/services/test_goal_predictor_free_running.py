@@ -3,8 +3,6 @@
 
 from __future__ import annotations
 
-import subprocess
-import sys
 import threading
 
 import numpy as np
@@ -12,9 +10,8 @@ import pytest
 
 from lrognav import messages as m
 from lrognav.categories import ONLINE_EXPLORED, ONLINE_MAP_CHANNELS
-from lrognav.topics import alive_key, alive_pattern, topic
-from lrognav.transport.bus import Bus
-from tests.bus.helpers import ROOT, LineReader, child_env, client_config, wait_for
+from lrognav.topics import topic
+from tests.bus.helpers import running_service, wait_for
 
 N = 120  # cells of 5 cm
 
@@ -38,26 +35,9 @@ def _map(seq: int, stamp_ns: int) -> m.SemanticMap:
 
 @pytest.fixture
 def predictor(router, port):
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "services.goal_predictor"],
-        cwd=ROOT,
-        env={**child_env(port), "LROGNAV_LOG_LEVEL": "INFO"},  # the test reads its task lines
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        text=True,
-    )
-    out = LineReader(proc.stdout)
-    try:
-        with Bus(client_config(port)) as bus:
-            wait_for(
-                lambda: alive_key("robot0", "goal_predictor") in bus.alive(alive_pattern()),
-                timeout_s=30,
-                what="goal predictor up",
-            )
-            yield bus, out
-    finally:
-        proc.terminate()
-        assert proc.wait(timeout=20) == 0
+    # INFO: the test reads its task lines
+    with running_service(port, "goal_predictor", env={"LROGNAV_LOG_LEVEL": "INFO"}) as running:
+        yield running
 
 
 def test_goals_for_an_episode_whose_frame_0_never_came(predictor):

@@ -5,8 +5,6 @@ used, and a new episode (frame 0, or a frame number going back) starts a fresh m
 from __future__ import annotations
 
 import math
-import subprocess
-import sys
 import threading
 import time
 
@@ -15,9 +13,9 @@ import pytest
 
 from lrognav import messages as m
 from lrognav.categories import LABEL_OFFSET, ONLINE_CATEGORY_OFFSET, goal_index
-from lrognav.topics import alive_key, alive_pattern, topic
+from lrognav.topics import topic
 from lrognav.transport.bus import Bus
-from tests.bus.helpers import ROOT, LineReader, child_env, client_config, wait_for
+from tests.bus.helpers import running_service
 
 W, H = 160, 120
 CHAIR = LABEL_OFFSET + goal_index("chair")
@@ -74,29 +72,14 @@ def _chair_cells(msg: m.SemanticMap) -> int:
 
 @pytest.fixture
 def mapper(router, port):
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "services.mapper", "--lockstep", "false", "--map-size-cells", "200"],
-        cwd=ROOT,
-        env=child_env(port),
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        text=True,
-    )
-    out = LineReader(proc.stdout)
-    try:
-        with Bus(client_config(port)) as bus:
-            wait_for(
-                lambda: alive_key("robot0", "mapper") in bus.alive(alive_pattern()),
-                timeout_s=30,
-                what="mapper up",
-            )
-            frames = bus.publisher(topic("sensor/rgbd"))
-            labels = bus.publisher(topic("perception/semantic"))
-            assert frames.wait_for_subscribers(5.0) and labels.wait_for_subscribers(5.0)
-            yield _Maps(bus), frames, labels, out
-    finally:
-        proc.terminate()
-        assert proc.wait(timeout=20) == 0
+    with running_service(port, "mapper", "--lockstep", "false", "--map-size-cells", "200") as (
+        bus,
+        out,
+    ):
+        frames = bus.publisher(topic("sensor/rgbd"))
+        labels = bus.publisher(topic("perception/semantic"))
+        assert frames.wait_for_subscribers(5.0) and labels.wait_for_subscribers(5.0)
+        yield _Maps(bus), frames, labels, out
 
 
 def test_free_running_pairing_and_episodes(mapper):

@@ -4,8 +4,6 @@ SemExp collision marking from a base that moves a few cm per frame, and at the g
 
 from __future__ import annotations
 
-import subprocess
-import sys
 import threading
 import time
 
@@ -19,9 +17,8 @@ from lrognav.categories import (
     ONLINE_MAP_CHANNELS,
     goal_index,
 )
-from lrognav.topics import alive_key, alive_pattern, topic
-from lrognav.transport.bus import Bus
-from tests.bus.helpers import ROOT, LineReader, child_env, client_config, wait_for
+from lrognav.topics import topic
+from tests.bus.helpers import running_service, wait_for
 
 N = 160  # cells of 5 cm
 RES_M = 0.05
@@ -68,26 +65,8 @@ def _goal(msg: m.SemanticMap, x_m: float, found: bool) -> m.LongTermGoal:
 
 @pytest.fixture
 def planner(router, port):
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "services.planner", "--command-mode", "velocity"],
-        cwd=ROOT,
-        env=child_env(port),
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        text=True,
-    )
-    out = LineReader(proc.stdout)
-    try:
-        with Bus(client_config(port)) as bus:
-            wait_for(
-                lambda: alive_key("robot0", "planner") in bus.alive(alive_pattern()),
-                timeout_s=30,
-                what="planner up",
-            )
-            yield bus, out
-    finally:
-        proc.terminate()
-        assert proc.wait(timeout=20) == 0
+    with running_service(port, "planner", "--command-mode", "velocity") as running:
+        yield running
 
 
 def test_velocity_mode_drives_straight_on_a_creeping_base_and_stops_at_the_goal(planner):
