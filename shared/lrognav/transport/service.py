@@ -38,7 +38,6 @@ from lrognav.transport.bus import Bus, Publisher, RawSample
 # Queued samples per subscription before the oldest is dropped: generous for small messages
 # (a command must not be lost to a burst); large topics keep the newest one only (latest wins).
 DEFAULT_QUEUE_LENGTH = 1024
-LARGE_QUEUE_LENGTH = 1
 LOG_EVERY_S = 5.0
 
 
@@ -219,10 +218,9 @@ class Service:
         """
         if latest is None:
             latest = topic.large and queue_length is None
-        if latest:
-            maxlen = LARGE_QUEUE_LENGTH if topic.large else 1
-        else:
-            maxlen = DEFAULT_QUEUE_LENGTH if queue_length is None else queue_length
+        if queue_length is None:
+            queue_length = DEFAULT_QUEUE_LENGTH
+        maxlen = 1 if latest else queue_length
         self._add_sub(topic.key(self.bus_config.robot), topic, handler, maxlen, False)
 
     def subscribe_raw(
