@@ -41,8 +41,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         nargs="+",
         required=True,
         metavar="SPEC",
-        help="procedural:SEED, procedural:A-B (inclusive), gibson:NAME or gibson-train "
-        "(every scene of the SemExp maps file); several allowed",
+        help="procedural:SEED, procedural:A-B (inclusive), gibson:NAME, gibson-train "
+        "(every scene of the SemExp maps file), gibson-training (its 20 training floors) or "
+        "gibson-development (the 5 development floors no model trains on); several allowed",
     )
     build.add_argument("--samples", type=int, required=True, metavar="N", help="samples in total")
     build.add_argument("--out", type=Path, required=True, metavar="DIR", help="dataset folder")
@@ -107,6 +108,26 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     info.add_argument("dir", type=Path, metavar="DIR")
     info.add_argument("--json", action="store_true", help="print one JSON object")
     info.set_defaults(func=_info)
+
+    cache = commands.add_parser(
+        "cache",
+        help="reduce built datasets to a training cache at the network's resolution",
+        description="Reduce one or more built datasets to a training cache: the partial maps, "
+        "labels and masks at the network's input size, stored flat so that training reads an "
+        "example in under a millisecond instead of decoding a 480 x 480 sample (~15 ms).",
+    )
+    cache.add_argument("datasets", type=Path, nargs="+", metavar="DATASET_DIR")
+    cache.add_argument("--out", type=Path, required=True, metavar="DIR", help="cache folder")
+    cache.add_argument(
+        "--input-size",
+        type=int,
+        default=96,
+        metavar="CELLS",
+        help="network input side in cells (tiny, poni: 96; base: 384)",
+    )
+    cache.add_argument("--workers", type=int, default=2, metavar="K", help="processes (default 2)")
+    cache.add_argument("--no-progress", action="store_true", help="no progress bar")
+    cache.set_defaults(func=_cache)
 
     show = commands.add_parser(
         "show",
@@ -200,6 +221,31 @@ def _build(args: argparse.Namespace) -> int:
             f"skipped {len(result.skipped_houses)} houses: "
             + "; ".join(h["error"] for h in result.skipped_houses)
         )
+    return 0
+
+
+def _cache(args: argparse.Namespace) -> int:
+    from lrognav.learning.cache import CacheError, build_cache
+    from lrognav.learning.inputs import InputSpec
+
+    if args.workers <= 0:
+        raise CliError(f"--workers must be positive, got {args.workers}")
+    for directory in args.datasets:
+        if not directory.is_dir():
+            raise CliError(f"dataset folder not found: {directory}")
+    try:
+        spec = InputSpec(input_size_cells=args.input_size)
+        out = build_cache(
+            args.datasets, args.out, spec, workers=args.workers, progress=not args.no_progress
+        )
+    except (CacheError, ValueError) as exc:
+        raise CliError(str(exc)) from None
+    meta = json.loads((out / "meta.json").read_text())
+    size = sum(p.stat().st_size for p in out.glob("*.npy"))
+    print(
+        f"cache {out}: {meta['examples']} examples at {spec.input_size_cells}^2 "
+        f"({spec.cell_m:.3f} m cells) from {len(meta['sources'])} dataset(s), {size / 1e6:.0f} MB"
+    )
     return 0
 
 

@@ -50,6 +50,10 @@ from lrognav.learning.storage import (
 )
 
 GIBSON_TRAIN = "gibson-train"
+# The 20 floors learned models train on and the 5 they are reported on (lrognav.world.gibson).
+GIBSON_TRAINING = "gibson-training"
+GIBSON_DEVELOPMENT = "gibson-development"
+_GIBSON_SPLITS = (GIBSON_TRAINING, GIBSON_DEVELOPMENT)
 DEFAULT_SAMPLES_PER_SHARD = 100
 _RANGE = re.compile(r"^procedural:(\d+)-(\d+)$")
 
@@ -83,6 +87,11 @@ def expand_house_specs(tokens: Sequence[str], paths: HousePaths = HousePaths()) 
                 if hi < lo:
                     raise BuildError(f"house range {part!r}: end {hi} is before start {lo}")
                 specs.extend(f"procedural:{s}" for s in range(lo, hi + 1))
+            elif part in _GIBSON_SPLITS:
+                from lrognav.world.gibson import DEVELOPMENT_FLOORS, TRAINING_FLOORS
+
+                names = TRAINING_FLOORS if part == GIBSON_TRAINING else DEVELOPMENT_FLOORS
+                specs.extend(f"gibson:{name}" for name in names)
             elif part == GIBSON_TRAIN:
                 from lrognav.world.gibson import GibsonError, gibson_scene_names
 
@@ -105,7 +114,8 @@ def expand_house_specs(tokens: Sequence[str], paths: HousePaths = HousePaths()) 
                     parse_house_spec(part)
                 except ValueError as exc:
                     raise BuildError(
-                        f"{exc}; or procedural:A-B for a range, or {GIBSON_TRAIN}"
+                        f"{exc}; or procedural:A-B for a range, {GIBSON_TRAIN}, {GIBSON_TRAINING} or "
+                        f"{GIBSON_DEVELOPMENT}"
                     ) from None
                 specs.append(part)
     if not specs:
