@@ -425,3 +425,30 @@ def test_training_floor_set_matches_semexp_distances(data_dir: Path) -> None:
     assert np.mean(d) == pytest.approx(3.8, abs=0.25)
     assert np.median(d) == pytest.approx(3.0, abs=0.25)
     assert _ks(d) < 2 * KS_TOLERANCE  # 25 floors cannot offer every distance for every goal
+
+
+def test_cli_sample_without_a_gl_backend_is_one_clear_line(tmp_path: Path) -> None:
+    import subprocess
+    import sys
+
+    env = {**__import__("os").environ, "MUJOCO_GL": "bogus"}
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "lrognav.cli",
+            "episodes",
+            "sample",
+            "--n",
+            "2",
+            "--out",
+            str(tmp_path),
+        ],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=120,
+    )
+    assert proc.returncode != 0
+    assert "Traceback" not in proc.stderr
+    assert "MUJOCO_GL=bogus" in proc.stderr and "--any-visibility" in proc.stderr

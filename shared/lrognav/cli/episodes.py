@@ -89,6 +89,10 @@ def _missing_subcommand(parser: argparse.ArgumentParser) -> int:
 
 
 def _sample(args: argparse.Namespace) -> int:
+    import os
+
+    # The visible-goal sampler renders views; offscreen EGL is what a headless machine has.
+    os.environ.setdefault("MUJOCO_GL", "egl")
     from lrognav.cli.house_args import house_from_args
     from lrognav.world.episodes import (
         SamplerConfig,
@@ -111,10 +115,14 @@ def _sample(args: argparse.Namespace) -> int:
         raise CliError(str(exc)) from None
     house = house_from_args(args)
     if not args.any_visibility:
+        from lrognav.world.render import RenderError
         from lrognav.world.visibility import with_visible_goals
 
         present = [c for c in config.categories if house.category_mask(c).any()]
-        config = with_visible_goals(house, config)
+        try:
+            config = with_visible_goals(house, config)
+        except RenderError as exc:
+            raise CliError(f"{exc} (or pass --any-visibility, which renders nothing)") from None
         hidden = sorted(set(present) - set(config.categories))
         if hidden:
             print(f"house {house.name}: no visible instance of {', '.join(hidden)}; left out")
