@@ -59,6 +59,7 @@ class GoalPredictorService:
         self.pending: m.SemanticMap | None = None  # a map that came before its task goal
         self.last_frame: tuple[int, int] | None = None
         self.last_goal: m.LongTermGoal | None = None
+        self.reported_fallback: str | None = None
         self.pub_goal = svc.publisher(topic("goal/long_term"))
         self.pub_potentials = svc.publisher(topic("goal/potentials"))
         svc.subscribe(topic("task/goal"), self.on_task)
@@ -98,24 +99,39 @@ class GoalPredictorService:
         reads = getattr(self.policy, "map_channels", None)
         snapshot = MapSnapshot.from_message(msg, only=reads(self.target) if reads else None)
         decision = self.policy.select(snapshot, self.target, self.room_belief)
-        self.last_goal = goal_message(decision, snapshot, self.target, msg.stamp_ns)
+        reason = getattr(self.policy, "fallback_reason", None)
+        if reason is not None and reason != self.reported_fallback:
+            self.svc.log.warning("method %s runs as fbe: %s", self.cfg.method, reason)
+            self.reported_fallback = reason
+        self.last_goal = goal_message(
+            decision, snapshot, self.target, msg.stamp_ns, self.cfg.method, reason
+        )
         self.last_frame = frame
         self.pub_goal.put(self.last_goal)
         # The value map only changes with a new decision; a kept goal repeats the last one.
-        fresh = decision.outcome != DecisionOutcome.KEPT
-        if self.cfg.publish_potentials and decision.value_map is not None and fresh:
-            self.pub_potentials.put(
-                m.Potentials(
-                    stamp_ns=time.time_ns(),
-                    seq=msg.seq,
-                    target=self.target,
-                    values=np.asarray(decision.value_map, np.float32)[None],
-                    names=(f"{self.cfg.method}_value",),
-                    resolution_m=msg.resolution_m,
-                    origin_x_m=msg.origin_x_m,
-                    origin_y_m=msg.origin_y_m,
-                )
+        if not self.cfg.publish_potentials or decision.outcome == DecisionOutcome.KEPT:
+            return
+        # A learned policy's potentials when its model ran this step, else the value map.
+        stack = getattr(self.policy, "potentials", None)
+        if stack is not None:
+            values, names = stack, tuple(self.policy.potential_names)
+        elif decision.value_map is not None:
+            prefix = self.cfg.method if reason is None else "fallback"
+            values, names = decision.value_map[None], (f"{prefix}_value",)
+        else:
+            return
+        self.pub_potentials.put(
+            m.Potentials(
+                stamp_ns=time.time_ns(),
+                seq=msg.seq,
+                target=self.target,
+                values=np.asarray(values, np.float32),
+                names=names,
+                resolution_m=msg.resolution_m,
+                origin_x_m=msg.origin_x_m,
+                origin_y_m=msg.origin_y_m,
             )
+        )
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -45,6 +45,8 @@ from lrognav.planning import (
 )
 from lrognav.stages import Frame, StageKind
 
+ROOM_TOPIC = "perception/room"
+
 __all__ = [
     "MAP_SCALE",
     "AgentConfig",
@@ -154,8 +156,15 @@ def mapper_config_for_frame(
 
 
 def goal_message(
-    decision: GoalDecision, snapshot: MapSnapshot, target: str, stamp_ns: int
+    decision: GoalDecision,
+    snapshot: MapSnapshot,
+    target: str,
+    stamp_ns: int,
+    method: str = "",
+    fallback_reason: str | None = None,
 ) -> m.LongTermGoal:
+    """The long-term goal of ``decision``; ``method`` and ``fallback_reason`` say which goal
+    backend decided and why it explores with FBE instead of its model, if it does."""
     res = snapshot.resolution_m
     return m.LongTermGoal(
         stamp_ns=stamp_ns,
@@ -167,6 +176,8 @@ def goal_message(
         source=decision.source,
         target=target,
         target_found=decision.target_found,
+        method=method,
+        fallback_reason=fallback_reason,
     )
 
 
@@ -229,15 +240,23 @@ class AgentConfig:
 
     method: str = "fbe"
     segmenter: str = "gt"
+    rooms: str = "gt"  # the room classifier, run only for a method that reads room beliefs
     seed: int = 0
     map_size_cells: int = 480
     height_band: str = HEIGHT_BAND_DEFAULT  # the mapper's obstacle/category band (profiles)
     segmenter_settings: dict[str, Any] = field(default_factory=dict)
     policy_settings: dict[str, Any] = field(default_factory=dict)
+    rooms_settings: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         stages.backend(StageKind.GOAL, self.method)  # an unknown name fails here, listing the known
         stages.backend(StageKind.SEGMENTER, self.segmenter)
+        stages.backend(StageKind.ROOMS, self.rooms)
+
+    @property
+    def reads_rooms(self) -> bool:
+        """Whether the goal backend reads room beliefs (its service subscribes to them)."""
+        return ROOM_TOPIC in stages.backend(StageKind.GOAL, self.method).inputs
 
 
 @dataclass
@@ -258,6 +277,11 @@ class ObjectNavAgent:
             StageKind.SEGMENTER, c.segmenter, {"seed": c.seed, **c.segmenter_settings}
         )
         self.policy = stages.build(StageKind.GOAL, c.method, {"seed": c.seed, **c.policy_settings})
+        self.rooms = (
+            stages.build(StageKind.ROOMS, c.rooms, {"seed": c.seed, **c.rooms_settings})
+            if c.reads_rooms
+            else None
+        )
         self.mapping: MappingStage | None = None
         self.planning = PlanningStage()
         self.target: str | None = None
@@ -272,12 +296,15 @@ class ObjectNavAgent:
         self.target = target
         self.episode_seed = episode_seed
         self.segmenter.reset(episode_seed)
+        if self.rooms is not None:
+            self.rooms.reset(episode_seed)
         self.policy.reset(target, episode_seed)
         self.planning.reset()
         self.mapping = None
 
     def act(self, frame: Frame, room_belief: m.RoomBelief | None = None) -> StepRecord:
-        """The action for ``frame``; ``room_belief`` is the latest room estimate, if any."""
+        """The action for ``frame``; ``room_belief`` is the latest room estimate, if any (for a
+        method that reads rooms and none given: the ``rooms`` backend's belief of this frame)."""
         if self.target is None:
             raise RuntimeError("ObjectNavAgent.act before reset")
         if self.mapping is None:
@@ -287,7 +314,16 @@ class ObjectNavAgent:
             self.mapping.reset(frame.pose)
         labels = self.segmenter.segment(frame)
         snapshot = self.mapping.run(frame, labels)
+        if room_belief is None and self.rooms is not None:
+            room_belief = self.rooms.classify(frame)
         decision = self.policy.select(snapshot, self.target, room_belief)
-        goal = goal_message(decision, snapshot, self.target, frame.stamp_ns)
+        goal = goal_message(
+            decision,
+            snapshot,
+            self.target,
+            frame.stamp_ns,
+            self.config.method,
+            getattr(self.policy, "fallback_reason", None),
+        )
         plan = self.planning.run(snapshot, goal)
         return StepRecord(plan.action, snapshot, decision, goal, plan)

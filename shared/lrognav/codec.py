@@ -10,7 +10,9 @@ where ENC is one of ``raw`` (the array's bytes), ``zlib`` (those bytes deflated)
 Decoding validates against the message type and raises :class:`DecodeError` (one type, with a
 :class:`DecodeFailure` reason) for anything wrong: bytes that are not msgpack, a payload that is
 not a message, an unknown schema or version, a schema other than the one expected, an encoding
-that disagrees with the payload, invalid fields. Raw arrays decode as read-only views of the
+that disagrees with the payload, invalid fields. A topic that expects version N of a schema also
+reads an older version M when class N subclasses class M (N only adds fields with defaults):
+the payload is validated as N. Raw arrays decode as read-only views of the
 received bytes (no copy).
 """
 
@@ -305,6 +307,12 @@ def encode(message: Message, codecs: Mapping[str, ArrayCodec] | None = None) -> 
     return msgpack.packb(body, default=_default, use_bin_type=True)
 
 
+def _upgrades(newer: type[Message], older: type[Message]) -> bool:
+    return (
+        newer.SCHEMA == older.SCHEMA and newer.VERSION > older.VERSION and issubclass(newer, older)
+    )
+
+
 def decode(
     payload: bytes | bytearray | memoryview,
     expected: type[Message] | None = None,
@@ -343,6 +351,10 @@ def decode(
                 schema_id,
             )
     cls = message_type(schema_id)
+    if expected is not None and cls is not expected and _upgrades(expected, cls):
+        # An older version of the expected schema that the newer one only extends (a subclass
+        # adding fields with defaults): read it as the newer one, so old publishers still talk.
+        cls = expected
     if expected is not None and cls is not expected:
         raise DecodeError(
             DecodeFailure.WRONG_SCHEMA,

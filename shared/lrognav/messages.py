@@ -340,8 +340,8 @@ class GoalSource(StrEnum):
     RANDOM = "random"  # the random-goal baseline
 
 
-class LongTermGoal(Message):
-    """Where the planner should head: a map cell and its world position."""
+class LongTermGoalV1(Message):
+    """``LongTermGoal/v1`` (superseded by v2; kept so that recordings of it still decode)."""
 
     SCHEMA: ClassVar[str] = "LongTermGoal"
     VERSION: ClassVar[int] = 1
@@ -353,6 +353,21 @@ class LongTermGoal(Message):
     source: GoalSource
     target: str
     target_found: bool = False
+
+
+class LongTermGoal(LongTermGoalV1):
+    """Where the planner should head: a map cell and its world position.
+
+    v2 adds which goal backend decided (``method``) and, when a learned policy could not run its
+    model and explores with FBE instead, why (``fallback_reason``; None while the model runs).
+    A new version rather than a new field on v1: decoders forbid unknown fields and the v1
+    golden bytes are fixed, so a v1 reader could not have read the grown message.
+    """
+
+    VERSION: ClassVar[int] = 2
+
+    method: str = ""
+    fallback_reason: str | None = None
 
 
 class DiscreteAction(IntEnum):
@@ -521,6 +536,7 @@ MESSAGE_TYPES: tuple[type[Message], ...] = (
     RoomBelief,
     SemanticMap,
     Potentials,
+    LongTermGoalV1,
     LongTermGoal,
     ActionCommand,
     VelocityCommand,

@@ -56,7 +56,9 @@ class Frame:
     sees only the simulator's labels); ``depth_m`` (H, W) float32, 0 = no reading; ``pose`` the
     odometry pose the frame was taken at; ``intrinsics`` as the camera reports them (None: the
     mapper derives them from ``hfov_rad``). ``truth_labels``: the simulator's per-pixel labels,
-    present only in simulation, read only by ground-truth backends. Fields a stage does not
+    present only in simulation, read only by ground-truth backends; ``truth_room``: likewise,
+    the ``GIBSON_ROOMS`` index of the room the agent truly stands in (-1: none or unknown; the
+    simulator's in-process frames only, not on the wire yet). Fields a stage does not
     read may be None (the ``gt`` segmenter service sees only labels).
     """
 
@@ -69,6 +71,7 @@ class Frame:
     intrinsics: m.CameraIntrinsics | None = None
     truth_labels: np.ndarray | None = None
     stamp_ns: int = 0
+    truth_room: int = -1
 
     @classmethod
     def from_message(cls, msg: m.RgbdFrame, truth: m.SemanticFrame | None = None) -> Frame:
@@ -183,6 +186,82 @@ class RandomGoalSettings:
     seed: int = 0
 
 
+FUSIONS: tuple[str, ...] = ("weighted", "uncertainty")
+
+
+@dataclass(frozen=True)
+class PoniSettings:
+    """``poni``: the exported object + area network, fused 0.5 / 0.5 (PONI's Gibson eval)."""
+
+    model_path: str = dataclasses.field(
+        default="",
+        metadata={"help": "poni/lrognav: ONNX model file ('' = the shipped one in models_dir())"},
+    )
+    device: str = dataclasses.field(
+        default="cpu", metadata={"help": "poni/lrognav: onnxruntime device, cpu or cuda"}
+    )
+    threads: int = dataclasses.field(
+        default=2, metadata={"help": "poni/lrognav: onnxruntime intra-op threads"}
+    )
+    decide_every_steps: int = dataclasses.field(
+        default=1, metadata={"help": "poni/lrognav: run the model every N steps (PONI: 1)"}
+    )
+    seed: int = 0
+    replan_every_steps: int = 10  # of the frontier fallback
+
+    def __post_init__(self) -> None:
+        if self.device not in ("cpu", "cuda"):
+            raise ValueError(f"device must be cpu or cuda, got {self.device!r}")
+        if self.threads < 1:
+            raise ValueError(f"threads must be >= 1, got {self.threads}")
+        if self.decide_every_steps < 1:
+            raise ValueError(f"decide_every_steps must be >= 1, got {self.decide_every_steps}")
+
+
+@dataclass(frozen=True)
+class LrognavSettings(PoniSettings):
+    """``lrognav``: object + area + O2R potentials, fused by weight or by predicted uncertainty."""
+
+    object_weight: float = dataclasses.field(
+        default=1.0, metadata={"help": "lrognav: fusion weight of the object potential"}
+    )
+    area_weight: float = dataclasses.field(
+        default=1.0, metadata={"help": "lrognav: fusion weight of the area potential"}
+    )
+    o2r_weight: float = dataclasses.field(
+        default=1.0, metadata={"help": "lrognav: fusion weight of the O2R potential"}
+    )
+    fusion: str = dataclasses.field(
+        default="weighted",
+        metadata={"help": "lrognav: weighted (mean by weight) or uncertainty (x exp(-log sigma))"},
+    )
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.fusion not in FUSIONS:
+            raise ValueError(f"fusion must be one of {FUSIONS}, got {self.fusion!r}")
+        weights = (self.object_weight, self.area_weight, self.o2r_weight)
+        if min(weights) < 0 or sum(weights) <= 0:
+            raise ValueError(f"fusion weights must be >= 0 with a positive sum, got {weights}")
+
+
+@dataclass(frozen=True)
+class GroundTruthRoomSettings:
+    """``gt`` rooms: the simulator's true room through a seeded confusion model."""
+
+    confusion_accuracy: float = dataclasses.field(
+        default=0.7, metadata={"help": "gt rooms: probability the reported top room is right"}
+    )
+    confusion_concentration: float = dataclasses.field(
+        default=4.0, metadata={"help": "gt rooms: Dirichlet concentration of single reports"}
+    )
+    seed: int = dataclasses.field(default=0, metadata={"help": "confusion-model seed"})
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.confusion_accuracy <= 1.0:
+            raise ValueError(f"confusion_accuracy must be in [0, 1], got {self.confusion_accuracy}")
+
+
 # ---- the table --------------------------------------------------------------------------------
 
 
@@ -209,6 +288,13 @@ BACKENDS: tuple[Backend, ...] = (
         inputs=("sim/semantic",),
     ),
     Backend(
+        StageKind.ROOMS,
+        "gt",
+        "lrognav.perception.rooms:build_ground_truth",
+        GroundTruthRoomSettings,
+        "simulator's true room of the agent through a seeded confusion model (in process only)",
+    ),
+    Backend(
         StageKind.GOAL,
         "fbe",
         "lrognav.planning.goal_backends:build_frontier",
@@ -225,6 +311,24 @@ BACKENDS: tuple[Backend, ...] = (
         "random baseline: a uniformly random reachable cell",
         inputs=("map/semantic", "task/goal"),
         extra="planner",
+    ),
+    Backend(
+        StageKind.GOAL,
+        "poni",
+        "lrognav.planning.potential_policy:build_poni",
+        PoniSettings,
+        "PONI: ONNX object + area potentials, 0.5/0.5, argmax off explored cells; FBE fallback",
+        inputs=("map/semantic", "task/goal"),
+        extra="predictor",
+    ),
+    Backend(
+        StageKind.GOAL,
+        "lrognav",
+        "lrognav.planning.potential_policy:build_lrognav",
+        LrognavSettings,
+        "LROGNav: ONNX object + area + O2R potentials, fused; room belief input; FBE fallback",
+        inputs=("map/semantic", "task/goal", "perception/room"),
+        extra="predictor",
     ),
 )
 

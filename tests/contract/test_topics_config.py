@@ -11,7 +11,13 @@ import pytest
 
 from lrognav import topics
 from lrognav.config import BusConfig, load_config
-from lrognav.messages import MESSAGE_TYPES, ServiceStats, SimReset, SimResetReply
+from lrognav.messages import (
+    MESSAGE_TYPES,
+    LongTermGoalV1,
+    ServiceStats,
+    SimReset,
+    SimResetReply,
+)
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -28,8 +34,8 @@ def test_topic_names_are_unique_and_keys_well_formed():
 
 def test_every_published_message_type_has_a_topic():
     carried = {t.message for t in topics.TOPICS}
-    # stats and sim resets travel on queryables
-    assert set(MESSAGE_TYPES) - carried == {ServiceStats, SimReset, SimResetReply}
+    # stats and sim resets travel on queryables; superseded versions only decode recordings
+    assert set(MESSAGE_TYPES) - carried == {ServiceStats, SimReset, SimResetReply, LongTermGoalV1}
 
 
 def test_unknown_topic_lists_the_known_ones():

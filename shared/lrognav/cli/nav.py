@@ -9,6 +9,7 @@ from pathlib import Path
 from lrognav import stages
 from lrognav.cli import CliError
 from lrognav.config import DEFAULT_ROUTER_ENDPOINT
+from lrognav.mapping.mapper import HEIGHT_BANDS_M
 from lrognav.stages import StageKind
 
 
@@ -185,7 +186,7 @@ def register_eval(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--no-failure-pictures", action="store_true")
     p.add_argument(
         "--height-band",
-        choices=("lrognav", "semexp"),
+        choices=tuple(HEIGHT_BANDS_M),
         default=None,
         help="mapper obstacle/category height band (default: the mapper's default profile)",
     )

@@ -321,19 +321,41 @@ class FrontierPolicy:
         agent_yaw_rad: float,
         step: int,
     ) -> GoalDecision:
+        found = self.target_goal(semantic_map, agent_row, agent_col, step)
+        if found is not None:
+            return found
+        return self.explore(semantic_map, agent_row, agent_col, step)
+
+    def target_goal(
+        self, semantic_map: np.ndarray, agent_row: float, agent_col: float, step: int
+    ) -> GoalDecision | None:
+        """The TARGET decision when the target is mapped (and not given up on), else None.
+
+        The first half of :meth:`select`; other policies call it to go to the target exactly as
+        FBE does (its give-up rule included), then choose their own goal when it is None."""
         if self._target is None:
             raise RuntimeError("FrontierPolicy.select before reset(target_index)")
         semantic_map = check_semantic_map(semantic_map)
-        cfg = self.config
-        shape = semantic_map.shape[1:]
-        ar, ac = _agent_cell(shape, agent_row, agent_col)
+        ar, ac = _agent_cell(semantic_map.shape[1:], agent_row, agent_col)
         target = semantic_map[ONLINE_CATEGORY_OFFSET + self._target] > 0
         if self._ignored is not None:
             target &= ~self._ignored
         if target.any() and not self._give_up_on(target, ar, ac, step):
             self._decision = _target_decision(target, ar, ac)
             return self._decision
+        return None
 
+    def explore(
+        self, semantic_map: np.ndarray, agent_row: float, agent_col: float, step: int
+    ) -> GoalDecision:
+        """The frontier goal, ignoring the target: the second half of :meth:`select` (other
+        policies call it as their fallback)."""
+        if self._target is None:
+            raise RuntimeError("FrontierPolicy.select before reset(target_index)")
+        semantic_map = check_semantic_map(semantic_map)
+        cfg = self.config
+        shape = semantic_map.shape[1:]
+        ar, ac = _agent_cell(shape, agent_row, agent_col)
         obstacle = semantic_map[ONLINE_OBSTACLE]
         explored = semantic_map[ONLINE_EXPLORED]
         frontier = frontier_mask(obstacle, explored, dilate_free_cells=cfg.dilate_free_cells)

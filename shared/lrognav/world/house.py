@@ -186,6 +186,16 @@ class House:
                 return o
         raise KeyError(f"house {self.name}: no object {instance_id}")
 
+    def room_category_at(self, x_m: float, y_m: float) -> int:
+        """Index into ``GIBSON_ROOMS`` of the room at a world point, -1 outside every room."""
+        row, col = self.world_to_cell(x_m, y_m)
+        if not self.in_bounds(row, col):
+            return -1
+        instance = int(self.room_map[row, col])
+        if instance == NO_INSTANCE:
+            return -1
+        return GIBSON_ROOMS.index(self.room(instance).category)
+
     def category_mask(self, category: str) -> np.ndarray:
         """Cells of an object category: the source's exact mask if it has one, else the cells
         of its instances."""

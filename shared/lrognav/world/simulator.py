@@ -324,10 +324,16 @@ class Simulator:
     # ---- what a robot would see ---------------------------------------------------------------
     def frame(self, obs: Observation, stamp_ns: int = 0) -> Frame:
         """``obs`` as the agent's stages read it: the odometry pose (never the true one), the
-        camera with its intrinsics, and the ground-truth labels for ``gt`` backends."""
+        camera with its intrinsics, and the ground truth for ``gt`` backends: the labels and
+        the room category of the agent's true cell (-1 between rooms: doorways, walls)."""
         from lrognav.stages import Frame
 
         intrinsics = getattr(self._renderer, "intrinsics", None)
+        truth_room = (
+            self._house.room_category_at(obs.pose.x_m, obs.pose.y_m)
+            if self._house is not None
+            else -1
+        )
         return Frame(
             seq=obs.step,
             depth_m=obs.depth_m,
@@ -337,5 +343,6 @@ class Simulator:
             rgb=obs.rgb,
             intrinsics=intrinsics.to_message() if intrinsics is not None else None,
             truth_labels=obs.labels,
+            truth_room=truth_room,
             stamp_ns=stamp_ns,
         )

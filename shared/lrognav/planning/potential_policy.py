@@ -1,0 +1,352 @@
+"""The learned-potential goal backends ``poni`` and ``lrognav`` of :data:`lrognav.stages.BACKENDS`.
+
+Consumes a :class:`~lrognav.mapping.snapshot.MapSnapshot`, the target and the latest room belief
+each step; produces a :class:`~lrognav.planning.policies.GoalDecision` (source PREDICTOR) and
+keeps the potentials it chose from (:attr:`PotentialPolicyStage.potentials`, on the map grid).
+
+Per decision (lrog_spec 5.2, PONI's policy, run every ``decide_every_steps`` steps, PONI: 1):
+
+1. The target mapped (channel ``4 + target`` > 0)? Go to it exactly as FBE does
+   (:meth:`FrontierPolicy.target_goal`, its give-up rule included), checked every step.
+2. Inputs: :func:`~lrognav.learning.inputs.inputs_from_online_map` (the agent-centred crop, the
+   same builder the training samples go through), the room belief as tokens.
+3. Run the network (:class:`~lrognav.onnx_model.OnnxPotentialModel`); take the target's plane of
+   ``object`` (and ``o2r``) and the ``area`` plane.
+4. Fuse at model resolution:
+   - ``poni``: ``0.5 * object + 0.5 * area`` (PONI's Gibson eval, ``area_weight_coef`` 0.5);
+   - ``lrognav``, ``fusion="weighted"``: ``(w_o object + w_a area + w_r o2r01) / (w_o + w_a + w_r)``
+     (defaults 1, 1, 1: the LROG code's equal mean); ``o2r01`` is ``(o2r + 1) / 2`` when the
+     model card says its O2R head is in [-1, 1] (``o2r_negative``), else ``o2r`` itself;
+   - ``lrognav``, ``fusion="uncertainty"``: per pixel, weights ``w_t * exp(-log_sigma_t)``
+     normalised to sum 1 (the paper's uncertainty-weighted fusion), from the model's
+     ``log_sigma_*`` outputs; a model without them is fused by weight (said once in the log).
+5. Back on the map grid (:func:`~lrognav.learning.inputs.potential_to_map`, 0 beyond the crop),
+   zero explored cells (explored channel >= 0.5) and the ``(2 * 20 + 1)^2`` cell square (1 m)
+   around the agent; the argmax is the goal cell. Nothing left above 0: the frontier goal of
+   that step (:meth:`FrontierPolicy.explore`).
+
+Fallback. A model file that is missing or does not load, or a run that raises, is logged once
+(``logging.warning`` with the reason) and from then on the stage behaves as ``fbe`` exactly;
+:attr:`PotentialPolicyStage.fallback_reason` says why (None while the model runs).
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from lrognav import messages as m
+from lrognav import models_dir
+from lrognav.categories import ONLINE_EXPLORED, goal_index
+from lrognav.learning.inputs import inputs_from_online_map, potential_to_map
+from lrognav.mapping.snapshot import MapSnapshot
+from lrognav.onnx_model import LOG_SIGMA_PREFIX, ModelLoadError, OnnxPotentialModel
+from lrognav.perception.rooms import belief_pairs
+from lrognav.planning.goal_backends import MapPolicyStage
+from lrognav.planning.policies import (
+    DecisionOutcome,
+    FrontierPolicy,
+    FrontierPolicyConfig,
+    GoalDecision,
+)
+from lrognav.stages import LrognavSettings, PoniSettings
+
+log = logging.getLogger(__name__)
+
+DEFAULT_MODEL_FILES: dict[str, str] = {"poni": "poni.onnx", "lrognav": "lrognav-tiny.onnx"}
+MASK_SIZE_M = 1.0  # PONI's mask_nearest_locations square half-side: (2 * 20 + 1)^2 at 5 cm
+POTENTIAL_NAMES: dict[str, tuple[str, ...]] = {
+    "poni": ("fused", "object", "area"),
+    "lrognav": ("fused", "object", "area", "o2r"),
+}
+
+
+def default_model_path(method: str) -> Path:
+    """Where the shipped model of ``method`` lives (``lrognav.models_dir()``)."""
+    try:
+        return models_dir() / DEFAULT_MODEL_FILES[method]
+    except KeyError:
+        raise ValueError(f"no shipped model for method {method!r}") from None
+
+
+def _o2r_scores(card: dict) -> np.ndarray:
+    if "o2r_score" in card:
+        return np.asarray(card["o2r_score"], np.float32)
+    from lrognav.knowledge.o2r import load_authors_gibson
+
+    return np.asarray(load_authors_gibson().score, np.float32)
+
+
+@dataclass(frozen=True)
+class Fusion:
+    """How the heads' target planes become one potential (see the module doc)."""
+
+    object_weight: float
+    area_weight: float
+    o2r_weight: float = 0.0
+    uncertainty: bool = False
+    o2r_negative: bool = True
+
+    def weights(self) -> dict[str, float]:
+        w = {"object": self.object_weight, "area": self.area_weight, "o2r": self.o2r_weight}
+        return {k: v for k, v in w.items() if v > 0}
+
+    def fuse(
+        self, planes: dict[str, np.ndarray], log_sigma: dict[str, np.ndarray] | None = None
+    ) -> np.ndarray:
+        weights = self.weights()
+        if self.uncertainty and log_sigma is not None:
+            raw = {k: w * np.exp(-log_sigma[k].astype(np.float64)) for k, w in weights.items()}
+        else:
+            raw = {k: np.full(planes[k].shape, w, np.float64) for k, w in weights.items()}
+        total = sum(raw.values())
+        fused = sum(raw[k] * planes[k] for k in raw) / np.maximum(total, 1e-12)
+        return np.asarray(fused, np.float32)
+
+
+class PotentialPolicyStage:
+    """A goal stage running the exported potential network, FBE as its fallback.
+
+    ``model``: a loaded model, or None with ``fallback_reason`` saying why (the stage is then
+    ``fbe``). ``potentials``: the last decision's ``(len(names), H, W)`` float32 stack on the
+    map grid (names :attr:`potential_names`: the masked fused potential the goal is the argmax
+    of, then the target's object, area and, for lrognav, O2R potentials in [0, 1]), None when
+    the last decision did not run the model.
+    """
+
+    def __init__(
+        self,
+        method: str,
+        model: OnnxPotentialModel | None,
+        fusion: Fusion,
+        *,
+        decide_every_steps: int = 1,
+        frontier: FrontierPolicyConfig | None = None,
+        seed: int = 0,
+        fallback_reason: str | None = None,
+    ) -> None:
+        if method not in POTENTIAL_NAMES:
+            raise ValueError(f"method must be one of {tuple(POTENTIAL_NAMES)}, got {method!r}")
+        self.method = method
+        self.fusion = fusion
+        self.decide_every_steps = decide_every_steps
+        self.frontier = FrontierPolicy(frontier or FrontierPolicyConfig(seed=seed))
+        self.fbe = MapPolicyStage(self.frontier, seed)  # what the stage is once it falls back
+        self.model: OnnxPotentialModel | None = None
+        self.fallback_reason: str | None = None
+        self.potentials: np.ndarray | None = None
+        self._o2r_score: np.ndarray | None = None
+        self._decision: GoalDecision | None = None
+        self._decided_step = 0
+        self._target = -1
+        if model is None:
+            self._fall_back(fallback_reason or "no model")
+        else:
+            self._use(model)
+
+    @property
+    def potential_names(self) -> tuple[str, ...]:
+        return POTENTIAL_NAMES[self.method]
+
+    def _use(self, model: OnnxPotentialModel) -> None:
+        needs = {"poni": ("object", "area"), "lrognav": ("object", "area", "o2r")}[self.method]
+        missing = [h for h in needs if h not in model.outputs]
+        if missing:
+            self._fall_back(f"{model.path}: the {self.method} policy needs outputs {missing}")
+            return
+        if self.fusion.uncertainty:
+            lacking = [
+                h for h in self.fusion.weights() if LOG_SIGMA_PREFIX + h not in model.outputs
+            ]
+            if lacking:
+                log.warning(
+                    "%s: no log_sigma output for %s; fusing by weight instead of uncertainty",
+                    model.path,
+                    ", ".join(lacking),
+                )
+                self.fusion = Fusion(
+                    self.fusion.object_weight,
+                    self.fusion.area_weight,
+                    self.fusion.o2r_weight,
+                    uncertainty=False,
+                    o2r_negative=self.fusion.o2r_negative,
+                )
+        self.fusion = Fusion(
+            self.fusion.object_weight,
+            self.fusion.area_weight,
+            self.fusion.o2r_weight,
+            uncertainty=self.fusion.uncertainty,
+            o2r_negative=model.o2r_negative,
+        )
+        self.model = model
+        self._o2r_score = _o2r_scores(model.card)
+
+    def _fall_back(self, reason: str) -> None:
+        if self.fallback_reason is None:
+            log.warning("%s goal policy falls back to fbe: %s", self.method, reason)
+        self.fallback_reason = reason
+        self.model = None
+        self.potentials = None
+
+    # ---- the GoalPolicy protocol --------------------------------------------------------------
+    def reset(self, target: str, episode_seed: int = 0) -> None:
+        self.fbe.reset(target, episode_seed)
+        self._target = goal_index(target)
+        self._decision = None
+        self._decided_step = 0
+        self.potentials = None
+
+    def map_channels(self, target: str) -> tuple[int, ...] | None:
+        """Every channel while the model runs (None); FBE's once fallen back."""
+        return self.fbe.map_channels(target) if self.model is None else None
+
+    def select(
+        self, snapshot: MapSnapshot, target: str, room_belief: m.RoomBelief | None = None
+    ) -> GoalDecision:
+        if self.model is None:
+            self.potentials = None
+            return self.fbe.select(snapshot, target, room_belief)
+        step = self.fbe.step
+        self.fbe.step += 1
+        channels = snapshot.channels
+        row, col = snapshot.agent_row_f, snapshot.agent_col_f
+        found = self.frontier.target_goal(channels, row, col, step)
+        if found is not None:
+            self._decision = found
+            self.potentials = None
+            return found
+        kept = self._decision
+        if (
+            kept is not None
+            and kept.outcome != DecisionOutcome.TARGET
+            and step - self._decided_step < self.decide_every_steps
+        ):
+            self._decision = GoalDecision(
+                goal_mask=kept.goal_mask,
+                goal_row=kept.goal_row,
+                goal_col=kept.goal_col,
+                source=kept.source,
+                target_found=False,
+                value_map=kept.value_map,
+                outcome=DecisionOutcome.KEPT,
+            )
+            return self._decision
+        try:
+            decision = self._predict(snapshot, room_belief)
+        except Exception as exc:  # noqa: BLE001 - any model failure: explore instead, say why
+            self._fall_back(f"{type(exc).__name__}: {exc}")
+            decision = None
+        if decision is None:
+            self.potentials = None if self.model is None else self.potentials
+            decision = self.frontier.explore(channels, row, col, step)
+        self._decision = decision
+        self._decided_step = step
+        return decision
+
+    # ---- the model's goal -----------------------------------------------------------------------
+    def _predict(
+        self, snapshot: MapSnapshot, room_belief: m.RoomBelief | None
+    ) -> GoalDecision | None:
+        """The argmax of the fused potential, or None when nothing is left above 0."""
+        model = self.model
+        assert model is not None and self._o2r_score is not None
+        channels = snapshot.channels
+        shape = channels.shape[1:]
+        row, col = snapshot.agent_row_f, snapshot.agent_col_f
+        inputs, window = inputs_from_online_map(
+            channels,
+            row,
+            col,
+            self._target,
+            belief_pairs(room_belief),
+            self._o2r_score,
+            model.spec,
+        )
+        out = model.run(inputs)
+        t = self._target
+        planes = {"object": out["object"][t], "area": out["area"][0]}
+        if self.method == "lrognav":
+            o2r = out["o2r"][t]
+            planes["o2r"] = (o2r + 1.0) * 0.5 if self.fusion.o2r_negative else o2r
+        log_sigma = None
+        if self.fusion.uncertainty:
+            log_sigma = {}
+            for head in self.fusion.weights():
+                sigma = out[LOG_SIGMA_PREFIX + head]
+                log_sigma[head] = sigma[t] if sigma.shape[0] > 1 else sigma[0]
+        fused = self.fusion.fuse(planes, log_sigma)
+
+        def on_map(p: np.ndarray) -> np.ndarray:
+            return potential_to_map(p, window, shape)
+
+        goal_map = on_map(fused)
+        goal_map[channels[ONLINE_EXPLORED] >= 0.5] = 0.0
+        ar = min(max(int(row), 0), shape[0] - 1)
+        ac = min(max(int(col), 0), shape[1] - 1)
+        r = round(MASK_SIZE_M / snapshot.resolution_m)
+        goal_map[max(ar - r, 0) : ar + r + 1, max(ac - r, 0) : ac + r + 1] = 0.0
+        goal_map.flags.writeable = False
+        self.potentials = np.stack(
+            [goal_map, *(on_map(planes[k]) for k in self.potential_names[1:])]
+        )
+        self.potentials.flags.writeable = False
+        best = int(np.argmax(goal_map))
+        if not goal_map.flat[best] > 0:
+            return None
+        grow, gcol = divmod(best, shape[1])
+        mask = np.zeros(shape, bool)
+        mask[grow, gcol] = True
+        mask.flags.writeable = False
+        return GoalDecision(
+            goal_mask=mask,
+            goal_row=grow,
+            goal_col=gcol,
+            source=m.GoalSource.PREDICTOR,
+            target_found=False,
+            value_map=goal_map,
+            outcome=DecisionOutcome.NEW_GOAL,
+        )
+
+
+# ---- factories ------------------------------------------------------------------------------------
+def _load(method: str, settings: PoniSettings) -> tuple[OnnxPotentialModel | None, str | None]:
+    path = Path(settings.model_path) if settings.model_path else default_model_path(method)
+    try:
+        model = OnnxPotentialModel.load(path, device=settings.device, threads=settings.threads)
+    except ModelLoadError as exc:
+        return None, str(exc)
+    # An lrognav model serves poni too (its O2R head unread, an ablation); a poni model has no
+    # O2R head, which the stage reports as its fallback reason.
+    return model, None
+
+
+def _build(method: str, settings: PoniSettings, fusion: Fusion) -> PotentialPolicyStage:
+    model, reason = _load(method, settings)
+    return PotentialPolicyStage(
+        method,
+        model,
+        fusion,
+        decide_every_steps=settings.decide_every_steps,
+        frontier=FrontierPolicyConfig(
+            replan_every_steps=settings.replan_every_steps, seed=settings.seed
+        ),
+        seed=settings.seed,
+        fallback_reason=reason,
+    )
+
+
+def build_poni(settings: PoniSettings) -> PotentialPolicyStage:
+    return _build("poni", settings, Fusion(object_weight=0.5, area_weight=0.5))
+
+
+def build_lrognav(settings: LrognavSettings) -> PotentialPolicyStage:
+    fusion = Fusion(
+        settings.object_weight,
+        settings.area_weight,
+        settings.o2r_weight,
+        uncertainty=settings.fusion == "uncertainty",
+    )
+    return _build("lrognav", settings, fusion)

@@ -1,0 +1,262 @@
+"""The learned-potential goal backends on real ONNX files: argmax of the fused potential off the
+explored cells and the 1 m box, the target once mapped as FBE, FBE when the model is not there."""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+import pytest
+
+from lrognav import messages as m
+from lrognav import stages
+from lrognav.categories import (
+    GIBSON_ROOMS,
+    ONLINE_CATEGORY_OFFSET,
+    ONLINE_EXPLORED,
+    ONLINE_OBSTACLE,
+    goal_index,
+)
+from lrognav.mapping.snapshot import MapSnapshot, quantize_map
+from lrognav.perception.rooms import belief_message, belief_pairs, build_ground_truth
+from lrognav.planning.policies import DecisionOutcome
+from lrognav.planning.potential_policy import default_model_path
+from lrognav.stages import Frame, GroundTruthRoomSettings
+from tests.onnx_models import SPEC, blank, peak, write_model
+
+TARGET = "bed"
+T = goal_index(TARGET)
+N = 240  # the map is the crop: block (i, j) covers map rows 10i..10i+9, cols 10j..10j+9
+
+
+def _channels(explored_box=(100, 140, 100, 140)) -> np.ndarray:
+    channels = np.zeros((20, N, N), np.float32)
+    r0, r1, c0, c1 = explored_box
+    channels[ONLINE_EXPLORED, r0:r1, c0:c1] = 1.0
+    channels[ONLINE_OBSTACLE, r0, c0:c1] = 1.0  # one wall: frontiers on the other three sides
+    return channels
+
+
+def _snapshot(channels: np.ndarray, seq: int = 0, row: float = 120.5, col: float = 120.5):
+    return MapSnapshot(
+        seq=seq,
+        channels_u8=quantize_map(channels),
+        resolution_m=SPEC.resolution_m,
+        origin_x_m=0.0,
+        origin_y_m=0.0,
+        pose=m.Pose2D(x_m=col * 0.05, y_m=row * 0.05, yaw_rad=0.0),
+    )
+
+
+def _build(method: str, path, **settings):
+    stage = stages.build("goal", method, {"model_path": str(path), **settings})
+    stage.reset(TARGET, 0)
+    return stage
+
+
+def _cell_of_block(i: int, j: int) -> tuple[int, int]:
+    return 10 * i, 10 * j  # the argmax of a block-constant map is its first cell
+
+
+def test_poni_goes_to_the_argmax_of_half_object_half_area(tmp_path):
+    values = {
+        "object": peak("object", (2, 20), 0.9, channel=T),  # 0.45 fused
+        "area": peak("area", (20, 3), 0.8),  # 0.40 fused
+    }
+    stage = _build("poni", write_model(tmp_path / "p.onnx", "poni", values))
+    assert stage.fallback_reason is None
+    decision = stage.select(_snapshot(_channels()), TARGET, None)
+    assert (decision.goal_row, decision.goal_col) == _cell_of_block(2, 20)
+    assert decision.source == m.GoalSource.PREDICTOR and not decision.target_found
+    assert decision.goal_mask.sum() == 1 and decision.goal_mask[decision.goal_row, 200]
+    assert decision.value_map.max() == pytest.approx(0.45)
+    assert stage.potential_names == ("fused", "object", "area")
+    assert stage.potentials.shape == (3, N, N)
+    assert stage.potentials[1, 25, 205] == pytest.approx(0.9)
+    assert stage.potentials[2, 205, 35] == pytest.approx(0.8)
+    # another category's peak does not count
+    values["object"] = peak("object", (2, 20), 0.9, channel=(T + 1) % 15)
+    stage = _build("poni", write_model(tmp_path / "q.onnx", "poni", values))
+    decision = stage.select(_snapshot(_channels()), TARGET, None)
+    assert (decision.goal_row, decision.goal_col) == _cell_of_block(20, 3)
+
+
+def test_explored_cells_and_the_one_metre_box_are_never_the_goal(tmp_path):
+    obj = blank("object")
+    obj[T, 12, 12] = 1.0  # the agent's own block (cells 120..129): inside the 1 m box
+    obj[T, 11, 13] = 0.9  # explored
+    obj[T, 3, 12] = 0.3  # unexplored, far: the goal
+    stage = _build("poni", write_model(tmp_path / "p.onnx", "poni", {"object": obj}))
+    channels = _channels(explored_box=(105, 140, 125, 140))  # covers block (11, 13)
+    decision = stage.select(_snapshot(channels), TARGET, None)
+    assert (decision.goal_row, decision.goal_col) == _cell_of_block(3, 12)
+    fused = stage.potentials[0]
+    assert fused[100:141, 100:141].max() == 0.0  # the (2 * 20 + 1)^2 box round cell (120, 120)
+    assert fused[channels[ONLINE_EXPLORED] >= 0.5].max() == 0.0
+    # The crop is centred on the agent: 40 cells further, the same blocks lie 40 cells further.
+    stage.reset(TARGET)
+    elsewhere = _snapshot(_channels((150, 170, 150, 170)), row=160.5, col=160.5)
+    decision = stage.select(elsewhere, TARGET, None)
+    assert (decision.goal_row, decision.goal_col) == (40 + 30, 40 + 120)
+
+
+def test_lrognav_fuses_by_weight_and_maps_o2r_into_zero_one(tmp_path):
+    values = {
+        "object": peak("object", (2, 20), 0.9, channel=T),
+        "area": peak("area", (20, 3), 0.6),
+        "o2r": peak("o2r", (20, 20), 1.0, channel=T),  # (1 + 1) / 2 = 1 after mapping
+    }
+    path = write_model(tmp_path / "l.onnx", "lrognav", values)
+    stage = _build("lrognav", path)
+    decision = stage.select(_snapshot(_channels()), TARGET, None)
+    assert (decision.goal_row, decision.goal_col) == _cell_of_block(20, 20)
+    assert decision.value_map.max() == pytest.approx(1.0 / 3.0, abs=1e-6)
+    assert stage.potential_names == ("fused", "object", "area", "o2r")
+    o2r = stage.potentials[3]
+    assert o2r.min() == 0.0 and o2r[205, 205] == pytest.approx(1.0)
+    # weights pick the head
+    stage = _build("lrognav", path, object_weight=1.0, area_weight=0.0, o2r_weight=0.0)
+    decision = stage.select(_snapshot(_channels()), TARGET, None)
+    assert (decision.goal_row, decision.goal_col) == _cell_of_block(2, 20)
+    assert decision.value_map.max() == pytest.approx(0.9)
+
+
+def test_uncertainty_fusion_trusts_the_confident_head(tmp_path):
+    values = {
+        "object": peak("object", (2, 20), 0.9, channel=T),
+        "area": peak("area", (20, 3), 0.6),
+        "o2r": blank("o2r", value=-1.0),
+        "log_sigma_object": blank("object"),
+        "log_sigma_area": blank("area"),
+        "log_sigma_o2r": blank("area"),  # one channel: shared by every category
+    }
+    values["log_sigma_object"][T, 2, 20] = 8.0  # unsure of its peak
+    path = write_model(tmp_path / "u.onnx", "lrognav", values)
+    weighted = _build("lrognav", path)
+    uncertain = _build("lrognav", path, fusion="uncertainty")
+    snap = _snapshot(_channels())
+    d = weighted.select(snap, TARGET, None)
+    assert (d.goal_row, d.goal_col) == _cell_of_block(2, 20)  # 0.3 against 0.2
+    d = uncertain.select(snap, TARGET, None)
+    assert (d.goal_row, d.goal_col) == _cell_of_block(20, 3)
+    assert uncertain.fusion.uncertainty
+
+
+def test_uncertainty_without_log_sigma_outputs_fuses_by_weight(tmp_path, caplog):
+    path = write_model(tmp_path / "l.onnx", "lrognav")
+    with caplog.at_level(logging.WARNING):
+        stage = _build("lrognav", path, fusion="uncertainty")
+    assert not stage.fusion.uncertainty and stage.fallback_reason is None
+    assert "no log_sigma output" in caplog.text
+
+
+def test_once_the_target_is_mapped_it_goes_there_as_fbe_does(tmp_path):
+    values = {"object": peak("object", (2, 20), 0.9, channel=T)}
+    stage = _build("poni", write_model(tmp_path / "p.onnx", "poni", values))
+    fbe = stages.build("goal", "fbe", {})
+    fbe.reset(TARGET, 0)
+    channels = _channels()
+    channels[ONLINE_CATEGORY_OFFSET + T, 130:133, 110:113] = 1.0
+    snap = _snapshot(channels)
+    ours, theirs = stage.select(snap, TARGET, None), fbe.select(snap, TARGET, None)
+    assert ours.target_found and ours.source == m.GoalSource.TARGET
+    assert ours.outcome == DecisionOutcome.TARGET
+    assert (ours.goal_row, ours.goal_col) == (theirs.goal_row, theirs.goal_col)
+    assert np.array_equal(ours.goal_mask, theirs.goal_mask)
+    assert stage.potentials is None  # the model did not run
+
+
+def test_nothing_left_to_choose_takes_the_frontier_goal(tmp_path):
+    stage = _build("poni", write_model(tmp_path / "z.onnx", "poni"))  # all-zero potentials
+    fbe = stages.build("goal", "fbe", {})
+    fbe.reset(TARGET, 0)
+    snap = _snapshot(_channels())
+    ours, theirs = stage.select(snap, TARGET, None), fbe.select(snap, TARGET, None)
+    assert ours.source == m.GoalSource.FRONTIER and stage.fallback_reason is None
+    assert (ours.goal_row, ours.goal_col) == (theirs.goal_row, theirs.goal_col)
+
+
+def test_decide_every_steps_keeps_the_goal_between_decisions(tmp_path):
+    values = {"object": peak("object", (2, 20), 0.9, channel=T)}
+    stage = _build("poni", write_model(tmp_path / "p.onnx", "poni", values), decide_every_steps=3)
+    outcomes = [stage.select(_snapshot(_channels(), seq=i), TARGET, None).outcome for i in range(4)]
+    assert outcomes == [DecisionOutcome.NEW_GOAL, *[DecisionOutcome.KEPT] * 2, "new_goal"]
+
+
+def test_a_missing_model_is_fbe_with_its_reason_said_once(tmp_path, caplog):
+    path = tmp_path / "absent.onnx"
+    with caplog.at_level(logging.WARNING):
+        stage = _build("lrognav", path)
+        fbe = stages.build("goal", "fbe", {})
+        fbe.reset(TARGET, 0)
+        for seq in range(3):
+            snap = _snapshot(_channels(), seq=seq)
+            ours, theirs = stage.select(snap, TARGET, None), fbe.select(snap, TARGET, None)
+            assert (ours.goal_row, ours.goal_col, ours.source, ours.outcome) == (
+                theirs.goal_row,
+                theirs.goal_col,
+                theirs.source,
+                theirs.outcome,
+            )
+    assert "no such file" in stage.fallback_reason and str(path) in stage.fallback_reason
+    warnings = [r for r in caplog.records if r.levelno == logging.WARNING]
+    assert len(warnings) == 1 and "falls back to fbe" in warnings[0].getMessage()
+    assert stage.map_channels(TARGET) == fbe.map_channels(TARGET)
+    assert stage.potentials is None
+
+
+def test_a_run_that_raises_falls_back_for_good(tmp_path, caplog):
+    stage = _build("poni", write_model(tmp_path / "p.onnx", "poni"))
+
+    def broken(_inputs):
+        raise RuntimeError("device lost")
+
+    stage.model.run = broken
+    with caplog.at_level(logging.WARNING):
+        first = stage.select(_snapshot(_channels(), seq=0), TARGET, None)
+        stage.select(_snapshot(_channels(), seq=1), TARGET, None)
+    assert first.source == m.GoalSource.FRONTIER
+    assert stage.model is None and "device lost" in stage.fallback_reason
+    assert caplog.text.count("falls back to fbe") == 1
+
+
+def test_a_poni_model_cannot_serve_lrognav(tmp_path):
+    stage = _build("lrognav", write_model(tmp_path / "p.onnx", "poni"))
+    assert stage.model is None and "o2r" in stage.fallback_reason
+
+
+def test_the_default_model_lives_in_models_dir():
+    assert default_model_path("lrognav").name == "lrognav-tiny.onnx"
+    assert default_model_path("poni").name == "poni.onnx"
+    assert default_model_path("poni").parent.name == "models"
+
+
+def test_the_room_belief_reaches_the_model_as_tokens(tmp_path):
+    stage = _build("lrognav", write_model(tmp_path / "l.onnx", "lrognav"))
+    seen = []
+    run = stage.model.run
+
+    def spy(inputs):
+        seen.append((inputs.room_index.tolist(), inputs.room_weight.tolist()))
+        return run(inputs)
+
+    stage.model.run = spy
+    belief = belief_message([(2, 0.7), (0, 0.2)])
+    stage.select(_snapshot(_channels()), TARGET, belief)
+    assert seen[0][0] == [2, 0, 19] and seen[0][1] == pytest.approx([0.7, 0.2, 0.0])
+    assert belief_pairs(belief) == [(2, 0.7), (0, pytest.approx(0.2))]
+    assert belief_pairs(None) == []
+
+
+def test_gt_rooms_report_the_true_room_through_the_confusion_model():
+    rooms = build_ground_truth(GroundTruthRoomSettings(confusion_accuracy=1.0, seed=3))
+    rooms.reset(0)
+    belief = rooms.classify(Frame(seq=4, truth_room=5))
+    assert belief.rooms[0].room == GIBSON_ROOMS[5] and belief.rooms[0].probability > 0.9
+    assert belief.seq == 4 and belief.backend == "gt"
+    assert rooms.classify(Frame(seq=5, truth_room=-1)).rooms == ()
+    # seeded: the same episode draws the same beliefs
+    a = build_ground_truth(GroundTruthRoomSettings(seed=1))
+    b = build_ground_truth(GroundTruthRoomSettings(seed=1))
+    a.reset(7), b.reset(7)
+    assert a.classify(Frame(seq=0, truth_room=2)) == b.classify(Frame(seq=0, truth_room=2))
