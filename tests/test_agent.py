@@ -19,7 +19,7 @@ from lrognav.agent import (
     mapper_config_for,
     quantize_map,
 )
-from lrognav.categories import ONLINE_CATEGORY_OFFSET, goal_index
+from lrognav.categories import GIBSON_ROOMS, ONLINE_CATEGORY_OFFSET, goal_index
 from lrognav.lockstep import JoinEvent, SeqJoiner
 from lrognav.stages import Frame
 
@@ -146,3 +146,54 @@ def test_the_incremental_wire_map_equals_quantising_the_whole_map():
             assert np.array_equal(snap.channels, dequantize_map(snap.channels_u8))
             assert not snap.channels.flags.writeable
             obs = sim.step((1, 2, 1, 3)[i % 4])
+
+
+def test_a_method_that_reads_rooms_gets_the_gt_rooms_belief_of_each_frame(tmp_path):
+    """In process, lrognav reads a room belief: the ``rooms`` backend's (gt: the simulator's true
+    room through the confusion model) unless the caller gives one."""
+    from lrognav.world.episodes import sample_episodes
+    from lrognav.world.procedural import generate_house
+    from lrognav.world.simulator import Simulator, SimulatorConfig
+    from tests.onnx_models import write_model
+
+    model = write_model(tmp_path / "l.onnx", "lrognav")
+    agent = ObjectNavAgent(
+        AgentConfig(
+            method="lrognav",
+            policy_settings={"model_path": str(model), "threads": 1},
+            rooms_settings={"confusion_accuracy": 1.0},
+        )
+    )
+    assert agent.config.reads_rooms and not AgentConfig().reads_rooms
+    assert ObjectNavAgent(AgentConfig()).rooms is None
+    seen: list[m.RoomBelief | None] = []
+    select = agent.policy.select
+
+    def spy(snapshot, target, belief):
+        seen.append(belief)
+        return select(snapshot, target, belief)
+
+    agent.policy.select = spy
+    house = generate_house(2)
+    ep = sample_episodes(house, 1, seed=0)[0]
+    with Simulator(SimulatorConfig(width=160, height=120)) as sim:
+        obs = sim.reset(house, ep)
+        agent.reset(ep.goal_category, 0)
+        frames, truths = [], []
+        for _ in range(3):
+            frame = sim.frame(obs)
+            frames.append(frame)
+            truths.append(house.room_category_at(obs.pose.x_m, obs.pose.y_m))
+            record = agent.act(frame)
+            assert record.goal.method == "lrognav" and record.goal.fallback_reason is None
+            obs = sim.step(record.action)
+        given = m.RoomBelief(rooms=(m.RoomScore(room="kitchen", probability=1.0),))
+        agent.act(sim.frame(obs), given)
+    assert [f.truth_room for f in frames] == truths  # the room of the agent's true cell
+    assert any(t >= 0 for t in truths)
+    for frame, belief in zip(frames, seen, strict=False):
+        if frame.truth_room >= 0:  # accuracy 1: the true room comes first
+            assert belief.rooms[0].room == GIBSON_ROOMS[frame.truth_room]
+        else:
+            assert belief.rooms == ()
+    assert seen[-1] is given

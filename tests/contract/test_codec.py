@@ -170,6 +170,20 @@ def test_wrong_schema_for_the_topic():
     _fails(payload, DecodeFailure.WRONG_SCHEMA, expected=m.VelocityCommand)
 
 
+def test_an_older_version_that_the_newer_extends_reads_as_the_newer():
+    """LongTermGoal/v2 adds defaulted fields to v1: a v1 publisher (examples/, a recording)
+    still reaches a topic that carries v2; the newer payload never passes as the older."""
+    old = SAMPLES["LongTermGoal/v1"]
+    payload = codec.encode(old)
+    got = codec.decode(payload, m.LongTermGoal, codec.encoding_of(m.LongTermGoalV1))
+    assert type(got) is m.LongTermGoal
+    assert got.method == "" and got.fallback_reason is None
+    assert got.model_dump(include=set(m.LongTermGoalV1.model_fields)) == old.model_dump()
+    assert type(codec.decode(payload)) is m.LongTermGoalV1  # no topic: what it says it is
+    newer = codec.encode(SAMPLES["LongTermGoal/v2"])
+    _fails(newer, DecodeFailure.WRONG_SCHEMA, expected=m.LongTermGoalV1)
+
+
 def test_encoding_must_agree_with_payload():
     payload = codec.encode(SAMPLES["Odometry/v1"])
     _fails(payload, DecodeFailure.ENCODING_MISMATCH, encoding=codec.encoding_of(m.VelocityCommand))
