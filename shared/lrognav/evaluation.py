@@ -58,6 +58,7 @@ class EvalConfig:
     failure_pictures: bool = True
     height_band: str = HEIGHT_BAND_DEFAULT
     data_dir: str | None = None
+    model_path: str = ""  # a learned method's ONNX file ("" = the shipped one)
 
     def __post_init__(self) -> None:
         from lrognav import stages
@@ -83,6 +84,8 @@ class EpisodeRow:
     actions: list[int] = field(default_factory=list)
     # Steps whose motion was blocked (the body touched geometry); -1 in rows from before.
     collisions: int = -1
+    # A learned method that could not run its model explored with FBE; why (None: it ran).
+    fallback_reason: str | None = None
 
     @property
     def key(self) -> tuple[str, str]:
@@ -218,6 +221,7 @@ class _EpisodeRunner:
                 seed=cfg.seed,
                 map_size_cells=cfg.map_size_cells,
                 height_band=cfg.height_band,
+                policy_settings={"model_path": cfg.model_path} if cfg.model_path else {},
             )
         )
         agent.reset(ep.goal_category)
@@ -247,6 +251,7 @@ class _EpisodeRunner:
             wall_s=time.perf_counter() - t0,
             actions=actions,
             collisions=len(hits),
+            fallback_reason=getattr(agent.policy, "fallback_reason", None),
         )
         if cfg.failure_pictures and not r.success:
             _failure_picture(house, path, row, Path(out_dir), hits)

@@ -171,6 +171,12 @@ def register_eval(sub: argparse._SubParsersAction) -> None:
         "--episodes-dir", type=Path, help="folder of <Scene>_episodes.json.gz (SemExp format)"
     )
     p.add_argument("--rooms-dir", type=Path, help="3D Scene Graph .scn folder (rooms; optional)")
+    p.add_argument(
+        "--model-path",
+        default="",
+        help="ONNX model of a learned method (poni, lrognav; default: the shipped one). Rows "
+        "record fallback_reason when it could not run and the episode explored with FBE",
+    )
     p.add_argument("--size", default="160x120", help="camera WxH (default 160x120)")
     p.add_argument("--max-steps", type=int, default=500)
     p.add_argument("--map-size-cells", type=int, default=480, help="agent map side, 5 cm cells")
@@ -227,6 +233,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
         max_steps=args.max_steps,
         map_size_cells=args.map_size_cells,
         failure_pictures=not args.no_failure_pictures,
+        model_path=args.model_path,
         **({"height_band": args.height_band} if args.height_band else {}),
     )
     total = sum(len(j.episode_indices) for j in jobs)
@@ -289,6 +296,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
         "max_steps": args.max_steps,
         "seed": args.seed,
         "height_band": cfg.height_band,
+        "model_path": cfg.model_path,
         "wall_s": time.time() - t0,
         "metrics": "SemExp: success = STOP within 0.1 m geodesic of the goal cells dilated by 1 m; "
         "spl_semexp: SPL as SemExp and PONI compute it (start distance + 1 m; the rows' "

@@ -3,7 +3,9 @@
 Consumes evaluation jobs (:mod:`lrognav.evaluation`); starts the stack as child processes (as
 ``lrognav demo`` does), resets the sim to each episode over its queryable, waits for the episode
 to end on ``episode/status`` and turns the status into a result row. The actions of each episode
-are recorded from ``cmd/action`` so they can be compared with the in-process agent's.
+are recorded from ``cmd/action`` so they can be compared with the in-process agent's, and the
+goal predictor's ``fallback_reason`` from ``goal/long_term`` (a learned method that explored with
+FBE says so in its rows).
 """
 
 from __future__ import annotations
@@ -31,15 +33,23 @@ class _EpisodeWatch:
         self.status: m.EpisodeStatus | None = None
         self.ended = threading.Event()
         self.episode_id: str | None = None
+        self.fallback_reason: str | None = None
         bus.subscribe(topic("cmd/action"), self._on_action)
         bus.subscribe(topic("episode/status"), self._on_status)
+        bus.subscribe(topic("goal/long_term"), self._on_goal)
 
     def start(self, episode_id: str) -> None:
         with self.lock:
             self.episode_id = episode_id
             self.actions = {}
             self.status = None
+            self.fallback_reason = None
             self.ended.clear()
+
+    def _on_goal(self, g: m.LongTermGoal, _raw) -> None:
+        if g.fallback_reason is not None:
+            with self.lock:
+                self.fallback_reason = g.fallback_reason
 
     def _on_action(self, a: m.ActionCommand, _raw) -> None:
         with self.lock:
@@ -76,6 +86,7 @@ def evaluate_distributed(
         "LROGNAV_SIM_SEED": str(cfg.seed),
         "LROGNAV_GOAL_PREDICTOR_METHOD": cfg.method,
         "LROGNAV_GOAL_PREDICTOR_SEED": str(cfg.seed),
+        "LROGNAV_GOAL_PREDICTOR_MODEL_PATH": cfg.model_path,
         "LROGNAV_PERCEPTION_BACKEND": cfg.perception,
         "LROGNAV_PERCEPTION_SEED": str(cfg.seed),
         "LROGNAV_MAPPER_MAP_SIZE_CELLS": str(cfg.map_size_cells),
@@ -136,6 +147,7 @@ def _run_one(
     with watch.lock:
         s = watch.status
         actions = [watch.actions[k] for k in sorted(watch.actions)]
+        fallback_reason = watch.fallback_reason
     assert s is not None and s.success is not None and s.spl is not None and s.dts_m is not None
     start = reply.geodesic_distance_m
     spl_poni = (
@@ -155,4 +167,5 @@ def _run_one(
         outcome=s.outcome.value if s.outcome else "",
         wall_s=time.perf_counter() - t0,
         actions=actions,
+        fallback_reason=fallback_reason,
     )
