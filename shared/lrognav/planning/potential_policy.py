@@ -137,7 +137,10 @@ class PotentialPolicyStage:
         self.fbe = MapPolicyStage(self.frontier, seed)  # what the stage is once it falls back
         self.model: OnnxPotentialModel | None = None
         self.fallback_reason: str | None = None
-        self.potentials: np.ndarray | None = None
+        self._potentials: np.ndarray | None = None
+        # What the potentials stack is made of, kept until someone reads it (mapping the heads
+        # back to the grid costs more than the argmax needs; the in-process agent never asks).
+        self._pending: tuple | None = None
         self._o2r_score: np.ndarray | None = None
         self._decision: GoalDecision | None = None
         self._decided_step = 0
@@ -146,6 +149,19 @@ class PotentialPolicyStage:
             self._fall_back(fallback_reason or "no model")
         else:
             self._use(model)
+
+    @property
+    def potentials(self) -> np.ndarray | None:
+        if self._pending is not None:
+            goal_map, planes, window, shape = self._pending
+            stack = np.stack([goal_map, *(potential_to_map(p, window, shape) for p in planes)])
+            stack.flags.writeable = False
+            self._potentials, self._pending = stack, None
+        return self._potentials
+
+    @potentials.setter
+    def potentials(self, value: np.ndarray | None) -> None:
+        self._potentials, self._pending = value, None
 
     @property
     def potential_names(self) -> tuple[str, ...]:
@@ -240,7 +256,8 @@ class PotentialPolicyStage:
             self._fall_back(f"{type(exc).__name__}: {exc}")
             decision = None
         if decision is None:
-            self.potentials = None if self.model is None else self.potentials
+            if self.model is None:
+                self.potentials = None
             decision = self.frontier.explore(channels, row, col, step)
         self._decision = decision
         self._decided_step = step
@@ -277,22 +294,15 @@ class PotentialPolicyStage:
             for head in self.fusion.weights():
                 sigma = out[LOG_SIGMA_PREFIX + head]
                 log_sigma[head] = sigma[t] if sigma.shape[0] > 1 else sigma[0]
-        fused = self.fusion.fuse(planes, log_sigma)
-
-        def on_map(p: np.ndarray) -> np.ndarray:
-            return potential_to_map(p, window, shape)
-
-        goal_map = on_map(fused)
+        goal_map = potential_to_map(self.fusion.fuse(planes, log_sigma), window, shape)
         goal_map[channels[ONLINE_EXPLORED] >= 0.5] = 0.0
         ar = min(max(int(row), 0), shape[0] - 1)
         ac = min(max(int(col), 0), shape[1] - 1)
         r = round(MASK_SIZE_M / snapshot.resolution_m)
         goal_map[max(ar - r, 0) : ar + r + 1, max(ac - r, 0) : ac + r + 1] = 0.0
         goal_map.flags.writeable = False
-        self.potentials = np.stack(
-            [goal_map, *(on_map(planes[k]) for k in self.potential_names[1:])]
-        )
-        self.potentials.flags.writeable = False
+        heads = [planes[k] for k in self.potential_names[1:]]
+        self._potentials, self._pending = None, (goal_map, heads, window, shape)
         best = int(np.argmax(goal_map))
         if not goal_map.flat[best] > 0:
             return None
