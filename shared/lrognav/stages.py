@@ -15,8 +15,10 @@ Stage kinds:
 - ``segmenter``: ``segment(frame) -> labels`` (H, W) uint8 in the :mod:`lrognav.categories` label
   convention; reads ``frame.rgb`` and ``frame.depth_m`` (the ``gt`` backend reads the simulator's
   ``frame.truth_labels`` instead).
-- ``rooms``: ``classify(frame) -> RoomBelief`` (most likely rooms first). The perception issue
-  adds its backends; the goal predictor already takes the belief as a side input.
+- ``rooms``: ``classify(frame) -> RoomBelief`` (most likely rooms first). ``gt`` (the
+  simulator's true room, ``frame.truth_room``, through the training data's confusion model)
+  stands in until the perception issue adds classifiers; the in-process agent runs it for a
+  goal backend that reads ``perception/room``, the goal predictor takes the latest belief.
 - ``goal``: ``select(snapshot, target, room_belief) -> GoalDecision``; ``room_belief`` is the
   latest ``perception/room`` value (not joined to the frame) or None.
 """

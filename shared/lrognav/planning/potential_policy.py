@@ -32,6 +32,7 @@ Fallback. A model file that is missing or does not load, or a run that raises, i
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 from dataclasses import dataclass
 from pathlib import Path
@@ -43,7 +44,12 @@ from lrognav import models_dir
 from lrognav.categories import ONLINE_EXPLORED, goal_index
 from lrognav.learning.inputs import inputs_from_online_map, potential_to_map
 from lrognav.mapping.snapshot import MapSnapshot
-from lrognav.onnx_model import LOG_SIGMA_PREFIX, ModelLoadError, OnnxPotentialModel
+from lrognav.onnx_model import (
+    HEADS_OF_METHOD,
+    LOG_SIGMA_PREFIX,
+    ModelLoadError,
+    OnnxPotentialModel,
+)
 from lrognav.perception.rooms import belief_pairs
 from lrognav.planning.goal_backends import MapPolicyStage
 from lrognav.planning.policies import (
@@ -168,34 +174,21 @@ class PotentialPolicyStage:
         return POTENTIAL_NAMES[self.method]
 
     def _use(self, model: OnnxPotentialModel) -> None:
-        needs = {"poni": ("object", "area"), "lrognav": ("object", "area", "o2r")}[self.method]
-        missing = [h for h in needs if h not in model.outputs]
+        missing = [h for h in HEADS_OF_METHOD[self.method] if h not in model.outputs]
         if missing:
             self._fall_back(f"{model.path}: the {self.method} policy needs outputs {missing}")
             return
-        if self.fusion.uncertainty:
-            lacking = [
-                h for h in self.fusion.weights() if LOG_SIGMA_PREFIX + h not in model.outputs
-            ]
-            if lacking:
-                log.warning(
-                    "%s: no log_sigma output for %s; fusing by weight instead of uncertainty",
-                    model.path,
-                    ", ".join(lacking),
-                )
-                self.fusion = Fusion(
-                    self.fusion.object_weight,
-                    self.fusion.area_weight,
-                    self.fusion.o2r_weight,
-                    uncertainty=False,
-                    o2r_negative=self.fusion.o2r_negative,
-                )
-        self.fusion = Fusion(
-            self.fusion.object_weight,
-            self.fusion.area_weight,
-            self.fusion.o2r_weight,
-            uncertainty=self.fusion.uncertainty,
-            o2r_negative=model.o2r_negative,
+        uncertainty = self.fusion.uncertainty
+        lacking = [h for h in self.fusion.weights() if LOG_SIGMA_PREFIX + h not in model.outputs]
+        if uncertainty and lacking:
+            log.warning(
+                "%s: no log_sigma output for %s; fusing by weight instead of uncertainty",
+                model.path,
+                ", ".join(lacking),
+            )
+            uncertainty = False
+        self.fusion = dataclasses.replace(
+            self.fusion, uncertainty=uncertainty, o2r_negative=model.o2r_negative
         )
         self.model = model
         self._o2r_score = _o2r_scores(model.card)
