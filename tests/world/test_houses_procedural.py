@@ -261,3 +261,17 @@ def test_furniture_comes_from_the_statistics_table() -> None:
     h = generate_house(1, stats=stats)
     assert {o.category for o in h.objects} <= set(GOAL_CATEGORIES) | essentials
     assert len({o.category for o in h.objects} & set(GOAL_CATEGORIES)) >= 5
+
+
+def test_room_category_at_a_world_point():
+    from lrognav.categories import GIBSON_ROOMS
+
+    house = generate_house(2)
+    room = house.rooms[0]
+    rows, cols = np.nonzero(house.room_map == room.instance_id)
+    x, y = house.cell_to_world(rows[0], cols[0])
+    assert house.room_category_at(x, y) == GIBSON_ROOMS.index(room.category)
+    rows, cols = np.nonzero(house.room_map == NO_INSTANCE)
+    x, y = house.cell_to_world(rows[0], cols[0])
+    assert house.room_category_at(x, y) == -1
+    assert house.room_category_at(house.origin_x_m - 1.0, house.origin_y_m) == -1
