@@ -9,6 +9,7 @@ from pathlib import Path
 from lrognav import stages
 from lrognav.cli import CliError
 from lrognav.config import DEFAULT_ROUTER_ENDPOINT
+from lrognav.mapping.mapper import HEIGHT_BANDS_M
 from lrognav.stages import StageKind
 
 
@@ -170,6 +171,12 @@ def register_eval(sub: argparse._SubParsersAction) -> None:
         "--episodes-dir", type=Path, help="folder of <Scene>_episodes.json.gz (SemExp format)"
     )
     p.add_argument("--rooms-dir", type=Path, help="3D Scene Graph .scn folder (rooms; optional)")
+    p.add_argument(
+        "--model-path",
+        default="",
+        help="ONNX model of a learned method (poni, lrognav; default: the shipped one). Rows "
+        "record fallback_reason when it could not run and the episode explored with FBE",
+    )
     p.add_argument("--size", default="160x120", help="camera WxH (default 160x120)")
     p.add_argument("--max-steps", type=int, default=500)
     p.add_argument("--map-size-cells", type=int, default=480, help="agent map side, 5 cm cells")
@@ -185,7 +192,7 @@ def register_eval(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--no-failure-pictures", action="store_true")
     p.add_argument(
         "--height-band",
-        choices=("lrognav", "semexp"),
+        choices=tuple(HEIGHT_BANDS_M),
         default=None,
         help="mapper obstacle/category height band (default: the mapper's default profile)",
     )
@@ -226,6 +233,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
         max_steps=args.max_steps,
         map_size_cells=args.map_size_cells,
         failure_pictures=not args.no_failure_pictures,
+        model_path=args.model_path,
         **({"height_band": args.height_band} if args.height_band else {}),
     )
     total = sum(len(j.episode_indices) for j in jobs)
@@ -288,6 +296,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
         "max_steps": args.max_steps,
         "seed": args.seed,
         "height_band": cfg.height_band,
+        "model_path": cfg.model_path,
         "wall_s": time.time() - t0,
         "metrics": "SemExp: success = STOP within 0.1 m geodesic of the goal cells dilated by 1 m; "
         "spl_semexp: SPL as SemExp and PONI compute it (start distance + 1 m; the rows' "
