@@ -343,14 +343,16 @@ def inputs_from_online_map(
     window = crop_window(agent_row, agent_col, spec)
     crop = crop_planes(online_to_object_planes(channels), window)
     half = spec.crop_size_cells // 2
-    present, distance_m, direction_rad, _ = nearest_instances(
-        pack_channels(crop), (half, half), spec.resolution_m
-    )
+    code = pack_channels(crop)
+    present, distance_m, direction_rad, _ = nearest_instances(code, (half, half), spec.resolution_m)
     distance, direction = geometry_arrays(present, distance_m, direction_rad)
     room_index, room_weight = belief_arrays(belief)
     llm_index, llm_weight = llm_arrays(o2r_score, target_index, spec.top_k_rooms)
     inputs = ModelInputs(
-        map=block_max(crop, spec.input_size_cells).astype(np.float32),
+        # the OR of packed codes is the block maximum of every channel at once (~1 ms, not ~30)
+        map=unpack_channels(block_or(code, spec.input_size_cells), N_MAP_CHANNELS).astype(
+            np.float32
+        ),
         room_index=room_index,
         room_weight=room_weight,
         llm_room_index=llm_index,
