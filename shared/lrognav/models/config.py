@@ -204,10 +204,17 @@ class ModelConfig:
 CONFIGS: dict[str, ModelConfig] = {
     # One CPU core, about an hour of training: 24 m at 0.25 m cells, 24x24 tokens of 48, three
     # stages (24, 12, 6 tokens a side; window 6, so the last stage is one global window), one
-    # decoder block per stage. Measured on the 2-core dev box (shared with a dataset build),
-    # torch.set_num_threads(1), batch 16, forward+backward+loss+Adam: see MEASURED_STEP_S.
+    # decoder block per stage, 16 features per cell after the final x4 expand (everything at
+    # full resolution is a large share of a CPU step). 2.1 M parameters, 8.4 MB fp32.
+    # Training step, batch 16, forward + backward + loss + Adam, torch.set_num_threads(1), on the
+    # 2-core dev box while other sessions kept its load average near 6 (MEASURED_STEP_S): 1.46 s
+    # of CPU (2.2 s wall), about 0.8 s network and 0.65 s loss (the SSIM and uncertainty terms
+    # over 31 channels at 96 x 96); PONI's UNet at the same size took 1.53 s. That is well above
+    # the ~0.4 s aimed for: about 2 500 steps (40 000 samples) per CPU hour.
     "tiny": ModelConfig(name="tiny", cell_dim=16),
-    # The paper's Swin-B widths at 384x384 (96x96 tokens of 128, window 12).
+    # The paper's Swin-B widths at 384x384 (96x96 tokens of 128, window 12), two blocks per
+    # decoder stage (Swin-Unet's decoder depths; mirroring the encoder's 18 would double the
+    # size): 123.2 M parameters, 493 MB fp32.
     "base": ModelConfig(
         name="base",
         input_size_cells=384,
@@ -220,7 +227,7 @@ CONFIGS: dict[str, ModelConfig] = {
         drop_path=0.2,
     ),
     # PONI's UNet (object + area, sigmoid). Widths 3/4 of PONI's (nsf 32, embedding 64) so the
-    # fp32 file ships under 15 MB.
+    # fp32 file ships under 15 MB: 2.46 M parameters, 9.9 MB.
     "poni": ModelConfig(
         name="poni",
         architecture="unet",
@@ -230,7 +237,7 @@ CONFIGS: dict[str, ModelConfig] = {
         modal_type_embedding=False,
         rel_pos_bias=False,
     ),
-    # The release's UNet: PONI plus the O2R decoder (tanh), same widths.
+    # The release's UNet: PONI plus the O2R decoder (tanh), same widths: 3.02 M, 12.1 MB.
     "lrog-unet": ModelConfig(
         name="lrog-unet",
         architecture="unet",
@@ -242,8 +249,8 @@ CONFIGS: dict[str, ModelConfig] = {
     ),
 }
 
-# Seconds per training step (batch 16, one thread) measured for the docstring above.
-MEASURED_STEP_S: dict[str, float] = {}
+# CPU seconds per training step (batch 16, one thread, loaded dev box; see the "tiny" comment).
+MEASURED_STEP_S: dict[str, float] = {"tiny": 1.46, "poni": 1.53, "lrog-unet": 2.05}
 
 _PE_OFF = {"ape": False, "rel_pos_bias": False, "channel_pe": False, "modal_type_embedding": False}
 
