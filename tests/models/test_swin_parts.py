@@ -1,0 +1,86 @@
+"""Swin-Unet building blocks: windows, the shift mask, attention to the multimodal tokens."""
+
+from __future__ import annotations
+
+import pytest
+
+torch = pytest.importorskip("torch")
+
+from lrognav.models import CONFIGS, build_model  # noqa: E402
+from lrognav.models.swin_unet import (  # noqa: E402
+    MASK_NEG,
+    PatchExpand,
+    PatchMerging,
+    WindowAttention,
+    shifted_window_mask,
+    window_partition,
+    window_reverse,
+)
+
+torch.set_num_threads(1)
+
+
+def test_window_partition_round_trip_and_order():
+    x = torch.arange(2 * 4 * 4 * 3, dtype=torch.float32).reshape(2, 4, 4, 3)
+    windows = window_partition(x, 2)
+    assert windows.shape == (8, 4, 3)
+    # Window 1 of image 0 is rows 0-1, columns 2-3, row-major inside.
+    assert torch.equal(windows[1], x[0, 0:2, 2:4].reshape(4, 3))
+    assert torch.equal(windows[4], x[1, 0:2, 0:2].reshape(4, 3))
+    assert torch.equal(window_reverse(windows, 2, 4, 4), x)
+
+
+def test_shifted_window_mask_by_hand():
+    # 4x4 grid, window 2, shift 1: the top-left window holds one region (nothing masked), the
+    # bottom-right one four (each token sees only itself).
+    mask = shifted_window_mask(4, 2, 1)
+    assert mask.shape == (4, 4, 4)
+    assert torch.equal(mask[0], torch.zeros(4, 4))
+    expected = torch.full((4, 4), MASK_NEG)
+    expected.fill_diagonal_(0.0)
+    assert torch.equal(mask[3], expected)
+    # Top-right window: columns 2|3 are different regions; rows are one region.
+    row = torch.tensor([[0.0, MASK_NEG], [MASK_NEG, 0.0]])
+    assert torch.equal(mask[1], row.repeat(2, 2))
+
+
+def test_blocks_alternate_w_msa_and_sw_msa():
+    model = build_model(CONFIGS["tiny"])
+    stage0 = model.stages[0]
+    assert [b.shift for b in stage0] == [0, 3]
+    assert stage0[0].attn_mask is None and stage0[1].attn_mask is not None
+    # The last tiny stage is 6x6 = one window: nothing to shift.
+    assert [b.shift for b in model.stages[2]] == [0, 0] and model.stages[2][0].n_windows == 1
+
+
+def test_every_window_attends_to_the_tokens_even_where_the_shift_mask_blocks():
+    torch.manual_seed(0)
+    attn = WindowAttention(dim=8, ws=2, heads=2, rel_pos_bias=True)
+    mask = shifted_window_mask(4, 2, 1)
+    x = torch.randn(2 * 4, 4, 8)
+    k_t, v_t = attn.token_kv(torch.randn(2, 3, 8))
+    assert k_t.shape == v_t.shape == (2, 1, 2, 3, 4)  # (B, one for all windows, heads, T, d)
+    with_tokens = attn(x, 4, mask, (k_t, v_t))
+    without = attn(x, 4, mask, None)
+    assert with_tokens.shape == without.shape == (8, 4, 8)
+    # In the bottom-right window the mask lets each position see only itself; the token columns
+    # carry no mask, so every position there (and in every other window) mixes in the tokens.
+    assert ((with_tokens - without).abs().amax(-1) > 1e-6).all()
+
+
+def test_token_values_reach_every_window():
+    torch.manual_seed(0)
+    attn = WindowAttention(dim=8, ws=2, heads=2, rel_pos_bias=False)
+    mask = shifted_window_mask(4, 2, 1)
+    x = torch.randn(8, 4, 8)
+    tokens = torch.randn(2, 3, 8, requires_grad=True)
+    attn(x, 4, mask, attn.token_kv(tokens))[:4].sum().backward()  # image 0's windows
+    grad = tokens.grad
+    assert grad[0].abs().sum() > 0 and grad[1].abs().sum() == 0  # tokens stay per image
+
+
+def test_patch_merging_and_expand_shapes():
+    x = torch.randn(2, 16, 6)
+    assert PatchMerging(4, 6)(x).shape == (2, 4, 12)
+    assert PatchExpand(4, 6, 2, 3)(x).shape == (2, 64, 3)
+    assert PatchExpand(4, 6, 4, 5)(x).shape == (2, 256, 5)
