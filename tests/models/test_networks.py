@@ -8,7 +8,7 @@ import pytest
 torch = pytest.importorskip("torch")
 
 from lrognav.learning.inputs import HEAD_CHANNELS, INPUT_NAMES, N_MAP_CHANNELS  # noqa: E402
-from lrognav.models import ABLATIONS, CONFIGS, build_model, model_config  # noqa: E402
+from lrognav.models import ABLATIONS, CONFIGS, build_model, export_onnx, model_config  # noqa: E402
 from lrognav.models.config import TOKENS  # noqa: E402
 
 from .helpers import random_inputs  # noqa: E402
@@ -202,20 +202,10 @@ def test_ablation_switches_reach_the_network():
 def export_and_compare(model, tmp_path, batch: int = 2) -> list[str]:
     ort = pytest.importorskip("onnxruntime")
     inputs = random_inputs(model.config, batch, seed=5)
-    path = tmp_path / f"{model.config.name}.onnx"
-    names = list(INPUT_NAMES)
+    path = export_onnx(model, tmp_path / f"{model.config.name}.onnx", inputs)
     outputs = list(model.output_names)
-    torch.onnx.export(
-        model,
-        tuple(inputs[n] for n in names),
-        str(path),
-        input_names=names,
-        output_names=outputs,
-        dynamic_axes={n: {0: "batch"} for n in names + outputs},
-        dynamo=False,
-        opset_version=17,
-    )
     session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    assert not model.training  # exported in eval mode, left as it was
     fed = [i.name for i in session.get_inputs()]
     assert [o.name for o in session.get_outputs()] == outputs
     for b in (batch, 1):  # the batch axis is dynamic
@@ -228,12 +218,6 @@ def export_and_compare(model, tmp_path, batch: int = 2) -> list[str]:
     return fed
 
 
-LEGACY_EXPORT = pytest.mark.filterwarnings(
-    "ignore::DeprecationWarning"
-)  # dynamo=False is the contract
-
-
-@LEGACY_EXPORT
 def test_onnx_parity_tiny(tmp_path):
     model = build(CONFIGS["tiny"])
     # Untrained uncertainty heads are zero; give them weights so the parity check means something.
@@ -243,11 +227,29 @@ def test_onnx_parity_tiny(tmp_path):
     assert export_and_compare(model, tmp_path) == list(INPUT_NAMES)
 
 
-@LEGACY_EXPORT
 def test_onnx_parity_poni(tmp_path):
     model = build(CONFIGS["poni"])
     # The UNet ignores the tokens; the exporter drops inputs a graph does not read.
     assert export_and_compare(model, tmp_path) == ["map"]
+
+
+def test_onnx_without_tokens_reads_only_the_map(tmp_path):
+    onnx = pytest.importorskip("onnx")
+    model = build_model(model_config("tiny", "tokens-none", input_size_cells=48))
+    model.train()
+    path = export_onnx(model, tmp_path / "m.onnx", random_inputs(model.config, 1))
+    assert model.training  # export_onnx puts the mode back
+    graph = onnx.load(str(path)).graph
+    assert [i.name for i in graph.input] == ["map"]
+    assert [o.name for o in graph.output] == list(model.output_names)
+
+
+def test_export_needs_every_input(tmp_path):
+    model = build(CONFIGS["poni"])
+    inputs = random_inputs(model.config, 1)
+    del inputs["distance"]
+    with pytest.raises(ValueError, match="distance"):
+        export_onnx(model, tmp_path / "m.onnx", inputs)
 
 
 def test_unet_file_fits_15_mb():

@@ -8,11 +8,13 @@ Importing this package needs no torch (the config is plain Python); building a m
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import TYPE_CHECKING
 
 from lrognav.models.config import ABLATIONS, CONFIGS, ModelConfig, model_config
 
 if TYPE_CHECKING:
+    import torch
     from torch import nn
 
     from lrognav.models.losses import LossFn
@@ -38,4 +40,54 @@ def loss_for(config: ModelConfig) -> LossFn:
     return _loss_for(config)
 
 
-__all__ = ["ABLATIONS", "CONFIGS", "ModelConfig", "build_model", "loss_for", "model_config"]
+ONNX_OPSET = 17
+
+
+def export_onnx(model: nn.Module, path: str | Path, example: dict[str, torch.Tensor]) -> Path:
+    """Write ``model`` (in eval mode) to ONNX the way the runtime reads it: inputs named
+    ``INPUT_NAMES``, outputs ``model.output_names``, a dynamic batch axis, opset 17, the
+    TorchScript exporter (``dynamo=False``). ``example``: a batch keyed by input name. Inputs the
+    graph does not read (a UNet's tokens, switched-off tokens) are dropped by the exporter:
+    feed a session by its ``get_inputs()`` names (``ModelInputs.feed(names)``).
+    """
+    import warnings
+
+    import torch
+
+    from lrognav.learning.inputs import INPUT_NAMES
+
+    missing = [n for n in INPUT_NAMES if n not in example]
+    if missing:
+        raise ValueError(f"example batch lacks inputs {missing}; it needs {list(INPUT_NAMES)}")
+    path = Path(path)
+    outputs = list(model.output_names)
+    was_training = model.training
+    model.eval()
+    try:
+        with warnings.catch_warnings():
+            # The legacy exporter is the one this project pins; its deprecation notice is noise.
+            warnings.simplefilter("ignore", DeprecationWarning)
+            torch.onnx.export(
+                model,
+                tuple(example[n] for n in INPUT_NAMES),
+                str(path),
+                input_names=list(INPUT_NAMES),
+                output_names=outputs,
+                dynamic_axes={n: {0: "batch"} for n in [*INPUT_NAMES, *outputs]},
+                dynamo=False,
+                opset_version=ONNX_OPSET,
+            )
+    finally:
+        model.train(was_training)
+    return path
+
+
+__all__ = [
+    "ABLATIONS",
+    "CONFIGS",
+    "ModelConfig",
+    "build_model",
+    "export_onnx",
+    "loss_for",
+    "model_config",
+]
