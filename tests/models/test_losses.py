@@ -222,3 +222,31 @@ def test_head_errors_and_loss_for():
     assert errors["area_l1"].item() == pytest.approx(0.5)
     assert loss_for(model_config("tiny")) is lrognav_loss
     assert loss_for(model_config("poni")) is poni_loss
+
+
+def test_learned_log_sigma_settles_at_the_log_error():
+    # d/ds (e exp(-s) + s) = 0 at s = ln e: the uncertainty learns the size of its error.
+    error = grid([[0.1, 0.2, 0.4], [0.8, 0.1, 0.2], [0.4, 0.8, 0.5]])
+    log_sigma = torch.zeros_like(error, requires_grad=True)
+    optimiser = torch.optim.Adam([log_sigma], lr=0.05)
+    for _ in range(400):
+        optimiser.zero_grad()
+        uncertainty_term(error, log_sigma).backward()
+        optimiser.step()
+    assert torch.allclose(log_sigma.detach(), error.log(), atol=0.02)
+
+
+def test_lrognav_loss_trains_the_uncertainty_heads():
+    from lrognav.models import build_model
+
+    from .helpers import learnable_labels, random_inputs
+
+    config = model_config("tiny", "decoders-oa", input_size_cells=32, window_size=4)
+    torch.manual_seed(0)
+    model = build_model(config)
+    inputs = random_inputs(config, 2)
+    loss, _ = lrognav_loss(model(**inputs), learnable_labels(inputs), config)
+    loss.backward()
+    for name in config.decoders:
+        head = model.decoders[name].sigma_head
+        assert head.weight.grad.abs().sum() > 0 and head.bias.grad.abs().sum() > 0, name

@@ -256,3 +256,26 @@ def test_unet_file_fits_15_mb():
     for name in ("poni", "lrog-unet"):
         n = sum(p.numel() for p in build(CONFIGS[name]).state_dict().values())
         assert n * 4 <= 15e6, name
+
+
+# ---- checkpoints and modes --------------------------------------------------------------------
+@pytest.mark.parametrize("name", ["tiny", "lrog-unet"])
+def test_state_dict_round_trip(name):
+    a = build(CONFIGS[name], seed=0)
+    b = build(CONFIGS[name], seed=1)
+    inputs = random_inputs(a.config, 1)
+    assert not torch.equal(run(a, inputs)["object"], run(b, inputs)["object"])
+    b.load_state_dict(a.state_dict())
+    for name_, value in run(a, inputs).items():
+        assert torch.equal(value, run(b, inputs)[name_]), name_
+
+
+def test_drop_path_only_in_training():
+    model = build(CONFIGS["tiny"])
+    inputs = random_inputs(model.config, 4)
+    assert torch.equal(run(model, inputs)["object"], run(model, inputs)["object"])
+    model.train()
+    torch.manual_seed(1)
+    first = run(model, inputs)["object"]
+    torch.manual_seed(2)
+    assert not torch.equal(first, run(model, inputs)["object"])
