@@ -54,3 +54,15 @@ def test_poni_unet_overfits_eight_samples():
     config = model_config("poni", input_size_cells=32)
     first, last, steps = fit(config, lambda loss, outputs, labels: loss.item())
     assert last < first / 5, (first, last, steps)
+
+
+@pytest.mark.slow
+def test_full_tiny_overfits_eight_samples():
+    # The shipped tiny preset itself, three decoders at 96 cells (minutes on one core).
+    config = model_config("tiny", drop_path=0.0)
+
+    def object_error(loss, outputs, labels) -> float:
+        return head_errors(outputs, labels, config)["object_l1"].item()
+
+    first, last, steps = fit(config, object_error)
+    assert last < first / 5, (first, last, steps)
