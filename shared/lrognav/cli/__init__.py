@@ -20,6 +20,7 @@ _COMMAND_MODULES: tuple[str, ...] = (
     "lrognav.cli.sim",
     "lrognav.cli.dataset",
     "lrognav.cli.certs",
+    "lrognav.cli.train",
 )
 
 

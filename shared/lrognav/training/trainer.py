@@ -1,0 +1,748 @@
+"""Training loop of the goal predictor: Adam with step decay, validation, checkpoints, logs.
+
+Consumes training caches (:mod:`lrognav.learning.cache`) and a model configuration
+(:mod:`lrognav.models`); produces a run folder:
+
+- ``last.pt`` (every ``ckpt_every`` steps, at the end, on SIGTERM / Ctrl-C and when
+  ``max_minutes`` runs out) and ``best.pt`` (lowest total validation loss): ``torch.save`` dicts
+  with ``model``, ``config``, ``input_spec``, ``optimizer``, ``scheduler``, ``step``, ``best_val``,
+  ``dataset_meta``, ``training_commit`` (and the rng states, the AMP scaler, the latest validation
+  losses, the run settings);
+- ``train_log.csv``: step, epoch, lr, train and validation totals and terms, samples/s, wall s;
+- ``loss_curves.png``: train and validation curve per term, redrawn at each validation;
+- ``run.json``: configuration, its hash, the caches' meta, git commit, seed, steps, status.
+
+A run folder with ``last.pt`` of the same configuration is resumed: model, optimizer, schedule,
+step and rng states come back, and the data order continues where it stopped (the order depends
+only on the seed and the step, :mod:`lrognav.training.data`).
+
+Schedule (lrog_spec 6, paper "Implementation details": lr 1e-3, x0.1 after 10 and 20 of 30
+epochs): the learning rate is ``lr * 0.1 ** (number of milestones passed)`` with milestones at
+1/3 and 2/3 of the total steps. ``torchrun`` (``WORLD_SIZE`` > 1) trains with DDP, one slice of
+each epoch per rank; only rank 0 validates and writes. AMP (bf16 where the GPU has it, else fp16
+with a gradient scaler) only on CUDA.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from contextlib import nullcontext
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import torch
+from torch.utils.data import DataLoader
+
+from lrognav.learning.inputs import InputSpec
+from lrognav.training.data import (
+    VAL_EPOCH,
+    CacheDataset,
+    ResumableSampler,
+    split_batch,
+    val_indices,
+)
+
+LAST = "last.pt"
+BEST = "best.pt"
+LOG_CSV = "train_log.csv"
+CURVES_PNG = "loss_curves.png"
+RUN_JSON = "run.json"
+GAMMA = 0.1
+MILESTONE_FRACTIONS = (1 / 3, 2 / 3)
+CHECKPOINT_FORMAT = "lrognav.checkpoint/1"
+
+
+class TrainError(RuntimeError):
+    """A run that cannot start or go on: bad data, unknown config, another run's checkpoint."""
+
+
+def models_api() -> SimpleNamespace:
+    """The model package's entry points (one place, so tests can stand a small model in)."""
+    from lrognav.models import build_model
+    from lrognav.models.config import ABLATIONS, CONFIGS, ModelConfig, model_config
+    from lrognav.models.losses import loss_for
+
+    return SimpleNamespace(
+        build_model=build_model,
+        ModelConfig=ModelConfig,
+        CONFIGS=CONFIGS,
+        ABLATIONS=ABLATIONS,
+        model_config=model_config,
+        loss_for=loss_for,
+    )
+
+
+@dataclass
+class TrainOptions:
+    config: str
+    data: Path
+    out: Path
+    ablation: str | None = None
+    val_data: Path | None = None
+    steps: int | None = None
+    epochs: int | None = None
+    batch_size: int = 16
+    lr: float = 1e-3
+    seed: int = 0
+    device: str = "cpu"
+    threads: int | None = None
+    amp: bool = False
+    val_every: int = 1000
+    val_samples: int = 256
+    ckpt_every: int = 1000
+    log_every: int = 50
+    max_minutes: float | None = None
+    num_workers: int = 0
+    progress: bool = True
+    overrides: dict = field(default_factory=dict)
+
+
+# ---- small helpers ------------------------------------------------------------------------------
+def git_commit() -> str:
+    """``git rev-parse HEAD`` of the repository holding this file, ``"unknown"`` without one."""
+    try:
+        out = subprocess.run(
+            ["git", "rev-parse", "HEAD"],
+            cwd=Path(__file__).resolve().parent,
+            capture_output=True,
+            text=True,
+            timeout=10,
+            check=True,
+        )
+        return out.stdout.strip() or "unknown"
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+def learning_rate(base_lr: float, step: int, total_steps: int) -> float:
+    """Step decay: ``base_lr * GAMMA ** k`` after the k-th milestone (1/3, 2/3 of the run)."""
+    passed = sum(step >= milestone for milestone in milestones(total_steps))
+    return base_lr * GAMMA**passed
+
+
+def milestones(total_steps: int) -> list[int]:
+    return [max(1, int(round(f * total_steps))) for f in MILESTONE_FRACTIONS]
+
+
+def save_atomic(obj: object, path: Path) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save(obj, tmp)
+    os.replace(tmp, path)
+
+
+def write_json_atomic(path: Path, data: dict) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(data, indent=1, default=str) + "\n")
+    os.replace(tmp, path)
+
+
+def open_cache(path: Path | None, what: str):  # noqa: ANN201 - TrainingCache
+    from lrognav.learning.cache import TrainingCache
+
+    if path is None:
+        raise TrainError(f"no {what} given")
+    path = Path(path)
+    if not path.is_dir():
+        raise TrainError(f"{what} {path} is not a folder (build one with `lrognav dataset cache`)")
+    try:
+        return TrainingCache(path)
+    except (ValueError, OSError, KeyError) as exc:
+        raise TrainError(f"{what} {path}: {exc}") from None
+
+
+def resolve_config(name: str, ablation: str | None = None, overrides: dict | None = None):  # noqa: ANN201
+    """``model_config`` with one-line errors for an unknown name or ablation."""
+    api = models_api()
+    if name not in api.CONFIGS:
+        raise TrainError(f"unknown config {name!r}; choose one of {', '.join(sorted(api.CONFIGS))}")
+    if ablation is not None and ablation not in api.ABLATIONS:
+        raise TrainError(
+            f"unknown ablation {ablation!r}; choose one of {', '.join(sorted(api.ABLATIONS))}"
+        )
+    try:
+        return api.model_config(name, ablation, **(overrides or {}))
+    except (TypeError, ValueError, KeyError) as exc:
+        raise TrainError(f"config {name!r}: {exc}") from None
+
+
+def check_spec(config, spec: InputSpec, what: str) -> None:  # noqa: ANN001
+    size = getattr(config, "input_size_cells", spec.input_size_cells)
+    if size != spec.input_size_cells:
+        raise TrainError(
+            f"{what} holds {spec.input_size_cells}-cell inputs, the model wants {size}: build a "
+            "cache at the model's input size"
+        )
+    k = getattr(config, "top_k_rooms", spec.top_k_rooms)
+    if k != spec.top_k_rooms:
+        raise TrainError(f"{what} has top_k_rooms {spec.top_k_rooms}, the model wants {k}")
+
+
+def dataset_meta(cache, path: Path) -> dict:  # noqa: ANN001
+    """What a run records of a cache: its folder, size, spec and sources (config hashes, houses)."""
+    meta = {k: v for k, v in cache.meta.items() if k != "o2r_score"}
+    meta["path"] = str(Path(path).resolve())
+    meta["examples"] = len(cache)
+    meta["config_hashes"] = [s.get("config_hash") for s in cache.meta.get("sources", [])]
+    return meta
+
+
+def terms_to_floats(terms: dict) -> dict[str, float]:
+    return {
+        k: float(v.detach().float().item() if torch.is_tensor(v) else v) for k, v in terms.items()
+    }
+
+
+class _StopFlag:
+    """Set by SIGTERM (and SIGINT under torchrun, which forwards it); read once per step."""
+
+    def __init__(self) -> None:
+        self.reason: str | None = None
+        self._old: dict[int, object] = {}
+
+    def install(self) -> None:
+        if threading_main():
+            self._old[signal.SIGTERM] = signal.signal(signal.SIGTERM, self._handler)
+
+    def restore(self) -> None:
+        for sig, handler in self._old.items():
+            signal.signal(sig, handler)  # type: ignore[arg-type]
+        self._old.clear()
+
+    def _handler(self, signum: int, _frame: object) -> None:
+        self.reason = f"signal {signal.Signals(signum).name}"
+
+
+def threading_main() -> bool:
+    import threading
+
+    return threading.current_thread() is threading.main_thread()
+
+
+# ---- logs ---------------------------------------------------------------------------------------
+class RunLog:
+    """``train_log.csv`` rows (kept in memory too, for the curves), resumable at a step."""
+
+    def __init__(self, path: Path, resume_step: int | None) -> None:
+        self.path = path
+        self.rows: list[dict] = []
+        self.fields: list[str] | None = None
+        if resume_step is not None and path.is_file():
+            with path.open(newline="") as f:
+                reader = csv.DictReader(f)
+                self.fields = list(reader.fieldnames or []) or None
+                for row in reader:
+                    try:
+                        if int(row["step"]) <= resume_step:
+                            self.rows.append(row)
+                    except (KeyError, ValueError):
+                        continue
+            self._rewrite()
+        elif path.exists():
+            path.unlink()
+
+    @staticmethod
+    def fields_for(terms: list[str]) -> list[str]:
+        head = ["step", "epoch", "lr", "train_total", *(f"train_{t}" for t in terms)]
+        return [*head, "val_total", *(f"val_{t}" for t in terms), "samples_per_s", "wall_s"]
+
+    def _rewrite(self) -> None:
+        if self.fields is None:
+            return
+        tmp = self.path.with_name(self.path.name + ".tmp")
+        with tmp.open("w", newline="") as f:
+            writer = csv.DictWriter(f, self.fields, extrasaction="ignore")
+            writer.writeheader()
+            writer.writerows(self.rows)
+        os.replace(tmp, self.path)
+
+    def append(self, row: dict, terms: list[str]) -> None:
+        fields = self.fields_for(terms)
+        row = {k: _fmt(v) for k, v in row.items()}
+        self.rows.append(row)
+        if self.fields != fields:
+            self.fields = fields
+            self._rewrite()
+            return
+        with self.path.open("a", newline="") as f:
+            csv.DictWriter(f, self.fields, extrasaction="ignore").writerow(row)
+
+    def plot(self, path: Path) -> None:
+        plot_curves(self.rows, path)
+
+
+def _fmt(value: object) -> object:
+    if isinstance(value, float):
+        return f"{value:.6g}"
+    return value
+
+
+def plot_curves(rows: list[dict], path: Path) -> None:
+    """One panel per loss term (total first): train and validation against the step."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    if not rows:
+        return
+    names = [k[len("train_") :] for k in rows[0] if k.startswith("train_")]
+    if not names:
+        return
+    n = len(names)
+    cols = min(n, 3)
+    nrows = math.ceil(n / cols)
+    fig, axes = plt.subplots(nrows, cols, figsize=(4.2 * cols, 3.2 * nrows), squeeze=False)
+    for ax, name in zip(axes.flat, names, strict=False):
+        for split, style in (("train", "-"), ("val", "o-")):
+            pts = [
+                (float(r["step"]), float(r[f"{split}_{name}"]))
+                for r in rows
+                if r.get(f"{split}_{name}") not in (None, "")
+            ]
+            if pts:
+                xs, ys = zip(*pts, strict=True)
+                ax.plot(xs, ys, style, label=split, markersize=3)
+        ax.set_title(name)
+        ax.set_xlabel("step")
+        ax.grid(alpha=0.3)
+        if any(float(r[f"train_{name}"]) > 0 for r in rows if r.get(f"train_{name}")):
+            ax.set_yscale("log")
+        ax.legend(fontsize=8)
+    for ax in list(axes.flat)[n:]:
+        ax.axis("off")
+    fig.tight_layout()
+    tmp = path.with_name(path.stem + ".tmp.png")
+    fig.savefig(tmp, dpi=90)
+    plt.close(fig)
+    os.replace(tmp, path)
+
+
+# ---- the loop -----------------------------------------------------------------------------------
+@dataclass
+class _Dist:
+    world: int = 1
+    rank: int = 0
+    local_rank: int = 0
+
+    @property
+    def main(self) -> bool:
+        return self.rank == 0
+
+    @property
+    def active(self) -> bool:
+        return self.world > 1
+
+
+def _dist_from_env() -> _Dist:
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if world <= 1:
+        return _Dist()
+    return _Dist(world, int(os.environ.get("RANK", "0")), int(os.environ.get("LOCAL_RANK", "0")))
+
+
+def _device(opts: TrainOptions, dist: _Dist) -> torch.device:
+    if opts.device == "cuda":
+        if not torch.cuda.is_available():
+            raise TrainError("--device cuda but torch sees no CUDA device")
+        if dist.active:
+            torch.cuda.set_device(dist.local_rank)
+            return torch.device("cuda", dist.local_rank)
+        return torch.device("cuda")
+    if opts.device != "cpu":
+        raise TrainError(f"--device must be cpu or cuda, got {opts.device!r}")
+    return torch.device("cpu")
+
+
+def _unwrap(model: torch.nn.Module) -> torch.nn.Module:
+    return model.module if hasattr(model, "module") else model
+
+
+def evaluate(model, loader, loss_for, config, device, autocast) -> dict[str, float]:  # noqa: ANN001
+    """The loss terms (and ``total``) averaged over every example of ``loader``."""
+    was_training = model.training
+    model.eval()
+    sums: dict[str, float] = {}
+    count = 0
+    with torch.no_grad():
+        for batch in loader:
+            inputs, labels = split_batch(batch, device)
+            with autocast():
+                outputs = model(**inputs)
+            outputs = {k: v.float() for k, v in outputs.items()}
+            total, terms = loss_for(outputs, labels, config)
+            n = int(inputs["map"].shape[0])
+            values = {"total": float(total.detach().float().item()), **terms_to_floats(terms)}
+            for k, v in values.items():
+                sums[k] = sums.get(k, 0.0) + v * n
+            count += n
+    model.train(was_training)
+    return {k: v / max(count, 1) for k, v in sums.items()}
+
+
+def train(opts: TrainOptions, log=print) -> dict:  # noqa: ANN001, C901, PLR0912, PLR0915
+    """Train (or resume) the run in ``opts.out``; returns a summary dict (also in run.json)."""
+    t_start = time.perf_counter()
+    for flag, value in (
+        ("--batch-size", opts.batch_size),
+        ("--val-every", opts.val_every),
+        ("--ckpt-every", opts.ckpt_every),
+        ("--log-every", opts.log_every),
+    ):
+        if value <= 0:
+            raise TrainError(f"{flag} must be positive, got {value}")
+    if opts.steps is not None and opts.epochs is not None:
+        raise TrainError("give --steps or --epochs, not both")
+    if opts.steps is not None and opts.steps <= 0 or opts.epochs is not None and opts.epochs <= 0:
+        raise TrainError("--steps / --epochs must be positive")
+    if not opts.lr > 0:
+        raise TrainError(f"--lr must be positive, got {opts.lr}")
+
+    api = models_api()
+    config = resolve_config(opts.config, opts.ablation, opts.overrides)
+    cache = open_cache(opts.data, "training cache")
+    check_spec(config, cache.spec, f"training cache {opts.data}")
+    val_cache = open_cache(opts.val_data, "validation cache") if opts.val_data else None
+    if val_cache is not None:
+        check_spec(config, val_cache.spec, f"validation cache {opts.val_data}")
+
+    dist = _dist_from_env()
+    device = _device(opts, dist)
+    if opts.threads:
+        torch.set_num_threads(int(opts.threads))
+    if dist.active and not torch.distributed.is_initialized():
+        torch.distributed.init_process_group("nccl" if device.type == "cuda" else "gloo")
+
+    out = Path(opts.out)
+    if dist.main:
+        out.mkdir(parents=True, exist_ok=True)
+    config_dict = config.to_dict()
+    config_hash = config.config_hash()
+
+    # Resume?
+    ckpt = None
+    last_path = out / LAST
+    if last_path.is_file():
+        ckpt = load_checkpoint(last_path)
+        if ckpt.get("config") != config_dict:
+            other = ckpt.get("config_name", "?")
+            raise TrainError(
+                f"{last_path} is a checkpoint of config {other!r} "
+                f"(hash {ckpt.get('config_hash', '?')}), this run is {opts.config!r} "
+                f"(hash {config_hash}): use another --out or remove it"
+            )
+        if ckpt.get("input_spec") != cache.spec.to_dict():
+            raise TrainError(
+                f"{last_path} was trained on inputs {ckpt.get('input_spec')}, the cache holds "
+                f"{cache.spec.to_dict()}"
+            )
+
+    torch.manual_seed(opts.seed)
+    model = api.build_model(config).to(device)
+    torch.manual_seed(opts.seed + dist.rank)
+    optimizer = torch.optim.Adam(model.parameters(), lr=opts.lr)
+
+    dataset = CacheDataset(cache, opts.seed)
+    sampler = ResumableSampler(
+        dataset, opts.batch_size, opts.seed, num_replicas=dist.world, rank=dist.rank
+    )
+    steps_per_epoch = sampler.batches_per_epoch
+    if steps_per_epoch == 0:
+        raise TrainError(
+            f"the training cache holds {len(cache)} examples, fewer than one batch of "
+            f"{opts.batch_size} per process: lower --batch-size"
+        )
+    if opts.steps is not None:
+        total_steps = int(opts.steps)
+    else:
+        total_steps = int(opts.epochs if opts.epochs is not None else 30) * steps_per_epoch
+
+    use_amp = bool(opts.amp) and device.type == "cuda"
+    if opts.amp and not use_amp and dist.main:
+        log("--amp is for CUDA; training in float32 on the CPU")
+    amp_dtype = torch.bfloat16 if use_amp and torch.cuda.is_bf16_supported() else torch.float16
+    scaler = torch.amp.GradScaler("cuda", enabled=use_amp and amp_dtype == torch.float16)
+
+    def autocast():  # noqa: ANN202
+        return torch.autocast("cuda", dtype=amp_dtype) if use_amp else nullcontext()
+
+    step = 0
+    best_val = math.inf
+    last_val: dict[str, float] | None = None
+    if ckpt is not None:
+        _unwrap(model).load_state_dict(ckpt["model"])
+        optimizer.load_state_dict(ckpt["optimizer"])
+        if ckpt.get("scaler") and scaler.is_enabled():
+            scaler.load_state_dict(ckpt["scaler"])
+        step = int(ckpt["step"])
+        best_val = float(ckpt.get("best_val", math.inf))
+        last_val = ckpt.get("val_losses")
+        _set_rng(ckpt.get("rng"), dist.rank)
+        if dist.main:
+            log(f"resuming {last_path} at step {step}/{total_steps}")
+
+    train_model: torch.nn.Module = model
+    if dist.active:
+        from torch.nn.parallel import DistributedDataParallel
+
+        train_model = DistributedDataParallel(
+            model,
+            device_ids=[device.index] if device.type == "cuda" else None,
+            find_unused_parameters=True,
+        )
+
+    loader_kw = {
+        "batch_size": opts.batch_size,
+        "num_workers": int(opts.num_workers),
+        "pin_memory": device.type == "cuda",
+        "drop_last": True,
+    }
+    val_loader = None
+    if val_cache is not None and dist.main:
+        val_set = CacheDataset(val_cache, opts.seed, val_indices(len(val_cache), opts.val_samples))
+        val_set.set_epoch(VAL_EPOCH)
+        val_loader = DataLoader(val_set, shuffle=False, **{**loader_kw, "drop_last": False})
+
+    meta = dataset_meta(cache, opts.data)
+    val_meta = dataset_meta(val_cache, opts.val_data) if val_cache is not None else None
+    commit = git_commit()
+    run_info = {
+        "config_name": opts.config,
+        "ablation": opts.ablation,
+        "config": config_dict,
+        "config_hash": config_hash,
+        "input_spec": cache.spec.to_dict(),
+        "dataset_meta": meta,
+        "val_dataset_meta": val_meta,
+        "training_commit": commit,
+        "seed": opts.seed,
+        "steps": total_steps,
+        "steps_per_epoch": steps_per_epoch,
+        "epochs": total_steps / steps_per_epoch,
+        "batch_size": opts.batch_size,
+        "world_size": dist.world,
+        "lr": opts.lr,
+        "lr_milestones": milestones(total_steps),
+        "lr_gamma": GAMMA,
+        "device": str(device),
+        "amp": str(amp_dtype).replace("torch.", "") if use_amp else None,
+        "threads": torch.get_num_threads(),
+        "num_workers": opts.num_workers,
+        "torch": torch.__version__,
+        "argv": sys.argv,
+        "options": {k: str(v) if isinstance(v, Path) else v for k, v in asdict(opts).items()},
+        "status": "running",
+        "resumed_from_step": step if ckpt is not None else None,
+    }
+    if dist.main:
+        write_json_atomic(out / RUN_JSON, run_info)
+    run_log = RunLog(out / LOG_CSV, step if ckpt is not None else None) if dist.main else None
+
+    def checkpoint(path: Path, val_losses: dict | None) -> None:
+        if not dist.main:
+            return
+        state = {
+            "format": CHECKPOINT_FORMAT,
+            "model": _unwrap(model).state_dict(),
+            "config": config_dict,
+            "config_name": opts.config,
+            "ablation": opts.ablation,
+            "config_hash": config_hash,
+            "input_spec": cache.spec.to_dict(),
+            "optimizer": optimizer.state_dict(),
+            "scheduler": {
+                "kind": "step_decay",
+                "base_lr": opts.lr,
+                "gamma": GAMMA,
+                "milestones": milestones(total_steps),
+                "total_steps": total_steps,
+            },
+            "scaler": scaler.state_dict() if scaler.is_enabled() else None,
+            "step": step,
+            "epoch": step / steps_per_epoch,
+            "best_val": best_val,
+            "val_losses": val_losses,
+            "dataset_meta": meta,
+            "val_dataset_meta": val_meta,
+            "training_commit": commit,
+            "seed": opts.seed,
+            "batch_size": opts.batch_size,
+            "world_size": dist.world,
+            "rng": _get_rng(),
+        }
+        save_atomic(state, path)
+
+    stop = _StopFlag()
+    stop.install()
+    deadline = t_start + opts.max_minutes * 60 if opts.max_minutes else None
+    bar = None
+    if opts.progress and dist.main:
+        from tqdm import tqdm
+
+        bar = tqdm(total=total_steps, initial=step, unit="step", dynamic_ncols=True, desc="train")
+
+    status = "finished"
+    window: dict[str, float] = {}
+    window_steps = 0
+    window_t = time.perf_counter()
+    last_ckpt_step = step
+    terms_names: list[str] | None = None
+    samples_per_s = 0.0
+    train_model.train()
+
+    def validate_and_log(epoch_f: float, lr: float) -> None:
+        nonlocal best_val, last_val, window, window_steps, window_t, samples_per_s
+        now = time.perf_counter()
+        if window_steps:
+            samples_per_s = window_steps * opts.batch_size * dist.world / max(now - window_t, 1e-9)
+        row = {"step": step, "epoch": epoch_f, "lr": lr, "samples_per_s": samples_per_s}
+        for k, v in window.items():
+            row[f"train_{k}"] = v / max(window_steps, 1)
+        val_now = val_loader is not None and (step % opts.val_every == 0 or step == total_steps)
+        if val_now:
+            last_val = evaluate(_unwrap(model), val_loader, api.loss_for, config, device, autocast)
+            for k, v in last_val.items():
+                row[f"val_{k}"] = v
+            if last_val["total"] < best_val:
+                best_val = last_val["total"]
+                checkpoint(out / BEST, last_val)
+            log_line = ", ".join(f"{k} {v:.4g}" for k, v in last_val.items())
+            (bar.write if bar else log)(f"step {step} val: {log_line}")
+        row["wall_s"] = time.perf_counter() - t_start
+        assert run_log is not None and terms_names is not None
+        run_log.append(row, terms_names)
+        if val_now or step == total_steps:
+            run_log.plot(out / CURVES_PNG)
+        window, window_steps = {}, 0
+        window_t = time.perf_counter()
+
+    try:
+        while step < total_steps and stop.reason is None:
+            epoch = step // steps_per_epoch
+            dataset.set_epoch(epoch)
+            sampler.set_epoch(epoch)
+            sampler.start_batch = step % steps_per_epoch
+            loader = DataLoader(dataset, sampler=sampler, **loader_kw)
+            for batch in loader:
+                lr = learning_rate(opts.lr, step, total_steps)
+                for group in optimizer.param_groups:
+                    group["lr"] = lr
+                inputs, labels = split_batch(batch, device)
+                with autocast():
+                    outputs = train_model(**inputs)
+                outputs = {k: v.float() for k, v in outputs.items()}
+                total, terms = api.loss_for(outputs, labels, config)
+                if not torch.isfinite(total):
+                    raise TrainError(f"the loss is {total.item()} at step {step}; stopping")
+                optimizer.zero_grad(set_to_none=True)
+                scaler.scale(total).backward()
+                scaler.step(optimizer)
+                scaler.update()
+                step += 1
+                values = {"total": float(total.detach().item()), **terms_to_floats(terms)}
+                if terms_names is None:
+                    terms_names = [k for k in values if k != "total"]
+                for k, v in values.items():
+                    window[k] = window.get(k, 0.0) + v
+                window_steps += 1
+
+                if deadline is not None and time.perf_counter() > deadline:
+                    stop.reason = stop.reason or f"--max-minutes {opts.max_minutes}"
+                if dist.active:
+                    flag = torch.tensor([1.0 if stop.reason else 0.0], device=device)
+                    torch.distributed.all_reduce(flag, op=torch.distributed.ReduceOp.MAX)
+                    if flag.item() and not stop.reason:
+                        stop.reason = "another rank stopped"
+
+                if bar is not None:
+                    rate = (
+                        window_steps
+                        * opts.batch_size
+                        * dist.world
+                        / max(time.perf_counter() - window_t, 1e-9)
+                    )
+                    bar.update(1)
+                    bar.set_postfix(loss=f"{values['total']:.4f}", sps=f"{rate:.1f}", refresh=False)
+                boundary = (
+                    step % opts.log_every == 0
+                    or step % opts.val_every == 0
+                    or step == total_steps
+                    or stop.reason is not None
+                )
+                if boundary:
+                    if dist.main:
+                        validate_and_log(step / steps_per_epoch, lr)
+                    if dist.active and step % opts.val_every == 0:
+                        torch.distributed.barrier()
+                if step % opts.ckpt_every == 0:
+                    checkpoint(out / LAST, last_val)
+                    last_ckpt_step = step
+                if step >= total_steps or stop.reason is not None:
+                    break
+        if stop.reason is not None:
+            status = f"stopped ({stop.reason})"
+    except KeyboardInterrupt:
+        status = "interrupted (KeyboardInterrupt)"
+        raise
+    finally:
+        stop.restore()
+        if bar is not None:
+            bar.close()
+        if dist.main and step > last_ckpt_step:
+            checkpoint(out / LAST, last_val)
+        if dist.main:
+            if status == "finished" and step < total_steps:
+                status = "failed"
+            run_info.update(
+                status=status,
+                steps_done=step,
+                best_val=None if math.isinf(best_val) else best_val,
+                val_losses=last_val,
+                samples_per_s=samples_per_s,
+                wall_s=time.perf_counter() - t_start,
+            )
+            write_json_atomic(out / RUN_JSON, run_info)
+            if run_log is not None and run_log.rows:
+                run_log.plot(out / CURVES_PNG)
+        if dist.active and torch.distributed.is_initialized():
+            torch.distributed.destroy_process_group()
+    if dist.main:
+        log(f"{status} at step {step}/{total_steps}; checkpoint {last_path}")
+    return run_info
+
+
+def load_checkpoint(path: Path) -> dict:
+    try:
+        ckpt = torch.load(path, map_location="cpu", weights_only=False)
+    except Exception as exc:  # noqa: BLE001 - a damaged or foreign file is one error here
+        raise TrainError(f"cannot read checkpoint {path}: {exc}") from None
+    if not isinstance(ckpt, dict) or "model" not in ckpt or "config" not in ckpt:
+        raise TrainError(f"{path} is not an lrognav training checkpoint")
+    return ckpt
+
+
+def _get_rng() -> dict:
+    state = {"torch": torch.get_rng_state(), "numpy": np.random.get_state()}
+    if torch.cuda.is_available() and torch.cuda.is_initialized():
+        state["cuda"] = torch.cuda.get_rng_state_all()
+    return state
+
+
+def _set_rng(state: dict | None, rank: int) -> None:
+    if not state or rank != 0:
+        return  # other ranks keep their seed + rank stream
+    torch.set_rng_state(state["torch"])
+    np.random.set_state(state["numpy"])
+    if "cuda" in state and torch.cuda.is_available():
+        try:
+            torch.cuda.set_rng_state_all(state["cuda"])
+        except (RuntimeError, IndexError):
+            pass
