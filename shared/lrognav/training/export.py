@@ -22,6 +22,7 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -180,17 +181,21 @@ def export_checkpoint(  # noqa: C901, PLR0912, PLR0915
     tmp = out.with_name(out.name + ".tmp")
     dynamic = {n: {0: "batch"} for n in (*INPUT_NAMES, *output_names)}
     try:
-        torch.onnx.export(
-            wrapper,
-            args,
-            str(tmp),
-            input_names=list(INPUT_NAMES),
-            output_names=list(output_names),
-            dynamic_axes=dynamic,
-            opset_version=OPSET,
-            dynamo=False,
-            do_constant_folding=True,
-        )
+        with warnings.catch_warnings():
+            # dynamo=False is the TorchScript exporter on purpose (opset 17, dynamic_axes); its
+            # deprecation notice is not news to the user.
+            warnings.simplefilter("ignore", DeprecationWarning)
+            torch.onnx.export(
+                wrapper,
+                args,
+                str(tmp),
+                input_names=list(INPUT_NAMES),
+                output_names=list(output_names),
+                dynamic_axes=dynamic,
+                opset_version=OPSET,
+                dynamo=False,
+                do_constant_folding=True,
+            )
     except Exception as exc:  # noqa: BLE001 - the exporter raises many kinds
         tmp.unlink(missing_ok=True)
         raise ExportError(f"torch.onnx.export failed: {exc}") from None
