@@ -496,7 +496,9 @@ def train(opts: TrainOptions, log=print) -> dict:  # noqa: ANN001, C901, PLR0912
         train_model = DistributedDataParallel(
             model,
             device_ids=[device.index] if device.type == "cuda" else None,
-            find_unused_parameters=True,
+            find_unused_parameters=_has_unused_parameters(
+                model, dataset, opts.batch_size, device, api.loss_for, config
+            ),
         )
 
     loader_kw = {
@@ -698,17 +700,17 @@ def train(opts: TrainOptions, log=print) -> dict:  # noqa: ANN001, C901, PLR0912
             bar.close()
         if dist.main and step > last_ckpt_step:
             checkpoint(out / LAST, last_val)
+        if status == "finished" and step < total_steps:
+            status = "failed"
+        run_info.update(
+            status=status,
+            steps_done=step,
+            best_val=None if math.isinf(best_val) else best_val,
+            val_losses=last_val,
+            samples_per_s=samples_per_s,
+            wall_s=time.perf_counter() - t_start,
+        )
         if dist.main:
-            if status == "finished" and step < total_steps:
-                status = "failed"
-            run_info.update(
-                status=status,
-                steps_done=step,
-                best_val=None if math.isinf(best_val) else best_val,
-                val_losses=last_val,
-                samples_per_s=samples_per_s,
-                wall_s=time.perf_counter() - t_start,
-            )
             write_json_atomic(out / RUN_JSON, run_info)
             if run_log is not None and run_log.rows:
                 run_log.plot(out / CURVES_PNG)
@@ -717,6 +719,27 @@ def train(opts: TrainOptions, log=print) -> dict:  # noqa: ANN001, C901, PLR0912
     if dist.main:
         log(f"{status} at step {step}/{total_steps}; checkpoint {last_path}")
     return run_info
+
+
+def _has_unused_parameters(model, dataset, batch_size, device, loss_for, config) -> bool:  # noqa: ANN001
+    """Whether a backward pass leaves some trainable parameter without a gradient (DDP must
+    then look for them every step). The probe runs in eval mode (no running-statistics update)
+    and leaves no gradient and no trace in the rng."""
+    from torch.utils.data import default_collate
+
+    n = min(batch_size, len(dataset), 2)
+    inputs, labels = split_batch(default_collate([dataset[i] for i in range(n)]), device)
+    rng = torch.get_rng_state()
+    model.eval()
+    try:
+        total, _ = loss_for({k: v.float() for k, v in model(**inputs).items()}, labels, config)
+        total.backward()
+        unused = [n for n, p in model.named_parameters() if p.requires_grad and p.grad is None]
+    finally:
+        model.zero_grad(set_to_none=True)
+        model.train()
+        torch.set_rng_state(rng)
+    return bool(unused)
 
 
 def load_checkpoint(path: Path) -> dict:
