@@ -20,25 +20,15 @@ from lrognav.training.export import CARD_KEY  # noqa: E402
 
 @pytest.fixture(scope="module")
 def runs(cache_dir, tmp_path_factory):
-    from lrognav.training import export, trainer
-
     root = tmp_path_factory.mktemp("runs")
     out = {}
-    with pytest.MonkeyPatch.context() as mp:
-        from importlib.util import find_spec
-
-        if find_spec("lrognav.models") is None:
-            from tests.training import standin
-
-            mp.setattr(trainer, "models_api", standin.api)
-            mp.setattr(export, "models_api", standin.api)
-        for config in ("tiny", "poni"):
-            run = root / config
-            args = ["train", "--config", config, "--data", str(cache_dir), "--out", str(run)]
-            args += ["--val-data", str(cache_dir), "--steps", "2", "--val-every", "2"]
-            args += ["--batch-size", "4", "--no-progress", "--val-samples", "4"]
-            assert main(args) == 0
-            out[config] = run
+    for config in ("tiny", "poni"):
+        run = root / config
+        args = ["train", "--config", config, "--data", str(cache_dir), "--out", str(run)]
+        args += ["--val-data", str(cache_dir), "--steps", "2", "--val-every", "2"]
+        args += ["--batch-size", "4", "--no-progress", "--val-samples", "4", "--threads", "1"]
+        assert main(args) == 0
+        out[config] = run
     return out
 
 

@@ -15,7 +15,7 @@ from lrognav.cli import main  # noqa: E402
 from lrognav.training import trainer  # noqa: E402
 from lrognav.training.data import CacheDataset, ResumableSampler  # noqa: E402
 
-FAST = ["--batch-size", "4", "--no-progress", "--threads", "2", "--val-samples", "4"]
+FAST = ["--batch-size", "4", "--no-progress", "--threads", "1", "--val-samples", "4"]
 
 
 def train_args(cache_dir, out, config="tiny", steps=4, *extra):

@@ -58,11 +58,8 @@ class _Positional(torch.nn.Module):
 
 def method_of(config) -> str:  # noqa: ANN001
     """``poni`` for the PONI baseline (a UNet without the LROG extras), else ``lrognav``."""
-    name = getattr(config, "name", None)
-    arch = getattr(config, "architecture", None)
-    if name == "poni" or (name is None and arch == "unet"):
-        return "poni"
-    return "lrognav"
+    name = str(getattr(config, "name", "") or "")
+    return "poni" if name.split("+")[0] == "poni" else "lrognav"
 
 
 def embedding_tables(model: torch.nn.Module) -> dict[str, np.ndarray]:
@@ -71,6 +68,16 @@ def embedding_tables(model: torch.nn.Module) -> dict[str, np.ndarray]:
     if callable(getter):
         tables = getter() or {}
         return {k: v.detach().float().cpu().numpy() for k, v in tables.items() if v is not None}
+    tokens = getattr(model, "token_embed", None)  # lrognav.models.swin_unet.TokenEmbedding
+    if tokens is not None:
+        if getattr(tokens, "clip", False):
+            rooms, objects = tokens.room_table, tokens.object_table
+        else:
+            rooms, objects = tokens.room_rows, tokens.object_rows
+        return {
+            "rooms": rooms.detach().float().cpu().numpy(),
+            "objects": objects.detach().float().cpu().numpy(),
+        }
     rooms = objects = None
     tensors = list(model.named_parameters()) + list(model.named_buffers())
     for name, t in tensors:

@@ -69,7 +69,11 @@ def models_api() -> SimpleNamespace:
     """The model package's entry points (one place, so tests can stand a small model in)."""
     from lrognav.models import build_model
     from lrognav.models.config import ABLATIONS, CONFIGS, ModelConfig, model_config
-    from lrognav.models.losses import loss_for
+    from lrognav.models.losses import loss_for as loss_fn_for
+
+    def loss_for(outputs: dict, labels: dict, config: ModelConfig):  # noqa: ANN202
+        """``(total, terms)`` of the config's loss (the paper's for Swin, PONI's for UNets)."""
+        return loss_fn_for(config)(outputs, labels, config)
 
     return SimpleNamespace(
         build_model=build_model,
@@ -286,43 +290,45 @@ def _fmt(value: object) -> object:
 
 
 def plot_curves(rows: list[dict], path: Path) -> None:
-    """One panel per loss term (total first): train and validation against the step."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    """Train (lines) and validation (dots) losses against the step: the total in one panel,
+    then one panel per head holding its terms (``object_pho`` and ``object_ssim`` together)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
 
     if not rows:
         return
     names = [k[len("train_") :] for k in rows[0] if k.startswith("train_")]
     if not names:
         return
-    n = len(names)
-    cols = min(n, 3)
-    nrows = math.ceil(n / cols)
-    fig, axes = plt.subplots(nrows, cols, figsize=(4.2 * cols, 3.2 * nrows), squeeze=False)
-    for ax, name in zip(axes.flat, names, strict=False):
-        for split, style in (("train", "-"), ("val", "o-")):
-            pts = [
-                (float(r["step"]), float(r[f"{split}_{name}"]))
-                for r in rows
-                if r.get(f"{split}_{name}") not in (None, "")
-            ]
-            if pts:
-                xs, ys = zip(*pts, strict=True)
-                ax.plot(xs, ys, style, label=split, markersize=3)
-        ax.set_title(name)
+    panels: dict[str, list[str]] = {}
+    for name in names:
+        panels.setdefault("total" if name == "total" else name.split("_")[0], []).append(name)
+    fig = Figure(figsize=(4.0 * len(panels), 3.2))
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(1, len(panels), squeeze=False)[0]
+    for ax, (panel, terms) in zip(axes, panels.items(), strict=True):
+        values: list[float] = []
+        for i, term in enumerate(terms):
+            color = f"C{i}"
+            for split, style in (("train", "-"), ("val", "o--")):
+                pts = [
+                    (float(r["step"]), float(r[f"{split}_{term}"]))
+                    for r in rows
+                    if r.get(f"{split}_{term}") not in (None, "")
+                ]
+                if pts:
+                    xs, ys = zip(*pts, strict=True)
+                    values += ys
+                    ax.plot(xs, ys, style, color=color, markersize=3, label=f"{split} {term}")
+        ax.set_title(panel)
         ax.set_xlabel("step")
         ax.grid(alpha=0.3)
-        if any(float(r[f"train_{name}"]) > 0 for r in rows if r.get(f"train_{name}")):
+        if values and min(values) > 0:
             ax.set_yscale("log")
-        ax.legend(fontsize=8)
-    for ax in list(axes.flat)[n:]:
-        ax.axis("off")
-    fig.tight_layout()
+        ax.legend(fontsize=7)
+    fig.subplots_adjust(left=0.07, right=0.98, bottom=0.16, top=0.9, wspace=0.35)
     tmp = path.with_name(path.stem + ".tmp.png")
-    fig.savefig(tmp, dpi=90)
-    plt.close(fig)
+    fig.savefig(tmp, dpi=80)
     os.replace(tmp, path)
 
 
@@ -511,7 +517,12 @@ def train(opts: TrainOptions, log=print) -> dict:  # noqa: ANN001, C901, PLR0912
     if val_cache is not None and dist.main:
         val_set = CacheDataset(val_cache, opts.seed, val_indices(len(val_cache), opts.val_samples))
         val_set.set_epoch(VAL_EPOCH)
-        val_loader = DataLoader(val_set, shuffle=False, **{**loader_kw, "drop_last": False})
+        val_loader = DataLoader(
+            val_set,
+            shuffle=False,
+            generator=torch.Generator().manual_seed(opts.seed),
+            **{**loader_kw, "drop_last": False},
+        )
 
     meta = dataset_meta(cache, opts.data)
     val_meta = dataset_meta(val_cache, opts.val_data) if val_cache is not None else None
@@ -632,7 +643,10 @@ def train(opts: TrainOptions, log=print) -> dict:  # noqa: ANN001, C901, PLR0912
             dataset.set_epoch(epoch)
             sampler.set_epoch(epoch)
             sampler.start_batch = step % steps_per_epoch
-            loader = DataLoader(dataset, sampler=sampler, **loader_kw)
+            # Its own generator: iterating a DataLoader draws a worker base seed, which must not
+            # come from the global rng (a resumed run would see another dropout stream).
+            generator = torch.Generator().manual_seed(opts.seed * 1_000_003 + epoch)
+            loader = DataLoader(dataset, sampler=sampler, generator=generator, **loader_kw)
             for batch in loader:
                 lr = learning_rate(opts.lr, step, total_steps)
                 for group in optimizer.param_groups:
