@@ -181,3 +181,24 @@ def test_clear_errors(cache_dir, tmp_path, capsys):
     assert "training cache" in capsys.readouterr().err
     assert main(train_args(cache_dir, tmp_path / "x", "tiny", 1, "--batch-size", "64")) == 2
     assert "fewer than one batch" in capsys.readouterr().err
+
+
+def test_clip_tables_come_from_a_file(cache_dir, tmp_path, capsys):
+    import numpy as np
+
+    run = tmp_path / "clip"
+    args = train_args(cache_dir, run, "tiny", 1, "--set", "embedding_table=clip")
+    assert main(args) == 2
+    assert "--text-embeddings" in capsys.readouterr().err
+    rng = np.random.default_rng(0)
+    npz = tmp_path / "text.npz"
+    np.savez(npz, rooms=rng.normal(size=(20, 512)), objects=rng.normal(size=(15, 512)))
+    assert main([*args, "--text-embeddings", str(npz)]) == 0
+    state = torch.load(run / "last.pt", weights_only=False)["model"]
+    rooms = next(v for k, v in state.items() if k.endswith("room_table"))
+    assert torch.allclose(rooms, torch.from_numpy(np.load(npz)["rooms"]).float())
+    info = json.loads((run / "run.json").read_text())
+    assert info["text_embeddings"]["dim"] == 512
+    learned = train_args(cache_dir, tmp_path / "learned", "tiny", 1, "--text-embeddings", str(npz))
+    assert main(learned) == 2
+    assert "learns its tables" in capsys.readouterr().err

@@ -67,6 +67,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         metavar="KEY=VALUE",
         help="override a model-config field (JSON value), e.g. --set tokens=false",
     )
+    train.add_argument(
+        "--text-embeddings",
+        type=Path,
+        default=None,
+        metavar="NPZ",
+        help="frozen CLIP text features (rooms (20, D), objects (15, D)) for configs with "
+        "embedding_table clip",
+    )
     train.add_argument("--no-progress", action="store_true", help="no progress bar")
     train.set_defaults(func=_train)
 
@@ -133,6 +141,7 @@ def _train(args: argparse.Namespace) -> int:
         log_every=args.log_every,
         max_minutes=args.max_minutes,
         num_workers=args.num_workers,
+        text_embeddings=args.text_embeddings,
         progress=not args.no_progress,
         overrides=_overrides(args.set),
     )

@@ -106,6 +106,7 @@ class TrainOptions:
     log_every: int = 50
     max_minutes: float | None = None
     num_workers: int = 0
+    text_embeddings: Path | None = None
     progress: bool = True
     overrides: dict = field(default_factory=dict)
 
@@ -452,7 +453,11 @@ def train(opts: TrainOptions, log=print) -> dict:  # noqa: ANN001, C901, PLR0912
             )
 
     torch.manual_seed(opts.seed)
-    model = api.build_model(config).to(device)
+    model = api.build_model(config)
+    text_info = _fill_text_embeddings(
+        model, config, opts.text_embeddings, resuming=ckpt is not None
+    )
+    model = model.to(device)
     torch.manual_seed(opts.seed + dist.rank)
     optimizer = torch.optim.Adam(model.parameters(), lr=opts.lr)
 
@@ -549,6 +554,7 @@ def train(opts: TrainOptions, log=print) -> dict:  # noqa: ANN001, C901, PLR0912
         "amp": str(amp_dtype).replace("torch.", "") if use_amp else None,
         "threads": torch.get_num_threads(),
         "num_workers": opts.num_workers,
+        "text_embeddings": text_info,
         "torch": torch.__version__,
         "argv": sys.argv,
         "options": {k: str(v) if isinstance(v, Path) else v for k, v in asdict(opts).items()},
@@ -733,6 +739,42 @@ def train(opts: TrainOptions, log=print) -> dict:  # noqa: ANN001, C901, PLR0912
     if dist.main:
         log(f"{status} at step {step}/{total_steps}; checkpoint {last_path}")
     return run_info
+
+
+def _fill_text_embeddings(model, config, path: Path | None, resuming: bool) -> dict | None:  # noqa: ANN001
+    """Frozen CLIP text tables (``embedding_table == "clip"``) from an npz with ``rooms``
+    ``(20, D)`` and ``objects`` ``(15, D)``; a resumed run has them in its checkpoint."""
+    clip = getattr(config, "embedding_table", "learned") == "clip" and bool(
+        getattr(config, "tokens", ())
+    )
+    if path is None:
+        if clip and not resuming:
+            raise TrainError(
+                "this config reads frozen CLIP text embeddings: give --text-embeddings NPZ "
+                "(arrays rooms (20, D) and objects (15, D))"
+            )
+        return None
+    path = Path(path)
+    if not clip:
+        raise TrainError(
+            "--text-embeddings is for configs with embedding_table 'clip' and tokens; this one "
+            "learns its tables"
+        )
+    if not path.is_file():
+        raise TrainError(f"no text-embeddings file {path}")
+    try:
+        with np.load(path) as data:
+            rooms, objects = data["rooms"], data["objects"]
+        model.set_text_embeddings(
+            torch.from_numpy(np.asarray(rooms, np.float32)),
+            torch.from_numpy(np.asarray(objects, np.float32)),
+        )
+    except (OSError, KeyError, ValueError) as exc:
+        raise TrainError(f"text embeddings {path}: {exc}") from None
+    import hashlib
+
+    digest = hashlib.sha256(path.read_bytes()).hexdigest()
+    return {"path": str(path.resolve()), "sha256": digest, "dim": int(rooms.shape[-1])}
 
 
 def _has_unused_parameters(model, dataset, batch_size, device, loss_for, config) -> bool:  # noqa: ANN001
