@@ -14,3 +14,9 @@ def models_dir():  # noqa: ANN201 - pathlib.Path, imported here to keep `import 
     from pathlib import Path
 
     return Path(__file__).resolve().parent / "data" / "models"
+
+
+def default_goal_method() -> str:
+    """The goal backend a user gets without asking: ``lrognav`` when its trained model is
+    installed, else ``fbe`` (so a checkout without the model still runs an episode)."""
+    return "lrognav" if (models_dir() / "lrognav-tiny.onnx").is_file() else "fbe"

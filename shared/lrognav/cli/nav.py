@@ -6,7 +6,7 @@ import argparse
 import os
 from pathlib import Path
 
-from lrognav import stages
+from lrognav import default_goal_method, stages
 from lrognav.cli import CliError
 from lrognav.config import DEFAULT_ROUTER_ENDPOINT
 from lrognav.mapping.mapper import HEIGHT_BANDS_M
@@ -17,13 +17,13 @@ def _backend_help(kind: StageKind) -> str:
     return "; ".join(f"{b.name}: {b.help}" for b in stages.backends(kind))
 
 
-def add_backend_arguments(p: argparse.ArgumentParser) -> None:
+def add_backend_arguments(p: argparse.ArgumentParser, default_method: str = "fbe") -> None:
     """``--method`` (goal backend) and ``--perception`` (segmenter backend), from the table."""
     p.add_argument(
         "--method",
-        default="fbe",
+        default=default_method,
         choices=stages.backend_names(StageKind.GOAL),
-        help=f"long-term goal policy (default fbe). {_backend_help(StageKind.GOAL)}",
+        help=f"long-term goal policy (default {default_method}). {_backend_help(StageKind.GOAL)}",
     )
     p.add_argument(
         "--perception",
@@ -45,7 +45,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--episode-index", type=int, default=0, help="which of the house's episodes (default 0)"
     )
-    add_backend_arguments(p)
+    # The demo shows the method: LROGNav when its model is installed (eval stays explicit: fbe).
+    add_backend_arguments(p, default_goal_method())
     p.add_argument(
         "--size", default="160x120", help="camera WxH (default 160x120, what the mapper consumes)"
     )
@@ -172,7 +173,9 @@ def register_eval(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--rooms-dir", type=Path, help="3D Scene Graph .scn folder (rooms; optional)")
     p.add_argument(
+        "--model",
         "--model-path",
+        dest="model_path",
         default="",
         help="ONNX model of a learned method (poni, lrognav; default: the shipped one). Rows "
         "record fallback_reason when it could not run and the episode explored with FBE",

@@ -17,12 +17,12 @@ from __future__ import annotations
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from lrognav import codec
+from lrognav import codec, default_goal_method
 from lrognav import messages as m
 from lrognav.config import BusConfig
 from lrognav.tools.launcher import Launcher, child_spec
@@ -40,7 +40,7 @@ class DemoConfig:
     house: str = "procedural:0"
     target: str | None = None
     episode_index: int = 0
-    method: str = "fbe"
+    method: str = field(default_factory=default_goal_method)
     perception: str = "gt"
     width: int = 160
     height: int = 120
