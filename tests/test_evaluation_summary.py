@@ -53,3 +53,34 @@ def test_summary_names_both_spls_and_bands_by_start_distance() -> None:
     assert failure_reason(rows[2]) == "stuck (200 collisions)" and STUCK_COLLISIONS <= 200
     assert failure_reason(rows[3]) == "false stop"
     assert failure_reason(_row(4, False, 3.0, 20, "step_limit")) == "step limit"
+
+
+def test_compare_runs_uses_common_episodes_and_pairs_differences(tmp_path, capsys) -> None:
+    import json
+    from dataclasses import asdict
+
+    from lrognav.cli import main
+    from lrognav.evaluation import ROWS_FILE, compare_runs
+
+    base = [_row(i, i % 2 == 0, 2.0, 0, "success") for i in range(4)]  # SR 50 %
+    better = [_row(i, True, 2.0, 0, "success") for i in range(5)]  # one extra episode
+    table, keys = compare_runs([("fbe", base), ("poni", better)])
+    assert keys == [("h", str(i)) for i in range(4)]
+    assert "4 episodes finished by every run" in table
+    lines = table.splitlines()
+    assert lines[4].startswith("| fbe | 50.0 [") and lines[5].startswith(
+        "| poni | 100.0 [100.0, 100.0]"
+    )
+    # paired SR difference: +100 pts on the two failures, 0 on the two successes -> mean 50
+    assert "| poni - fbe | 50.0 [" in table
+    with pytest.raises(ValueError, match="share no episode"):
+        compare_runs([("a", base), ("b", [_row(9, True, 2.0, 0, "success")])])
+    for name, rows in (("fbe", base), ("poni", better)):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / ROWS_FILE).write_text(
+            "".join(json.dumps(asdict(r)) + "\n" for r in rows)
+        )
+    assert main(["compare", str(tmp_path / "fbe"), str(tmp_path / "poni")]) == 0
+    assert "| poni - fbe |" in capsys.readouterr().out
+    assert main(["compare", str(tmp_path / "nope")]) != 0
+    assert "no episodes.jsonl" in capsys.readouterr().err

@@ -304,6 +304,75 @@ def load_rows(out_dir: Path) -> list[EpisodeRow]:
     return rows
 
 
+def compare_runs(
+    runs: list[tuple[str, list[EpisodeRow]]], seed: int = 0
+) -> tuple[str, list[tuple[str, str]]]:
+    """A markdown table of several runs on the episodes they all finished, and the paired
+    differences of each run against the first (mean of per-episode differences, 95 % bootstrap
+    interval): on the same episodes a paired interval is much narrower than two separate ones.
+
+    Returns the table and the ``(house, episode_id)`` keys it covers."""
+    if len(runs) < 1:
+        raise ValueError("compare_runs needs at least one run")
+    common = set.intersection(*({r.key for r in rows} for _, rows in runs))
+    if not common:
+        raise ValueError("the runs share no episode")
+    keys = sorted(common)
+    by_key = [({r.key: r for r in rows}) for _, rows in runs]
+
+    def values(i: int, name: str) -> np.ndarray:
+        rows = [by_key[i][k] for k in keys]
+        if name == "sr":
+            return np.array([float(r.success) for r in rows])
+        if name == "spl_semexp":
+            return np.array([r.spl_poni for r in rows])
+        if name == "spl_strict":
+            return np.array([r.spl for r in rows])
+        return np.array([r.dts_m for r in rows])
+
+    def cell(x: np.ndarray, scale: float, digits: int = 1) -> str:
+        mean, lo, hi = bootstrap_ci(x, seed=seed)
+        return f"{mean * scale:.{digits}f} [{lo * scale:.{digits}f}, {hi * scale:.{digits}f}]"
+
+    metrics = (
+        ("sr", 100.0, 1),
+        ("spl_semexp", 100.0, 1),
+        ("spl_strict", 100.0, 1),
+        ("dts_m", 1.0, 2),
+    )
+    lines = [
+        f"{len(keys)} episodes finished by every run; 95 % bootstrap intervals.",
+        "",
+        "| run | SR % | SPL SemExp % | SPL strict % | DTS m | fell back to FBE |",
+        "|---|---|---|---|---|---|",
+    ]
+    for i, (label, _) in enumerate(runs):
+        fallback = sum(by_key[i][k].fallback_reason is not None for k in keys)
+        lines.append(
+            f"| {label} | "
+            + " | ".join(cell(values(i, name), scale, d) for name, scale, d in metrics)
+            + f" | {fallback} |"
+        )
+    if len(runs) > 1:
+        base = runs[0][0]
+        lines += [
+            "",
+            f"Paired differences against {base} (same episodes):",
+            "",
+            "| run | SR pts | SPL SemExp pts | SPL strict pts | DTS m |",
+            "|---|---|---|---|---|",
+        ]
+        for i, (label, _) in enumerate(runs[1:], start=1):
+            lines.append(
+                f"| {label} - {base} | "
+                + " | ".join(
+                    cell(values(i, name) - values(0, name), scale, d) for name, scale, d in metrics
+                )
+                + " |"
+            )
+    return "\n".join(lines), keys
+
+
 def evaluate(
     jobs: list[HouseJob],
     cfg: EvalConfig,

@@ -68,6 +68,20 @@ def register(sub: argparse._SubParsersAction) -> None:
     register_eval(sub)
 
     p = sub.add_parser(
+        "compare",
+        help="several eval runs side by side on their common episodes, with paired intervals",
+        description="Read the episodes.jsonl of several `lrognav eval` folders and print one "
+        "markdown table over the episodes every run finished, then each run's paired "
+        "difference against the first (SR, SPL, DTS with 95 % bootstrap intervals).",
+    )
+    p.add_argument("runs", nargs="+", type=Path, metavar="EVAL_DIR")
+    p.add_argument(
+        "--labels", nargs="+", default=None, help="names for the runs (default: folder names)"
+    )
+    p.add_argument("--seed", type=int, default=0, help="bootstrap seed")
+    p.set_defaults(func=cmd_compare)
+
+    p = sub.add_parser(
         "backends", help="the stage backends (segmenters, room classifiers, goal policies)"
     )
     p.add_argument("--kind", choices=[k.value for k in StageKind], help="only this stage kind")
@@ -140,6 +154,26 @@ def cmd_demo(args: argparse.Namespace) -> int:
         return run_demo(cfg)
     except (BusError, RuntimeError) as exc:
         raise CliError(str(exc)) from None
+
+
+def cmd_compare(args: argparse.Namespace) -> int:
+    from lrognav import evaluation as ev
+
+    labels = args.labels or [p.name for p in args.runs]
+    if len(labels) != len(args.runs):
+        raise CliError(f"{len(labels)} labels for {len(args.runs)} runs")
+    runs = []
+    for label, path in zip(labels, args.runs, strict=True):
+        rows = ev.load_rows(path)
+        if not rows:
+            raise CliError(f"{path}: no {ev.ROWS_FILE} with episodes (not an eval folder?)")
+        runs.append((label, rows))
+    try:
+        table, _ = ev.compare_runs(runs, seed=args.seed)
+    except ValueError as exc:
+        raise CliError(str(exc)) from None
+    print(table)
+    return 0
 
 
 def register_eval(sub: argparse._SubParsersAction) -> None:
