@@ -26,9 +26,10 @@ the session is fed only the inputs it declares. Outputs (batch axis first):
 - ``object`` ``(N, 15, S, S)`` in [0, 1], one plane per goal category;
 - ``area`` ``(N, 1, S, S)`` in [0, 1];
 - ``o2r`` ``(N, 15, S, S)`` (lrognav only), in [-1, 1] or [0, 1] as the card says;
-- optional ``log_sigma_object`` / ``log_sigma_area`` / ``log_sigma_o2r``: per-pixel log standard
-  deviations of the heads (the paper's uncertainty branch), each with its head's channel count
-  or one channel.
+- optional ``object_log_sigma`` / ``area_log_sigma`` / ``o2r_log_sigma``: per-pixel log
+  uncertainties of the heads (the paper's uncertainty branch), as :mod:`lrognav.models` exports
+  them: twice the head's channels (the photometric term's, then the SSIM term's), or the head's
+  channel count, or one channel shared by all.
 
 Every failure to load is one :class:`ModelLoadError` naming the file and the problem.
 """
@@ -54,7 +55,7 @@ HEADS_OF_METHOD: dict[str, tuple[str, ...]] = {
     "lrognav": ("object", "area", "o2r"),
 }
 METHODS: tuple[str, ...] = tuple(HEADS_OF_METHOD)
-LOG_SIGMA_PREFIX = "log_sigma_"
+LOG_SIGMA_SUFFIX = "_log_sigma"
 CARD_KEYS: tuple[str, ...] = (
     "method",
     "config",
@@ -262,17 +263,17 @@ class OnnxPotentialModel:
         s = self.spec.input_size_cells
         shapes: dict[str, tuple[tuple[int, ...], ...]] = {}
         for name in self.outputs:
-            head = name.removeprefix(LOG_SIGMA_PREFIX)
+            head = name.removesuffix(LOG_SIGMA_SUFFIX)
             if head in HEAD_CHANNELS:
                 channels = {HEAD_CHANNELS[head]}
-                if name.startswith(LOG_SIGMA_PREFIX):
-                    channels.add(1)
+                if name.endswith(LOG_SIGMA_SUFFIX):
+                    channels |= {1, 2 * HEAD_CHANNELS[head]}
                 shapes[name] = tuple((c, s, s) for c in sorted(channels))
         return shapes
 
     @property
     def log_sigma_outputs(self) -> tuple[str, ...]:
-        return tuple(o for o in self.outputs if o.startswith(LOG_SIGMA_PREFIX))
+        return tuple(o for o in self.outputs if o.endswith(LOG_SIGMA_SUFFIX))
 
     def run(self, inputs: Any) -> dict[str, np.ndarray]:
         """The outputs for one example (:class:`ModelInputs`), batch axis removed, float32.

@@ -126,11 +126,11 @@ def test_uncertainty_fusion_trusts_the_confident_head(tmp_path):
         "object": peak("object", (2, 20), 0.9, channel=T),
         "area": peak("area", (20, 3), 0.6),
         "o2r": blank("o2r", value=-1.0),
-        "log_sigma_object": blank("object"),
-        "log_sigma_area": blank("area"),
-        "log_sigma_o2r": blank("area"),  # one channel: shared by every category
+        "object_log_sigma": blank("object"),
+        "area_log_sigma": blank("area"),
+        "o2r_log_sigma": blank("area"),  # one channel: shared by every category
     }
-    values["log_sigma_object"][T, 2, 20] = 8.0  # unsure of its peak
+    values["object_log_sigma"][T, 2, 20] = 8.0  # unsure of its peak
     path = write_model(tmp_path / "u.onnx", "lrognav", values)
     weighted = _build("lrognav", path)
     uncertain = _build("lrognav", path, fusion="uncertainty")

@@ -19,7 +19,7 @@ Per decision (lrog_spec 5.2, PONI's policy, run every ``decide_every_steps`` ste
      model card says its O2R head is in [-1, 1] (``o2r_negative``), else ``o2r`` itself;
    - ``lrognav``, ``fusion="uncertainty"``: per pixel, weights ``w_t * exp(-log_sigma_t)``
      normalised to sum 1 (the paper's uncertainty-weighted fusion), from the model's
-     ``log_sigma_*`` outputs; a model without them is fused by weight (said once in the log).
+     ``*_log_sigma`` outputs; a model without them is fused by weight (said once in the log).
 5. Back on the map grid (:func:`~lrognav.learning.inputs.potential_to_map`, 0 beyond the crop),
    zero explored cells (explored channel >= 0.5) and the ``(2 * 20 + 1)^2`` cell square (1 m)
    around the agent; the argmax is the goal cell. Nothing left above 0: the frontier goal of
@@ -42,11 +42,11 @@ import numpy as np
 from lrognav import messages as m
 from lrognav import models_dir
 from lrognav.categories import ONLINE_EXPLORED, goal_index
-from lrognav.learning.inputs import inputs_from_online_map, potential_to_map
+from lrognav.learning.inputs import HEAD_CHANNELS, inputs_from_online_map, potential_to_map
 from lrognav.mapping.snapshot import MapSnapshot
 from lrognav.onnx_model import (
     HEADS_OF_METHOD,
-    LOG_SIGMA_PREFIX,
+    LOG_SIGMA_SUFFIX,
     ModelLoadError,
     OnnxPotentialModel,
 )
@@ -179,7 +179,7 @@ class PotentialPolicyStage:
             self._fall_back(f"{model.path}: the {self.method} policy needs outputs {missing}")
             return
         uncertainty = self.fusion.uncertainty
-        lacking = [h for h in self.fusion.weights() if LOG_SIGMA_PREFIX + h not in model.outputs]
+        lacking = [h for h in self.fusion.weights() if h + LOG_SIGMA_SUFFIX not in model.outputs]
         if uncertainty and lacking:
             log.warning(
                 "%s: no log_sigma output for %s; fusing by weight instead of uncertainty",
@@ -285,8 +285,11 @@ class PotentialPolicyStage:
         if self.fusion.uncertainty:
             log_sigma = {}
             for head in self.fusion.weights():
-                sigma = out[LOG_SIGMA_PREFIX + head]
-                log_sigma[head] = sigma[t] if sigma.shape[0] > 1 else sigma[0]
+                sigma = out[head + LOG_SIGMA_SUFFIX]
+                # the photometric term's plane of the target: channel t of the first (or only)
+                # HEAD_CHANNELS block; one-plane heads (area) and shared planes use plane 0
+                per_category = HEAD_CHANNELS[head] > 1 and sigma.shape[0] >= HEAD_CHANNELS[head]
+                log_sigma[head] = sigma[t] if per_category else sigma[0]
         goal_map = potential_to_map(self.fusion.fuse(planes, log_sigma), window, shape)
         goal_map[channels[ONLINE_EXPLORED] >= 0.5] = 0.0
         ar = min(max(int(row), 0), shape[0] - 1)
