@@ -21,3 +21,12 @@ def test_eval_rows_say_whether_the_model_ran(tmp_path, model):
         assert row.fallback_reason is None
     else:
         assert "no such file" in row.fallback_reason and str(path) in row.fallback_reason
+
+
+def test_eval_policy_settings_reach_the_backend_or_fail_clearly(tmp_path):
+    cfg = ev.EvalConfig(
+        method="lrognav", model_path="m.onnx", policy_settings=(("fusion", "uncertainty"),)
+    )
+    assert cfg.goal_settings() == {"model_path": "m.onnx", "fusion": "uncertainty"}
+    with pytest.raises(ValueError, match="has no setting fusion"):
+        ev.EvalConfig(method="fbe", policy_settings=(("fusion", "uncertainty"),))

@@ -59,12 +59,29 @@ class EvalConfig:
     height_band: str = HEIGHT_BAND_DEFAULT
     data_dir: str | None = None
     model_path: str = ""  # a learned method's ONNX file ("" = the shipped one)
+    # Other fields of the goal backend's settings, e.g. (("fusion", "uncertainty"),).
+    policy_settings: tuple[tuple[str, object], ...] = ()
 
     def __post_init__(self) -> None:
+        from dataclasses import fields
+
         from lrognav import stages
 
-        stages.backend(stages.StageKind.GOAL, self.method)
+        entry = stages.backend(stages.StageKind.GOAL, self.method)
         stages.backend(stages.StageKind.SEGMENTER, self.perception)
+        known = {f.name for f in fields(entry.settings)}
+        unknown = sorted({k for k, _ in self.policy_settings} - known)
+        if unknown:
+            raise ValueError(
+                f"goal backend {self.method!r} has no setting {', '.join(unknown)}; "
+                f"known: {', '.join(sorted(known))}"
+            )
+
+    def goal_settings(self) -> dict:
+        """The goal backend's settings this evaluation sets (model path, then the others)."""
+        out = {"model_path": self.model_path} if self.model_path else {}
+        out.update(dict(self.policy_settings))
+        return out
 
 
 @dataclass
@@ -221,7 +238,7 @@ class _EpisodeRunner:
                 seed=cfg.seed,
                 map_size_cells=cfg.map_size_cells,
                 height_band=cfg.height_band,
-                policy_settings={"model_path": cfg.model_path} if cfg.model_path else {},
+                policy_settings=cfg.goal_settings(),
             )
         )
         agent.reset(ep.goal_category)

@@ -156,6 +156,22 @@ def cmd_demo(args: argparse.Namespace) -> int:
         raise CliError(str(exc)) from None
 
 
+def _key_values(items: list[str]) -> list[tuple[str, object]]:
+    import json
+
+    out = []
+    for item in items:
+        key, sep, text = item.partition("=")
+        if not sep or not key:
+            raise CliError(f"--policy-set {item!r}: expected KEY=VALUE")
+        try:
+            value = json.loads(text)
+        except json.JSONDecodeError:
+            value = text
+        out.append((key.strip(), value))
+    return out
+
+
 def cmd_compare(args: argparse.Namespace) -> int:
     from lrognav import evaluation as ev
 
@@ -214,6 +230,14 @@ def register_eval(sub: argparse._SubParsersAction) -> None:
         help="ONNX model of a learned method (poni, lrognav; default: the shipped one). Rows "
         "record fallback_reason when it could not run and the episode explored with FBE",
     )
+    p.add_argument(
+        "--policy-set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="another setting of the goal backend (JSON value or plain string), e.g. "
+        "fusion=uncertainty, threads=1, o2r_weight=0.5; repeatable",
+    )
     p.add_argument("--size", default="160x120", help="camera WxH (default 160x120)")
     p.add_argument("--max-steps", type=int, default=500)
     p.add_argument("--map-size-cells", type=int, default=480, help="agent map side, 5 cm cells")
@@ -260,19 +284,23 @@ def cmd_eval(args: argparse.Namespace) -> int:
     except (FileNotFoundError, ValueError) as exc:
         raise CliError(str(exc)) from None
     data_dir = _env_data_dir()
-    cfg = ev.EvalConfig(
-        method=args.method,
-        perception=args.perception,
-        data_dir=str(data_dir) if data_dir else None,
-        seed=args.seed,
-        width=width,
-        height=height,
-        max_steps=args.max_steps,
-        map_size_cells=args.map_size_cells,
-        failure_pictures=not args.no_failure_pictures,
-        model_path=args.model_path,
-        **({"height_band": args.height_band} if args.height_band else {}),
-    )
+    try:
+        cfg = ev.EvalConfig(
+            method=args.method,
+            perception=args.perception,
+            data_dir=str(data_dir) if data_dir else None,
+            seed=args.seed,
+            width=width,
+            height=height,
+            max_steps=args.max_steps,
+            map_size_cells=args.map_size_cells,
+            failure_pictures=not args.no_failure_pictures,
+            model_path=args.model_path,
+            policy_settings=tuple(_key_values(args.policy_set)),
+            **({"height_band": args.height_band} if args.height_band else {}),
+        )
+    except ValueError as exc:
+        raise CliError(str(exc)) from None
     total = sum(len(j.episode_indices) for j in jobs)
     from tqdm import tqdm
 
@@ -334,6 +362,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
         "seed": args.seed,
         "height_band": cfg.height_band,
         "model_path": cfg.model_path,
+        "policy_settings": dict(cfg.policy_settings),
         "wall_s": time.time() - t0,
         "metrics": "SemExp: success = STOP within 0.1 m geodesic of the goal cells dilated by 1 m; "
         "spl_semexp: SPL as SemExp and PONI compute it (start distance + 1 m; the rows' "
