@@ -151,11 +151,12 @@ def test_sigterm_checkpoints(cache_dir, tmp_path, monkeypatch):
     run = tmp_path / "run"
     args = train_args(cache_dir, run, "tiny", 50)
     args[args.index("--val-data") : args.index("--val-data") + 2] = []
-    assert main(args) == 0
+    assert main(args) == 128 + signal.SIGTERM
     info = json.loads((run / "run.json").read_text())
     assert info["status"] == "stopped (signal SIGTERM)" and info["steps_done"] == 2
     assert torch.load(run / "last.pt", weights_only=False)["step"] == 2
     assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
 
 
 def test_poni_trains(cache_dir, tmp_path):

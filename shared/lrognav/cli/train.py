@@ -149,7 +149,9 @@ def _train(args: argparse.Namespace) -> int:
         info = train(opts)
     except TrainError as exc:
         raise CliError(str(exc)) from None
-    return 0 if info.get("status") == "finished" or info["status"].startswith("stopped") else 1
+    if info.get("signal"):
+        return 128 + int(info["signal"])  # stopped by SIGTERM / SIGINT, checkpoint written
+    return 0 if info["status"] == "finished" or info["status"].startswith("stopped") else 1
 
 
 def _export(args: argparse.Namespace) -> int:

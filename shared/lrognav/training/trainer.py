@@ -207,15 +207,18 @@ def terms_to_floats(terms: dict) -> dict[str, float]:
 
 
 class _StopFlag:
-    """Set by SIGTERM (and SIGINT under torchrun, which forwards it); read once per step."""
+    """SIGTERM or a first SIGINT (Ctrl-C) asks the loop to stop after the current step; a
+    second SIGINT raises KeyboardInterrupt at once. Read once per step."""
 
     def __init__(self) -> None:
         self.reason: str | None = None
+        self.signum: int | None = None
         self._old: dict[int, object] = {}
 
     def install(self) -> None:
         if threading_main():
-            self._old[signal.SIGTERM] = signal.signal(signal.SIGTERM, self._handler)
+            for sig in (signal.SIGTERM, signal.SIGINT):
+                self._old[sig] = signal.signal(sig, self._handler)
 
     def restore(self) -> None:
         for sig, handler in self._old.items():
@@ -223,6 +226,9 @@ class _StopFlag:
         self._old.clear()
 
     def _handler(self, signum: int, _frame: object) -> None:
+        if signum == signal.SIGINT and self.signum == signal.SIGINT:
+            raise KeyboardInterrupt
+        self.signum = signum
         self.reason = f"signal {signal.Signals(signum).name}"
 
 
@@ -615,6 +621,7 @@ def train(opts: TrainOptions, log=print) -> dict:  # noqa: ANN001, C901, PLR0912
     last_ckpt_step = step
     terms_names: list[str] | None = None
     samples_per_s = 0.0
+    updating = False
     train_model.train()
 
     def validate_and_log(epoch_f: float, lr: float) -> None:
@@ -666,9 +673,11 @@ def train(opts: TrainOptions, log=print) -> dict:  # noqa: ANN001, C901, PLR0912
                     raise TrainError(f"the loss is {total.item()} at step {step}; stopping")
                 optimizer.zero_grad(set_to_none=True)
                 scaler.scale(total).backward()
+                updating = True  # weights and step disagree until step += 1
                 scaler.step(optimizer)
                 scaler.update()
                 step += 1
+                updating = False
                 values = {"total": float(total.detach().item()), **terms_to_floats(terms)}
                 if terms_names is None:
                     terms_names = [k for k in values if k != "total"]
@@ -711,6 +720,8 @@ def train(opts: TrainOptions, log=print) -> dict:  # noqa: ANN001, C901, PLR0912
                     break
         if stop.reason is not None:
             status = f"stopped ({stop.reason})"
+            if stop.signum is not None:
+                run_info["signal"] = stop.signum
     except KeyboardInterrupt:
         status = "interrupted (KeyboardInterrupt)"
         raise
@@ -718,7 +729,7 @@ def train(opts: TrainOptions, log=print) -> dict:  # noqa: ANN001, C901, PLR0912
         stop.restore()
         if bar is not None:
             bar.close()
-        if dist.main and step > last_ckpt_step:
+        if dist.main and step > last_ckpt_step and not updating:
             checkpoint(out / LAST, last_val)
         if status == "finished" and step < total_steps:
             status = "failed"
