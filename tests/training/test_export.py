@@ -69,6 +69,16 @@ def test_export_card_embeddings_parity(runs, cache_dir, tmp_path, capsys, config
     outs = session.run(None, feed)
     assert outs[0].shape[0] == 3 and outs[0].shape[-1] == s
 
+    # The runtime's loader accepts it and runs a real example.
+    from lrognav.learning.cache import TrainingCache
+    from lrognav.onnx_model import OnnxPotentialModel
+
+    loaded = OnnxPotentialModel.load(model, threads=1)
+    example, _ = TrainingCache(cache_dir).example(0, np.random.default_rng(0))
+    potentials = loaded.run(example)
+    assert potentials["object"].shape == (15, s, s) and loaded.method == method
+    assert np.asarray(card["o2r_score"]).shape == (15, 19)
+
     md = (tmp_path / "model.md").read_text()
     assert hashlib.sha256(model.read_bytes()).hexdigest() in md
     assert "## Evaluation" in md and "parity" in md.lower()

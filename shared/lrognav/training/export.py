@@ -22,7 +22,6 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-import warnings
 from pathlib import Path
 
 import numpy as np
@@ -34,26 +33,13 @@ from lrognav.training.trainer import TrainError, load_checkpoint, models_api, op
 
 CARD_KEY = "lrognav.model_card"
 CARD_FORMAT = "lrognav.model_card/1"
-OPSET = 17
+OPSET = 17  # lrognav.models.ONNX_OPSET
 PARITY_EPOCH = 2**31 - 2  # rng stream of the parity examples
 EVALUATION_PLACEHOLDER = "_Not evaluated yet: `lrognav eval` fills this section._"
 
 
 class ExportError(RuntimeError):
     """A checkpoint that cannot be exported, or an export that disagrees with torch."""
-
-
-class _Positional(torch.nn.Module):
-    """The model with positional inputs (INPUT_NAMES order) and a tuple of outputs."""
-
-    def __init__(self, model: torch.nn.Module, output_names: tuple[str, ...]) -> None:
-        super().__init__()
-        self.model = model
-        self.output_names = tuple(output_names)
-
-    def forward(self, *args: torch.Tensor) -> tuple[torch.Tensor, ...]:
-        out = self.model(**dict(zip(INPUT_NAMES, args, strict=True)))
-        return tuple(out[name] for name in self.output_names)
 
 
 def method_of(config) -> str:  # noqa: ANN001
@@ -182,30 +168,15 @@ def export_checkpoint(  # noqa: C901, PLR0912, PLR0915
     feed_all = _examples(cache, parity_samples, int(ckpt.get("seed", 0)))
 
     output_names = tuple(model.output_names)
-    wrapper = _Positional(model, output_names).eval()
-    args = tuple(torch.from_numpy(feed_all[n][:2]) for n in INPUT_NAMES)
+    example = {n: torch.from_numpy(feed_all[n][:2]) for n in INPUT_NAMES}
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(out.name + ".tmp")
-    dynamic = {n: {0: "batch"} for n in (*INPUT_NAMES, *output_names)}
     try:
-        with warnings.catch_warnings():
-            # dynamo=False is the TorchScript exporter on purpose (opset 17, dynamic_axes); its
-            # deprecation notice is not news to the user.
-            warnings.simplefilter("ignore", DeprecationWarning)
-            torch.onnx.export(
-                wrapper,
-                args,
-                str(tmp),
-                input_names=list(INPUT_NAMES),
-                output_names=list(output_names),
-                dynamic_axes=dynamic,
-                opset_version=OPSET,
-                dynamo=False,
-                do_constant_folding=True,
-            )
+        api.export_onnx(model, tmp, example)  # the one export: lrognav.models.export_onnx
     except Exception as exc:  # noqa: BLE001 - the exporter raises many kinds
         tmp.unlink(missing_ok=True)
-        raise ExportError(f"torch.onnx.export failed: {exc}") from None
+        raise ExportError(f"ONNX export failed: {type(exc).__name__}: {exc}") from None
+    model.eval()
 
     # Parity on every example at once (batch of N: the dynamic axis is exercised too).
     session = ort.InferenceSession(str(tmp), providers=["CPUExecutionProvider"])
@@ -257,6 +228,8 @@ def export_checkpoint(  # noqa: C901, PLR0912, PLR0915
         "parity": {"max_abs_diff": max_diff, "examples": n_parity, "tolerance": tolerance},
         "opset": OPSET,
     }
+    if data_meta.get("o2r_score") is not None:
+        card["o2r_score"] = data_meta["o2r_score"]  # what the llm_room tokens were built from
     proto = onnx.load(str(tmp))
     del proto.metadata_props[:]
     entry = proto.metadata_props.add()

@@ -67,7 +67,7 @@ class TrainError(RuntimeError):
 
 def models_api() -> SimpleNamespace:
     """The model package's entry points (one place, so tests can stand a small model in)."""
-    from lrognav.models import build_model
+    from lrognav.models import build_model, export_onnx
     from lrognav.models.config import ABLATIONS, CONFIGS, ModelConfig, model_config
     from lrognav.models.losses import loss_for as loss_fn_for
 
@@ -82,6 +82,7 @@ def models_api() -> SimpleNamespace:
         ABLATIONS=ABLATIONS,
         model_config=model_config,
         loss_for=loss_for,
+        export_onnx=export_onnx,
     )
 
 
@@ -193,7 +194,7 @@ def check_spec(config, spec: InputSpec, what: str) -> None:  # noqa: ANN001
 
 def dataset_meta(cache, path: Path) -> dict:  # noqa: ANN001
     """What a run records of a cache: its folder, size, spec and sources (config hashes, houses)."""
-    meta = {k: v for k, v in cache.meta.items() if k != "o2r_score"}
+    meta = dict(cache.meta)  # o2r_score included: the llm_room tokens were built from it
     meta["path"] = str(Path(path).resolve())
     meta["examples"] = len(cache)
     meta["config_hashes"] = [s.get("config_hash") for s in cache.meta.get("sources", [])]
