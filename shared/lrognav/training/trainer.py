@@ -502,6 +502,21 @@ def train(opts: TrainOptions, log=print) -> dict:  # noqa: ANN001, C901, PLR0912
             scaler.load_state_dict(ckpt["scaler"])
         step = int(ckpt["step"])
         best_val = float(ckpt.get("best_val", math.inf))
+        changed = [
+            f"{what} {before} -> {now}"
+            for what, before, now in (
+                ("seed", ckpt.get("seed"), opts.seed),
+                ("batch size", ckpt.get("batch_size"), opts.batch_size),
+                ("world size", ckpt.get("world_size"), dist.world),
+                ("examples", (ckpt.get("dataset_meta") or {}).get("examples"), len(cache)),
+            )
+            if before is not None and before != now
+        ]
+        if changed and dist.main:
+            log(
+                f"warning: resuming with {', '.join(changed)}: the data order is not the one "
+                "an uninterrupted run would have seen"
+            )
         last_val = ckpt.get("val_losses")
         _set_rng(ckpt.get("rng"), dist.rank)
         if dist.main:
