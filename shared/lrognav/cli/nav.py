@@ -6,7 +6,7 @@ import argparse
 import os
 from pathlib import Path
 
-from lrognav import stages
+from lrognav import default_goal_method, stages
 from lrognav.cli import CliError
 from lrognav.config import DEFAULT_ROUTER_ENDPOINT
 from lrognav.mapping.mapper import HEIGHT_BANDS_M
@@ -17,13 +17,13 @@ def _backend_help(kind: StageKind) -> str:
     return "; ".join(f"{b.name}: {b.help}" for b in stages.backends(kind))
 
 
-def add_backend_arguments(p: argparse.ArgumentParser) -> None:
+def add_backend_arguments(p: argparse.ArgumentParser, default_method: str = "fbe") -> None:
     """``--method`` (goal backend) and ``--perception`` (segmenter backend), from the table."""
     p.add_argument(
         "--method",
-        default="fbe",
+        default=default_method,
         choices=stages.backend_names(StageKind.GOAL),
-        help=f"long-term goal policy (default fbe). {_backend_help(StageKind.GOAL)}",
+        help=f"long-term goal policy (default {default_method}). {_backend_help(StageKind.GOAL)}",
     )
     p.add_argument(
         "--perception",
@@ -45,7 +45,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--episode-index", type=int, default=0, help="which of the house's episodes (default 0)"
     )
-    add_backend_arguments(p)
+    # The demo shows the method: LROGNav when its model is installed (eval stays explicit: fbe).
+    add_backend_arguments(p, default_goal_method())
     p.add_argument(
         "--size", default="160x120", help="camera WxH (default 160x120, what the mapper consumes)"
     )
@@ -65,6 +66,20 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.set_defaults(func=cmd_demo)
     register_eval(sub)
+
+    p = sub.add_parser(
+        "compare",
+        help="several eval runs side by side on their common episodes, with paired intervals",
+        description="Read the episodes.jsonl of several `lrognav eval` folders and print one "
+        "markdown table over the episodes every run finished, then each run's paired "
+        "difference against the first (SR, SPL, DTS with 95 % bootstrap intervals).",
+    )
+    p.add_argument("runs", nargs="+", type=Path, metavar="EVAL_DIR")
+    p.add_argument(
+        "--labels", nargs="+", default=None, help="names for the runs (default: folder names)"
+    )
+    p.add_argument("--seed", type=int, default=0, help="bootstrap seed")
+    p.set_defaults(func=cmd_compare)
 
     p = sub.add_parser(
         "backends", help="the stage backends (segmenters, room classifiers, goal policies)"
@@ -141,6 +156,26 @@ def cmd_demo(args: argparse.Namespace) -> int:
         raise CliError(str(exc)) from None
 
 
+def cmd_compare(args: argparse.Namespace) -> int:
+    from lrognav import evaluation as ev
+
+    labels = args.labels or [p.name for p in args.runs]
+    if len(labels) != len(args.runs):
+        raise CliError(f"{len(labels)} labels for {len(args.runs)} runs")
+    runs = []
+    for label, path in zip(labels, args.runs, strict=True):
+        rows = ev.load_rows(path)
+        if not rows:
+            raise CliError(f"{path}: no {ev.ROWS_FILE} with episodes (not an eval folder?)")
+        runs.append((label, rows))
+    try:
+        table, _ = ev.compare_runs(runs, seed=args.seed)
+    except ValueError as exc:
+        raise CliError(str(exc)) from None
+    print(table)
+    return 0
+
+
 def register_eval(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "eval", help="SR / SPL / DTS of a method over an episode set, with 95%% intervals"
@@ -172,7 +207,9 @@ def register_eval(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--rooms-dir", type=Path, help="3D Scene Graph .scn folder (rooms; optional)")
     p.add_argument(
+        "--model",
         "--model-path",
+        dest="model_path",
         default="",
         help="ONNX model of a learned method (poni, lrognav; default: the shipped one). Rows "
         "record fallback_reason when it could not run and the episode explored with FBE",
