@@ -64,10 +64,10 @@ def ssim_map(x: torch.Tensor, y: torch.Tensor, window: int = 7) -> torch.Tensor:
     # A plain 2-D depthwise conv: on CPU it is far faster than replicate padding or a separable
     # pair of 1-D convs (both measured), and its backward is too.
     ones = torch.ones(1, 1, h, w, dtype=x.dtype, device=x.device)
-    weight = F.conv2d(ones, kernel[:1], padding=pad)
+    inv_weight = 1.0 / F.conv2d(ones, kernel[:1], padding=pad)
 
     def blur(t: torch.Tensor) -> torch.Tensor:
-        return F.conv2d(t, kernel, padding=pad, groups=c) / weight
+        return F.conv2d(t, kernel, padding=pad, groups=c) * inv_weight
 
     with torch.no_grad():
         y = y.detach()
@@ -154,8 +154,10 @@ def lrognav_loss(
         pho = (pred - y).abs()
         ssim = ssim_map(_unit_range(name, pred, config), _unit_range(name, y, config), window)
         ssim_err = ((1.0 - ssim) / 2.0).clamp(0.0, 1.0)
-        terms[f"{name}_pho"] = uncertainty_term(pho, log_sigma[:, :c], mask)
-        terms[f"{name}_ssim"] = uncertainty_term(ssim_err, log_sigma[:, c:], mask)
+        # split, not slicing: a slice's backward zero-fills the whole tensor once per slice.
+        sigma_pho, sigma_ssim = log_sigma.split(c, dim=1)
+        terms[f"{name}_pho"] = uncertainty_term(pho, sigma_pho, mask)
+        terms[f"{name}_ssim"] = uncertainty_term(ssim_err, sigma_ssim, mask)
     return torch.stack(list(terms.values())).sum(), terms
 
 

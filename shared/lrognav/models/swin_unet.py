@@ -82,7 +82,7 @@ class DropPath(nn.Module):
             return x
         keep = 1.0 - self.p
         mask = torch.rand((x.shape[0],) + (1,) * (x.dim() - 1), dtype=x.dtype, device=x.device)
-        return x * (mask < keep).to(x.dtype) / keep
+        return x * ((mask < keep).to(x.dtype) / keep)  # scale the (B, 1, ..) mask, not x
 
 
 class Mlp(nn.Sequential):
