@@ -233,6 +233,25 @@ def test_onnx_parity_poni(tmp_path):
     assert export_and_compare(model, tmp_path) == ["map"]
 
 
+def test_onnx_parity_lrog_unet(tmp_path):
+    assert export_and_compare(build(CONFIGS["lrog-unet"]), tmp_path) == ["map"]
+
+
+@pytest.mark.parametrize(
+    ("ablation", "fed"),
+    [
+        ("pe-absolute", list(INPUT_NAMES)),  # learned APE, no relative bias, all tokens
+        ("tokens-distdir", ["map", "distance", "direction"]),  # the others are never read
+    ],
+)
+def test_onnx_parity_clip_and_ablations(tmp_path, ablation, fed):
+    config = model_config("tiny", ablation, input_size_cells=48, embedding_table="clip")
+    model = build(config)
+    g = torch.Generator().manual_seed(4)
+    model.set_text_embeddings(torch.randn(20, 512, generator=g), torch.randn(15, 512, generator=g))
+    assert export_and_compare(model, tmp_path) == fed
+
+
 def test_onnx_without_tokens_reads_only_the_map(tmp_path):
     onnx = pytest.importorskip("onnx")
     model = build_model(model_config("tiny", "tokens-none", input_size_cells=48))
