@@ -4,6 +4,17 @@ Consumes the inputs of :mod:`lrognav.learning.inputs` and a :class:`ModelConfig`
 ``torch.nn.Module`` s (:func:`build_model`) whose ``forward`` takes ``INPUT_NAMES`` in order and
 returns a dict of potentials (``model.output_names``), and the matching loss (:func:`loss_for`).
 Importing this package needs no torch (the config is plain Python); building a model does.
+
+Typical use (trainer)::
+
+    config = model_config("tiny", "tokens-none")  # preset + paper ablation (+ field overrides)
+    model = build_model(config)
+    outputs = model(**batch)  # batch: INPUT_NAMES -> tensors (stack_inputs, torch.from_numpy)
+    total, terms = loss_for(config)(outputs, labels, config)  # terms: per-head scalars to log
+    export_onnx(model, "goal.onnx", batch)  # the runtime feeds session.get_inputs() names
+
+Checkpoints should store ``config.to_dict()`` with the ``state_dict``; ``config_hash()`` names
+what a config builds.
 """
 
 from __future__ import annotations

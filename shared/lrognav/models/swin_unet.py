@@ -28,8 +28,8 @@ direction = MLP(30 -> C), plus a learnable modal-type row per modality. How they
 network: the map tokens are the only queries; the T multimodal tokens are extra keys and values
 appended to every window of every (S)W-MSA block, encoder and decoders. Each stage projects them
 to its width with its own Linear (shared by the encoder and decoder blocks of that stage); each
-block normalises them with its own LayerNorm and turns them into keys and values with its own
-qkv weights. The relative position bias and the shifted-window mask are zero on the token
+block passes them through its pre-attention LayerNorm and its own key/value weights, as it does
+its map tokens. Tokens are never queries, so they are not updated from block to block. The relative position bias and the shifted-window mask are zero on the token
 columns, so every window, shifted or not, attends to all tokens. With ``tokens=()`` no token
 keys exist and the outputs do not depend on the token inputs.
 
