@@ -34,7 +34,7 @@ def learnable_labels(inputs: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]
     return {
         "object": obj,
         "area": blur[:, :1],
-        "o2r": obj * 2.0 - blur[:, 1:2],
+        "o2r": (obj * 2.0 - blur[:, 1:2]).clamp(-1.0, 1.0),
         "loss_mask": (m[:, 0] + m[:, 1]) > 0,
         "support": m[:, 0] > 0,
     }

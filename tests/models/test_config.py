@@ -130,3 +130,13 @@ def test_unknown_names_list_the_known_ones():
 def test_unet_input_must_halve_four_times():
     with pytest.raises(ValueError, match="multiple of 16"):
         model_config("poni", input_size_cells=100)
+
+
+def test_input_spec_matches_the_learning_defaults():
+    from lrognav.learning.inputs import InputSpec
+
+    for name in ("tiny", "poni", "lrog-unet"):
+        assert CONFIGS[name].input_spec() == InputSpec()  # 96 cells over 24 m, top-3 LLM rooms
+    spec = CONFIGS["base"].input_spec()
+    assert spec.input_size_cells == 384 and spec.cell_m == pytest.approx(24.0 / 384)
+    assert model_config("tiny", top_k_rooms=5).input_spec().top_k_rooms == 5
