@@ -224,16 +224,15 @@ def test_head_errors_and_loss_for():
     assert loss_for(model_config("poni")) is poni_loss
 
 
-def test_learned_log_sigma_settles_at_the_log_error():
-    # d/ds (e exp(-s) + s) = 0 at s = ln e: the uncertainty learns the size of its error.
+def test_log_sigma_is_optimal_at_the_log_error():
+    # d/ds (e exp(-s) + s) = 1 - e exp(-s) = 0 at s = ln e: the uncertainty learns its error.
     error = grid([[0.1, 0.2, 0.4], [0.8, 0.1, 0.2], [0.4, 0.8, 0.5]])
-    log_sigma = torch.zeros_like(error, requires_grad=True)
-    optimiser = torch.optim.Adam([log_sigma], lr=0.05)
-    for _ in range(400):
-        optimiser.zero_grad()
-        uncertainty_term(error, log_sigma).backward()
-        optimiser.step()
-    assert torch.allclose(log_sigma.detach(), error.log(), atol=0.02)
+    at_optimum = error.log().requires_grad_()
+    uncertainty_term(error, at_optimum).backward()
+    assert at_optimum.grad.abs().max() < 1e-7
+    below = torch.zeros_like(error).requires_grad_()  # sigma = 1 > every error: shrink it
+    uncertainty_term(error, below).backward()
+    assert (below.grad > 0).all()
 
 
 def test_lrognav_loss_trains_the_uncertainty_heads():
