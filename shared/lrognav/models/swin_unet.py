@@ -29,16 +29,18 @@ network: the map tokens are the only queries; the T multimodal tokens are extra 
 appended to every window of every (S)W-MSA block, encoder and decoders. Each stage projects them
 to its width with its own Linear (shared by the encoder and decoder blocks of that stage); each
 block passes them through its pre-attention LayerNorm and its own key/value weights, as it does
-its map tokens. Tokens are never queries, so they are not updated from block to block. The relative position bias and the shifted-window mask are zero on the token
-columns, so every window, shifted or not, attends to all tokens. With ``tokens=()`` no token
+its map tokens. Tokens are never queries, so they are not updated from block to block. The
+relative position bias and the shifted-window mask are zero on the token columns, so every
+window, shifted or not, attends to all tokens. With ``tokens=()`` no token
 keys exist and the outputs do not depend on the token inputs.
 
 Swin-Unet (Cao et al.): Swin blocks alternate W-MSA / SW-MSA (shift window//2, Swin's mask);
 PatchMerging between encoder stages; each decoder: PatchExpand, then per stage concat the
 encoder skip (the stage's input tokens), Linear(2C -> C), Swin blocks, PatchExpand; final
 x``patch`` expand to one ``cell_dim``-vector per cell (Swin-Unet: C; the tiny config keeps it
-small because everything at full resolution is most of a CPU step), then a 1x1 conv mean head and a 1x1 conv
-uncertainty head (sharing the expand, which is most of a head's cost).
+small because everything at full resolution is a large share of a CPU step), then a 1x1 conv
+mean head and a 1x1 conv uncertainty head. The two heads share the expand (the release gives
+the uncertainty branch its own): the expand is most of a head's cost.
 """
 
 from __future__ import annotations
