@@ -145,7 +145,8 @@ class ModelConfig:
             # Swin shrinks the window to the grid when the grid is smaller; otherwise it must tile.
             if res > self.window_size and res % self.window_size:
                 raise ValueError(
-                    f"window_size {self.window_size} does not tile the {res}x{res} grid of stage {i}"
+                    f"window_size {self.window_size} does not tile the {res}x{res} grid of "
+                    f"stage {i}"
                 )
 
     # ---- derived sizes ---------------------------------------------------------------------

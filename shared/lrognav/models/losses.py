@@ -1,4 +1,4 @@
-"""Training losses of the goal predictors: the paper's uncertainty-weighted L1 + SSIM, and PONI's MSE.
+"""Goal-predictor training losses: the paper's uncertainty-weighted L1 + SSIM, and PONI's MSE.
 
 Consumes a model's output dict (:mod:`.swin_unet` / :mod:`.unet`), a labels dict of tensors
 (``"object"`` ``(B, 15, S, S)`` in [0, 1], ``"area"`` ``(B, 1, S, S)`` in [0, 1], ``"o2r"``
@@ -162,7 +162,8 @@ def lrognav_loss(
 
 
 def masked_mse(pred: torch.Tensor, y: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-    """PONI's object loss: per (b, c) ``sum mask (pred - y)^2 / (sum mask + 1e-16)``, mean over b, c."""
+    """PONI's object loss: per (b, c) ``sum mask (pred - y)^2 / (sum mask + 1e-16)``, then the
+    mean over b and c."""
     m = _expand_mask(mask, pred)
     return (((pred - y) ** 2 * m).sum((-2, -1)) / (m.sum((-2, -1)) + MSE_EPS)).mean()
 
