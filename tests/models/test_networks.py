@@ -298,3 +298,53 @@ def test_drop_path_only_in_training():
     first = run(model, inputs)["object"]
     torch.manual_seed(2)
     assert not torch.equal(first, run(model, inputs)["object"])
+
+
+# ---- each modality reaches the outputs, and only when switched on ------------------------------
+def changed(inputs: dict, name: str) -> dict:
+    """``inputs`` with the input of one modality replaced by other valid values."""
+    out = dict(inputs)
+    if name == "room_index":
+        out[name] = (inputs[name] + 1) % 20
+    elif name == "llm_room_index":
+        out[name] = (inputs[name] + 1) % 19
+    elif name == "target_index":
+        out[name] = (inputs[name] + 1) % 15
+    else:
+        out[name] = inputs[name] * 0.5 + 0.25
+    return out
+
+
+MODALITY_INPUTS = {
+    "rooms": ("room_index", "room_weight"),
+    "llm": ("llm_room_index", "llm_room_weight"),
+    "target": ("target_index",),
+    "distance": ("distance",),
+    "direction": ("direction",),
+}
+
+
+@pytest.mark.parametrize("modality", sorted(MODALITY_INPUTS))
+def test_each_modality_alone_reads_only_its_inputs(modality):
+    model = build(model_config("tiny", input_size_cells=48, tokens=(modality,)))
+    inputs = random_inputs(model.config, 2)
+    base = run(model, inputs)["object"]
+    for token, names in MODALITY_INPUTS.items():
+        for name in names:
+            diff = (run(model, changed(inputs, name))["object"] - base).abs().max()
+            if token == modality:
+                assert diff > 1e-6, name
+            else:
+                assert diff == 0, name
+
+
+def test_log_sigma_stays_bounded():
+    model = build(CONFIGS["tiny"])
+    with torch.no_grad():
+        for decoder in model.decoders.values():
+            decoder.sigma_head.weight.normal_(0.0, 50.0)  # (fill_ would cancel: LN sums to 0)
+    out = run(model, random_inputs(model.config, 1))
+    bound = model.config.log_sigma_bound
+    for name in model.config.decoders:
+        sigma = out[f"{name}_log_sigma"]
+        assert sigma.abs().max() <= bound and sigma.abs().max() > bound * 0.99
