@@ -15,7 +15,7 @@ from lrognav.learning.inputs import (  # noqa: E402
     labels_from_sample,
     stack_inputs,
 )
-from lrognav.models import CONFIGS, build_model, loss_for  # noqa: E402
+from lrognav.models import CONFIGS, build_model, export_onnx, loss_for  # noqa: E402
 from lrognav.world.procedural import generate_house  # noqa: E402
 
 torch.set_num_threads(1)
@@ -35,12 +35,12 @@ def batch():
         labels.append(labels_from_sample(sample, spec))
     x = {k: torch.from_numpy(v) for k, v in stack_inputs(inputs).items()}
     y = {k: torch.from_numpy(np.stack([getattr(lab, k) for lab in labels])) for k in LABEL_NAMES}
-    return x, y
+    return x, y, inputs
 
 
 @pytest.mark.parametrize("name", ["tiny", "lrog-unet"])
 def test_a_training_step_on_real_samples(batch, name):
-    x, y = batch
+    x, y, _ = batch
     config = CONFIGS[name]
     assert tuple(x) == INPUT_NAMES
     assert y["loss_mask"].any() and y["o2r"].min() < 0  # the O2R labels are signed
@@ -52,3 +52,20 @@ def test_a_training_step_on_real_samples(batch, name):
     total.backward()
     grads = [p.grad for p in model.parameters() if p.requires_grad]
     assert all(g is not None and torch.isfinite(g).all() for g in grads)
+
+
+@pytest.mark.parametrize("name", ["tiny", "poni"])
+def test_the_runtime_feed_runs_the_exported_model(batch, name, tmp_path):
+    # What the predictor service does: ModelInputs.feed(session input names) -> outputs.
+    ort = pytest.importorskip("onnxruntime")
+    x, _, items = batch
+    torch.manual_seed(0)
+    model = build_model(CONFIGS[name]).eval()
+    path = export_onnx(model, tmp_path / f"{name}.onnx", x)
+    session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    names = tuple(i.name for i in session.get_inputs())
+    got = session.run(None, items[0].feed(names))
+    with torch.no_grad():
+        want = model(**{k: v[:1] for k, v in x.items()})
+    for key, value in zip(model.output_names, got, strict=True):
+        assert np.abs(value - want[key].numpy()).max() <= 1e-4, key
