@@ -348,3 +348,14 @@ def test_log_sigma_stays_bounded():
     for name in model.config.decoders:
         sigma = out[f"{name}_log_sigma"]
         assert sigma.abs().max() <= bound and sigma.abs().max() > bound * 0.99
+
+
+@pytest.mark.parametrize("ablation", ["tokens-all", "tokens-distdir", "tokens-target"])
+def test_every_parameter_gets_a_gradient(ablation):
+    # Unused parameters would stall DistributedDataParallel (and mean dead weights in a file).
+    config = model_config("tiny", ablation, input_size_cells=48, ape=True)
+    model = build_model(config)
+    outputs = model(**random_inputs(config, 2))
+    sum(v.sum() for v in outputs.values()).backward()
+    missing = [n for n, p in model.named_parameters() if p.grad is None]
+    assert not missing

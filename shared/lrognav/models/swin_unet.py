@@ -321,16 +321,24 @@ class TokenEmbedding(nn.Module):
             # the exported graph as constants.
             self.register_buffer("room_table", torch.zeros(N_ROOM_ROWS, d))
             self.register_buffer("object_table", torch.zeros(N_OBJECTS, d))
-        else:
-            self.room_rows = nn.Parameter(torch.randn(N_ROOM_ROWS, d) * 0.02)
-            self.object_rows = nn.Parameter(torch.randn(N_OBJECTS, d) * 0.02)
-        self.text_proj = nn.Linear(d, c)
+        # Only what the switched-on tokens read has parameters: an unused parameter has no
+        # gradient, which DistributedDataParallel refuses by default.
+        text = any(t in self.tokens for t in ("rooms", "llm", "target"))
+        if not self.clip and text:
+            if "rooms" in self.tokens or "llm" in self.tokens:
+                self.room_rows = nn.Parameter(torch.randn(N_ROOM_ROWS, d) * 0.02)
+            if "target" in self.tokens:
+                self.object_rows = nn.Parameter(torch.randn(N_OBJECTS, d) * 0.02)
+        if text:
+            self.text_proj = nn.Linear(d, c)
         if "distance" in self.tokens:
             self.distance_mlp = Mlp(N_OBJECTS, c, c)
         if "direction" in self.tokens:
             self.direction_mlp = Mlp(2 * N_OBJECTS, c, c)
         self.modal_type = None
         if config.modal_type_embedding:
+            # One row per modality of eq. X_t, the switched-off ones included, so that a row
+            # means the same modality in every ablation's checkpoint.
             self.modal_type = nn.Parameter(torch.zeros(len(TOKENS), c))
             nn.init.trunc_normal_(self.modal_type, std=0.02)
 
@@ -359,10 +367,12 @@ class TokenEmbedding(nn.Module):
         distance: torch.Tensor,
         direction: torch.Tensor,
     ) -> torch.Tensor:
-        rooms = self.room_table if self.clip else self.room_rows
-        objects = self.object_table if self.clip else self.object_rows
         out = []
         for name in self.tokens:
+            if name in ("rooms", "llm"):
+                rooms = self.room_table if self.clip else self.room_rows
+            if name == "target":
+                objects = self.object_table if self.clip else self.object_rows
             if name == "rooms":
                 t = (rooms[room_index] * room_weight.unsqueeze(-1)).sum(1) / N_BELIEF_ROOMS
                 t = self.text_proj(t)
