@@ -233,6 +233,25 @@ def test_onnx_parity_poni(tmp_path):
     assert export_and_compare(model, tmp_path) == ["map"]
 
 
+def test_onnx_parity_lrog_unet(tmp_path):
+    assert export_and_compare(build(CONFIGS["lrog-unet"]), tmp_path) == ["map"]
+
+
+@pytest.mark.parametrize(
+    ("ablation", "fed"),
+    [
+        ("pe-absolute", list(INPUT_NAMES)),  # learned APE, no relative bias, all tokens
+        ("tokens-distdir", ["map", "distance", "direction"]),  # the others are never read
+    ],
+)
+def test_onnx_parity_clip_and_ablations(tmp_path, ablation, fed):
+    config = model_config("tiny", ablation, input_size_cells=48, embedding_table="clip")
+    model = build(config)
+    g = torch.Generator().manual_seed(4)
+    model.set_text_embeddings(torch.randn(20, 512, generator=g), torch.randn(15, 512, generator=g))
+    assert export_and_compare(model, tmp_path) == fed
+
+
 def test_onnx_without_tokens_reads_only_the_map(tmp_path):
     onnx = pytest.importorskip("onnx")
     model = build_model(model_config("tiny", "tokens-none", input_size_cells=48))
@@ -279,3 +298,64 @@ def test_drop_path_only_in_training():
     first = run(model, inputs)["object"]
     torch.manual_seed(2)
     assert not torch.equal(first, run(model, inputs)["object"])
+
+
+# ---- each modality reaches the outputs, and only when switched on ------------------------------
+def changed(inputs: dict, name: str) -> dict:
+    """``inputs`` with the input of one modality replaced by other valid values."""
+    out = dict(inputs)
+    if name == "room_index":
+        out[name] = (inputs[name] + 1) % 20
+    elif name == "llm_room_index":
+        out[name] = (inputs[name] + 1) % 19
+    elif name == "target_index":
+        out[name] = (inputs[name] + 1) % 15
+    else:
+        out[name] = inputs[name] * 0.5 + 0.25
+    return out
+
+
+MODALITY_INPUTS = {
+    "rooms": ("room_index", "room_weight"),
+    "llm": ("llm_room_index", "llm_room_weight"),
+    "target": ("target_index",),
+    "distance": ("distance",),
+    "direction": ("direction",),
+}
+
+
+@pytest.mark.parametrize("modality", sorted(MODALITY_INPUTS))
+def test_each_modality_alone_reads_only_its_inputs(modality):
+    model = build(model_config("tiny", input_size_cells=48, tokens=(modality,)))
+    inputs = random_inputs(model.config, 2)
+    base = run(model, inputs)["object"]
+    for token, names in MODALITY_INPUTS.items():
+        for name in names:
+            diff = (run(model, changed(inputs, name))["object"] - base).abs().max()
+            if token == modality:
+                assert diff > 1e-6, name
+            else:
+                assert diff == 0, name
+
+
+def test_log_sigma_stays_bounded():
+    model = build(CONFIGS["tiny"])
+    with torch.no_grad():
+        for decoder in model.decoders.values():
+            decoder.sigma_head.weight.normal_(0.0, 50.0)  # (fill_ would cancel: LN sums to 0)
+    out = run(model, random_inputs(model.config, 1))
+    bound = model.config.log_sigma_bound
+    for name in model.config.decoders:
+        sigma = out[f"{name}_log_sigma"]
+        assert sigma.abs().max() <= bound and sigma.abs().max() > bound * 0.99
+
+
+@pytest.mark.parametrize("ablation", ["tokens-all", "tokens-distdir", "tokens-target"])
+def test_every_parameter_gets_a_gradient(ablation):
+    # Unused parameters would stall DistributedDataParallel (and mean dead weights in a file).
+    config = model_config("tiny", ablation, input_size_cells=48, ape=True)
+    model = build_model(config)
+    outputs = model(**random_inputs(config, 2))
+    sum(v.sum() for v in outputs.values()).backward()
+    missing = [n for n, p in model.named_parameters() if p.grad is None]
+    assert not missing

@@ -28,17 +28,19 @@ direction = MLP(30 -> C), plus a learnable modal-type row per modality. How they
 network: the map tokens are the only queries; the T multimodal tokens are extra keys and values
 appended to every window of every (S)W-MSA block, encoder and decoders. Each stage projects them
 to its width with its own Linear (shared by the encoder and decoder blocks of that stage); each
-block normalises them with its own LayerNorm and turns them into keys and values with its own
-qkv weights. The relative position bias and the shifted-window mask are zero on the token
-columns, so every window, shifted or not, attends to all tokens. With ``tokens=()`` no token
+block passes them through its pre-attention LayerNorm and its own key/value weights, as it does
+its map tokens. Tokens are never queries, so they are not updated from block to block. The
+relative position bias and the shifted-window mask are zero on the token columns, so every
+window, shifted or not, attends to all tokens. With ``tokens=()`` no token
 keys exist and the outputs do not depend on the token inputs.
 
 Swin-Unet (Cao et al.): Swin blocks alternate W-MSA / SW-MSA (shift window//2, Swin's mask);
 PatchMerging between encoder stages; each decoder: PatchExpand, then per stage concat the
 encoder skip (the stage's input tokens), Linear(2C -> C), Swin blocks, PatchExpand; final
 x``patch`` expand to one ``cell_dim``-vector per cell (Swin-Unet: C; the tiny config keeps it
-small because everything at full resolution is most of a CPU step), then a 1x1 conv mean head and a 1x1 conv
-uncertainty head (sharing the expand, which is most of a head's cost).
+small because everything at full resolution is a large share of a CPU step), then a 1x1 conv
+mean head and a 1x1 conv uncertainty head. The two heads share the expand (the release gives
+the uncertainty branch its own): the expand is most of a head's cost.
 """
 
 from __future__ import annotations
@@ -82,7 +84,7 @@ class DropPath(nn.Module):
             return x
         keep = 1.0 - self.p
         mask = torch.rand((x.shape[0],) + (1,) * (x.dim() - 1), dtype=x.dtype, device=x.device)
-        return x * (mask < keep).to(x.dtype) / keep
+        return x * ((mask < keep).to(x.dtype) / keep)  # scale the (B, 1, ..) mask, not x
 
 
 class Mlp(nn.Sequential):
@@ -319,16 +321,24 @@ class TokenEmbedding(nn.Module):
             # the exported graph as constants.
             self.register_buffer("room_table", torch.zeros(N_ROOM_ROWS, d))
             self.register_buffer("object_table", torch.zeros(N_OBJECTS, d))
-        else:
-            self.room_rows = nn.Parameter(torch.randn(N_ROOM_ROWS, d) * 0.02)
-            self.object_rows = nn.Parameter(torch.randn(N_OBJECTS, d) * 0.02)
-        self.text_proj = nn.Linear(d, c)
+        # Only what the switched-on tokens read has parameters: an unused parameter has no
+        # gradient, which DistributedDataParallel refuses by default.
+        text = any(t in self.tokens for t in ("rooms", "llm", "target"))
+        if not self.clip and text:
+            if "rooms" in self.tokens or "llm" in self.tokens:
+                self.room_rows = nn.Parameter(torch.randn(N_ROOM_ROWS, d) * 0.02)
+            if "target" in self.tokens:
+                self.object_rows = nn.Parameter(torch.randn(N_OBJECTS, d) * 0.02)
+        if text:
+            self.text_proj = nn.Linear(d, c)
         if "distance" in self.tokens:
             self.distance_mlp = Mlp(N_OBJECTS, c, c)
         if "direction" in self.tokens:
             self.direction_mlp = Mlp(2 * N_OBJECTS, c, c)
         self.modal_type = None
         if config.modal_type_embedding:
+            # One row per modality of eq. X_t, the switched-off ones included, so that a row
+            # means the same modality in every ablation's checkpoint.
             self.modal_type = nn.Parameter(torch.zeros(len(TOKENS), c))
             nn.init.trunc_normal_(self.modal_type, std=0.02)
 
@@ -357,10 +367,12 @@ class TokenEmbedding(nn.Module):
         distance: torch.Tensor,
         direction: torch.Tensor,
     ) -> torch.Tensor:
-        rooms = self.room_table if self.clip else self.room_rows
-        objects = self.object_table if self.clip else self.object_rows
         out = []
         for name in self.tokens:
+            if name in ("rooms", "llm"):
+                rooms = self.room_table if self.clip else self.room_rows
+            if name == "target":
+                objects = self.object_table if self.clip else self.object_rows
             if name == "rooms":
                 t = (rooms[room_index] * room_weight.unsqueeze(-1)).sum(1) / N_BELIEF_ROOMS
                 t = self.text_proj(t)
