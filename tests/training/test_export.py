@@ -117,3 +117,17 @@ def test_export_errors(runs, cache_dir, tmp_path, capsys):
     assert main([*args, "--val-data", str(missing)]) == 2
     assert "is not a folder" in capsys.readouterr().err
     assert not (tmp_path / "m.onnx").exists()
+
+
+def test_export_of_a_token_ablation(cache_dir, tmp_path):
+    run = tmp_path / "run"
+    args = ["train", "--config", "tiny", "--ablation", "tokens-target", "--data", str(cache_dir)]
+    args += ["--out", str(run), "--steps", "1", "--batch-size", "4", "--threads", "1"]
+    assert main([*args, "--no-progress"]) == 0
+    model = tmp_path / "m.onnx"
+    assert main(["export", str(run / "last.pt"), "--out", str(model), "--parity-samples", "2"]) == 0
+    card = card_of(model)
+    assert card["config_name"] == "tiny+tokens-target" and card["ablation"] == "tokens-target"
+    assert card["method"] == "lrognav" and card["parity"]["examples"] == 2
+    tables = np.load(tmp_path / "m.embeddings.npz")
+    assert set(tables.files) == {"objects"} and tables["objects"].shape[0] == len(GIBSON_OBJECTS)

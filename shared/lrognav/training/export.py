@@ -56,14 +56,14 @@ def embedding_tables(model: torch.nn.Module) -> dict[str, np.ndarray]:
         return {k: v.detach().float().cpu().numpy() for k, v in tables.items() if v is not None}
     tokens = getattr(model, "token_embed", None)  # lrognav.models.swin_unet.TokenEmbedding
     if tokens is not None:
-        if getattr(tokens, "clip", False):
-            rooms, objects = tokens.room_table, tokens.object_table
-        else:
-            rooms, objects = tokens.room_rows, tokens.object_rows
-        return {
-            "rooms": rooms.detach().float().cpu().numpy(),
-            "objects": objects.detach().float().cpu().numpy(),
+        # A table exists only when a token that reads it is switched on (rows: learned; table:
+        # frozen CLIP buffers).
+        clip = getattr(tokens, "clip", False)
+        found = {
+            "rooms": getattr(tokens, "room_table" if clip else "room_rows", None),
+            "objects": getattr(tokens, "object_table" if clip else "object_rows", None),
         }
+        return {k: v.detach().float().cpu().numpy() for k, v in found.items() if v is not None}
     rooms = objects = None
     tensors = list(model.named_parameters()) + list(model.named_buffers())
     for name, t in tensors:
@@ -128,7 +128,7 @@ def export_checkpoint(  # noqa: C901, PLR0912, PLR0915
         raise ExportError(
             f"{checkpoint}: its config is not one this lrognav builds ({exc})"
         ) from None
-    name = ckpt.get("config_name") or getattr(config, "name", None)
+    name = getattr(config, "name", None) or ckpt.get("config_name")  # "tiny+tokens-target"
     model = api.build_model(config)
     try:
         model.load_state_dict(ckpt["model"])

@@ -771,9 +771,8 @@ def train(opts: TrainOptions, log=print) -> dict:  # noqa: ANN001, C901, PLR0912
 def _fill_text_embeddings(model, config, path: Path | None, resuming: bool) -> dict | None:  # noqa: ANN001
     """Frozen CLIP text tables (``embedding_table == "clip"``) from an npz with ``rooms``
     ``(20, D)`` and ``objects`` ``(15, D)``; a resumed run has them in its checkpoint."""
-    clip = getattr(config, "embedding_table", "learned") == "clip" and bool(
-        getattr(config, "tokens", ())
-    )
+    text_tokens = {"rooms", "llm", "target"} & set(getattr(config, "tokens", ()))
+    clip = getattr(config, "embedding_table", "learned") == "clip" and bool(text_tokens)
     if path is None:
         if clip and not resuming:
             raise TrainError(
@@ -784,8 +783,8 @@ def _fill_text_embeddings(model, config, path: Path | None, resuming: bool) -> d
     path = Path(path)
     if not clip:
         raise TrainError(
-            "--text-embeddings is for configs with embedding_table 'clip' and tokens; this one "
-            "learns its tables"
+            "--text-embeddings is for configs with embedding_table 'clip' and a rooms, llm or "
+            "target token; this one learns its tables or reads none"
         )
     if not path.is_file():
         raise TrainError(f"no text-embeddings file {path}")
