@@ -15,7 +15,7 @@ ort = pytest.importorskip("onnxruntime")
 from lrognav.categories import GIBSON_OBJECTS, GIBSON_ROOMS, OBJECT_MAP_CHANNELS  # noqa: E402
 from lrognav.cli import main  # noqa: E402
 from lrognav.learning.inputs import INPUT_NAMES  # noqa: E402
-from lrognav.training.export import CARD_KEY  # noqa: E402
+from lrognav.training.export import CARD_KEY, EVALUATION_BEGIN, EVALUATION_END  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -82,6 +82,7 @@ def test_export_card_embeddings_parity(runs, cache_dir, tmp_path, capsys, config
     md = (tmp_path / "model.md").read_text()
     assert hashlib.sha256(model.read_bytes()).hexdigest() in md
     assert "## Evaluation" in md and "parity" in md.lower()
+    assert md.index(EVALUATION_BEGIN) < md.index(EVALUATION_END)
     npz = tmp_path / "model.embeddings.npz"
     if config == "tiny":
         tables = np.load(npz)

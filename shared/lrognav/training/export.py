@@ -11,7 +11,8 @@ cache; produces beside ``MODEL.onnx``:
 - ``MODEL.embeddings.npz``: ``rooms`` ``(20, D)`` and ``objects`` ``(15, D)`` as the model holds
   them (only for models with embedding tables);
 - ``MODEL.md``: the card for people: data, steps, validation losses, parity, size, sha256 of the
-  ``.onnx`` (which cannot be inside it) and an "Evaluation" section a later evaluation fills.
+  ``.onnx`` (which cannot be inside it) and an "Evaluation" section a later evaluation fills
+  (between :data:`EVALUATION_BEGIN` and :data:`EVALUATION_END`).
 
 The export fails unless onnxruntime and torch agree to ``tolerance`` (1e-4) on every output for
 real examples of a cache.
@@ -36,6 +37,9 @@ CARD_FORMAT = "lrognav.model_card/1"
 OPSET = 17  # lrognav.models.ONNX_OPSET
 PARITY_EPOCH = 2**31 - 2  # rng stream of the parity examples
 EVALUATION_PLACEHOLDER = "_Not evaluated yet: `lrognav eval` fills this section._"
+# A later evaluation replaces what lies between these markers of MODEL.md.
+EVALUATION_BEGIN = "<!-- evaluation:begin -->"
+EVALUATION_END = "<!-- evaluation:end -->"
 
 
 class ExportError(RuntimeError):
@@ -309,7 +313,9 @@ def model_card_markdown(
         "",
         "## Evaluation",
         "",
+        EVALUATION_BEGIN,
         EVALUATION_PLACEHOLDER,
+        EVALUATION_END,
         "",
     ]
     return "\n".join(lines)
