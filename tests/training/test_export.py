@@ -15,7 +15,7 @@ ort = pytest.importorskip("onnxruntime")
 from lrognav.categories import GIBSON_OBJECTS, GIBSON_ROOMS, OBJECT_MAP_CHANNELS  # noqa: E402
 from lrognav.cli import main  # noqa: E402
 from lrognav.learning.inputs import INPUT_NAMES  # noqa: E402
-from lrognav.training.export import CARD_KEY  # noqa: E402
+from lrognav.training.export import CARD_KEY, EVALUATION_BEGIN, EVALUATION_END  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -69,9 +69,20 @@ def test_export_card_embeddings_parity(runs, cache_dir, tmp_path, capsys, config
     outs = session.run(None, feed)
     assert outs[0].shape[0] == 3 and outs[0].shape[-1] == s
 
+    # The runtime's loader accepts it and runs a real example.
+    from lrognav.learning.cache import TrainingCache
+    from lrognav.onnx_model import OnnxPotentialModel
+
+    loaded = OnnxPotentialModel.load(model, threads=1)
+    example, _ = TrainingCache(cache_dir).example(0, np.random.default_rng(0))
+    potentials = loaded.run(example)
+    assert potentials["object"].shape == (15, s, s) and loaded.method == method
+    assert np.asarray(card["o2r_score"]).shape == (15, 19)
+
     md = (tmp_path / "model.md").read_text()
     assert hashlib.sha256(model.read_bytes()).hexdigest() in md
     assert "## Evaluation" in md and "parity" in md.lower()
+    assert md.index(EVALUATION_BEGIN) < md.index(EVALUATION_END)
     npz = tmp_path / "model.embeddings.npz"
     if config == "tiny":
         tables = np.load(npz)
@@ -107,3 +118,17 @@ def test_export_errors(runs, cache_dir, tmp_path, capsys):
     assert main([*args, "--val-data", str(missing)]) == 2
     assert "is not a folder" in capsys.readouterr().err
     assert not (tmp_path / "m.onnx").exists()
+
+
+def test_export_of_a_token_ablation(cache_dir, tmp_path):
+    run = tmp_path / "run"
+    args = ["train", "--config", "tiny", "--ablation", "tokens-target", "--data", str(cache_dir)]
+    args += ["--out", str(run), "--steps", "1", "--batch-size", "4", "--threads", "1"]
+    assert main([*args, "--no-progress"]) == 0
+    model = tmp_path / "m.onnx"
+    assert main(["export", str(run / "last.pt"), "--out", str(model), "--parity-samples", "2"]) == 0
+    card = card_of(model)
+    assert card["config_name"] == "tiny+tokens-target" and card["ablation"] == "tokens-target"
+    assert card["method"] == "lrognav" and card["parity"]["examples"] == 2
+    tables = np.load(tmp_path / "m.embeddings.npz")
+    assert set(tables.files) == {"objects"} and tables["objects"].shape[0] == len(GIBSON_OBJECTS)

@@ -11,7 +11,8 @@ cache; produces beside ``MODEL.onnx``:
 - ``MODEL.embeddings.npz``: ``rooms`` ``(20, D)`` and ``objects`` ``(15, D)`` as the model holds
   them (only for models with embedding tables);
 - ``MODEL.md``: the card for people: data, steps, validation losses, parity, size, sha256 of the
-  ``.onnx`` (which cannot be inside it) and an "Evaluation" section a later evaluation fills.
+  ``.onnx`` (which cannot be inside it) and an "Evaluation" section a later evaluation fills
+  (between :data:`EVALUATION_BEGIN` and :data:`EVALUATION_END`).
 
 The export fails unless onnxruntime and torch agree to ``tolerance`` (1e-4) on every output for
 real examples of a cache.
@@ -22,7 +23,6 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-import warnings
 from pathlib import Path
 
 import numpy as np
@@ -34,26 +34,16 @@ from lrognav.training.trainer import TrainError, load_checkpoint, models_api, op
 
 CARD_KEY = "lrognav.model_card"
 CARD_FORMAT = "lrognav.model_card/1"
-OPSET = 17
+OPSET = 17  # lrognav.models.ONNX_OPSET
 PARITY_EPOCH = 2**31 - 2  # rng stream of the parity examples
 EVALUATION_PLACEHOLDER = "_Not evaluated yet: `lrognav eval` fills this section._"
+# A later evaluation replaces what lies between these markers of MODEL.md.
+EVALUATION_BEGIN = "<!-- evaluation:begin -->"
+EVALUATION_END = "<!-- evaluation:end -->"
 
 
 class ExportError(RuntimeError):
     """A checkpoint that cannot be exported, or an export that disagrees with torch."""
-
-
-class _Positional(torch.nn.Module):
-    """The model with positional inputs (INPUT_NAMES order) and a tuple of outputs."""
-
-    def __init__(self, model: torch.nn.Module, output_names: tuple[str, ...]) -> None:
-        super().__init__()
-        self.model = model
-        self.output_names = tuple(output_names)
-
-    def forward(self, *args: torch.Tensor) -> tuple[torch.Tensor, ...]:
-        out = self.model(**dict(zip(INPUT_NAMES, args, strict=True)))
-        return tuple(out[name] for name in self.output_names)
 
 
 def method_of(config) -> str:  # noqa: ANN001
@@ -70,14 +60,14 @@ def embedding_tables(model: torch.nn.Module) -> dict[str, np.ndarray]:
         return {k: v.detach().float().cpu().numpy() for k, v in tables.items() if v is not None}
     tokens = getattr(model, "token_embed", None)  # lrognav.models.swin_unet.TokenEmbedding
     if tokens is not None:
-        if getattr(tokens, "clip", False):
-            rooms, objects = tokens.room_table, tokens.object_table
-        else:
-            rooms, objects = tokens.room_rows, tokens.object_rows
-        return {
-            "rooms": rooms.detach().float().cpu().numpy(),
-            "objects": objects.detach().float().cpu().numpy(),
+        # A table exists only when a token that reads it is switched on (rows: learned; table:
+        # frozen CLIP buffers).
+        clip = getattr(tokens, "clip", False)
+        found = {
+            "rooms": getattr(tokens, "room_table" if clip else "room_rows", None),
+            "objects": getattr(tokens, "object_table" if clip else "object_rows", None),
         }
+        return {k: v.detach().float().cpu().numpy() for k, v in found.items() if v is not None}
     rooms = objects = None
     tensors = list(model.named_parameters()) + list(model.named_buffers())
     for name, t in tensors:
@@ -142,7 +132,7 @@ def export_checkpoint(  # noqa: C901, PLR0912, PLR0915
         raise ExportError(
             f"{checkpoint}: its config is not one this lrognav builds ({exc})"
         ) from None
-    name = ckpt.get("config_name") or getattr(config, "name", None)
+    name = getattr(config, "name", None) or ckpt.get("config_name")  # "tiny+tokens-target"
     model = api.build_model(config)
     try:
         model.load_state_dict(ckpt["model"])
@@ -182,30 +172,15 @@ def export_checkpoint(  # noqa: C901, PLR0912, PLR0915
     feed_all = _examples(cache, parity_samples, int(ckpt.get("seed", 0)))
 
     output_names = tuple(model.output_names)
-    wrapper = _Positional(model, output_names).eval()
-    args = tuple(torch.from_numpy(feed_all[n][:2]) for n in INPUT_NAMES)
+    example = {n: torch.from_numpy(feed_all[n][:2]) for n in INPUT_NAMES}
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(out.name + ".tmp")
-    dynamic = {n: {0: "batch"} for n in (*INPUT_NAMES, *output_names)}
     try:
-        with warnings.catch_warnings():
-            # dynamo=False is the TorchScript exporter on purpose (opset 17, dynamic_axes); its
-            # deprecation notice is not news to the user.
-            warnings.simplefilter("ignore", DeprecationWarning)
-            torch.onnx.export(
-                wrapper,
-                args,
-                str(tmp),
-                input_names=list(INPUT_NAMES),
-                output_names=list(output_names),
-                dynamic_axes=dynamic,
-                opset_version=OPSET,
-                dynamo=False,
-                do_constant_folding=True,
-            )
+        api.export_onnx(model, tmp, example)  # the one export: lrognav.models.export_onnx
     except Exception as exc:  # noqa: BLE001 - the exporter raises many kinds
         tmp.unlink(missing_ok=True)
-        raise ExportError(f"torch.onnx.export failed: {exc}") from None
+        raise ExportError(f"ONNX export failed: {type(exc).__name__}: {exc}") from None
+    model.eval()
 
     # Parity on every example at once (batch of N: the dynamic axis is exercised too).
     session = ort.InferenceSession(str(tmp), providers=["CPUExecutionProvider"])
@@ -257,6 +232,8 @@ def export_checkpoint(  # noqa: C901, PLR0912, PLR0915
         "parity": {"max_abs_diff": max_diff, "examples": n_parity, "tolerance": tolerance},
         "opset": OPSET,
     }
+    if data_meta.get("o2r_score") is not None:
+        card["o2r_score"] = data_meta["o2r_score"]  # what the llm_room tokens were built from
     proto = onnx.load(str(tmp))
     del proto.metadata_props[:]
     entry = proto.metadata_props.add()
@@ -336,7 +313,9 @@ def model_card_markdown(
         "",
         "## Evaluation",
         "",
+        EVALUATION_BEGIN,
         EVALUATION_PLACEHOLDER,
+        EVALUATION_END,
         "",
     ]
     return "\n".join(lines)

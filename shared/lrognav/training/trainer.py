@@ -67,7 +67,7 @@ class TrainError(RuntimeError):
 
 def models_api() -> SimpleNamespace:
     """The model package's entry points (one place, so tests can stand a small model in)."""
-    from lrognav.models import build_model
+    from lrognav.models import build_model, export_onnx
     from lrognav.models.config import ABLATIONS, CONFIGS, ModelConfig, model_config
     from lrognav.models.losses import loss_for as loss_fn_for
 
@@ -82,6 +82,7 @@ def models_api() -> SimpleNamespace:
         ABLATIONS=ABLATIONS,
         model_config=model_config,
         loss_for=loss_for,
+        export_onnx=export_onnx,
     )
 
 
@@ -193,7 +194,7 @@ def check_spec(config, spec: InputSpec, what: str) -> None:  # noqa: ANN001
 
 def dataset_meta(cache, path: Path) -> dict:  # noqa: ANN001
     """What a run records of a cache: its folder, size, spec and sources (config hashes, houses)."""
-    meta = {k: v for k, v in cache.meta.items() if k != "o2r_score"}
+    meta = dict(cache.meta)  # o2r_score included: the llm_room tokens were built from it
     meta["path"] = str(Path(path).resolve())
     meta["examples"] = len(cache)
     meta["config_hashes"] = [s.get("config_hash") for s in cache.meta.get("sources", [])]
@@ -207,15 +208,18 @@ def terms_to_floats(terms: dict) -> dict[str, float]:
 
 
 class _StopFlag:
-    """Set by SIGTERM (and SIGINT under torchrun, which forwards it); read once per step."""
+    """SIGTERM or a first SIGINT (Ctrl-C) asks the loop to stop after the current step; a
+    second SIGINT raises KeyboardInterrupt at once. Read once per step."""
 
     def __init__(self) -> None:
         self.reason: str | None = None
+        self.signum: int | None = None
         self._old: dict[int, object] = {}
 
     def install(self) -> None:
         if threading_main():
-            self._old[signal.SIGTERM] = signal.signal(signal.SIGTERM, self._handler)
+            for sig in (signal.SIGTERM, signal.SIGINT):
+                self._old[sig] = signal.signal(sig, self._handler)
 
     def restore(self) -> None:
         for sig, handler in self._old.items():
@@ -223,6 +227,9 @@ class _StopFlag:
         self._old.clear()
 
     def _handler(self, signum: int, _frame: object) -> None:
+        if signum == signal.SIGINT and self.signum == signal.SIGINT:
+            raise KeyboardInterrupt
+        self.signum = signum
         self.reason = f"signal {signal.Signals(signum).name}"
 
 
@@ -495,6 +502,21 @@ def train(opts: TrainOptions, log=print) -> dict:  # noqa: ANN001, C901, PLR0912
             scaler.load_state_dict(ckpt["scaler"])
         step = int(ckpt["step"])
         best_val = float(ckpt.get("best_val", math.inf))
+        changed = [
+            f"{what} {before} -> {now}"
+            for what, before, now in (
+                ("seed", ckpt.get("seed"), opts.seed),
+                ("batch size", ckpt.get("batch_size"), opts.batch_size),
+                ("world size", ckpt.get("world_size"), dist.world),
+                ("examples", (ckpt.get("dataset_meta") or {}).get("examples"), len(cache)),
+            )
+            if before is not None and before != now
+        ]
+        if changed and dist.main:
+            log(
+                f"warning: resuming with {', '.join(changed)}: the data order is not the one "
+                "an uninterrupted run would have seen"
+            )
         last_val = ckpt.get("val_losses")
         _set_rng(ckpt.get("rng"), dist.rank)
         if dist.main:
@@ -615,6 +637,7 @@ def train(opts: TrainOptions, log=print) -> dict:  # noqa: ANN001, C901, PLR0912
     last_ckpt_step = step
     terms_names: list[str] | None = None
     samples_per_s = 0.0
+    updating = False
     train_model.train()
 
     def validate_and_log(epoch_f: float, lr: float) -> None:
@@ -666,9 +689,11 @@ def train(opts: TrainOptions, log=print) -> dict:  # noqa: ANN001, C901, PLR0912
                     raise TrainError(f"the loss is {total.item()} at step {step}; stopping")
                 optimizer.zero_grad(set_to_none=True)
                 scaler.scale(total).backward()
+                updating = True  # weights and step disagree until step += 1
                 scaler.step(optimizer)
                 scaler.update()
                 step += 1
+                updating = False
                 values = {"total": float(total.detach().item()), **terms_to_floats(terms)}
                 if terms_names is None:
                     terms_names = [k for k in values if k != "total"]
@@ -711,6 +736,8 @@ def train(opts: TrainOptions, log=print) -> dict:  # noqa: ANN001, C901, PLR0912
                     break
         if stop.reason is not None:
             status = f"stopped ({stop.reason})"
+            if stop.signum is not None:
+                run_info["signal"] = stop.signum
     except KeyboardInterrupt:
         status = "interrupted (KeyboardInterrupt)"
         raise
@@ -718,7 +745,7 @@ def train(opts: TrainOptions, log=print) -> dict:  # noqa: ANN001, C901, PLR0912
         stop.restore()
         if bar is not None:
             bar.close()
-        if dist.main and step > last_ckpt_step:
+        if dist.main and step > last_ckpt_step and not updating:
             checkpoint(out / LAST, last_val)
         if status == "finished" and step < total_steps:
             status = "failed"
@@ -744,9 +771,8 @@ def train(opts: TrainOptions, log=print) -> dict:  # noqa: ANN001, C901, PLR0912
 def _fill_text_embeddings(model, config, path: Path | None, resuming: bool) -> dict | None:  # noqa: ANN001
     """Frozen CLIP text tables (``embedding_table == "clip"``) from an npz with ``rooms``
     ``(20, D)`` and ``objects`` ``(15, D)``; a resumed run has them in its checkpoint."""
-    clip = getattr(config, "embedding_table", "learned") == "clip" and bool(
-        getattr(config, "tokens", ())
-    )
+    text_tokens = {"rooms", "llm", "target"} & set(getattr(config, "tokens", ()))
+    clip = getattr(config, "embedding_table", "learned") == "clip" and bool(text_tokens)
     if path is None:
         if clip and not resuming:
             raise TrainError(
@@ -757,8 +783,8 @@ def _fill_text_embeddings(model, config, path: Path | None, resuming: bool) -> d
     path = Path(path)
     if not clip:
         raise TrainError(
-            "--text-embeddings is for configs with embedding_table 'clip' and tokens; this one "
-            "learns its tables"
+            "--text-embeddings is for configs with embedding_table 'clip' and a rooms, llm or "
+            "target token; this one learns its tables or reads none"
         )
     if not path.is_file():
         raise TrainError(f"no text-embeddings file {path}")
