@@ -129,6 +129,20 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     cache.add_argument("--no-progress", action="store_true", help="no progress bar")
     cache.set_defaults(func=_cache)
 
+    predict = commands.add_parser(
+        "predict",
+        help="score an exported goal predictor on a cache and draw its potentials",
+        description="Run an exported ONNX goal predictor (onnxruntime) on examples of a training "
+        "cache: per-head errors on the frontier cells, how good the frontier it would pick is, "
+        "and a picture of the predicted potentials beside their labels.",
+    )
+    predict.add_argument("cache", type=Path, metavar="CACHE_DIR")
+    predict.add_argument("--model", type=Path, required=True, metavar="MODEL.onnx")
+    predict.add_argument("--examples", type=int, default=500, help="examples scored (default 500)")
+    predict.add_argument("--out", type=Path, default=None, metavar="PNG", help="draw 4 examples")
+    predict.add_argument("--json", action="store_true", help="print one JSON object")
+    predict.set_defaults(func=_predict)
+
     show = commands.add_parser(
         "show",
         help="draw one sample to a PNG",
@@ -246,6 +260,49 @@ def _cache(args: argparse.Namespace) -> int:
         f"cache {out}: {meta['examples']} examples at {spec.input_size_cells}^2 "
         f"({spec.cell_m:.3f} m cells) from {len(meta['sources'])} dataset(s), {size / 1e6:.0f} MB"
     )
+    return 0
+
+
+def _predict(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from lrognav.learning.cache import CacheError, TrainingCache
+    from lrognav.learning.predictions import draw_predictions, head_errors
+    from lrognav.onnx_model import ModelLoadError, ModelRunError, OnnxPotentialModel
+
+    if args.examples <= 0:
+        raise CliError(f"--examples must be positive, got {args.examples}")
+    try:
+        cache = TrainingCache(args.cache)
+        model = OnnxPotentialModel.load(args.model)
+    except (CacheError, ModelLoadError) as exc:
+        raise CliError(str(exc)) from None
+    if model.spec.input_size_cells != cache.spec.input_size_cells:
+        raise CliError(
+            f"{args.model} reads {model.spec.input_size_cells}^2 inputs, the cache holds "
+            f"{cache.spec.input_size_cells}^2"
+        )
+    n = min(args.examples, len(cache))
+    indices = [int(i) for i in np.linspace(0, len(cache) - 1, n).round().astype(int)]
+    try:
+        scores = head_errors(model, cache, indices)
+        if args.out is not None:
+            draw_predictions(
+                model, cache, indices[:: max(1, n // 4)][:4], args.out, args.model.name
+            )
+    except (ModelRunError, ValueError) as exc:
+        raise CliError(str(exc)) from None
+    if args.json:
+        print(json.dumps(scores))
+    else:
+        print(
+            f"{args.model.name} on {args.cache}: "
+            + ", ".join(
+                f"{k} {v:.4f}" if isinstance(v, float) else f"{k} {v}" for k, v in scores.items()
+            )
+        )
+        if args.out is not None:
+            print(f"wrote {args.out}")
     return 0
 
 

@@ -1,0 +1,111 @@
+"""How well an exported goal predictor predicts its labels, in numbers and in pictures.
+
+Consumes an :class:`~lrognav.onnx_model.OnnxPotentialModel` (onnxruntime, no torch) and a
+:class:`~lrognav.learning.cache.TrainingCache` (typically of development-floor samples no model
+trained on); produces per-head errors (:func:`head_errors`) and a figure of the predicted
+potentials beside their labels (:func:`draw_predictions`).
+
+Metrics, over the label-support cells (the frontier blocks, where labels are defined) of each
+example, for the example's target category:
+
+- ``<head>_mae``: mean absolute error of the object, area and O2R potentials (O2R in [-1, 1]);
+- ``pick_quality``: the object label at the support cell where the model's object potential is
+  highest, divided by the best object label of that example (1 = it picks the best frontier);
+  ``pick_quality_random`` is the same for a uniformly random support cell (the mean label over
+  the maximum), the level a model that knows nothing reaches.
+
+Examples draw their target and room belief with a generator seeded by the example index, so
+two models are scored on identical inputs.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from lrognav.categories import GIBSON_OBJECTS
+
+
+def _example(cache, i: int):  # noqa: ANN001, ANN202
+    return cache.example(i, np.random.default_rng([7, i]))
+
+
+def head_errors(model, cache, indices: list[int]) -> dict[str, float]:  # noqa: ANN001
+    """Mean per-example errors of ``model`` on ``cache`` examples ``indices`` (module doc)."""
+    sums: dict[str, list[float]] = {}
+    for i in indices:
+        inputs, labels = _example(cache, i)
+        support = labels.support
+        if not support.any():
+            continue
+        t = int(inputs.target_index)
+        out = model.run(inputs)
+        values = {
+            "object_mae": np.abs(out["object"][t] - labels.object[t])[support].mean(),
+            "area_mae": np.abs(out["area"][0] - labels.area[0])[support].mean(),
+        }
+        if "o2r" in out:
+            values["o2r_mae"] = np.abs(out["o2r"][t] - labels.o2r[t])[support].mean()
+        label = labels.object[t][support]
+        if label.max() > 0:
+            pick = label[int(np.argmax(out["object"][t][support]))]
+            values["pick_quality"] = pick / label.max()
+            values["pick_quality_random"] = label.mean() / label.max()
+        for k, v in values.items():
+            sums.setdefault(k, []).append(float(v))
+    if not sums:
+        raise ValueError("none of the examples has label support")
+    out = {k: float(np.mean(v)) for k, v in sums.items()}
+    out["examples"] = len(sums["object_mae"])
+    return out
+
+
+def draw_predictions(model, cache, indices: list[int], path: str | Path, title: str = "") -> Path:  # noqa: ANN001
+    """One row per example: the partial map, then label and prediction of the target's object
+    potential, the area potential and the target's O2R potential (support cells only)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    heads = [("object", "object"), ("area", "area")]
+    has_o2r = "o2r" in model.outputs
+    if has_o2r:
+        heads.append(("o2r", "O2R"))
+    cols = 1 + 2 * len(heads)
+    fig, axes = plt.subplots(
+        len(indices), cols, figsize=(2.2 * cols, 2.3 * len(indices)), squeeze=False
+    )
+    for row, i in enumerate(indices):
+        inputs, labels = _example(cache, i)
+        t = int(inputs.target_index)
+        out = model.run(inputs)
+        m = inputs.map
+        picture = np.ones((*m.shape[1:], 3))
+        picture[m[0] > 0] = (0.85, 0.85, 0.85)  # free
+        picture[m[1] > 0] = (0.3, 0.3, 0.3)  # walls
+        picture[m[2:].any(axis=0)] = (0.2, 0.5, 0.9)  # objects
+        picture[m[2 + t] > 0] = (0.9, 0.2, 0.2)  # the target
+        axes[row, 0].imshow(picture)
+        axes[row, 0].set_title(f"#{i}: {GIBSON_OBJECTS[t]}", fontsize=8)
+        for k, (head, name) in enumerate(heads):
+            plane = 0 if head == "area" else t
+            lo = -1.0 if head == "o2r" else 0.0
+            label = np.where(labels.support, getattr(labels, head)[plane], np.nan)
+            pred = np.where(labels.support, out[head][plane], np.nan)
+            for j, (img, what) in enumerate(((label, "label"), (pred, "predicted"))):
+                ax = axes[row, 1 + 2 * k + j]
+                ax.imshow(picture * 0.35 + 0.65)
+                ax.imshow(img, cmap="viridis", vmin=lo, vmax=1.0, interpolation="nearest")
+                ax.set_title(f"{name} {what}", fontsize=8)
+    for ax in axes.ravel():
+        ax.set_xticks([])
+        ax.set_yticks([])
+    if title:
+        fig.suptitle(title, fontsize=9)
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path
