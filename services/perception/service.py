@@ -57,7 +57,7 @@ def build(cfg: PerceptionConfig, svc: Service) -> None:
         # Ground truth needs only the simulator's labels.
         svc.subscribe(
             topic("sim/semantic"),
-            lambda msg: publish(Frame(msg.seq, truth_labels=msg.labels, stamp_ns=msg.stamp_ns)),
+            lambda msg: publish(Frame.from_truth(msg)),
         )
     else:
         raise ValueError(f"segmenter {cfg.backend!r} reads neither sensor/rgbd nor sim/semantic")

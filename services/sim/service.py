@@ -1,7 +1,8 @@
 """The simulator process (``python -m services.sim``, ``lrognav-sim``); see README.md.
 
 Consumes ``cmd/action`` and ``cmd/vel`` and reset requests on ``sim/reset``; produces
-``sensor/rgbd``, ``sensor/odom``, ``sim/semantic`` (ground-truth labels for perception ``gt``),
+``sensor/rgbd``, ``sensor/odom``, ``sim/semantic`` (ground-truth labels for perception ``gt``
+and the agent's true room for room_clip ``gt``),
 ``task/goal`` and ``episode/status``. The world itself is :class:`lrognav.world.simulator.Simulator`.
 
 Lock-step mode (evaluation): frame n is published, and only an action carrying ``seq`` n moves
@@ -185,10 +186,16 @@ class SimService:
         stamp = self.frame_stamp[1]
         pose = obs.odometry  # what a robot knows: its odometry, not the ground truth
         self._pub_odom.put(m.Odometry(stamp_ns=stamp, seq=self.frame_seq, pose=pose))
-        self._pub_labels.put(
-            m.SemanticFrame(stamp_ns=stamp, seq=self.frame_seq, labels=obs.labels, backend="sim")
-        )
         frame = dataclasses.replace(self.sim.frame(obs, stamp), seq=self.frame_seq)
+        self._pub_labels.put(
+            m.SemanticFrame(
+                stamp_ns=stamp,
+                seq=self.frame_seq,
+                labels=obs.labels,
+                backend="sim",
+                truth_room=frame.truth_room,
+            )
+        )
         self._pub_rgbd.put(frame.to_message())
         self.last_frame_s = time.monotonic()
 

@@ -232,8 +232,8 @@ class BaseEvent(Message):
 # ---- perception ---------------------------------------------------------------------------
 
 
-class SemanticFrame(Message):
-    """Per-pixel category labels for the frame with the same ``seq``.
+class SemanticFrameV1(Message):
+    """``SemanticFrame/v1`` (superseded by v2; kept so that recordings of it still decode).
 
     ``labels``: 0 no category, ``k + 1`` for Gibson object ``k``, 16 for "other"
     (``lrognav.categories.LABEL_*``).
@@ -251,6 +251,21 @@ class SemanticFrame(Message):
         if v.size and int(v.max()) > len(GIBSON_OBJECTS) + 1:
             raise ValueError(f"label {int(v.max())} is beyond the 15 categories + other")
         return v
+
+
+class SemanticFrame(SemanticFrameV1):
+    """Per-pixel category labels for the frame with the same ``seq``.
+
+    ``labels``: 0 no category, ``k + 1`` for Gibson object ``k``, 16 for "other"
+    (``lrognav.categories.LABEL_*``). v2 adds ``truth_room``: on ``sim/semantic``, the
+    ``GIBSON_ROOMS`` index of the room the agent truly stands in (the input of the ``gt`` rooms
+    backend); -1 for none or unknown (between rooms, a real camera, any segmenter's output).
+    A new version, not a new v1 field: decoders forbid unknown fields (see ``LongTermGoal``).
+    """
+
+    VERSION: ClassVar[int] = 2
+
+    truth_room: int = Field(default=-1, ge=-1, lt=len(GIBSON_ROOMS))
 
 
 class RoomScore(Model):
@@ -532,6 +547,7 @@ MESSAGE_TYPES: tuple[type[Message], ...] = (
     Odometry,
     BaseState,
     BaseEvent,
+    SemanticFrameV1,
     SemanticFrame,
     RoomBelief,
     SemanticMap,

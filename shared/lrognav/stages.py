@@ -17,10 +17,11 @@ Stage kinds:
   ``frame.truth_labels`` instead).
 - ``rooms``: ``classify(frame) -> RoomBelief`` (most likely rooms first). ``gt`` (the
   simulator's true room, ``frame.truth_room``, through the training data's confusion model)
-  stands in until the perception issue adds classifiers; the in-process agent runs it for a
-  goal backend that reads ``perception/room``, the goal predictor takes the latest belief.
+  stands in until the perception issue adds classifiers; the in-process agent runs it on each
+  frame for a goal backend that reads ``perception/room``, ``services/room_clip`` publishes it.
 - ``goal``: ``select(snapshot, target, room_belief) -> GoalDecision``; ``room_belief`` is the
-  latest ``perception/room`` value (not joined to the frame) or None.
+  belief of the same frame in lock-step (the goal predictor waits for it, as the in-process
+  agent computes it before the goal step), else the latest ``perception/room`` value, or None.
 """
 
 from __future__ import annotations
@@ -59,8 +60,8 @@ class Frame:
     odometry pose the frame was taken at; ``intrinsics`` as the camera reports them (None: the
     mapper derives them from ``hfov_rad``). ``truth_labels``: the simulator's per-pixel labels,
     present only in simulation, read only by ground-truth backends; ``truth_room``: likewise,
-    the ``GIBSON_ROOMS`` index of the room the agent truly stands in (-1: none or unknown; the
-    simulator's in-process frames only, not on the wire yet). Fields a stage does not
+    the ``GIBSON_ROOMS`` index of the room the agent truly stands in (-1: none or unknown; on
+    the wire as ``SemanticFrame/v2.truth_room`` on ``sim/semantic``). Fields a stage does not
     read may be None (the ``gt`` segmenter service sees only labels).
     """
 
@@ -77,7 +78,8 @@ class Frame:
 
     @classmethod
     def from_message(cls, msg: m.RgbdFrame, truth: m.SemanticFrame | None = None) -> Frame:
-        """The frame of a received ``RgbdFrame`` (and, in simulation, its ground-truth labels)."""
+        """The frame of a received ``RgbdFrame`` (and, in simulation, its ground-truth labels
+        and true room, ``sim/semantic``)."""
         return cls(
             seq=msg.seq,
             depth_m=msg.depth_m,
@@ -88,6 +90,18 @@ class Frame:
             intrinsics=msg.intrinsics,
             truth_labels=None if truth is None else truth.labels,
             stamp_ns=msg.stamp_ns,
+            truth_room=-1 if truth is None else getattr(truth, "truth_room", -1),
+        )
+
+    @classmethod
+    def from_truth(cls, truth: m.SemanticFrameV1) -> Frame:
+        """The frame a ground-truth backend's service sees: only ``sim/semantic`` (the labels
+        and, from v2 on, the true room; -1 for a v1 message)."""
+        return cls(
+            truth.seq,
+            truth_labels=truth.labels,
+            stamp_ns=truth.stamp_ns,
+            truth_room=getattr(truth, "truth_room", -1),
         )
 
     def to_message(self) -> m.RgbdFrame:
@@ -294,7 +308,8 @@ BACKENDS: tuple[Backend, ...] = (
         "gt",
         "lrognav.perception.rooms:build_ground_truth",
         GroundTruthRoomSettings,
-        "simulator's true room of the agent through a seeded confusion model (in process only)",
+        "simulator's true room of the agent through a seeded confusion model",
+        inputs=("sim/semantic",),
     ),
     Backend(
         StageKind.GOAL,

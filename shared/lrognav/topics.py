@@ -130,7 +130,7 @@ TOPICS: tuple[Topic, ...] = (
         "sim/semantic",
         m.SemanticFrame,
         10.0,
-        "simulator ground-truth labels for a frame (input of perception gt)",
+        "simulator ground-truth labels and true room for a frame (input of the gt backends)",
         codecs={"labels": _PNG},
         per_frame=True,
     ),

@@ -51,7 +51,8 @@ def sample_messages() -> dict[str, m.Message]:
             stopped_base=True,
             detail="centre",
         ),
-        m.SemanticFrame(stamp_ns=STAMP_NS, seq=3, labels=labels, backend="gt"),
+        m.SemanticFrameV1(stamp_ns=STAMP_NS, seq=3, labels=labels, backend="gt"),
+        m.SemanticFrame(stamp_ns=STAMP_NS, seq=3, labels=labels, backend="sim", truth_room=4),
         m.RoomBelief(
             stamp_ns=STAMP_NS,
             seq=3,

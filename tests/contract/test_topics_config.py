@@ -14,6 +14,7 @@ from lrognav.config import BusConfig, load_config
 from lrognav.messages import (
     MESSAGE_TYPES,
     LongTermGoalV1,
+    SemanticFrameV1,
     ServiceStats,
     SimReset,
     SimResetReply,
@@ -35,7 +36,13 @@ def test_topic_names_are_unique_and_keys_well_formed():
 def test_every_published_message_type_has_a_topic():
     carried = {t.message for t in topics.TOPICS}
     # stats and sim resets travel on queryables; superseded versions only decode recordings
-    assert set(MESSAGE_TYPES) - carried == {ServiceStats, SimReset, SimResetReply, LongTermGoalV1}
+    assert set(MESSAGE_TYPES) - carried == {
+        ServiceStats,
+        SimReset,
+        SimResetReply,
+        LongTermGoalV1,
+        SemanticFrameV1,
+    }
 
 
 def test_unknown_topic_lists_the_known_ones():
