@@ -3,8 +3,8 @@
 #   docker compose --profile sim up      everything on one host with the embedded world
 #   docker compose --profile robot up    on the robot: TLS + ACL router, Kobuki bridge, camera,
 #                                        mapper, planner (certificates: `lrognav certs deploy/certs`)
-#   docker compose --profile laptop up   on the laptop: goal predictor and perception in the GPU
-#                                        image, against the robot's router (LROGNAV_ROBOT_ADDR)
+#   docker compose --profile laptop up   on the laptop: goal predictor, perception and room_clip in
+#                                        the GPU image, against the robot's router (LROGNAV_ROBOT_ADDR)
 #
 # `--profile gpu` is the laptop's GPU services alone (the same entries); `--profile record` adds
 # an MCAP recorder to the sim. A plain `docker compose up` starts nothing: pick a profile.
@@ -132,6 +132,20 @@ services:
         EXTRAS: "perception"
     image: lrognav/perception:0.1.0
     command: ["lrognav-perception"]
+
+  # The room belief (perception/room) for a goal method that reads it; backend gt reads the
+  # sim's true room on sim/semantic (lrognav.learning: the planner extras' scikit-fmm and scipy).
+  room_clip:
+    <<: *lrognav-service
+    profiles: ["sim"]
+    build:
+      context: .
+      dockerfile: deploy/Dockerfile
+      target: runtime
+      args:
+        EXTRAS: "planner"
+    image: lrognav/room-clip:0.1.0
+    command: ["lrognav-room-clip"]
 
   mapper:
     <<: *lrognav-service
@@ -275,6 +289,8 @@ services:
     environment:
       <<: *laptop-env
       LROGNAV_ZENOH_TLS_IDENTITY: goal_predictor
+      # Off the sim no room belief comes per frame: decide with the latest one.
+      LROGNAV_GOAL_PREDICTOR_LOCKSTEP: "false"
 
   laptop-perception:
     <<: *laptop-service
@@ -282,6 +298,14 @@ services:
     environment:
       <<: *laptop-env
       LROGNAV_ZENOH_TLS_IDENTITY: perception
-  # The room model (services/room_clip, open_clip on perception/room) does not exist yet; its
-  # identity and keys are in the access-control list already, so its entry will be one more
-  # block like the two above with LROGNAV_ZENOH_TLS_IDENTITY: room_clip.
+
+  # The room belief (services/room_clip). Off the sim nothing is lock-step: a belief of the
+  # newest frame at rate_hz. Backend gt reads the camera's sim/semantic, which carries no true
+  # room (truth_room -1), so its beliefs are empty until a room classifier backend exists.
+  laptop-room-clip:
+    <<: *laptop-service
+    command: ["lrognav-room-clip"]
+    environment:
+      <<: *laptop-env
+      LROGNAV_ZENOH_TLS_IDENTITY: room_clip
+      LROGNAV_ROOM_CLIP_LOCKSTEP: "false"

@@ -87,6 +87,7 @@ def test_the_sim_profile_is_everything_on_one_host():
     assert {_service_of(s) for n, s in services.items() if n != "zenoh"} >= {
         "sim",
         "perception",
+        "room_clip",
         "mapper",
         "goal_predictor",
         "planner",
@@ -112,7 +113,11 @@ def test_the_robot_profile_is_the_base_side_behind_tls_and_acl():
 
 def test_the_laptop_profile_runs_the_gpu_image_against_the_robots_router():
     services = _composed("laptop")
-    assert {_service_of(s) for s in services.values()} == {"goal_predictor", "perception"}
+    assert {_service_of(s) for s in services.values()} == {
+        "goal_predictor",
+        "perception",
+        "room_clip",
+    }
     assert set(_composed("gpu")) == set(services)  # --profile gpu: these, nothing less
     for name, svc in services.items():
         assert svc["build"]["target"] == "gpu", name

@@ -33,6 +33,10 @@ def _service_config(kind: StageKind):  # noqa: ANN202
         from services.goal_predictor.service import GoalPredictorConfig
 
         return GoalPredictorConfig
+    if kind == StageKind.ROOMS:
+        from services.room_clip.service import RoomClipConfig
+
+        return RoomClipConfig
     pytest.skip(f"no service runs {kind.value} backends yet")
 
 
@@ -58,6 +62,12 @@ def test_every_backend_is_reachable_from_every_entry_point(entry: stages.Backend
     # every settings field of the backend is a field of its service's config
     names = {f.name for f in dataclasses.fields(cfg_cls)}
     assert {f.name for f in dataclasses.fields(entry.settings)} <= names
+    if entry.kind == StageKind.ROOMS:
+        # One rooms backend so far: eval and demo have no flag for it, the agent a field.
+        ObjectNavAgent(AgentConfig(method="lrognav", rooms=entry.name))
+        card = (ROOT / "services" / service / "README.md").read_text()
+        assert f"| `{entry.name}` |" in card
+        return
     # lrognav eval / lrognav demo, the in-process agent
     flag = {StageKind.GOAL: "--method", StageKind.SEGMENTER: "--perception"}[entry.kind]
     for command in ("eval", "demo"):
@@ -137,7 +147,7 @@ def test_readme_and_cards_show_the_backend_table() -> None:
     readme = (ROOT / "README.md").read_text()
     table = readme.split("<!-- backends:begin -->")[1].split("<!-- backends:end -->")[0].strip()
     assert table == stages.markdown_table()
-    for kind in (StageKind.SEGMENTER, StageKind.GOAL):
+    for kind in (StageKind.SEGMENTER, StageKind.ROOMS, StageKind.GOAL):
         card = (ROOT / "services" / stages.SERVICE_OF_KIND[kind][0] / "README.md").read_text()
         part = card.split("<!-- backends:begin -->")[1].split("<!-- backends:end -->")[0].strip()
         assert part == stages.markdown_table(kind)

@@ -3,7 +3,13 @@
 Consumes ``map/semantic`` and ``task/goal``; produces ``goal/long_term`` (same seq and stamp as
 the map) and, when the policy has one, ``goal/potentials`` (the value map it chose from). Its
 policy is a goal backend of :data:`lrognav.stages.BACKENDS` (``method``); the latest
-``perception/room`` belief, when a room classifier runs, goes to the policy as a side input.
+``perception/room`` belief goes to the policy as a side input.
+
+Which belief: in lock-step (``lockstep=true``, the sim) a method that reads ``perception/room``
+decides each map with the belief of the same frame (matched by seq and stamp, as the in-process
+agent classifies the frame before its goal step), so a map waits for its belief, for at most
+``room_wait_s`` (no room service running: then the latest belief, or none, with one warning).
+Free-running, and for a map whose belief never comes, the latest belief is used.
 """
 
 from __future__ import annotations
@@ -37,6 +43,13 @@ class _GoalPredictorBase:
     publish_potentials: bool = field(
         default=True, metadata={"help": "publish the value map for monitoring"}
     )
+    lockstep: bool = field(
+        default=True,
+        metadata={"help": "decide each map with its own frame's room belief (a room method)"},
+    )
+    room_wait_s: float = field(
+        default=1.0, metadata={"help": "lock-step: longest wait for a map's room belief, s"}
+    )
 
     def __post_init__(self) -> None:
         stages.backend(StageKind.GOAL, self.method)
@@ -60,14 +73,49 @@ class GoalPredictorService:
         self.last_frame: tuple[int, int] | None = None
         self.last_goal: m.LongTermGoal | None = None
         self.reported_fallback: str | None = None
+        entry = stages.backend(StageKind.GOAL, cfg.method)
+        # Lock-step with a room-reading method: a map waits for the belief of its own frame.
+        self.join_rooms = cfg.lockstep and "perception/room" in entry.inputs
+        self.beliefs: dict[tuple[int, int], m.RoomBelief] = {}  # by frame, the newest few
+        self.waiting: tuple[m.SemanticMap, float] | None = None  # a map, since when
+        self.warned_no_room = False
         self.pub_goal = svc.publisher(topic("goal/long_term"))
         self.pub_potentials = svc.publisher(topic("goal/potentials"))
         svc.subscribe(topic("task/goal"), self.on_task)
         svc.subscribe(topic("map/semantic"), self.on_map)
-        svc.subscribe(topic("perception/room"), self.on_room, latest=True)
+        if self.join_rooms:
+            # Every belief counts (one per frame): none may be dropped for a newer one.
+            svc.subscribe(topic("perception/room"), self.on_room, latest=False)
+            svc.every(min(0.1, cfg.room_wait_s), self.check_waiting)
+        else:
+            svc.subscribe(topic("perception/room"), self.on_room, latest=True)
 
     def on_room(self, msg: m.RoomBelief) -> None:
-        self.room_belief = msg  # a side input: the latest belief, not joined to a frame
+        self.room_belief = msg  # the latest belief
+        if not self.join_rooms:
+            return
+        frame = (msg.seq, msg.stamp_ns)
+        self.beliefs[frame] = msg
+        while len(self.beliefs) > 8:
+            del self.beliefs[min(self.beliefs, key=lambda f: f[1])]
+        if self.waiting is not None and _frame_of(self.waiting[0]) == frame:
+            waiting, self.waiting = self.waiting[0], None
+            self.on_map(waiting)
+
+    def check_waiting(self) -> None:
+        """A map whose belief did not come within ``room_wait_s``: decide with the latest."""
+        if self.waiting is None or time.monotonic() - self.waiting[1] < self.cfg.room_wait_s:
+            return
+        waiting, self.waiting = self.waiting[0], None
+        if not self.warned_no_room:
+            self.svc.log.warning(
+                "no room belief for frame %d within %.1f s (is room_clip running?): "
+                "deciding with the latest belief",
+                waiting.seq,
+                self.cfg.room_wait_s,
+            )
+            self.warned_no_room = True
+        self.on_map(waiting, wait_for_room=False)
 
     def on_task(self, msg: m.TaskGoal) -> None:
         if msg.stamp_ns != self.task_stamp_ns:
@@ -78,7 +126,7 @@ class GoalPredictorService:
             pending, self.pending = self.pending, None
             self.on_map(pending)
 
-    def on_map(self, msg: m.SemanticMap) -> None:
+    def on_map(self, msg: m.SemanticMap, wait_for_room: bool = True) -> None:
         # Frame 0 of an episode waits for that episode's task (matched by stamp).
         if self.target is None or (msg.seq == 0 and msg.stamp_ns != self.task_stamp_ns):
             self.pending = msg
@@ -89,6 +137,15 @@ class GoalPredictorService:
             return
         if self.last_frame is not None and msg.seq > 0 and msg.stamp_ns < self.last_frame[1]:
             return  # a late copy of an older frame
+        room_belief = self.room_belief
+        if self.join_rooms:
+            belief = self.beliefs.get(frame)
+            if belief is not None:
+                room_belief = belief
+            elif wait_for_room:
+                if self.waiting is None or _frame_of(self.waiting[0]) != frame:
+                    self.waiting = (msg, time.monotonic())  # a newer map replaces an older one
+                return
         # A new episode starts at frame 0; a (re)started process joins one in its middle, so the
         # policy is also reset the first time it sees a map of a task it was not reset for.
         if msg.seq == 0 or self.policy_episode != self.task_stamp_ns:
@@ -98,7 +155,7 @@ class GoalPredictorService:
                 self.svc.log.info("joined the episode at frame %d: policy reset", msg.seq)
         reads = getattr(self.policy, "map_channels", None)
         snapshot = MapSnapshot.from_message(msg, only=reads(self.target) if reads else None)
-        decision = self.policy.select(snapshot, self.target, self.room_belief)
+        decision = self.policy.select(snapshot, self.target, room_belief)
         reason = getattr(self.policy, "fallback_reason", None)
         if reason is not None and reason != self.reported_fallback:
             self.svc.log.warning("method %s runs as fbe: %s", self.cfg.method, reason)
@@ -132,6 +189,10 @@ class GoalPredictorService:
                 origin_y_m=msg.origin_y_m,
             )
         )
+
+
+def _frame_of(msg: m.Message) -> tuple[int, int]:
+    return (msg.seq, msg.stamp_ns)
 
 
 def main(argv: list[str] | None = None) -> int:

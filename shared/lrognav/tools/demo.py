@@ -1,7 +1,7 @@
 """``lrognav demo``: one ObjectNav episode through the whole stack as separate processes.
 
-Hosts the Zenoh router, starts sim, perception, mapper, goal predictor and planner (and the
-monitor if asked) as child processes, resets the sim to the requested house and target over its
+Hosts the Zenoh router, starts sim, perception, room_clip, mapper, goal predictor and planner
+(and the monitor if asked) as child processes, resets the sim to the requested house and target over its
 queryable, follows the episode on the bus (frames, map, long-term goal, status) while printing
 progress, and writes ``runs/<time>/episode.mp4`` (camera | map with path and goal) and
 ``trajectory.png`` (the house from above with the path), then stops every process.
@@ -29,7 +29,8 @@ from lrognav.tools.launcher import Launcher, child_spec
 from lrognav.topics import SIM_RESET, alive_key, alive_pattern, query_key, topic
 from lrognav.transport.bus import Bus
 
-STACK = ("sim", "perception", "mapper", "goal_predictor", "planner")
+# room_clip always runs (a method that does not read perception/room ignores its beliefs).
+STACK = ("sim", "perception", "room_clip", "mapper", "goal_predictor", "planner")
 # The robot profile: the base bridge and a camera instead of the sim.
 ROBOT_STACK = ("kobuki", "camera", "perception", "mapper", "goal_predictor", "planner")
 BASES = ("sim", "virtual-kobuki")
@@ -138,6 +139,8 @@ def _robot_env(cfg: DemoConfig) -> dict[str, str]:
         "LROGNAV_CAMERA_HEIGHT": str(cfg.height),
         "LROGNAV_CAMERA_MAX_STEPS": str(cfg.max_steps),
         "LROGNAV_MAPPER_LOCKSTEP": "false",
+        # No per-frame room beliefs off the sim: a room method takes the latest one.
+        "LROGNAV_GOAL_PREDICTOR_LOCKSTEP": "false",
         "LROGNAV_PLANNER_COMMAND_MODE": "velocity",
     }
     if cfg.data_dir is not None:

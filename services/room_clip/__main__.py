@@ -1,0 +1,5 @@
+import sys
+
+from services.room_clip.service import main
+
+sys.exit(main())
