@@ -64,10 +64,13 @@ def write_model(
     model_card: dict | None | str = None,
     no_card: bool = False,
     map_rank: int = 4,
+    room_sensitive: bool = False,
 ) -> Path:
     """An ONNX file whose outputs are ``values`` (name -> (C, S, S) without the batch axis;
     heads not given are zero, o2r at -1) with its card in the metadata (``model_card``: that
-    card instead, a str stored as it is; ``no_card``: none)."""
+    card instead, a str stored as it is; ``no_card``: none). ``room_sensitive``: the o2r head
+    is instead ``cos(r * ramp)`` with ``r = sum(room_index * room_weight)``, so its argmax moves
+    with the room belief the model is fed (an empty belief: a flat plane)."""
     values = dict(values or {})
     for head in HEADS[method]:
         if head not in values:
@@ -85,11 +88,28 @@ def write_model(
         helper.make_node("Mul", ["map_mean", "zero"], ["nothing"]),
     ]
     inits = [numpy_helper.from_array(np.zeros((1,) * map_rank, np.float32), "zero")]
+    if room_sensitive:
+        if not {"room_index", "room_weight"} <= set(inputs) or "o2r" not in values:
+            raise ValueError("a room-sensitive model needs room inputs and an o2r head")
+        c = np.asarray(values["o2r"]).shape[0]
+        ramp = (1.0 + 0.37 * np.arange(c * s * s, dtype=np.float32)).reshape(1, c, s, s)
+        inits.append(numpy_helper.from_array(ramp, "ramp"))
+        nodes += [
+            helper.make_node("Cast", ["room_index"], ["room_float"], to=TensorProto.FLOAT),
+            helper.make_node("Mul", ["room_float", "room_weight"], ["room_terms"]),
+            helper.make_node("ReduceSum", ["room_terms"], ["room_r"], keepdims=1),
+            helper.make_node("Mul", ["room_r", "ramp"], ["room_phase"]),
+            helper.make_node("Cos", ["room_phase"], ["room_wave"]),
+        ]
     graph_outputs = []
     for name, value in values.items():
         value = np.asarray(value, np.float32)[None]
-        inits.append(numpy_helper.from_array(value, f"{name}_value"))
-        nodes.append(helper.make_node("Add", [f"{name}_value", "nothing"], [name]))
+        base = f"{name}_value"
+        if room_sensitive and name == "o2r":
+            base = "room_wave"
+        else:
+            inits.append(numpy_helper.from_array(value, base))
+        nodes.append(helper.make_node("Add", [base, "nothing"], [name]))
         graph_outputs.append(
             helper.make_tensor_value_info(name, TensorProto.FLOAT, [1, value.shape[1], s, s])
         )
