@@ -32,7 +32,7 @@ def test_demo_runs_an_episode_through_the_services(port, tmp_path):
     assert "[demo] result: success" in out
     for name in ("episode.mp4", "trajectory.png", "map.png"):
         assert (tmp_path / name).stat().st_size > 1000, name
-    assert "stopped 5 process(es)" in out
+    assert "stopped 6 process(es)" in out  # sim, perception, room_clip, mapper, goal, planner
 
 
 def test_eval_writes_results_and_resumes(tmp_path):
