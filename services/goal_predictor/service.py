@@ -53,6 +53,8 @@ class _GoalPredictorBase:
 
     def __post_init__(self) -> None:
         stages.backend(StageKind.GOAL, self.method)
+        if self.room_wait_s <= 0:
+            raise ValueError(f"room_wait_s must be positive, got {self.room_wait_s}")
 
 
 GoalPredictorConfig = stages.with_backend_settings(

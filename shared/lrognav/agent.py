@@ -1,15 +1,21 @@
-"""The ObjectNav agent as four stages, composed in one process or run as four services.
+"""The ObjectNav agent as stages, composed in one process or run as services.
 
 Consumes :class:`~lrognav.stages.Frame` s (RGB, depth, odometry pose, camera; in simulation the
-ground-truth labels too), an optional room belief and a target category; produces discrete
-actions. Each stage is exactly what one service runs, and the messages between services carry
-exactly a stage's inputs, so a distributed episode and an in-process episode take the same
+ground-truth labels and true room too), an optional room belief and a target category; produces
+discrete actions. Each stage is exactly what one service runs, and the messages between services
+carry exactly a stage's inputs, so a distributed episode and an in-process episode take the same
 actions:
 
     perception  Frame -> labels                        (services/perception, a Segmenter backend)
     mapping     Frame, labels -> MapSnapshot           (services/mapper, publishes SemanticMap)
+    rooms       Frame -> RoomBelief                    (services/room_clip, a RoomClassifier backend)
     goal        MapSnapshot, room belief -> decision   (services/goal_predictor, a GoalPolicy backend)
     planning    MapSnapshot, goal -> action            (services/planner, ActionCommand)
+
+The rooms stage runs only for a goal backend that reads ``perception/room``: here once per
+frame before the goal step, drawn from a stream reset with the episode; in lock-step the
+room_clip service publishes the same belief per frame and the goal predictor decides each map
+with the belief of its own frame, so the two agree.
 
 Backends come from :data:`lrognav.stages.BACKENDS`; the map snapshot and its uint8 wire form are
 :mod:`lrognav.mapping.snapshot`. No Zenoh here.
@@ -269,7 +275,7 @@ class StepRecord:
 
 
 class ObjectNavAgent:
-    """All four stages in one process (batch evaluation, data generation)."""
+    """All the stages in one process (batch evaluation, data generation)."""
 
     def __init__(self, config: AgentConfig | None = None) -> None:
         self.config = c = config or AgentConfig()

@@ -1,7 +1,7 @@
 """``lrognav eval --distributed``: the same episodes through the services over Zenoh.
 
 Consumes evaluation jobs (:mod:`lrognav.evaluation`); starts the stack as child processes (as
-``lrognav demo`` does), resets the sim to each episode over its queryable, waits for the episode
+``lrognav demo`` does; room_clip seeded as the in-process agent's rooms backend), resets the sim to each episode over its queryable, waits for the episode
 to end on ``episode/status`` and turns the status into a result row. The actions of each episode
 are recorded from ``cmd/action`` so they can be compared with the in-process agent's, and the
 goal predictor's ``fallback_reason`` from ``goal/long_term`` (a learned method that explored with
