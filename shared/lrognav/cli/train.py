@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 from pathlib import Path
 
 from lrognav.cli import CliError
@@ -119,7 +120,7 @@ def _train(args: argparse.Namespace) -> int:
         import torch  # noqa: F401
     except ImportError:
         raise CliError("training needs torch: pip install 'lrognav[train]'") from None
-    from lrognav.training.trainer import TrainError, TrainOptions, train
+    from lrognav.training.trainer import TrainError, TrainOptions, dist_from_env, train
 
     opts = TrainOptions(
         config=args.config,
@@ -146,7 +147,7 @@ def _train(args: argparse.Namespace) -> int:
         overrides=_overrides(args.set),
     )
     try:
-        info = train(opts)
+        info = train(opts, dist=dist_from_env(dict(os.environ)))
     except TrainError as exc:
         raise CliError(str(exc)) from None
     if info.get("signal"):

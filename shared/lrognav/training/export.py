@@ -47,9 +47,19 @@ class ExportError(RuntimeError):
 
 
 def method_of(config) -> str:  # noqa: ANN001
-    """``poni`` for the PONI baseline (a UNet without the LROG extras), else ``lrognav``."""
-    name = str(getattr(config, "name", "") or "")
-    return "poni" if name.split("+")[0] == "poni" else "lrognav"
+    """The runtime goal backend that reads exactly this model's heads
+    (:data:`lrognav.onnx_model.HEADS_OF_METHOD`): object + area is PONI's fusion, object + area +
+    O2R LROGNav's. A model with other heads (the object-only ablation) has none."""
+    from lrognav.onnx_model import HEADS_OF_METHOD
+
+    decoders = tuple(config.decoders)
+    for method, heads in HEADS_OF_METHOD.items():
+        if tuple(heads) == decoders:
+            return method
+    raise ExportError(
+        f"no goal backend reads a model with heads {decoders}; known: "
+        + "; ".join(f"{m}: {', '.join(h)}" for m, h in HEADS_OF_METHOD.items())
+    )
 
 
 def embedding_tables(model: torch.nn.Module) -> dict[str, np.ndarray]:

@@ -356,11 +356,13 @@ class _Dist:
         return self.world > 1
 
 
-def _dist_from_env() -> _Dist:
-    world = int(os.environ.get("WORLD_SIZE", "1"))
+def dist_from_env(environ: dict[str, str]) -> _Dist:
+    """The ranks torchrun describes in WORLD_SIZE / RANK / LOCAL_RANK (the CLI passes its
+    environment: the library reads none)."""
+    world = int(environ.get("WORLD_SIZE", "1"))
     if world <= 1:
         return _Dist()
-    return _Dist(world, int(os.environ.get("RANK", "0")), int(os.environ.get("LOCAL_RANK", "0")))
+    return _Dist(world, int(environ.get("RANK", "0")), int(environ.get("LOCAL_RANK", "0")))
 
 
 def _device(opts: TrainOptions, dist: _Dist) -> torch.device:
@@ -402,8 +404,9 @@ def evaluate(model, loader, loss_for, config, device, autocast) -> dict[str, flo
     return {k: v / max(count, 1) for k, v in sums.items()}
 
 
-def train(opts: TrainOptions, log=print) -> dict:  # noqa: ANN001, C901, PLR0912, PLR0915
-    """Train (or resume) the run in ``opts.out``; returns a summary dict (also in run.json)."""
+def train(opts: TrainOptions, log=print, dist: _Dist | None = None) -> dict:  # noqa: ANN001, C901, PLR0912, PLR0915
+    """Train (or resume) the run in ``opts.out``; returns a summary dict (also in run.json).
+    ``dist``: this process's ranks under torchrun (:func:`dist_from_env`); one process if None."""
     t_start = time.perf_counter()
     for flag, value in (
         ("--batch-size", opts.batch_size),
@@ -428,7 +431,7 @@ def train(opts: TrainOptions, log=print) -> dict:  # noqa: ANN001, C901, PLR0912
     if val_cache is not None:
         check_spec(config, val_cache.spec, f"validation cache {opts.val_data}")
 
-    dist = _dist_from_env()
+    dist = dist if dist is not None else _Dist()
     device = _device(opts, dist)
     if opts.threads:
         torch.set_num_threads(int(opts.threads))
