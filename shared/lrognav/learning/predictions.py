@@ -87,6 +87,18 @@ def draw_predictions(model, cache, indices: list[int], path: str | Path, title: 
         picture[m[1] > 0] = (0.3, 0.3, 0.3)  # walls
         picture[m[2:].any(axis=0)] = (0.2, 0.5, 0.9)  # objects
         picture[m[2 + t] > 0] = (0.9, 0.2, 0.2)  # the target
+        # zoom every panel of the row on what is mapped or labelled (the crop is mostly empty)
+        seen = m.any(axis=0) | labels.support
+        rows_, cols_ = np.nonzero(seen)
+        margin = 3
+        view = (
+            (max(rows_.min() - margin, 0), min(rows_.max() + margin, seen.shape[0] - 1))
+            if rows_.size
+            else (0, seen.shape[0] - 1),
+            (max(cols_.min() - margin, 0), min(cols_.max() + margin, seen.shape[1] - 1))
+            if cols_.size
+            else (0, seen.shape[1] - 1),
+        )
         axes[row, 0].imshow(picture)
         axes[row, 0].set_title(f"#{i}: {GIBSON_OBJECTS[t]}", fontsize=8)
         for k, (head, name) in enumerate(heads):
@@ -99,6 +111,9 @@ def draw_predictions(model, cache, indices: list[int], path: str | Path, title: 
                 ax.imshow(picture * 0.35 + 0.65)
                 ax.imshow(img, cmap="viridis", vmin=lo, vmax=1.0, interpolation="nearest")
                 ax.set_title(f"{name} {what}", fontsize=8)
+        for ax in axes[row]:
+            ax.set_ylim(view[0][1] + 0.5, view[0][0] - 0.5)
+            ax.set_xlim(view[1][0] - 0.5, view[1][1] + 0.5)
     for ax in axes.ravel():
         ax.set_xticks([])
         ax.set_yticks([])

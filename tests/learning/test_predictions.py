@@ -1,0 +1,53 @@
+"""Scoring and drawing an exported predictor against cache labels (a real onnxruntime model)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from lrognav.cli import main
+from lrognav.learning import build_dataset
+from lrognav.learning.cache import TrainingCache, build_cache
+from lrognav.learning.inputs import InputSpec
+from lrognav.learning.predictions import head_errors
+from lrognav.onnx_model import OnnxPotentialModel
+from tests.onnx_models import write_model
+
+
+@pytest.fixture(scope="module")
+def cache_dir(tmp_path_factory):
+    root = tmp_path_factory.mktemp("pred")
+    build_dataset(root / "ds", ["procedural:2"], 6, seed=1, samples_per_shard=6, progress=False)
+    return build_cache(
+        [root / "ds"], root / "cache", InputSpec(input_size_cells=96), workers=1, progress=False
+    )
+
+
+def test_a_model_that_predicts_zero_scores_its_labels_mean_error(cache_dir, tmp_path):
+    spec = InputSpec(input_size_cells=96)
+    model = OnnxPotentialModel.load(write_model(tmp_path / "zero.onnx", "lrognav", spec=spec))
+    cache = TrainingCache(cache_dir)
+    scores = head_errors(model, cache, list(range(len(cache))))
+    # object and area heads predict 0, so their error is the mean label on the support cells
+    want = []
+    for i in range(len(cache)):
+        inputs, labels = cache.example(i, np.random.default_rng([7, i]))
+        if labels.support.any():
+            want.append(labels.object[int(inputs.target_index)][labels.support].mean())
+    assert scores["examples"] == len(want)
+    assert scores["object_mae"] == pytest.approx(np.mean(want), rel=1e-5)
+    assert 0.0 <= scores["pick_quality_random"] <= 1.0
+    assert "o2r_mae" in scores
+
+
+def test_predict_cli_draws_and_rejects_other_resolutions(cache_dir, tmp_path, capsys):
+    spec = InputSpec(input_size_cells=96)
+    path = write_model(tmp_path / "m.onnx", "poni", spec=spec)
+    out = tmp_path / "p.png"
+    assert (
+        main(["dataset", "predict", str(cache_dir), "--model", str(path), "--out", str(out)]) == 0
+    )
+    assert out.stat().st_size > 10_000 and "object_mae" in capsys.readouterr().out
+    other = write_model(tmp_path / "o.onnx", "poni", spec=InputSpec(input_size_cells=48))
+    assert main(["dataset", "predict", str(cache_dir), "--model", str(other)]) != 0
+    assert "48^2 inputs" in capsys.readouterr().err
