@@ -39,8 +39,12 @@ def test_shipped_model_loads_runs_and_matches_its_card(method):
     )
     out = model.run(inputs)
     assert out["object"].shape[0] == 15 and np.isfinite(out["object"]).all()
-    assert 0.0 <= out["object"].min() and out["object"].max() <= 1.0
+    assert out["object"].min() >= 0.0 and out["object"].max() <= 1.0
 
 
-def test_the_default_method_is_lrognav_once_its_model_is_installed():
-    assert default_goal_method() == "lrognav"
+def test_the_default_method_is_lrognav_only_once_it_beats_fbe(monkeypatch):
+    import lrognav
+
+    assert default_goal_method() == ("lrognav" if lrognav.SHIPPED_LROGNAV_BEATS_FBE else "fbe")
+    monkeypatch.setattr(lrognav, "SHIPPED_LROGNAV_BEATS_FBE", True)
+    assert default_goal_method() == "lrognav"  # the shipped file is installed

@@ -16,7 +16,14 @@ def models_dir():  # noqa: ANN201 - pathlib.Path, imported here to keep `import 
     return Path(__file__).resolve().parent / "data" / "models"
 
 
+# Whether the shipped LROGNav model beat frontier exploration on the development floors (its
+# model card's evaluation). The stack defaults to a learned model only when it is better than the
+# baseline it replaces: the tiny model shipped on 2026-12-18 is not (lrognav-tiny.md).
+SHIPPED_LROGNAV_BEATS_FBE = False
+
+
 def default_goal_method() -> str:
     """The goal backend a user gets without asking: ``lrognav`` when its trained model is
-    installed, else ``fbe`` (so a checkout without the model still runs an episode)."""
-    return "lrognav" if (models_dir() / "lrognav-tiny.onnx").is_file() else "fbe"
+    installed and measured better than FBE (:data:`SHIPPED_LROGNAV_BEATS_FBE`), else ``fbe``."""
+    installed = (models_dir() / "lrognav-tiny.onnx").is_file()
+    return "lrognav" if installed and SHIPPED_LROGNAV_BEATS_FBE else "fbe"
