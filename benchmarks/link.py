@@ -38,7 +38,7 @@ LAPTOP_ADDR = "10.77.0.2"
 ROUTER_PORT = 7447
 RELAY_PORT = 17447
 BASE_SIDE = ("sim", "mapper", "planner")
-LAPTOP_SIDE = ("goal_predictor", "perception")
+LAPTOP_SIDE = ("goal_predictor", "perception", "room_clip")  # the models run on the laptop
 
 
 class NamespaceError(RuntimeError):
@@ -150,7 +150,7 @@ def robot_side(args: argparse.Namespace) -> int:
     from lrognav import messages as m
     from lrognav.config import BusConfig
     from lrognav.evaluation import HouseJob
-    from lrognav.tools.demo import STACK, _wait_alive
+    from lrognav.tools.demo import _wait_alive
     from lrognav.tools.eval_distributed import _EpisodeWatch, _run_one
     from lrognav.tools.launcher import Launcher, child_spec
     from lrognav.topics import topic
@@ -186,7 +186,7 @@ def robot_side(args: argparse.Namespace) -> int:
             bus.subscribe(topic("sensor/odom"), on_odom)
             for name in ("cmd/vel", "cmd/action"):
                 bus.subscribe(topic(name), lambda _msg, _raw: cmds.append(time.time_ns()))
-            _wait_alive(bus, "robot0", STACK, 180)
+            _wait_alive(bus, "robot0", BASE_SIDE + LAPTOP_SIDE, 180)
             say("ready")
             watch = _EpisodeWatch(bus)
             job = HouseJob(

@@ -151,12 +151,13 @@ def test_sigterm_checkpoints(cache_dir, tmp_path, monkeypatch):
     run = tmp_path / "run"
     args = train_args(cache_dir, run, "tiny", 50)
     args[args.index("--val-data") : args.index("--val-data") + 2] = []
+    # what the handlers were before (a shell's background job starts with SIGINT ignored)
+    before = signal.getsignal(signal.SIGTERM), signal.getsignal(signal.SIGINT)
     assert main(args) == 128 + signal.SIGTERM
     info = json.loads((run / "run.json").read_text())
     assert info["status"] == "stopped (signal SIGTERM)" and info["steps_done"] == 2
     assert torch.load(run / "last.pt", weights_only=False)["step"] == 2
-    assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    assert (signal.getsignal(signal.SIGTERM), signal.getsignal(signal.SIGINT)) == before
 
 
 def test_poni_trains(cache_dir, tmp_path):
