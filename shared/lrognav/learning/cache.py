@@ -37,11 +37,10 @@ from lrognav.learning.inputs import (
     ModelInputs,
     ModelLabels,
     RoomConfusion,
-    belief_arrays,
+    assemble_inputs,
     default_confusion,
     geometry_arrays,
     labels_from_sample,
-    llm_arrays,
 )
 from lrognav.learning.storage import DatasetReader, read_manifest
 
@@ -292,17 +291,14 @@ class TrainingCache:
         s = self.spec.input_size_cells
         n_cells = s * s
         planes = np.unpackbits(self._maps[i], count=N_MAP_CHANNELS * n_cells)
-        room_index, room_weight = belief_arrays(belief)
-        llm_index, llm_weight = llm_arrays(self.o2r_score, target_index, self.spec.top_k_rooms)
-        inputs = ModelInputs(
-            map=planes.reshape(N_MAP_CHANNELS, s, s).astype(np.float32),
-            room_index=room_index,
-            room_weight=room_weight,
-            llm_room_index=llm_index,
-            llm_room_weight=llm_weight,
-            target_index=np.asarray(target_index, np.int64),
-            distance=np.array(self._distance[i]),
-            direction=np.array(self._direction[i]),
+        inputs = assemble_inputs(
+            planes.reshape(N_MAP_CHANNELS, s, s).astype(np.float32),
+            target_index,
+            belief,
+            self.o2r_score,
+            self.spec,
+            np.array(self._distance[i]),
+            np.array(self._direction[i]),
         )
         a, b = int(self._offsets[i]), int(self._offsets[i + 1])
         cells = np.asarray(self._cells[a:b])

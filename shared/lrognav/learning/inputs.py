@@ -216,6 +216,31 @@ def geometry_arrays(
     return distance.astype(np.float32), direction.astype(np.float32)
 
 
+def assemble_inputs(
+    planes: np.ndarray,
+    target_index: int,
+    belief: list[tuple[int, float]],
+    o2r_score: np.ndarray,
+    spec: InputSpec,
+    distance: np.ndarray,
+    direction: np.ndarray,
+) -> ModelInputs:
+    """:class:`ModelInputs` from the reduced map and the geometry arrays: the token inputs are
+    derived here, the one place for training samples, the cache and the online map."""
+    room_index, room_weight = belief_arrays(belief)
+    llm_index, llm_weight = llm_arrays(o2r_score, target_index, spec.top_k_rooms)
+    return ModelInputs(
+        map=planes,
+        room_index=room_index,
+        room_weight=room_weight,
+        llm_room_index=llm_index,
+        llm_room_weight=llm_weight,
+        target_index=np.asarray(target_index, np.int64),
+        distance=distance,
+        direction=direction,
+    )
+
+
 def _check_target(target_index: int) -> int:
     target_index = int(target_index)
     if not 0 <= target_index < N_OBJECTS:
@@ -244,18 +269,7 @@ def inputs_from_sample(
     distance, direction = geometry_arrays(
         mod.nearest_present, mod.nearest_distance_m, mod.nearest_direction_rad
     )
-    room_index, room_weight = belief_arrays(belief)
-    llm_index, llm_weight = llm_arrays(o2r_score, target_index, spec.top_k_rooms)
-    return ModelInputs(
-        map=planes,
-        room_index=room_index,
-        room_weight=room_weight,
-        llm_room_index=llm_index,
-        llm_room_weight=llm_weight,
-        target_index=np.asarray(target_index, np.int64),
-        distance=distance,
-        direction=direction,
-    )
+    return assemble_inputs(planes, target_index, belief, o2r_score, spec, distance, direction)
 
 
 def labels_from_sample(sample, spec: InputSpec) -> ModelLabels:  # noqa: ANN001
@@ -346,20 +360,10 @@ def inputs_from_online_map(
     code = pack_channels(crop)
     present, distance_m, direction_rad, _ = nearest_instances(code, (half, half), spec.resolution_m)
     distance, direction = geometry_arrays(present, distance_m, direction_rad)
-    room_index, room_weight = belief_arrays(belief)
-    llm_index, llm_weight = llm_arrays(o2r_score, target_index, spec.top_k_rooms)
-    inputs = ModelInputs(
-        # the OR of packed codes is the block maximum of every channel at once (~1 ms, not ~30)
-        map=unpack_channels(block_or(code, spec.input_size_cells), N_MAP_CHANNELS).astype(
-            np.float32
-        ),
-        room_index=room_index,
-        room_weight=room_weight,
-        llm_room_index=llm_index,
-        llm_room_weight=llm_weight,
-        target_index=np.asarray(target_index, np.int64),
-        distance=distance,
-        direction=direction,
+    # the OR of packed codes is the block maximum of every channel at once (~1 ms, not ~30)
+    planes = unpack_channels(block_or(code, spec.input_size_cells), N_MAP_CHANNELS)
+    inputs = assemble_inputs(
+        planes.astype(np.float32), target_index, belief, o2r_score, spec, distance, direction
     )
     return inputs, window
 

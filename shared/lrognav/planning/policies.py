@@ -30,6 +30,7 @@ Returned arrays are read-only: a decision that is kept is returned again without
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from enum import StrEnum
@@ -71,6 +72,10 @@ class GoalDecision:
     target_found: bool
     value_map: np.ndarray | None  # (H, W) float32, for monitoring pictures
     outcome: DecisionOutcome
+
+    def kept(self) -> GoalDecision:
+        """This goal again on a later step (the policy is not due to re-decide)."""
+        return dataclasses.replace(self, target_found=False, outcome=DecisionOutcome.KEPT)
 
 
 @runtime_checkable
@@ -363,15 +368,7 @@ class FrontierPolicy:
         if not self._due(frontier, ar, ac, step):
             kept = self._decision
             assert kept is not None
-            self._decision = GoalDecision(
-                goal_mask=kept.goal_mask,
-                goal_row=kept.goal_row,
-                goal_col=kept.goal_col,
-                source=kept.source,
-                target_found=False,
-                value_map=kept.value_map,
-                outcome=DecisionOutcome.KEPT,
-            )
+            self._decision = kept.kept()
             return self._decision
 
         frontier = self._without_blacklisted(frontier)

@@ -233,15 +233,7 @@ class PotentialPolicyStage:
             and kept.outcome != DecisionOutcome.TARGET
             and step - self._decided_step < self.decide_every_steps
         ):
-            self._decision = GoalDecision(
-                goal_mask=kept.goal_mask,
-                goal_row=kept.goal_row,
-                goal_col=kept.goal_col,
-                source=kept.source,
-                target_found=False,
-                value_map=kept.value_map,
-                outcome=DecisionOutcome.KEPT,
-            )
+            self._decision = kept.kept()
             return self._decision
         try:
             decision = self._predict(snapshot, room_belief)
