@@ -16,6 +16,7 @@ from lrognav.models.losses import (  # noqa: E402
     head_errors,
     lrognav_loss,
     masked_mse,
+    pixel_weights,
     poni_loss,
     ssim_map,
     uncertainty_term,
@@ -121,7 +122,7 @@ def outputs_for(pred: dict[str, torch.Tensor], log_sigma: float = 0.0) -> dict[s
 
 
 def test_lrognav_loss_object_terms_by_hand():
-    cfg = model_config("tiny", "decoders-o")
+    cfg = model_config("tiny", "decoders-o", loss_pixels="mapped")
     labels = {"object": const(0.25), "loss_mask": TOP_ROW}
     total, terms = lrognav_loss(outputs_for({"object": const(0.5)}), labels, cfg)
     ssim_err = (1 - ssim_of_constants(0.5, 0.25)) / 2
@@ -136,7 +137,7 @@ def test_lrognav_loss_object_terms_by_hand():
 
 
 def test_lrognav_loss_uses_separate_sigmas_for_pho_and_ssim():
-    cfg = model_config("tiny", "decoders-o")
+    cfg = model_config("tiny", "decoders-o", loss_pixels="mapped")
     out = outputs_for({"object": const(0.5)})
     out["object_log_sigma"][:, 0] = LN2  # photometric channel only
     _, terms = lrognav_loss(out, {"object": const(0.25), "loss_mask": TOP_ROW}, cfg)
@@ -147,7 +148,7 @@ def test_lrognav_loss_uses_separate_sigmas_for_pho_and_ssim():
 
 
 def test_lrognav_loss_area_ignores_the_mask_object_uses_it():
-    cfg = model_config("tiny", "decoders-oa")
+    cfg = model_config("tiny", "decoders-oa", loss_pixels="mapped")
     none = torch.zeros_like(TOP_ROW)
     out = outputs_for({"object": const(0.5), "area": const(0.5)})
     labels = {"object": const(0.25), "area": const(0.0), "loss_mask": none}
@@ -161,7 +162,7 @@ def test_lrognav_loss_area_ignores_the_mask_object_uses_it():
 
 
 def test_lrognav_loss_o2r_signed_is_rescaled_for_ssim():
-    cfg = model_config("tiny")
+    cfg = model_config("tiny", loss_pixels="mapped")
     out = outputs_for({"object": const(0.25), "area": const(0.0), "o2r": const(-0.5)})
     labels = {"object": const(0.25), "area": const(0.0), "o2r": const(0.5), "loss_mask": TOP_ROW}
     _, terms = lrognav_loss(out, labels, cfg)
@@ -173,7 +174,7 @@ def test_lrognav_loss_o2r_signed_is_rescaled_for_ssim():
 
 
 def test_lrognav_loss_o2r_positive_clamps_the_label():
-    cfg = model_config("tiny", "o2r-positive", decoders=("object", "o2r"))
+    cfg = model_config("tiny", "o2r-positive", decoders=("object", "o2r"), loss_pixels="mapped")
     out = outputs_for({"object": const(0.25), "o2r": const(0.25)})
     labels = {"object": const(0.25), "o2r": const(-0.5), "loss_mask": TOP_ROW}
     _, terms = lrognav_loss(out, labels, cfg)
@@ -183,7 +184,7 @@ def test_lrognav_loss_o2r_positive_clamps_the_label():
 
 
 def test_lrognav_loss_needs_the_uncertainty_heads():
-    cfg = model_config("tiny", "decoders-o")
+    cfg = model_config("tiny", "decoders-o", loss_pixels="mapped")
     with pytest.raises(KeyError, match="object_log_sigma"):
         lrognav_loss({"object": const(0.5)}, {"object": const(0.5), "loss_mask": TOP_ROW}, cfg)
 
@@ -249,3 +250,69 @@ def test_lrognav_loss_trains_the_uncertainty_heads():
     for name in config.decoders:
         head = model.decoders[name].sigma_head
         assert head.weight.grad.abs().sum() > 0 and head.bias.grad.abs().sum() > 0, name
+
+
+# ---- loss pixels ------------------------------------------------------------------------------
+def _support_labels():
+    # 4 x 4 maps, batch 1: the top row is mapped (loss_mask), its first cell is frontier support.
+    loss_mask = torch.zeros(1, 4, 4, dtype=torch.bool)
+    loss_mask[0, 0] = True
+    support = torch.zeros(1, 4, 4, dtype=torch.bool)
+    support[0, 0, 0] = True
+    return loss_mask, support
+
+
+def test_pixel_weights_by_loss_pixels():
+    loss_mask, support = _support_labels()
+    labels = {"loss_mask": loss_mask, "support": support}
+    mapped = pixel_weights("object", labels, model_config("tiny", loss_pixels="mapped"))
+    assert torch.equal(mapped, loss_mask)
+    assert pixel_weights("area", labels, model_config("tiny", loss_pixels="mapped")) is None
+    assert torch.equal(
+        pixel_weights("object", labels, model_config("tiny", loss_pixels="frontier")), support
+    )
+    balanced = pixel_weights("object", labels, model_config("tiny", loss_pixels="balanced"))
+    # Half on the one support cell, half spread over the 3 other mapped cells.
+    assert balanced[0, 0, 0].item() == pytest.approx(1.0)
+    assert balanced[0, 0, 1:].tolist() == pytest.approx([1 / 3] * 3)
+    assert balanced[0, 1:].sum().item() == 0.0
+    area = pixel_weights("area", labels, model_config("tiny", loss_pixels="balanced"))
+    # The area decoder's "rest" is every non-support pixel (its release mask is all pixels).
+    assert area[0, 0, 0].item() == pytest.approx(1.0)
+    assert area.sum().item() == pytest.approx(2.0)
+    with pytest.raises(KeyError, match="support"):
+        pixel_weights("object", {"loss_mask": loss_mask}, model_config("tiny"))
+
+
+def test_balanced_loss_weighs_the_frontier_as_much_as_the_rest():
+    loss_mask, support = _support_labels()
+    cfg = model_config("tiny", "decoders-o")
+    assert cfg.loss_pixels == "balanced"
+    y = torch.zeros(1, 15, 4, 4)
+    y[0, :, 0, 0] = 0.8  # the frontier cell's label
+    pred = torch.zeros(1, 15, 4, 4)  # a flat-zero prediction: right on 3 cells, 0.8 off on one
+    out = {"object": pred, "object_log_sigma": torch.zeros(1, 30, 4, 4)}
+    labels = {"object": y, "loss_mask": loss_mask, "support": support}
+    _, balanced = lrognav_loss(out, labels, cfg)
+    _, mapped = lrognav_loss(out, labels, model_config("tiny", "decoders-o", loss_pixels="mapped"))
+    assert balanced["object_pho"].item() == pytest.approx(0.8 / 2, rel=1e-6)
+    assert mapped["object_pho"].item() == pytest.approx(0.8 / 4, rel=1e-6)
+
+
+def test_head_errors_on_the_frontier():
+    loss_mask, support = _support_labels()
+    cfg = model_config("tiny", "decoders-o")
+    y = torch.zeros(1, 15, 4, 4)
+    y[0, :, 0, 0] = 0.8
+    errors = head_errors({"object": torch.zeros(1, 15, 4, 4)}, {"object": y, "loss_mask": loss_mask, "support": support}, cfg)
+    assert errors["object_l1"].item() == pytest.approx(0.2)
+    assert errors["object_l1_frontier"].item() == pytest.approx(0.8)
+
+
+def test_loss_pixels_is_checked_and_not_hashed():
+    with pytest.raises(ValueError, match="loss_pixels"):
+        model_config("tiny", loss_pixels="everywhere")
+    assert (
+        model_config("tiny", loss_pixels="mapped").config_hash()
+        == model_config("tiny").config_hash()
+    )

@@ -204,3 +204,26 @@ def test_clip_tables_come_from_a_file(cache_dir, tmp_path, capsys):
     learned = train_args(cache_dir, tmp_path / "learned", "tiny", 1, "--text-embeddings", str(npz))
     assert main(learned) == 2
     assert "learns its tables" in capsys.readouterr().err
+
+
+def test_init_starts_from_another_runs_weights(cache_dir, tmp_path, capsys):
+    first = tmp_path / "first"
+    assert main(train_args(cache_dir, first, "tiny", 2, "--set", 'loss_pixels="mapped"')) == 0
+    start = torch.load(first / "last.pt", weights_only=False)["model"]
+    # One step at lr 1e-12 leaves the weights where --init put them.
+    second = tmp_path / "second"
+    args = train_args(cache_dir, second, "tiny", 1, "--init", str(first / "last.pt"))
+    assert main([*args, "--lr", "1e-12"]) == 0
+    info = json.loads((second / "run.json").read_text())
+    assert info["init_from"]["step"] == 2 and info["init_from"]["loss_pixels"] == "mapped"
+    assert info["config"]["loss_pixels"] == "balanced"
+    rows = read_log(second)
+    assert "val_object_l1_frontier" in rows[0] and rows[0]["val_object_l1_frontier"]
+    after = torch.load(second / "last.pt", weights_only=False)["model"]
+    key = next(k for k, v in start.items() if v.is_floating_point() and v.numel() > 100)
+    assert torch.allclose(start[key], after[key], atol=1e-6)
+    capsys.readouterr()
+    # A network of another shape is refused in one line.
+    assert main(train_args(cache_dir, tmp_path / "x", "poni", 1, "--init", str(first / "last.pt"))) == 2
+    err = capsys.readouterr().err
+    assert "--init" in err and "they differ" in err and len(err.strip().splitlines()) == 1

@@ -76,6 +76,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="frozen CLIP text features (rooms (20, D), objects (15, D)) for configs with "
         "embedding_table clip",
     )
+    train.add_argument(
+        "--init",
+        type=Path,
+        default=None,
+        metavar="CKPT",
+        help="start from this checkpoint's weights (same network; fresh optimizer and schedule)",
+    )
     train.add_argument("--no-progress", action="store_true", help="no progress bar")
     train.set_defaults(func=_train)
 
@@ -143,6 +150,7 @@ def _train(args: argparse.Namespace) -> int:
         max_minutes=args.max_minutes,
         num_workers=args.num_workers,
         text_embeddings=args.text_embeddings,
+        init=args.init,
         progress=not args.no_progress,
         overrides=_overrides(args.set),
     )

@@ -20,6 +20,8 @@ ARCHITECTURES = ("swin", "unet")
 DECODERS: tuple[str, ...] = ("object", "area", "o2r")
 TOKENS: tuple[str, ...] = ("rooms", "llm", "target", "distance", "direction")
 EMBEDDING_TABLES = ("learned", "clip")
+# Which cells the Swin-Unet's L1 + SSIM terms average over (training only; lrognav.models.losses).
+LOSS_PIXELS = ("mapped", "frontier", "balanced")
 CLIP_TEXT_DIM = 512  # ViT-B/32 text features
 # Bumped whenever a change to the network code changes what a config builds.
 MODEL_VERSION = "lrognav.models/1"
@@ -51,6 +53,10 @@ class ModelConfig:
     ``decoder_depths[i]``: Swin blocks of decoder stage ``i`` (stage 0 = full token grid; the
     bottleneck stage ``len(depths) - 1`` has none, as in Swin-Unet). ``cell_dim``: per-cell width
     after the final x``patch`` expand that feeds the 1x1 heads (0: ``embed_dim``, as Swin-Unet).
+    ``loss_pixels`` (training only, not part of :meth:`config_hash`): the cells the Swin-Unet's
+    loss averages over: ``"mapped"`` (the release's mask), ``"frontier"`` (the paper's valid
+    pixels V: the label-support cells only) or ``"balanced"`` (half the weight on the support
+    cells, half on the other cells of the release's mask; :mod:`.losses` says why).
     """
 
     name: str = "custom"
@@ -78,6 +84,7 @@ class ModelConfig:
     unet_nsf: int = 24
     unet_embedding: int = 48
     top_k_rooms: int = 3
+    loss_pixels: str = "mapped"
 
     def __post_init__(self) -> None:
         setattr_ = object.__setattr__  # frozen: normalise in place once
@@ -96,6 +103,8 @@ class ModelConfig:
             raise ValueError(
                 f"embedding_table must be one of {EMBEDDING_TABLES}, got {self.embedding_table!r}"
             )
+        if self.loss_pixels not in LOSS_PIXELS:
+            raise ValueError(f"loss_pixels must be one of {LOSS_PIXELS}, got {self.loss_pixels!r}")
         if self.text_embedding_dim == 0:
             default = self.embed_dim if self.embedding_table == "learned" else CLIP_TEXT_DIM
             setattr_(self, "text_embedding_dim", default)
@@ -196,11 +205,14 @@ class ModelConfig:
         return cls(**values)
 
     def config_hash(self) -> str:
-        """16 hex digits naming what this config builds (the name is not part of it)."""
-        body = {k: v for k, v in self.to_dict().items() if k != "name"}
+        """16 hex digits naming what this config builds (neither the name nor the training-only
+        ``loss_pixels`` is part of it)."""
+        body = {k: v for k, v in self.to_dict().items() if k not in _NOT_HASHED}
         text = json.dumps({"version": MODEL_VERSION, "config": body}, sort_keys=True)
         return hashlib.sha256(text.encode()).hexdigest()[:16]
 
+
+_NOT_HASHED = frozenset({"name", "loss_pixels"})
 
 CONFIGS: dict[str, ModelConfig] = {
     # One CPU core, about an hour of training: 24 m at 0.25 m cells, 24x24 tokens of 48, three
@@ -212,7 +224,9 @@ CONFIGS: dict[str, ModelConfig] = {
     # of CPU (2.2 s wall), about 0.8 s network and 0.65 s loss (the SSIM and uncertainty terms
     # over 31 channels at 96 x 96); PONI's UNet at the same size took 1.53 s. That is well above
     # the ~0.4 s aimed for: about 2 500 steps (40 000 samples) per CPU hour.
-    "tiny": ModelConfig(name="tiny", cell_dim=16),
+    # Balanced loss cells: with the release's mask (every mapped cell) the L1 median and the free
+    # per-pixel sigma let the first tiny model predict flat zeros on the frontiers (stop 9).
+    "tiny": ModelConfig(name="tiny", cell_dim=16, loss_pixels="balanced"),
     # The paper's Swin-B widths at 384x384 (96x96 tokens of 128, window 12), two blocks per
     # decoder stage (Swin-Unet's decoder depths; mirroring the encoder's 18 would double the
     # size): 123.2 M parameters, 493 MB fp32.
@@ -226,6 +240,7 @@ CONFIGS: dict[str, ModelConfig] = {
         decoder_depths=(2, 2, 2),
         window_size=12,
         drop_path=0.2,
+        loss_pixels="balanced",
     ),
     # PONI's UNet (object + area, sigmoid). Widths 3/4 of PONI's (nsf 32, embedding 64) so the
     # fp32 file ships under 15 MB: 2.46 M parameters, 9.9 MB.

@@ -12,8 +12,19 @@ Paper (eqs. pho, ssim, total): per decoder ``d`` and pixel, a photometric term
 log sigma_s``, each with its own learned per-pixel uncertainty (the network's
 ``"<d>_log_sigma"``: photometric channels, then SSIM channels), averaged over the loss pixels and
 summed over terms and decoders without hand-tuned weights. The paper's text calls the
-photometric term MSE-based while its equation is L1; the equation is what is implemented. Object
-and O2R average over ``loss_mask`` (the release's mask), area over all pixels (as released).
+photometric term MSE-based while its equation is L1; the equation is what is implemented.
+
+Which pixels (``config.loss_pixels``):
+- ``"mapped"``: as released, object and O2R average over ``loss_mask`` (mapped cells of the
+  complete map), area over all pixels. Labels are non-zero only on the frontier blocks, a few
+  percent of those cells, so the L1 optimum (a conditional median) is zero almost everywhere and
+  a per-pixel sigma can grow on the frontiers to discount them: the first tiny model trained this
+  way predicted flat potentials on the frontiers (stop 9), where the policy needs them.
+- ``"frontier"``: the paper's valid pixels V: only the label-support cells; the rest of the map
+  is left free, which the policy's argmax over unexplored cells then reads as noise.
+- ``"balanced"`` (the Swin presets): half the weight on the support cells, half on the other
+  cells of the ``"mapped"`` set, each half a mean over its cells in the batch, so the frontiers
+  count as much as the zeros elsewhere whatever their share.
 Because ``log sigma`` is free, the total goes negative once errors are small: compare models by
 :func:`head_errors`, not by this loss.
 """
@@ -98,10 +109,12 @@ def _expand_mask(mask: torch.Tensor | None, like: torch.Tensor) -> torch.Tensor 
 def uncertainty_term(
     error: torch.Tensor, log_sigma: torch.Tensor, mask: torch.Tensor | None = None
 ) -> torch.Tensor:
-    """Masked mean of ``error * exp(-log_sigma) + log_sigma`` (paper eqs. pho, ssim).
+    """Masked (or weighted) mean of ``error * exp(-log_sigma) + log_sigma`` (paper eqs. pho,
+    ssim).
 
     ``error`` and ``log_sigma`` ``(B, C, H, W)``; ``mask`` ``(B, H, W)`` (or ``(B, 1, H, W)``),
-    bool, shared by the channels, or None for every pixel. No masked pixel gives 0.
+    bool or non-negative float weights, shared by the channels, or None for every pixel. The
+    result is ``sum(w * term) / sum(w)``; no weight gives 0.
     """
     if error.shape != log_sigma.shape:
         raise ValueError(
@@ -111,7 +124,30 @@ def uncertainty_term(
     m = _expand_mask(mask, per_pixel)
     if m is None:
         return per_pixel.mean()
-    return (per_pixel * m).sum() / m.sum().clamp(min=1.0)
+    return (per_pixel * m).sum() / m.sum().clamp(min=1e-12)
+
+
+def pixel_weights(name: str, labels: dict, config: ModelConfig) -> torch.Tensor | None:
+    """``(B, H, W)`` weights of decoder ``name``'s loss pixels under ``config.loss_pixels``
+    (module doc), or None for a plain mean over every pixel."""
+    base = _mask(name, labels)
+    if config.loss_pixels == "mapped":
+        return base
+    if "support" not in labels:
+        raise KeyError(f"loss_pixels {config.loss_pixels!r} needs the labels' 'support' cells")
+    support = labels["support"].bool()
+    if config.loss_pixels == "frontier":
+        return support
+    rest = ~support if base is None else base.bool() & ~support
+    s, r = support.float(), rest.float()
+    # Each half normalised by its own count: a batch without one kind gives the other all.
+    n_s, n_r = s.sum(), r.sum()
+    w = torch.zeros_like(s)
+    if n_s > 0:
+        w = w + s / n_s
+    if n_r > 0:
+        w = w + r / n_r
+    return w
 
 
 def _label(name: str, labels: dict, config: ModelConfig) -> torch.Tensor:
@@ -150,7 +186,7 @@ def lrognav_loss(
             raise ValueError(
                 f"{key} must have {2 * c} channels (pho, ssim), got {log_sigma.shape[1]}"
             )
-        mask = _mask(name, labels)
+        mask = pixel_weights(name, labels, config)
         pho = (pred - y).abs()
         ssim = ssim_map(_unit_range(name, pred, config), _unit_range(name, y, config), window)
         ssim_err = ((1.0 - ssim) / 2.0).clamp(0.0, 1.0)
@@ -181,13 +217,18 @@ def poni_loss(
 
 
 def head_errors(outputs: dict, labels: dict, config: ModelConfig) -> dict[str, torch.Tensor]:
-    """Mean absolute error of each head over its loss pixels (``"<d>_l1"``): a loss-free metric
-    to compare the Swin-Unet and the UNets, and to see progress once ``log sigma`` goes negative."""
+    """Mean absolute error of each head over the release's loss pixels (``"<d>_l1"``) and, when
+    the labels carry ``support``, over the frontier cells alone (``"<d>_l1_frontier"``, where the
+    policy reads the potentials): loss-free metrics to compare the Swin-Unet and the UNets, and to
+    see progress once ``log sigma`` goes negative."""
     out = {}
     for name in config.decoders:
         err = (outputs[name] - _label(name, labels, config)).abs()
         m = _expand_mask(_mask(name, labels), err)
         out[f"{name}_l1"] = err.mean() if m is None else (err * m).sum() / m.sum().clamp(min=1.0)
+        if "support" in labels:
+            f = _expand_mask(labels["support"].bool(), err)
+            out[f"{name}_l1_frontier"] = (err * f).sum() / f.sum().clamp(min=1.0)
     return out
 
 
@@ -204,6 +245,7 @@ __all__ = [
     "loss_for",
     "lrognav_loss",
     "masked_mse",
+    "pixel_weights",
     "poni_loss",
     "ssim_map",
     "uncertainty_term",

@@ -69,6 +69,7 @@ def models_api() -> SimpleNamespace:
     """The model package's entry points (one place, so tests can stand a small model in)."""
     from lrognav.models import build_model, export_onnx
     from lrognav.models.config import ABLATIONS, CONFIGS, ModelConfig, model_config
+    from lrognav.models.losses import head_errors
     from lrognav.models.losses import loss_for as loss_fn_for
 
     def loss_for(outputs: dict, labels: dict, config: ModelConfig):  # noqa: ANN202
@@ -82,6 +83,7 @@ def models_api() -> SimpleNamespace:
         ABLATIONS=ABLATIONS,
         model_config=model_config,
         loss_for=loss_for,
+        head_errors=head_errors,
         export_onnx=export_onnx,
     )
 
@@ -108,6 +110,7 @@ class TrainOptions:
     max_minutes: float | None = None
     num_workers: int = 0
     text_embeddings: Path | None = None
+    init: Path | None = None
     progress: bool = True
     overrides: dict = field(default_factory=dict)
 
@@ -278,6 +281,12 @@ class RunLog:
 
     def append(self, row: dict, terms: list[str]) -> None:
         fields = self.fields_for(terms)
+        # Validation metrics beyond the loss terms (head errors) get columns the first time
+        # they appear; rows without them leave those cells empty.
+        known = set(fields) | set(self.fields or ())
+        extra = [k for k in row if k.startswith("val_") and k not in known]
+        previous = [k for k in (self.fields or ()) if k not in fields]
+        fields = [*fields[:-2], *previous, *extra, *fields[-2:]]
         row = {k: _fmt(v) for k, v in row.items()}
         self.rows.append(row)
         if self.fields != fields:
@@ -382,8 +391,9 @@ def _unwrap(model: torch.nn.Module) -> torch.nn.Module:
     return model.module if hasattr(model, "module") else model
 
 
-def evaluate(model, loader, loss_for, config, device, autocast) -> dict[str, float]:  # noqa: ANN001
-    """The loss terms (and ``total``) averaged over every example of ``loader``."""
+def evaluate(model, loader, loss_for, config, device, autocast, head_errors=None) -> dict[str, float]:  # noqa: ANN001
+    """The loss terms (and ``total``) averaged over every example of ``loader``, and the
+    ``head_errors`` metrics (``"<d>_l1"``, ``"<d>_l1_frontier"``) when that function is given."""
     was_training = model.training
     model.eval()
     sums: dict[str, float] = {}
@@ -397,6 +407,8 @@ def evaluate(model, loader, loss_for, config, device, autocast) -> dict[str, flo
             total, terms = loss_for(outputs, labels, config)
             n = int(inputs["map"].shape[0])
             values = {"total": float(total.detach().float().item()), **terms_to_floats(terms)}
+            if head_errors is not None:
+                values.update(terms_to_floats(head_errors(outputs, labels, config)))
             for k, v in values.items():
                 sums[k] = sums.get(k, 0.0) + v * n
             count += n
@@ -467,6 +479,11 @@ def train(opts: TrainOptions, log=print, dist: _Dist | None = None) -> dict:  # 
     text_info = _fill_text_embeddings(
         model, config, opts.text_embeddings, resuming=ckpt is not None
     )
+    init_info = None
+    if opts.init is not None and ckpt is None:
+        init_info = _init_weights(model, config, Path(opts.init))
+        if dist.main:
+            log(f"initialised from {opts.init} (step {init_info['step']})")
     model = model.to(device)
     torch.manual_seed(opts.seed + dist.rank)
     optimizer = torch.optim.Adam(model.parameters(), lr=opts.lr)
@@ -580,6 +597,7 @@ def train(opts: TrainOptions, log=print, dist: _Dist | None = None) -> dict:  # 
         "threads": torch.get_num_threads(),
         "num_workers": opts.num_workers,
         "text_embeddings": text_info,
+        "init_from": init_info if ckpt is None else (ckpt.get("init_from")),
         "torch": torch.__version__,
         "argv": sys.argv,
         "options": {k: str(v) if isinstance(v, Path) else v for k, v in asdict(opts).items()},
@@ -621,6 +639,7 @@ def train(opts: TrainOptions, log=print, dist: _Dist | None = None) -> dict:  # 
             "batch_size": opts.batch_size,
             "world_size": dist.world,
             "rng": _get_rng(),
+            "init_from": run_info["init_from"],
         }
         save_atomic(state, path)
 
@@ -653,7 +672,10 @@ def train(opts: TrainOptions, log=print, dist: _Dist | None = None) -> dict:  # 
             row[f"train_{k}"] = v / max(window_steps, 1)
         val_now = val_loader is not None and (step % opts.val_every == 0 or step == total_steps)
         if val_now:
-            last_val = evaluate(_unwrap(model), val_loader, api.loss_for, config, device, autocast)
+            last_val = evaluate(
+                _unwrap(model), val_loader, api.loss_for, config, device, autocast,
+                getattr(api, "head_errors", None),
+            )
             for k, v in last_val.items():
                 row[f"val_{k}"] = v
             if last_val["total"] < best_val:
@@ -825,6 +847,31 @@ def _has_unused_parameters(model, dataset, batch_size, device, loss_for, config)
         model.train()
         torch.set_rng_state(rng)
     return bool(unused)
+
+
+def _init_weights(model, config, path: Path) -> dict:  # noqa: ANN001
+    """Load the weights (only) of checkpoint ``path`` into ``model``: a fine-tuning start. The
+    checkpoint must build the same network (its config equal up to the name and the
+    training-only fields that :meth:`ModelConfig.config_hash` leaves out)."""
+    ckpt = load_checkpoint(path)
+    theirs = ckpt.get("config")
+    try:
+        theirs_hash = type(config).from_dict(theirs).config_hash() if theirs else None
+    except (TypeError, ValueError) as err:
+        raise TrainError(f"--init {path}: its config cannot be read ({err})") from None
+    if theirs_hash != config.config_hash():
+        raise TrainError(
+            f"--init {path} holds a network of config {ckpt.get('config_name', '?')!r} (hash "
+            f"{theirs_hash}), this run builds hash {config.config_hash()}: they differ"
+        )
+    model.load_state_dict(ckpt["model"])
+    return {
+        "path": str(path),
+        "step": int(ckpt.get("step", 0)),
+        "config_hash": theirs_hash,
+        "loss_pixels": (theirs or {}).get("loss_pixels", "mapped"),
+        "dataset_meta": ckpt.get("dataset_meta"),
+    }
 
 
 def load_checkpoint(path: Path) -> dict:
