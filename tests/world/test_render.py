@@ -5,7 +5,9 @@ cell (Amanatides-Woo) through the solid height intervals each cell holds, follow
 rules of ``lrognav.world.scene``: walls 0..wall height, fixtures 0..top, objects z_min..z_max,
 a support under raised objects on obstacle cells, the fixture's own column rule
 (``fixture_slabs_m`` / ``fixture_column_m``: open shelves, closed counters) in fixture cells, the
-floor at z = 0.
+floor at z = 0. It models objects as full prisms, so the renderers compared with it draw
+``object_shapes="prisms"``; the part shapes are checked against the prisms (tests/world/
+test_appearance.py) and against the object cells (the label test here).
 """
 
 from __future__ import annotations
@@ -238,6 +240,13 @@ def raycast_depth(
 @pytest.fixture(scope="module", params=SIZES, ids=lambda s: f"{s[0]}x{s[1]}")
 def renderer(request: pytest.FixtureRequest):
     width, height = request.param
+    with Renderer(HOUSE, width=width, height=height, object_shapes="prisms") as r:
+        yield r
+
+
+@pytest.fixture(scope="module", params=SIZES, ids=lambda s: f"{s[0]}x{s[1]}")
+def parts_renderer(request: pytest.FixtureRequest):
+    width, height = request.param
     with Renderer(HOUSE, width=width, height=height) as r:
         yield r
 
@@ -284,7 +293,8 @@ def test_depth_matches_grid_raycast(renderer: Renderer, pose) -> None:
 
 
 @pytest.mark.parametrize("pose", POSES)
-def test_labels_land_on_their_object_cells(renderer: Renderer, pose) -> None:
+def test_labels_land_on_their_object_cells(parts_renderer: Renderer, pose) -> None:
+    renderer = parts_renderer
     f = renderer.render(*pose)
     x, y, yaw = pose
     v, u = np.nonzero((f.labels != LABEL_NONE) & (f.depth_m > 0))
@@ -381,7 +391,9 @@ def test_out_of_range_reads_zero() -> None:
         f = r.render(*POSES[0])
         valid = f.depth_m[f.depth_m > 0]
         assert valid.min() >= r.depth_min_m and valid.max() <= r.depth_max_m
-    with Renderer(HOUSE, 160, 120, depth_min_m=0.05, depth_max_m=50.0) as r:
+    with Renderer(
+        HOUSE, 160, 120, depth_min_m=0.05, depth_max_m=50.0, object_shapes="prisms"
+    ) as r:
         f = r.render(*POSES[0])
         rows, cols = np.mgrid[0:120, 0:160]
         truth = raycast_depth(HOUSE, POSES[0], r, rows.ravel(), cols.ravel()).reshape(120, 160)
@@ -487,10 +499,13 @@ def test_merge_rectangles_exact_cover() -> None:
 
 
 def test_merged_scene_is_a_few_geoms() -> None:
-    with Renderer(HOUSE, 160, 120) as r:
+    with Renderer(HOUSE, 160, 120, appearance="category") as r:
         # ground + 2 floors + walls + 8 object categories + support + 2 fixture kinds
         assert r.model.ngeom == len(r.scene.geom_labels) <= 16
         assert r.scene.n_wall_boxes < 20
+    with Renderer(HOUSE, 160, 120, appearance="random") as r:
+        # One geom per instance and material (at most 5 part materials an instance) instead.
+        assert r.model.ngeom == len(r.scene.geom_labels) <= 8 + 5 * len(HOUSE.objects)
 
 
 def test_procedural_house_renders() -> None:

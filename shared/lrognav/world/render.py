@@ -20,6 +20,12 @@ reads 0 and a too-far one reads 1; :func:`habitat_normalized_depth` produces tha
 itself would give 0 for the too-near case, which SemExp fills with the column's maximum).
 SemExp then converts with ``depth_cm = 50 + 500 * d`` (not ``50 + 450 * d``; see the spec).
 
+Appearance (``appearance``, ``appearance_seed``; :mod:`lrognav.world.appearance`): materials and
+lights, ``random`` per house and instance by default, ``category`` for the fixed look of
+earlier versions; object shapes (``object_shapes``; :mod:`lrognav.world.shapes`): ``parts``
+(chairs with legs and backs, ...) by default, ``prisms`` for full boxes. Neither changes what
+a frame is made of, and the appearance changes only ``rgb``.
+
 Labels: ``LABEL_NONE`` (0) for floor, walls, fixtures, supports and sky, ``LABEL_OFFSET + object
 index`` for object instances (:mod:`lrognav.categories`), from MuJoCo's segmentation rendering
 (segment id -> geom id -> label lookup table) rather than from the RGB colours.
@@ -43,6 +49,7 @@ import numpy as np
 
 from lrognav.categories import GIBSON_OBJECTS, LABEL_NONE, LABEL_OFFSET, LABEL_OTHER
 from lrognav.mapping.projection import PinholeIntrinsics
+from lrognav.world.appearance import DEFAULT_APPEARANCE
 from lrognav.world.house import House
 from lrognav.world.scene import (
     SCENERY_GROUP,
@@ -51,6 +58,7 @@ from lrognav.world.scene import (
     build_scene,
     vertical_fov_deg,
 )
+from lrognav.world.shapes import DEFAULT_OBJECT_SHAPES
 
 
 class RenderError(RuntimeError):
@@ -207,6 +215,9 @@ class Renderer:
         depth_max_m: float = 5.0,
         depth_noise: DepthNoise | None = None,
         near_clip_m: float = 0.05,
+        appearance: str = DEFAULT_APPEARANCE,
+        appearance_seed: int = 0,
+        object_shapes: str = DEFAULT_OBJECT_SHAPES,
     ) -> None:
         if width <= 0 or height <= 0:
             raise ValueError(f"image size must be positive, got {width}x{height}")
@@ -229,8 +240,15 @@ class Renderer:
         self._gl = None
         self._con = None
         camera = CameraSpec(self.width, self.height, self.hfov_deg)
+        self.appearance = appearance
         self.scene: SceneDescription = build_scene(
-            house, camera, near_m=near_clip_m, camera_height_m=self.camera_height_m
+            house,
+            camera,
+            near_m=near_clip_m,
+            camera_height_m=self.camera_height_m,
+            appearance=appearance,
+            appearance_seed=appearance_seed,
+            object_shapes=object_shapes,
         )
 
         mujoco = _import_mujoco()

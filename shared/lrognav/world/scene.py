@@ -39,8 +39,10 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import ndimage
 
-from lrognav.categories import GIBSON_OBJECTS, GIBSON_ROOMS, LABEL_NONE, LABEL_OFFSET
+from lrognav.categories import LABEL_NONE, LABEL_OFFSET, object_index
+from lrognav.world.appearance import DEFAULT_APPEARANCE, HouseLook, MaterialStyle
 from lrognav.world.house import NO_INSTANCE, House
+from lrognav.world.shapes import DEFAULT_OBJECT_SHAPES, back_side, check_object_shapes, object_parts
 
 # Room floors sit at z = 0 and the ground plane under everything 2 mm lower: enough for a 32-bit
 # reversed-Z depth buffer to keep them apart, far below the 5 cm map resolution.
@@ -104,131 +106,6 @@ def merge_rectangles(mask: np.ndarray) -> np.ndarray:
     out = rects[first].copy()
     out[:, 3] = rects[last, 3]
     return out.astype(np.int64)
-
-
-# ---- appearance -----------------------------------------------------------------------------
-@dataclass(frozen=True)
-class TextureStyle:
-    """A MuJoCo procedural 2-D texture and how often it repeats per metre (``texuniform``)."""
-
-    builtin: str  # "checker" | "gradient" | "flat"
-    rgb1: tuple[float, float, float]
-    rgb2: tuple[float, float, float]
-    repeat_per_m: tuple[float, float] = (1.0, 1.0)
-    mark: str = "none"  # "none" | "edge" | "cross" | "random"
-    markrgb: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    random: float = 0.0
-    size_px: int = 64
-
-
-@dataclass(frozen=True)
-class MaterialStyle:
-    rgba: tuple[float, float, float, float]
-    texture: TextureStyle | None = None
-    specular: float = 0.1
-    shininess: float = 0.1
-
-
-def _tiles(light, dark, per_m=2.5, grout=(0.55, 0.55, 0.55)) -> MaterialStyle:
-    # Checker with edge marks reads as tiles with grout; specular for a glazed look.
-    return MaterialStyle(
-        (1, 1, 1, 1),
-        TextureStyle("checker", light, dark, (per_m, per_m), "edge", grout),
-        specular=0.4,
-        shininess=0.5,
-    )
-
-
-def _wood(light, dark) -> MaterialStyle:
-    # A checker stretched 1:6 gives staggered planks; random marks add grain.
-    return MaterialStyle(
-        (1, 1, 1, 1),
-        TextureStyle("checker", light, dark, (0.6, 4.0), "random", dark, random=0.08),
-        specular=0.2,
-        shininess=0.3,
-    )
-
-
-def _carpet(rgb, speck) -> MaterialStyle:
-    return MaterialStyle(
-        (1, 1, 1, 1),
-        TextureStyle("flat", rgb, rgb, (2.0, 2.0), "random", speck, random=0.15),
-        specular=0.0,
-        shininess=0.0,
-    )
-
-
-def _concrete(rgb) -> MaterialStyle:
-    speck = tuple(max(0.0, c - 0.12) for c in rgb)
-    return MaterialStyle(
-        (1, 1, 1, 1),
-        TextureStyle("flat", rgb, rgb, (1.0, 1.0), "random", speck, random=0.1),
-        specular=0.05,
-    )
-
-
-ROOM_FLOOR_STYLES: dict[str, MaterialStyle] = {
-    "bathroom": _tiles((0.92, 0.94, 0.96), (0.70, 0.80, 0.88), per_m=4.0),
-    "bedroom": _wood((0.72, 0.52, 0.34), (0.62, 0.43, 0.27)),
-    "childs_room": _carpet((0.55, 0.70, 0.85), (0.95, 0.85, 0.40)),
-    "closet": _wood((0.80, 0.66, 0.48), (0.70, 0.56, 0.40)),
-    "corridor": _wood((0.78, 0.62, 0.42), (0.68, 0.52, 0.34)),
-    "dining_room": _wood((0.55, 0.36, 0.22), (0.46, 0.29, 0.17)),
-    "empty_room": _concrete((0.70, 0.68, 0.64)),
-    "exercise_room": _carpet((0.22, 0.24, 0.26), (0.35, 0.37, 0.40)),
-    "garage": _concrete((0.55, 0.55, 0.55)),
-    "home_office": _carpet((0.45, 0.47, 0.50), (0.35, 0.36, 0.38)),
-    "kitchen": _tiles((0.86, 0.78, 0.64), (0.72, 0.50, 0.36), per_m=2.5),
-    "living_room": _wood((0.66, 0.46, 0.30), (0.56, 0.38, 0.24)),
-    "lobby": _tiles((0.90, 0.90, 0.88), (0.30, 0.30, 0.32), per_m=1.5),
-    "pantry_room": _tiles((0.80, 0.74, 0.62), (0.66, 0.58, 0.46), per_m=3.0),
-    "playroom": _carpet((0.85, 0.55, 0.45), (0.40, 0.65, 0.85)),
-    "staircase": _concrete((0.62, 0.60, 0.58)),
-    "storage_room": _concrete((0.60, 0.58, 0.55)),
-    "television_room": _carpet((0.60, 0.30, 0.28), (0.45, 0.22, 0.20)),
-    "utility_room": _tiles((0.82, 0.84, 0.86), (0.62, 0.66, 0.70), per_m=3.0),
-}
-
-# Navigable floor outside any room, and the ground under the whole grid.
-DEFAULT_FLOOR_STYLE = _wood((0.70, 0.58, 0.44), (0.62, 0.50, 0.37))
-# Plain plaster: MuJoCo maps 2-D textures onto a box's side faces with one coordinate constant,
-# which smears any pattern into streaks.
-WALL_STYLE = MaterialStyle((0.88, 0.86, 0.82, 1.0), specular=0.05)
-SUPPORT_STYLE = MaterialStyle((0.45, 0.33, 0.24, 1.0), specular=0.2, shininess=0.3)
-
-
-def _plain(rgb, specular=0.2, shininess=0.3) -> MaterialStyle:  # noqa: ANN001
-    return MaterialStyle((*rgb, 1.0), specular=specular, shininess=shininess)
-
-
-# Uncategorised furniture that procedural houses list in ``meta["fixtures"]``; unknown kinds
-# fall back to SUPPORT_STYLE.
-FIXTURE_STYLES: dict[str, MaterialStyle] = {
-    "counter": MaterialStyle(
-        (1, 1, 1, 1),
-        TextureStyle(
-            "flat",
-            (0.80, 0.78, 0.74),
-            (0.80, 0.78, 0.74),
-            (3.0, 3.0),
-            "random",
-            (0.55, 0.53, 0.50),
-            random=0.12,
-        ),
-        specular=0.4,
-        shininess=0.6,
-    ),
-    "vanity": _plain((0.92, 0.92, 0.90), 0.4, 0.5),
-    "bathtub": _plain((0.96, 0.96, 0.97), 0.7, 0.8),
-    "wardrobe": _plain((0.58, 0.42, 0.29)),
-    "desk": _plain((0.62, 0.47, 0.32)),
-    "shelf": _plain((0.46, 0.33, 0.23)),
-    "sideboard": _plain((0.50, 0.36, 0.25)),
-    "console": _plain((0.40, 0.30, 0.22)),
-    "coffee_table": _plain((0.48, 0.34, 0.22), 0.4, 0.5),
-    "nightstand": _plain((0.64, 0.50, 0.36)),
-    "tv_stand": _plain((0.24, 0.21, 0.19), 0.3, 0.4),
-}
 
 
 # Shelves are open: boards every SHELF_BOARD_SPACING_M, so what stands on them stays visible.
@@ -313,61 +190,6 @@ def parse_fixtures(house: House) -> tuple[Fixture, ...]:
             )
         out.append(fx)
     return tuple(out)
-
-
-OBJECT_STYLES: dict[str, MaterialStyle] = {
-    "chair": MaterialStyle((0.52, 0.34, 0.20, 1), specular=0.3, shininess=0.4),
-    "couch": MaterialStyle(
-        (1, 1, 1, 1),
-        TextureStyle(
-            "flat",
-            (0.30, 0.38, 0.52),
-            (0.30, 0.38, 0.52),
-            (4.0, 4.0),
-            "random",
-            (0.22, 0.28, 0.40),
-            random=0.2,
-        ),
-        specular=0.0,
-    ),
-    "potted plant": MaterialStyle(
-        (1, 1, 1, 1),
-        TextureStyle(
-            "flat",
-            (0.20, 0.50, 0.18),
-            (0.20, 0.50, 0.18),
-            (6.0, 6.0),
-            "random",
-            (0.10, 0.32, 0.10),
-            random=0.35,
-        ),
-        specular=0.1,
-    ),
-    "bed": MaterialStyle(
-        (1, 1, 1, 1),
-        TextureStyle("checker", (0.95, 0.94, 0.90), (0.90, 0.90, 0.93), (3.0, 3.0)),
-        specular=0.0,
-    ),
-    "toilet": MaterialStyle((0.96, 0.96, 0.97, 1), specular=0.6, shininess=0.8),
-    "tv": MaterialStyle((0.05, 0.05, 0.07, 1), specular=0.8, shininess=0.9),
-    "dining-table": MaterialStyle(
-        (1, 1, 1, 1),
-        TextureStyle("checker", (0.50, 0.32, 0.18), (0.44, 0.28, 0.15), (0.8, 5.0)),
-        specular=0.3,
-        shininess=0.4,
-    ),
-    "oven": MaterialStyle((0.20, 0.20, 0.22, 1), specular=0.6, shininess=0.7),
-    "sink": MaterialStyle((0.78, 0.80, 0.82, 1), specular=0.8, shininess=0.8),
-    "refrigerator": MaterialStyle((0.86, 0.87, 0.88, 1), specular=0.6, shininess=0.6),
-    "book": MaterialStyle((0.65, 0.15, 0.12, 1), specular=0.1),
-    "clock": MaterialStyle((0.95, 0.95, 0.90, 1), specular=0.3),
-    "vase": MaterialStyle((0.20, 0.35, 0.70, 1), specular=0.7, shininess=0.8),
-    "cup": MaterialStyle((0.97, 0.97, 0.95, 1), specular=0.5, shininess=0.6),
-    "bottle": MaterialStyle((0.15, 0.45, 0.25, 1), specular=0.8, shininess=0.9),
-}
-
-assert set(ROOM_FLOOR_STYLES) == set(GIBSON_ROOMS)
-assert set(OBJECT_STYLES) == set(GIBSON_OBJECTS)
 
 
 # ---- MJCF -----------------------------------------------------------------------------------
@@ -651,7 +473,8 @@ class _SceneBuilder:
                 tex_attr = f' texture="tex{k}" texrepeat="1 1"'
         self.assets.append(
             f'<material name="mat{k}" rgba="{_rgb(style.rgba)}" specular="{_f(style.specular)}" '
-            f'shininess="{_f(style.shininess)}" reflectance="0"{tex_attr}/>'
+            f'shininess="{_f(style.shininess)}" emission="{_f(style.emission)}" '
+            f'reflectance="0"{tex_attr}/>'
         )
         self._materials[key] = (f"mat{k}", style)
         return f"mat{k}"
@@ -683,15 +506,24 @@ def build_scene(
     camera: CameraSpec,
     near_m: float = 0.05,
     camera_height_m: float | None = None,
+    appearance: str = DEFAULT_APPEARANCE,
+    appearance_seed: int = 0,
+    object_shapes: str = DEFAULT_OBJECT_SHAPES,
 ) -> SceneDescription:
     """Scene of a house, with one camera on a mocap body the renderer moves.
 
     ``near_m`` is the near clipping distance; the far one covers twice the house diagonal so RGB
     shows distant rooms even though depth beyond the sensor range reads 0. Given the camera
     height, wall tops the camera can never see (walls taller than it) are left out.
+    ``appearance`` and ``appearance_seed`` choose the materials and lights
+    (:mod:`lrognav.world.appearance`); ``object_shapes`` is ``"parts"``
+    (:mod:`lrognav.world.shapes`) or ``"prisms"`` (each object its full box, as the
+    visibility check and the grid ray caster of the tests model it).
     """
     if near_m <= 0:
         raise ValueError(f"near_m must be positive, got {near_m}")
+    check_object_shapes(object_shapes)
+    look = HouseLook(house, appearance, appearance_seed)
     b = _SceneBuilder(house)
     size_x, size_y = house.size_m
     cx, cy = house.origin_x_m + size_x / 2.0, house.origin_y_m + size_y / 2.0
@@ -703,26 +535,23 @@ def build_scene(
     open_floor = ~obstacle
     counts = dict.fromkeys(("floor", "wall", "object", "support", "fixture"), 0)
 
-    ground = b.material("floor:default", DEFAULT_FLOOR_STYLE, plane=True)
+    ground = b.material(*look.default_floor(), plane=True)
     in_room = np.isin(room_map, [r.instance_id for r in house.rooms])
     counts["floor"] += len(merge_rectangles(house.navigable & ~in_room))
 
-    # Floors: one mesh per room category (the material), top faces only.
-    rooms_of: dict[str, list[int]] = {}
-    for room in house.rooms:
-        rooms_of.setdefault(room.category, []).append(room.instance_id)
-    for category in GIBSON_ROOMS:
-        if category not in rooms_of:
-            continue
-        mask = open_floor & np.isin(room_map, rooms_of[category])
+    # Floors: one mesh per material (a room type in the category look, a room in the random
+    # one), top faces only.
+    rooms_of: dict[str, tuple[MaterialStyle, list]] = {}
+    for room in sorted(house.rooms, key=lambda r: (r.category, r.instance_id)):
+        key, style = look.room_floor(room)
+        rooms_of.setdefault(key, (style, []))[1].append(room)
+    for key, (style, rooms) in rooms_of.items():
+        mask = open_floor & np.isin(room_map, [r.instance_id for r in rooms])
         counts["floor"] += len(merge_rectangles(mask))
-        b.mesh(
-            f"floor_{category}",
-            [b.surface(mask, 0.0, 0.0)],
-            f"room:{category}",
-            ROOM_FLOOR_STYLES[category],
-            LABEL_NONE,
-        )
+        name = f"floor_{rooms[0].category}"
+        if look.random:
+            name += f"_{rooms[0].instance_id}"
+        b.mesh(name, [b.surface(mask, 0.0, 0.0)], key, style, LABEL_NONE)
 
     res = house.resolution_m
     fixtures = parse_fixtures(house)
@@ -747,8 +576,7 @@ def build_scene(
     b.mesh(
         "walls",
         [b.surface(walls, 0.0, house.wall_height_m, top=not below_walls, seen_from=seen)],
-        "wall",
-        WALL_STYLE,
+        *look.wall(),
         LABEL_NONE,
     )
 
@@ -768,13 +596,23 @@ def build_scene(
                 mask_surface(body, z0, z1, res, ox, oy, bottom=z0 > 0.0, seen_from=around)
             )
 
-    # Objects: one mesh per category (the label). Under a raised object standing on an obstacle
-    # cell: the fixture it stands in (fixture_column_m: also above it, up to the fixture top),
-    # or a generic support. Each instance is cut to its bounding box first: full-grid masks per
-    # instance dominate the build time on a Gibson floor with dozens of objects.
-    object_meshes: dict[str, list[Mesh]] = {}
+    # Objects: one mesh per label and material (per category in the category look). Each part
+    # of an instance (lrognav.world.shapes) lies in the instance's cells and height range and
+    # carries its label. Under a raised object standing on an obstacle cell: the fixture it
+    # stands in (fixture_column_m: also above it, up to the fixture top), or a generic support.
+    # Each instance is cut to its bounding box first: full-grid masks per instance dominate the
+    # build time on a Gibson floor with dozens of objects.
+    object_meshes: dict[tuple[int, str], tuple[MaterialStyle, list[Mesh]]] = {}
     supports: list[Mesh] = []
     bounds = instance_bounds(object_map)
+    blocked = ~house.navigable
+    tables = np.isin(
+        object_map,
+        [o.instance_id for o in house.objects if o.category == "dining-table"],
+    )
+    for i, fx in enumerate(fixtures):
+        if fx.kind == "desk":
+            tables |= fixture_id == i
     for obj in house.objects:
         if obj.instance_id not in bounds:
             continue
@@ -783,19 +621,35 @@ def build_scene(
         ox, oy = house.origin_x_m + c0 * res, house.origin_y_m + r0 * res
         counts["object"] += len(merge_rectangles(cells))
         around = seen_around(r0, c0, r1, c1)
-        object_meshes.setdefault(obj.category, []).append(
-            mask_surface(
+        under = cells & obstacle[r0:r1, c0:c1]
+        if object_shapes == "parts":
+            parts = object_parts(
+                obj.category,
                 cells,
                 obj.z_min_m,
                 obj.z_max_m,
                 res,
-                ox,
-                oy,
-                bottom=obj.z_min_m > 0.0,
-                seen_from=around,
+                back=back_side(obj.category, (r0, c0, r1, c1), blocked, tables),
+                on_support=bool(under.any()) and obj.z_min_m >= MIN_SUPPORT_HEIGHT_M,
             )
-        )
-        under = cells & obstacle[r0:r1, c0:c1]
+        else:
+            parts = object_parts("", cells, obj.z_min_m, obj.z_max_m, res)
+        k = object_index(obj.category)
+        for part in parts:
+            key, style = look.object_part(obj, part.name)
+            pieces = object_meshes.setdefault((k, key), (style, []))[1]
+            pieces.append(
+                mask_surface(
+                    part.cells,
+                    part.z0_m,
+                    part.z1_m,
+                    res,
+                    ox,
+                    oy,
+                    bottom=part.z0_m > 0.0,
+                    seen_from=around,
+                )
+            )
         if not under.any():
             continue
         fid = np.where(under, fixture_id[r0:r1, c0:c1], -2)
@@ -813,21 +667,18 @@ def build_scene(
                 pieces.append(
                     mask_surface(part, z0, z1, res, ox, oy, bottom=z0 > 0.0, seen_from=around)
                 )
-    for k, category in enumerate(GIBSON_OBJECTS):
-        if category in object_meshes:
-            b.mesh(
-                f"object_{k}",
-                object_meshes[category],
-                f"object:{category}",
-                OBJECT_STYLES[category],
-                LABEL_OFFSET + k,
-            )
-    b.mesh("supports", supports, "support", SUPPORT_STYLE, LABEL_NONE)
+    # Sorted by label, so geom order (and ids) follow the category order in both looks.
+    per_label: dict[int, int] = {}
+    for (k, key), (style, pieces) in sorted(object_meshes.items(), key=lambda kv: kv[0][0]):
+        j = per_label.get(k, 0)
+        per_label[k] = j + 1
+        b.mesh(f"object_{k}" + (f"_{j}" if j else ""), pieces, key, style, LABEL_OFFSET + k)
+    b.mesh("supports", supports, *look.support(), LABEL_NONE)
     for kind in sorted(fixture_meshes):
-        style = FIXTURE_STYLES.get(kind, SUPPORT_STYLE)
-        b.mesh(f"fixture_{kind}", fixture_meshes[kind], f"fixture:{kind}", style, LABEL_NONE)
+        b.mesh(f"fixture_{kind}", fixture_meshes[kind], *look.fixture(kind), LABEL_NONE)
 
     fovy = camera.fovy_deg
+    light = look.lighting
     assets = "\n    ".join(b.assets)
     # extent = 1 makes znear/zfar absolute metres.
     xml = f"""<mujoco model="{_xml_escape(house.name)}">
@@ -837,14 +688,14 @@ def build_scene(
     <global offwidth="{camera.width}" offheight="{camera.height}" fovy="{_f(fovy)}"/>
     <quality shadowsize="0" offsamples="0"/>
     <map znear="{_f(near_m)}" zfar="{_f(far_m)}" haze="0"/>
-    <headlight ambient="0.38 0.38 0.38" diffuse="0.40 0.40 0.40" specular="0.05 0.05 0.05"/>
+    <headlight ambient="{_rgb(light.ambient)}" diffuse="{_rgb(light.headlight_diffuse)}" specular="0.05 0.05 0.05"/>
   </visual>
   <asset>
     {assets}
   </asset>
   <worldbody>
-    <light name="ceiling" directional="true" castshadow="false" dir="0.3 0.5 -1" diffuse="0.40 0.40 0.38" specular="0.1 0.1 0.1"/>
-    <light name="fill" directional="true" castshadow="false" dir="-0.5 -0.3 -1" diffuse="0.20 0.20 0.21" specular="0 0 0"/>
+    <light name="ceiling" directional="true" castshadow="false" dir="{_rgb(light.key_dir)}" diffuse="{_rgb(light.key_diffuse)}" specular="0.1 0.1 0.1"/>
+    <light name="fill" directional="true" castshadow="false" dir="{_rgb(light.fill_dir)}" diffuse="{_rgb(light.fill_diffuse)}" specular="0 0 0"/>
     <geom name="ground" type="plane" pos="{_f(cx)} {_f(cy)} {_f(GROUND_PLANE_Z_M)}" size="{_f(size_x / 2 + 1)} {_f(size_y / 2 + 1)} 0.1" material="{ground}" group="{SCENERY_GROUP}" contype="0" conaffinity="0"/>
     <body name="agent" mocap="true" pos="{_f(cx)} {_f(cy)} 1">
       <camera name="rgbd" pos="0 0 0" xyaxes="0 -1 0 0 0 1" fovy="{_f(fovy)}"/>

@@ -111,7 +111,9 @@ def visible_categories(
     out: dict[str, TargetVisibility] = {}
     if not present:
         return out
-    with Renderer(house, width, height) as renderer:
+    # Prisms: the question is whether the goal's box can be seen, as episodes were sampled
+    # before objects had shapes; part shapes would change which episodes exist.
+    with Renderer(house, width, height, object_shapes="prisms") as renderer:
         for c in present:
             out[c] = target_visibility(house, c, renderer, valid, band_m)
     return out
