@@ -30,6 +30,7 @@ from lrognav.config import BusConfig, load_config
 from lrognav.topics import SIM_RESET, query_key, topic
 from lrognav.transport.bus import BusError
 from lrognav.transport.service import Service, configure_logging
+from lrognav.world.appearance import APPEARANCES, DEFAULT_APPEARANCE, check_appearance
 from lrognav.world.episode_source import EpisodeSourceConfig, load_house_episodes, pick_episode
 from lrognav.world.episodes import Episode
 from lrognav.world.house import House
@@ -53,9 +54,14 @@ class SimConfig(EpisodeSourceConfig):
     resend_after_s: float = field(
         default=2.0, metadata={"help": "lock-step: resend an unanswered frame, s"}
     )
+    appearance: str = field(
+        default=DEFAULT_APPEARANCE,
+        metadata={"help": f"materials and lights: {' | '.join(APPEARANCES)}"},
+    )
 
     def __post_init__(self) -> None:
         super().__post_init__()
+        check_appearance(self.appearance)
         if self.rate_hz <= 0 or self.resend_after_s <= 0 or self.cmd_timeout_s <= 0:
             raise ValueError("rate_hz, resend_after_s and cmd_timeout_s must be positive")
 
@@ -73,6 +79,7 @@ class SimService:
                 hfov_deg=cfg.hfov_deg,
                 max_steps=cfg.max_steps,
                 seed=cfg.seed,
+                appearance=cfg.appearance,
             )
         )
         self.house: House | None = None

@@ -391,9 +391,7 @@ def test_out_of_range_reads_zero() -> None:
         f = r.render(*POSES[0])
         valid = f.depth_m[f.depth_m > 0]
         assert valid.min() >= r.depth_min_m and valid.max() <= r.depth_max_m
-    with Renderer(
-        HOUSE, 160, 120, depth_min_m=0.05, depth_max_m=50.0, object_shapes="prisms"
-    ) as r:
+    with Renderer(HOUSE, 160, 120, depth_min_m=0.05, depth_max_m=50.0, object_shapes="prisms") as r:
         f = r.render(*POSES[0])
         rows, cols = np.mgrid[0:120, 0:160]
         truth = raycast_depth(HOUSE, POSES[0], r, rows.ravel(), cols.ravel()).reshape(120, 160)

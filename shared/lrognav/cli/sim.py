@@ -56,6 +56,18 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     render.add_argument(
         "--depth-max-m", type=float, default=5.0, help="depth sensor range (default 5.0)"
     )
+    from lrognav.world.appearance import APPEARANCES, DEFAULT_APPEARANCE
+
+    render.add_argument(
+        "--appearance",
+        choices=APPEARANCES,
+        default=DEFAULT_APPEARANCE,
+        help="materials and lights: random per house (seeded by --appearance-seed and the house "
+        f"name) or fixed per category (default {DEFAULT_APPEARANCE})",
+    )
+    render.add_argument(
+        "--appearance-seed", type=int, default=0, help="seed of the random appearance (default 0)"
+    )
     render.set_defaults(func=_render)
 
 
@@ -137,6 +149,8 @@ def _render(args: argparse.Namespace) -> int:
             hfov_deg=args.hfov_deg,
             camera_height_m=args.camera_height_m,
             depth_max_m=args.depth_max_m,
+            appearance=args.appearance,
+            appearance_seed=args.appearance_seed,
         ) as renderer:
             frame = renderer.render(x, y, yaw)
             timings = renderer.last_timings_ms

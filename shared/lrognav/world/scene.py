@@ -605,7 +605,9 @@ def build_scene(
     object_meshes: dict[tuple[int, str], tuple[MaterialStyle, list[Mesh]]] = {}
     supports: list[Mesh] = []
     bounds = instance_bounds(object_map)
-    blocked = ~house.navigable
+    # What an object turns its back to: walls and the void outside the floor, not the furniture
+    # it stands on or beside (a TV's stand is in front of it, a nightstand beside a bed).
+    blocked = walls | (~house.navigable & ~obstacle & (object_map == NO_INSTANCE))
     tables = np.isin(
         object_map,
         [o.instance_id for o in house.objects if o.category == "dining-table"],

@@ -73,9 +73,8 @@ def back_side(
 ) -> str:
     """The side an object turns its back to (``"S" | "N" | "W" | "E"``).
 
-    ``bounds``: ``(row0, col0, row1, col1)``; ``blocked``: cells nobody stands on (walls,
-    furniture, outside), the object's own excluded by the caller; ``tables``: table and desk
-    cells. Beds and toilets put their head or tank on a short side, couches and TVs their back on
+    ``bounds``: ``(row0, col0, row1, col1)``; ``blocked``: wall cells and the void outside the
+    floor (not furniture: a TV's stand lies in front of it); ``tables``: table and desk cells. Beds and toilets put their head or tank on a short side, couches and TVs their back on
     a long side, each the one with most blocked cells just behind it (against the wall); a chair
     faces a table it touches, else turns its back to the wall.
     """

@@ -27,6 +27,7 @@ from typing import TYPE_CHECKING, Protocol
 import numpy as np
 
 from lrognav.messages import DiscreteAction, Pose2D
+from lrognav.world.appearance import DEFAULT_APPEARANCE, check_appearance
 from lrognav.world.episodes import Episode
 from lrognav.world.house import House
 from lrognav.world.metrics import (
@@ -86,8 +87,15 @@ class SimulatorConfig:
     # Episodes from other tools may start a little off this agent's valid set (a different
     # navmesh erosion); move such starts to the nearest valid cell centre within this distance.
     start_snap_m: float = 0.0
-    # Seeds the odometry noise of each episode together with the episode id.
+    # Seeds the odometry noise of each episode together with the episode id, and each house's
+    # random appearance together with the house name.
     seed: int = 0
+    # lrognav.world.appearance: "random" materials and lights per house, or "category" (the
+    # fixed look where colour gives the category away: pictures only).
+    appearance: str = DEFAULT_APPEARANCE
+
+    def __post_init__(self) -> None:
+        check_appearance(self.appearance)
 
     def motion(self) -> MotionConfig:
         return MotionConfig(
@@ -112,7 +120,8 @@ class CameraSettings(Protocol):
 
 def mujoco_renderer(house: House, config: CameraSettings) -> FrameSource:
     """The default factory: :class:`lrognav.world.render.Renderer` with the config's camera
-    (any config with these four fields: the simulator's, the virtual camera's)."""
+    (any config with these four fields: the simulator's, the virtual camera's) and, where the
+    config has them (the simulator's), its ``appearance`` and ``seed``."""
     from lrognav.world.render import Renderer
 
     return Renderer(
@@ -121,6 +130,8 @@ def mujoco_renderer(house: House, config: CameraSettings) -> FrameSource:
         height=config.height,
         hfov_deg=config.hfov_deg,
         camera_height_m=config.camera_height_m,
+        appearance=getattr(config, "appearance", DEFAULT_APPEARANCE),
+        appearance_seed=getattr(config, "seed", 0),
     )
 
 
