@@ -33,7 +33,11 @@ RANDOM_ACCURACY_MAX = 0.40
 CATEGORY_ACCURACY_MIN = 0.90
 
 
-def goal_views(house, per_instance: int = 2, seed: int = 0) -> list[tuple[float, float, float]]:  # noqa: ANN001
+def goal_views(  # noqa: ANN201
+    house,  # noqa: ANN001 - lrognav.world.house.House
+    per_instance: int = 2,
+    seed: int = 0,
+):
     """Poses 1-2.5 m from each goal-category instance, turned to its centre."""
     rng = np.random.default_rng(seed)
     free_r, free_c = np.nonzero(house.navigable)

@@ -1,6 +1,7 @@
 """House -> MuJoCo scene (MJCF built in memory plus mesh arrays) for the renderer.
 
-Consumes a :class:`~lrognav.world.house.House`; produces a :class:`SceneDescription`: the MJCF
+Consumes a :class:`~lrognav.world.house.House` and its look (:mod:`lrognav.world.appearance`:
+every material and the lights); produces a :class:`SceneDescription`: the MJCF
 text (materials, textures, lights, ground, camera), the meshes as numpy arrays (attached through
 ``mujoco.MjSpec``, because printing a Gibson floor's 100k vertex coordinates into XML takes half a
 second), and per geom, in MuJoCo geom-id order, the label the segmentation pass must report
@@ -9,24 +10,28 @@ Nothing here opens a GL context; :mod:`lrognav.world.render` does.
 
 Geometry, in world coordinates (x east, y north, z up, metres):
 - a ground plane just below z = 0 under the whole grid, in the default floor material (navigable
-  cells outside any room), and the open floor of each room at z = 0, textured by room category
-  (tiles in wet rooms, wood in living spaces, carpet in children's rooms, ...);
+  cells outside any room), and the open floor of each room at z = 0 (its material per room in
+  the random look, per room category in the category look);
 - obstacle cells listed as furniture in ``house.meta["fixtures"]`` (procedural houses: counters,
   wardrobes, nightstands, ... as ``[kind, row0, row1, col0, col1, top_m]``) become boxes from 0
-  to their ``top_m``, coloured by kind (shelves as open boards, :func:`fixture_slabs_m`);
+  to their ``top_m``, one material per kind (shelves as open boards, :func:`fixture_slabs_m`);
 - other obstacle cells that belong to no object instance become walls from 0 to ``wall_height_m``;
-- each object instance becomes boxes from ``z_min_m`` to ``z_max_m`` over its cells; where those
+- each object instance becomes boxes inside ``z_min_m`` .. ``z_max_m`` over its cells: the parts
+  of its shape (:mod:`lrognav.world.shapes`: a chair's legs, seat and back, ...), or the whole
+  prism with ``object_shapes="prisms"``, every part labelled as the object; where those
   cells are obstacles and the object does not start at the floor, the fixture it stands on (or a
   plain support box) fills 0..``z_min_m``, and a closed fixture also fills the space above the
   object up to its top (:func:`fixture_column_m`); all of these are labelled as no object.
 
 Cells are first merged into axis-aligned rectangles (:func:`merge_rectangles`; a Gibson floor has
 up to hundreds of thousands of obstacle cells), then all boxes that share a material and a label
-become **one mesh geom**: MuJoCo's renderer pays per geom (a draw call and state changes), about
-8 us per geom and pass on this CPU, so 3000 box geoms cost 50 ms a frame and 30 meshes almost
-nothing. What is left costs per triangle, so a mesh holds only faces a camera can see
-(:func:`mask_surface`): no faces between cells of the same prism, no wall tops when the camera is
-below them, no side faces towards sealed pockets (:func:`visible_space`). Meshes carry their own
+become **one mesh geom** (per category in the category look, per instance and part material in
+the random one: a few dozen geoms in a procedural house). MuJoCo's renderer pays per geom (a
+draw call and state changes), about 8 us per geom and pass on this CPU, so 3000 box geoms cost
+50 ms a frame and 30 meshes almost nothing. What is left costs per triangle, so a mesh holds
+only faces a camera can see (:func:`mask_surface`): no faces between cells of the same prism, no
+wall tops when the camera is below them, no side faces towards sealed pockets
+(:func:`visible_space`). Meshes carry their own
 texture coordinates (world metres times the texture's repeat), so patterns stay continuous across
 merged boxes. Object meshes sit in geom group ``OBJECT_GROUP``, everything else in
 ``SCENERY_GROUP``, so the segmentation pass can draw the objects alone.

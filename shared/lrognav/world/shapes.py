@@ -74,9 +74,10 @@ def back_side(
     """The side an object turns its back to (``"S" | "N" | "W" | "E"``).
 
     ``bounds``: ``(row0, col0, row1, col1)``; ``blocked``: wall cells and the void outside the
-    floor (not furniture: a TV's stand lies in front of it); ``tables``: table and desk cells. Beds and toilets put their head or tank on a short side, couches and TVs their back on
-    a long side, each the one with most blocked cells just behind it (against the wall); a chair
-    faces a table it touches, else turns its back to the wall.
+    floor (not furniture: a TV's stand lies in front of it); ``tables``: table and desk cells.
+    Beds and toilets put their head or tank on a short side, couches and TVs their back on a long
+    side, each the one with most blocked cells just behind it (against the wall); a chair faces
+    a table it touches, else turns its back to the wall.
     """
     r0, c0, r1, c1 = bounds
     n_rows, n_cols = r1 - r0, c1 - c0
