@@ -112,8 +112,9 @@ def visible_categories(
     if not present:
         return out
     # Prisms: the question is whether the goal's box can be seen, as episodes were sampled
-    # before objects had shapes; part shapes would change which episodes exist.
-    with Renderer(house, width, height, object_shapes="prisms") as renderer:
+    # before objects had shapes; part shapes would change which episodes exist. Labels and
+    # depth do not depend on the appearance; the category look has the fewest geoms.
+    with Renderer(house, width, height, appearance="category", object_shapes="prisms") as renderer:
         for c in present:
             out[c] = target_visibility(house, c, renderer, valid, band_m)
     return out
