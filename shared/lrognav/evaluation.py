@@ -24,6 +24,7 @@ import numpy as np
 
 from lrognav.categories import GOAL_CATEGORIES
 from lrognav.mapping.mapper import HEIGHT_BAND_DEFAULT
+from lrognav.world.appearance import DEFAULT_APPEARANCE, check_appearance
 from lrognav.world.metrics import bootstrap_ci
 
 ROWS_FILE = "episodes.jsonl"
@@ -61,6 +62,8 @@ class EvalConfig:
     model_path: str = ""  # a learned method's ONNX file ("" = the shipped one)
     # Other fields of the goal backend's settings, e.g. (("fusion", "uncertainty"),).
     policy_settings: tuple[tuple[str, object], ...] = ()
+    # The world's look (lrognav.world.appearance): "random" per house, or "category".
+    appearance: str = DEFAULT_APPEARANCE
 
     def __post_init__(self) -> None:
         from dataclasses import fields
@@ -69,6 +72,7 @@ class EvalConfig:
 
         entry = stages.backend(stages.StageKind.GOAL, self.method)
         stages.backend(stages.StageKind.SEGMENTER, self.perception)
+        check_appearance(self.appearance)
         known = {f.name for f in fields(entry.settings)}
         unknown = sorted({k for k, _ in self.policy_settings} - known)
         if unknown:
@@ -206,7 +210,11 @@ class _EpisodeRunner:
             self._house, self._episodes = job_episodes(job, data_dir, indices=False)
             self._key = key
         sim_cfg = SimulatorConfig(
-            width=cfg.width, height=cfg.height, max_steps=cfg.max_steps, seed=cfg.seed
+            width=cfg.width,
+            height=cfg.height,
+            max_steps=cfg.max_steps,
+            seed=cfg.seed,
+            appearance=cfg.appearance,
         )
         if self._sim is None or sim_cfg != self._sim_cfg:
             self.close()

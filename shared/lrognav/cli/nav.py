@@ -11,6 +11,7 @@ from lrognav.cli import CliError
 from lrognav.config import DEFAULT_ROUTER_ENDPOINT
 from lrognav.mapping.mapper import HEIGHT_BANDS_M
 from lrognav.stages import StageKind
+from lrognav.world.appearance import APPEARANCES, DEFAULT_APPEARANCE
 
 
 def _backend_help(kind: StageKind) -> str:
@@ -241,6 +242,13 @@ def register_eval(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--size", default="160x120", help="camera WxH (default 160x120)")
     p.add_argument("--max-steps", type=int, default=500)
     p.add_argument("--map-size-cells", type=int, default=480, help="agent map side, 5 cm cells")
+    p.add_argument(
+        "--appearance",
+        choices=APPEARANCES,
+        default=DEFAULT_APPEARANCE,
+        help="the world's materials and lights: random per house (seeded by --seed) or fixed "
+        f"per category (default {DEFAULT_APPEARANCE})",
+    )
     p.add_argument("--workers", type=int, default=1, help="parallel in-process workers")
     p.add_argument(
         "--distributed",
@@ -297,6 +305,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
             failure_pictures=not args.no_failure_pictures,
             model_path=args.model_path,
             policy_settings=tuple(_key_values(args.policy_set)),
+            appearance=args.appearance,
             **({"height_band": args.height_band} if args.height_band else {}),
         )
     except ValueError as exc:
@@ -358,6 +367,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
         "source": source,
         "distributed": args.distributed,
         "size": args.size,
+        "appearance": cfg.appearance,
         "max_steps": args.max_steps,
         "seed": args.seed,
         "height_band": cfg.height_band,

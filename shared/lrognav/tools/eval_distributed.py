@@ -84,6 +84,7 @@ def evaluate_distributed(
         "LROGNAV_SIM_HEIGHT": str(cfg.height),
         "LROGNAV_SIM_MAX_STEPS": str(cfg.max_steps),
         "LROGNAV_SIM_SEED": str(cfg.seed),
+        "LROGNAV_SIM_APPEARANCE": cfg.appearance,
         "LROGNAV_GOAL_PREDICTOR_METHOD": cfg.method,
         "LROGNAV_GOAL_PREDICTOR_SEED": str(cfg.seed),
         "LROGNAV_GOAL_PREDICTOR_MODEL_PATH": cfg.model_path,
