@@ -205,3 +205,18 @@ def test_parts_are_drawn_inside_the_prisms() -> None:
     in_house = {o.category for o in HOUSE.objects} & set(GOAL_CATEGORIES)
     assert {LABEL_OFFSET + object_index(c) for c in in_house} <= farther
     assert (HOUSE.object_map != NO_INSTANCE).any()
+
+
+def test_the_sim_service_and_eval_take_the_setting() -> None:
+    from lrognav.config import load_config
+    from lrognav.evaluation import EvalConfig
+    from services.sim.service import SimConfig
+
+    cfg, _ = load_config(SimConfig, "sim", env={"LROGNAV_SIM_APPEARANCE": "category"})
+    assert cfg.appearance == "category"
+    assert load_config(SimConfig, "sim", env={})[0].appearance == DEFAULT_APPEARANCE
+    with pytest.raises(ValueError, match="appearance 'grey'"):
+        load_config(SimConfig, "sim", env={"LROGNAV_SIM_APPEARANCE": "grey"})
+    assert EvalConfig().appearance == DEFAULT_APPEARANCE
+    with pytest.raises(ValueError, match="appearance"):
+        EvalConfig(appearance="grey")
