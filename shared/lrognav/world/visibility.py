@@ -111,7 +111,10 @@ def visible_categories(
     out: dict[str, TargetVisibility] = {}
     if not present:
         return out
-    with Renderer(house, width, height) as renderer:
+    # Prisms: the question is whether the goal's box can be seen, as episodes were sampled
+    # before objects had shapes; part shapes would change which episodes exist. Labels and
+    # depth do not depend on the appearance; the category look has the fewest geoms.
+    with Renderer(house, width, height, appearance="category", object_shapes="prisms") as renderer:
         for c in present:
             out[c] = target_visibility(house, c, renderer, valid, band_m)
     return out
