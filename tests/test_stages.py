@@ -46,10 +46,23 @@ def _subparser(command: str) -> argparse.ArgumentParser:
     return sub.choices[command]
 
 
+def _required_settings(entry: stages.Backend, tmp_path: Path) -> dict:
+    """Settings a backend cannot start without (a model file none is shipped of yet)."""
+    if (entry.kind, entry.name) == (StageKind.SEGMENTER, "rednet"):
+        from tests.perception.models import export_small_rednet
+
+        path, _, _ = export_small_rednet(tmp_path / "rednet.onnx")
+        return {"model_path": str(path)}
+    return {}
+
+
 @pytest.mark.parametrize("entry", BACKENDS, ids=lambda b: f"{b.kind.value}-{b.name}")
-def test_every_backend_is_reachable_from_every_entry_point(entry: stages.Backend) -> None:
+def test_every_backend_is_reachable_from_every_entry_point(
+    entry: stages.Backend, tmp_path: Path
+) -> None:
     # the library: built, and it honours its protocol
-    stage = stages.build(entry.kind, entry.name)
+    required = _required_settings(entry, tmp_path)
+    stage = stages.build(entry.kind, entry.name, required)
     assert isinstance(stage, stages.PROTOCOLS[entry.kind])
     # its service: the environment variable and the flag the card names
     service, setting = stages.SERVICE_OF_KIND[entry.kind]
@@ -79,7 +92,8 @@ def test_every_backend_is_reachable_from_every_entry_point(entry: stages.Backend
     EvalConfig(**{field_name: entry.name})
     DemoConfig(**{field_name: entry.name})
     agent_field = {StageKind.GOAL: "method", StageKind.SEGMENTER: "segmenter"}[entry.kind]
-    ObjectNavAgent(AgentConfig(**{agent_field: entry.name}))
+    settings_field = {StageKind.GOAL: "policy_settings", StageKind.SEGMENTER: "segmenter_settings"}
+    ObjectNavAgent(AgentConfig(**{agent_field: entry.name, settings_field[entry.kind]: required}))
     # the contract card
     card = (ROOT / "services" / service / "README.md").read_text()
     assert f"| `{entry.name}` |" in card

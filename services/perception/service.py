@@ -4,6 +4,8 @@ Runs one segmenter backend of :data:`lrognav.stages.BACKENDS` (``backend``). A b
 ``sensor/rgbd`` gets each frame (latest wins: a slow model labels the newest frame, never a
 backlog); the ``gt`` backend reads the simulator's labels on ``sim/semantic``. Produces
 ``perception/semantic`` with the frame's ``seq`` and ``stamp_ns`` and the backend's name.
+A backend that cannot be built (a missing or wrong model file) is one error line at start-up;
+the process then stays up publishing nothing.
 """
 
 from __future__ import annotations
@@ -38,7 +40,14 @@ PerceptionConfig = stages.with_backend_settings(
 
 def build(cfg: PerceptionConfig, svc: Service) -> None:
     entry = stages.backend(StageKind.SEGMENTER, cfg.backend)
-    segmenter = stages.build(StageKind.SEGMENTER, cfg.backend, cfg)
+    try:
+        segmenter = stages.build(StageKind.SEGMENTER, cfg.backend, cfg)
+    except Exception as exc:  # noqa: BLE001 - a model file, a setting or a missing extra
+        # A perception that cannot start must not take the stack down with it: the service
+        # stays up (its presence token says so) and publishes nothing, and the mapper, which
+        # waits for labels, shows the gap instead of a crash loop.
+        svc.log.error("segmenter %r cannot start, publishing nothing: %s", cfg.backend, exc)
+        return
     pub = svc.publisher(topic("perception/semantic"))
 
     def publish(frame: Frame) -> None:

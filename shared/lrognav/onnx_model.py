@@ -1,5 +1,6 @@
-"""The goal predictor's exported network in onnxruntime: the one place that imports onnxruntime
-for it (lazily, so importing this module needs neither onnxruntime nor onnx).
+"""Exported networks in onnxruntime: the one place that imports onnxruntime (lazily, so importing
+this module needs neither onnxruntime nor onnx). :func:`open_session` opens any of them (goal
+predictor, segmenters) with its model card; the rest of this module is the goal predictor's.
 
 Consumes an ONNX file whose ``metadata_props`` hold the model card under
 :data:`MODEL_CARD_KEY` and :class:`~lrognav.learning.inputs.ModelInputs`; produces the
@@ -99,8 +100,8 @@ class _Port:
     elem: str
 
 
-def _fail(path: Path, problem: str) -> ModelLoadError:
-    return ModelLoadError(f"goal-predictor model {path}: {problem}")
+def _fail(path: Path, problem: str, what: str = "goal-predictor model") -> ModelLoadError:
+    return ModelLoadError(f"{what} {path}: {problem}")
 
 
 def _check_card(path: Path, card: Any) -> dict[str, Any]:
@@ -143,7 +144,7 @@ def _check_card(path: Path, card: Any) -> dict[str, Any]:
     return card
 
 
-def _check_onnx(path: Path) -> None:
+def _check_onnx(path: Path, what: str) -> None:
     """A clearer "not an ONNX model" than onnxruntime's, when the onnx package is installed."""
     try:
         import onnx
@@ -152,7 +153,58 @@ def _check_onnx(path: Path) -> None:
     try:
         onnx.load(str(path), load_external_data=False)
     except Exception as exc:  # noqa: BLE001 - any parse failure means "not an ONNX model"
-        raise _fail(path, f"not an ONNX model ({type(exc).__name__}: {exc})") from None
+        raise _fail(path, f"not an ONNX model ({type(exc).__name__}: {exc})", what) from None
+
+
+def open_session(
+    path: str | Path, device: str = "cpu", threads: int = 2, *, what: str = "model"
+) -> tuple[Any, dict[str, Any]]:
+    """An onnxruntime session on ``path`` ("cpu", or "cuda" with CPU fallback, ``threads``
+    intra-op threads) and the JSON model card of its metadata (:data:`MODEL_CARD_KEY`).
+
+    The one session loader of every exported network (goal predictor, segmenters): each failure
+    is one :class:`ModelLoadError` that starts with ``what`` and the path. Checking the card's
+    content and the graph's ports is the caller's."""
+    path = Path(path)
+    if device not in DEVICES:
+        raise _fail(path, f"device {device!r} is not one of {DEVICES}", what)
+    if threads < 1:
+        raise _fail(path, f"threads must be >= 1, got {threads}", what)
+    if not path.exists():
+        raise _fail(path, "no such file", what)
+    if not path.is_file():
+        raise _fail(path, "not a file", what)
+    try:
+        import onnxruntime as ort
+    except ImportError as exc:
+        raise _fail(path, f"onnxruntime is not installed ({exc})", what) from None
+    _check_onnx(path, what)
+    options = ort.SessionOptions()
+    options.intra_op_num_threads = threads
+    options.inter_op_num_threads = 1
+    options.log_severity_level = 3
+    providers = ["CPUExecutionProvider"]
+    if device == "cuda":
+        if "CUDAExecutionProvider" in ort.get_available_providers():
+            providers = ["CUDAExecutionProvider", "CPUExecutionProvider"]
+        else:
+            log.warning("%s: CUDAExecutionProvider is not available; running on CPU", path)
+    try:
+        session = ort.InferenceSession(str(path), sess_options=options, providers=providers)
+    except Exception as exc:  # noqa: BLE001 - onnxruntime raises its own hierarchy
+        raise _fail(
+            path, f"not a loadable ONNX model ({type(exc).__name__}: {exc})", what
+        ) from None
+    meta = session.get_modelmeta().custom_metadata_map
+    if MODEL_CARD_KEY not in meta:
+        raise _fail(path, f"no model card (metadata_props key {MODEL_CARD_KEY!r})", what)
+    try:
+        card = json.loads(meta[MODEL_CARD_KEY])
+    except json.JSONDecodeError as exc:
+        raise _fail(path, f"the model card is not JSON ({exc})", what) from None
+    if not isinstance(card, dict):
+        raise _fail(path, f"the model card must be a JSON object, got {type(card).__name__}", what)
+    return session, card
 
 
 class OnnxPotentialModel:
@@ -176,40 +228,7 @@ class OnnxPotentialModel:
         """Open ``path`` on ``device`` ("cpu", or "cuda" with CPU fallback) with ``threads``
         intra-op threads; :class:`ModelLoadError` for anything that makes it unusable."""
         path = Path(path)
-        if device not in DEVICES:
-            raise _fail(path, f"device {device!r} is not one of {DEVICES}")
-        if threads < 1:
-            raise _fail(path, f"threads must be >= 1, got {threads}")
-        if not path.exists():
-            raise _fail(path, "no such file")
-        if not path.is_file():
-            raise _fail(path, "not a file")
-        try:
-            import onnxruntime as ort
-        except ImportError as exc:
-            raise _fail(path, f"onnxruntime is not installed ({exc})") from None
-        _check_onnx(path)
-        options = ort.SessionOptions()
-        options.intra_op_num_threads = threads
-        options.inter_op_num_threads = 1
-        options.log_severity_level = 3
-        providers = ["CPUExecutionProvider"]
-        if device == "cuda":
-            if "CUDAExecutionProvider" in ort.get_available_providers():
-                providers = ["CUDAExecutionProvider", "CPUExecutionProvider"]
-            else:
-                log.warning("%s: CUDAExecutionProvider is not available; running on CPU", path)
-        try:
-            session = ort.InferenceSession(str(path), sess_options=options, providers=providers)
-        except Exception as exc:  # noqa: BLE001 - onnxruntime raises its own hierarchy
-            raise _fail(path, f"not a loadable ONNX model ({type(exc).__name__}: {exc})") from None
-        meta = session.get_modelmeta().custom_metadata_map
-        if MODEL_CARD_KEY not in meta:
-            raise _fail(path, f"no model card (metadata_props key {MODEL_CARD_KEY!r})")
-        try:
-            card = json.loads(meta[MODEL_CARD_KEY])
-        except json.JSONDecodeError as exc:
-            raise _fail(path, f"the model card is not JSON ({exc})") from None
+        session, card = open_session(path, device, threads, what="goal-predictor model")
         card = _check_card(path, card)
         cls._check_graph(path, session, card)
         return cls(path, session, card)

@@ -192,6 +192,35 @@ class GroundTruthSegmenterSettings:
 
 
 @dataclass(frozen=True)
+class RednetSegmenterSettings:
+    """``rednet``: an exported RedNet RGB-D segmenter (``lrognav train-segmenter``) in
+    onnxruntime; its model card says its input size and the label of each output channel."""
+
+    model_path: str = dataclasses.field(
+        default="",
+        metadata={"help": "rednet: ONNX segmenter ('' = rednet-small.onnx in models_dir())"},
+    )
+    device: str = dataclasses.field(
+        default="cpu", metadata={"help": "rednet: onnxruntime device, cpu or cuda"}
+    )
+    threads: int = dataclasses.field(
+        default=1, metadata={"help": "rednet: onnxruntime intra-op threads"}
+    )
+    min_score: float = dataclasses.field(
+        default=0.0,
+        metadata={"help": "rednet: a pixel whose top class probability is below this is none"},
+    )
+
+    def __post_init__(self) -> None:
+        if self.device not in ("cpu", "cuda"):
+            raise ValueError(f"device must be cpu or cuda, got {self.device!r}")
+        if self.threads < 1:
+            raise ValueError(f"threads must be >= 1, got {self.threads}")
+        if not 0.0 <= self.min_score < 1.0:
+            raise ValueError(f"min_score must be in [0, 1), got {self.min_score}")
+
+
+@dataclass(frozen=True)
 class FrontierSettings:
     seed: int = 0
     replan_every_steps: int = 10
@@ -302,6 +331,15 @@ BACKENDS: tuple[Backend, ...] = (
         GroundTruthSegmenterSettings,
         "simulator ground-truth labels, optionally through a detector-error model",
         inputs=("sim/semantic",),
+    ),
+    Backend(
+        StageKind.SEGMENTER,
+        "rednet",
+        "lrognav.perception.rednet:build_segmenter",
+        RednetSegmenterSettings,
+        "RedNet RGB-D encoder-decoder (ONNX, onnxruntime); trained with lrognav train-segmenter",
+        inputs=("sensor/rgbd",),
+        extra="perception",
     ),
     Backend(
         StageKind.ROOMS,

@@ -95,7 +95,7 @@ def test_the_original_rednet_checkpoint_loads_without_step_counters(published, t
         {"global_step": 5, "epoch": 1.5, "state_dict": state, "optimizer": {"state": {}}}, path
     )
     net, info = load_rednet(path)
-    assert info["format"] == "rednet" and info["tensors"] == len(state) == 775
+    assert info["format"] == "original" and info["tensors"] == len(state) == 775
     assert net.config.num_classes == 37 and net.config.class_map == "sunrgbd37"
     loaded = net.state_dict()
     for key, value in state.items():
@@ -154,7 +154,7 @@ def test_our_checkpoint_round_trips_with_its_config(tmp_path):
     _randomise(net, 3)
     path = save_checkpoint(tmp_path / "c.pt", net, step=17)
     back, info = load_rednet(path)
-    assert info["format"] == "lrognav" and info["meta"]["step"] == 17
+    assert info["format"] == "ours" and info["meta"]["step"] == 17
     assert back.config == net.config
     for key, value in net.state_dict().items():
         assert torch.equal(back.state_dict()[key], value), key

@@ -488,9 +488,9 @@ def _fail(path: Path, problem: str) -> RedNetCheckpointError:
 
 def read_checkpoint(path: str | Path) -> tuple[str, dict[str, torch.Tensor], dict[str, Any]]:
     """``(format, state_dict in our naming, the rest of the file)`` of a RedNet checkpoint:
-    ``lrognav`` (ours: ``format``, ``config``, ``model``), ``semexp`` (``model_state``, as PONI and
-    the Habitat ObjectNav code ship it) or ``rednet`` (``state_dict``, the original repository),
-    or a bare state dict; one :class:`RedNetCheckpointError` for anything else."""
+    ``ours`` (``format``, ``config``, ``model``), ``semexp`` (``model_state``, as PONI and the
+    Habitat ObjectNav code ship it), ``original`` (``state_dict``, the RedNet repository's
+    ``save_ckpt``) or ``state_dict`` (a bare state dict); one :class:`RedNetCheckpointError` for anything else."""
     path = Path(path)
     if not path.is_file():
         raise _fail(path, "no such file")
@@ -502,11 +502,11 @@ def read_checkpoint(path: str | Path) -> tuple[str, dict[str, torch.Tensor], dic
     if not isinstance(data, Mapping):
         raise _fail(path, f"holds a {type(data).__name__}, expected a dict")
     if data.get("format") == CHECKPOINT_FORMAT:
-        fmt, state = "lrognav", data.get("model")
+        fmt, state = "ours", data.get("model")
     elif "model_state" in data:
         fmt, state = "semexp", data["model_state"]
     elif "state_dict" in data:
-        fmt, state = "rednet", data["state_dict"]
+        fmt, state = "original", data["state_dict"]
     elif data and all(isinstance(v, torch.Tensor) for v in data.values()):
         fmt, state = "state_dict", data
     else:
@@ -557,7 +557,7 @@ def load_rednet(
     """
     path = Path(path)
     fmt, state, rest = read_checkpoint(path)
-    if fmt == "lrognav":
+    if fmt == "ours":
         try:
             cfg = RedNetConfig.from_dict(rest["config"])
         except (KeyError, TypeError, ValueError) as exc:
@@ -608,7 +608,7 @@ def load_rednet(
         "tensors": len(state),
         "epoch": rest.get("epoch"),
         "config": cfg,
-        **({"meta": rest} if fmt == "lrognav" else {}),
+        **({"meta": rest} if fmt == "ours" else {}),
     }
     return net, info
 
