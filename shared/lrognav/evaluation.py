@@ -61,21 +61,26 @@ class EvalConfig:
     model_path: str = ""  # a learned method's ONNX file ("" = the shipped one)
     # Other fields of the goal backend's settings, e.g. (("fusion", "uncertainty"),).
     policy_settings: tuple[tuple[str, object], ...] = ()
+    # Fields of the segmenter backend's settings, e.g. (("model_path", "seg.onnx"),).
+    perception_settings: tuple[tuple[str, object], ...] = ()
 
     def __post_init__(self) -> None:
         from dataclasses import fields
 
         from lrognav import stages
 
-        entry = stages.backend(stages.StageKind.GOAL, self.method)
-        stages.backend(stages.StageKind.SEGMENTER, self.perception)
-        known = {f.name for f in fields(entry.settings)}
-        unknown = sorted({k for k, _ in self.policy_settings} - known)
-        if unknown:
-            raise ValueError(
-                f"goal backend {self.method!r} has no setting {', '.join(unknown)}; "
-                f"known: {', '.join(sorted(known))}"
-            )
+        for kind, name, settings in (
+            (stages.StageKind.GOAL, self.method, self.policy_settings),
+            (stages.StageKind.SEGMENTER, self.perception, self.perception_settings),
+        ):
+            entry = stages.backend(kind, name)
+            known = {f.name for f in fields(entry.settings)}
+            unknown = sorted({k for k, _ in settings} - known)
+            if unknown:
+                raise ValueError(
+                    f"{kind.value} backend {name!r} has no setting {', '.join(unknown)}; "
+                    f"known: {', '.join(sorted(known)) or 'none'}"
+                )
 
     def goal_settings(self) -> dict:
         """The goal backend's settings this evaluation sets (model path, then the others)."""
@@ -235,6 +240,7 @@ class _EpisodeRunner:
             AgentConfig(
                 method=cfg.method,
                 segmenter=cfg.perception,
+                segmenter_settings=dict(cfg.perception_settings),
                 seed=cfg.seed,
                 map_size_cells=cfg.map_size_cells,
                 height_band=cfg.height_band,

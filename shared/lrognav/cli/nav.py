@@ -31,6 +31,28 @@ def add_backend_arguments(p: argparse.ArgumentParser, default_method: str = "fbe
         choices=stages.backend_names(StageKind.SEGMENTER),
         help=f"segmenter (default gt). {_backend_help(StageKind.SEGMENTER)}",
     )
+    p.add_argument(
+        "--perception-model",
+        default=None,
+        metavar="ONNX",
+        help="the segmenter's model file (its model_path setting; rednet: default the shipped one)",
+    )
+    p.add_argument(
+        "--perception-set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="another setting of the segmenter backend (JSON value or plain string), e.g. "
+        "min_score=0.5, device=cuda; repeatable",
+    )
+
+
+def perception_settings(args: argparse.Namespace) -> tuple[tuple[str, object], ...]:
+    """``--perception-model`` and ``--perception-set`` as segmenter settings."""
+    items = _key_values(args.perception_set, "--perception-set")
+    if args.perception_model:
+        items.insert(0, ("model_path", str(Path(args.perception_model).resolve())))
+    return tuple(items)
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -124,7 +146,7 @@ def _size(text: str) -> tuple[int, int]:
 
 def cmd_demo(args: argparse.Namespace) -> int:
     from lrognav.categories import GOAL_CATEGORIES
-    from lrognav.tools.demo import DemoConfig, run_demo
+    from lrognav.tools.demo import run_demo
     from lrognav.transport.bus import BusError
 
     if args.target is not None and args.target not in GOAL_CATEGORIES:
@@ -133,12 +155,26 @@ def cmd_demo(args: argparse.Namespace) -> int:
         )
     width, height = _size(args.size)
     os.environ.setdefault("MUJOCO_GL", "egl")
-    cfg = DemoConfig(
+    try:
+        cfg = _demo_config(args, width, height)
+    except ValueError as exc:
+        raise CliError(str(exc)) from None
+    try:
+        return run_demo(cfg)
+    except (BusError, RuntimeError) as exc:
+        raise CliError(str(exc)) from None
+
+
+def _demo_config(args: argparse.Namespace, width: int, height: int):  # noqa: ANN202 - DemoConfig
+    from lrognav.tools.demo import DemoConfig
+
+    return DemoConfig(
         house=args.house or f"procedural:{args.seed}",
         target=args.target,
         episode_index=args.episode_index,
         method=args.method,
         perception=args.perception,
+        perception_settings=perception_settings(args),
         width=width,
         height=height,
         max_steps=args.max_steps,
@@ -150,20 +186,16 @@ def cmd_demo(args: argparse.Namespace) -> int:
         data_dir=args.data_dir or _env_data_dir(),
         base=args.base,
     )
-    try:
-        return run_demo(cfg)
-    except (BusError, RuntimeError) as exc:
-        raise CliError(str(exc)) from None
 
 
-def _key_values(items: list[str]) -> list[tuple[str, object]]:
+def _key_values(items: list[str], flag: str = "--policy-set") -> list[tuple[str, object]]:
     import json
 
     out = []
     for item in items:
         key, sep, text = item.partition("=")
         if not sep or not key:
-            raise CliError(f"--policy-set {item!r}: expected KEY=VALUE")
+            raise CliError(f"{flag} {item!r}: expected KEY=VALUE")
         try:
             value = json.loads(text)
         except json.JSONDecodeError:
@@ -288,6 +320,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
         cfg = ev.EvalConfig(
             method=args.method,
             perception=args.perception,
+            perception_settings=perception_settings(args),
             data_dir=str(data_dir) if data_dir else None,
             seed=args.seed,
             width=width,
@@ -355,6 +388,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
     meta = {
         "method": args.method,
         "perception": args.perception,
+        "perception_settings": dict(cfg.perception_settings),
         "source": source,
         "distributed": args.distributed,
         "size": args.size,

@@ -34,6 +34,32 @@ def _fail(path: Path, problem: str) -> ModelLoadError:
     return ModelLoadError(f"{WHAT} {path}: {problem}")
 
 
+def resize_frame(
+    rgb: np.ndarray, depth_m: np.ndarray, width: int, height: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """A frame at a network's input size: RGB area-averaged, depth nearest (a depth averaged
+    across an edge is a surface that is not there). The trainer resizes its frames with this
+    too, so the network sees at run time exactly what it saw in training."""
+    if rgb.shape[:2] == (height, width):
+        return rgb, depth_m
+    import cv2
+
+    size = (width, height)
+    return (
+        cv2.resize(rgb, size, interpolation=cv2.INTER_AREA),
+        cv2.resize(depth_m, size, interpolation=cv2.INTER_NEAREST),
+    )
+
+
+def resize_labels(labels: np.ndarray, width: int, height: int) -> np.ndarray:
+    """Labels (H, W) uint8 at another size, nearest (labels are not averaged)."""
+    if labels.shape == (height, width):
+        return labels
+    import cv2
+
+    return cv2.resize(labels, (width, height), interpolation=cv2.INTER_NEAREST)
+
+
 def default_model_path() -> Path:
     from lrognav import models_dir
 
@@ -106,12 +132,7 @@ class OnnxSegmenter:
 
     def logits(self, rgb: np.ndarray, depth_m: np.ndarray) -> np.ndarray:
         """(C, h, w) float32 logits at the model's input size for one frame (any size)."""
-        import cv2
-
-        size = (self.width, self.height)
-        if rgb.shape[:2] != (self.height, self.width):
-            rgb = cv2.resize(rgb, size, interpolation=cv2.INTER_AREA)
-            depth_m = cv2.resize(depth_m, size, interpolation=cv2.INTER_NEAREST)
+        rgb, depth_m = resize_frame(rgb, depth_m, self.width, self.height)
         feed = {
             "rgb": np.ascontiguousarray(rgb.transpose(2, 0, 1)[None], dtype=np.float32),
             "depth_m": np.ascontiguousarray(depth_m[None, None], dtype=np.float32),
@@ -141,12 +162,7 @@ class OnnxSegmenter:
             # top softmax probability = 1 / sum(exp(z - z_max))
             top = 1.0 / np.exp(scores - scores.max(axis=0, keepdims=True)).sum(axis=0)
             labels[top < self.min_score] = 0
-        if labels.shape != rgb.shape[:2]:
-            import cv2
-
-            h, w = rgb.shape[:2]
-            labels = cv2.resize(labels, (w, h), interpolation=cv2.INTER_NEAREST)
-        return labels
+        return resize_labels(labels, rgb.shape[1], rgb.shape[0])
 
     def __repr__(self) -> str:
         return (

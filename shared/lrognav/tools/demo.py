@@ -43,6 +43,8 @@ class DemoConfig:
     episode_index: int = 0
     method: str = field(default_factory=default_goal_method)
     perception: str = "gt"
+    # Fields of the segmenter backend's settings, e.g. (("model_path", "seg.onnx"),).
+    perception_settings: tuple[tuple[str, object], ...] = ()
     width: int = 160
     height: int = 120
     max_steps: int = 500
@@ -58,6 +60,18 @@ class DemoConfig:
     def __post_init__(self) -> None:
         if self.base not in BASES:
             raise ValueError(f"unknown base {self.base!r}; expected one of {', '.join(BASES)}")
+        from dataclasses import fields
+
+        from lrognav import stages
+
+        entry = stages.backend(stages.StageKind.SEGMENTER, self.perception)
+        known = {f.name for f in fields(entry.settings)}
+        unknown = sorted({k for k, _ in self.perception_settings} - known)
+        if unknown:
+            raise ValueError(
+                f"segmenter backend {self.perception!r} has no setting {', '.join(unknown)}; "
+                f"known: {', '.join(sorted(known)) or 'none'}"
+            )
 
 
 class _Follower:
@@ -163,6 +177,7 @@ def run_demo(cfg: DemoConfig) -> int:
         "LROGNAV_SIM_MAX_STEPS": str(cfg.max_steps),
         "LROGNAV_GOAL_PREDICTOR_METHOD": cfg.method,
         "LROGNAV_PERCEPTION_BACKEND": cfg.perception,
+        **{f"LROGNAV_PERCEPTION_{k.upper()}": str(v) for k, v in cfg.perception_settings},
         "LROGNAV_LOG_LEVEL": "WARNING",
     }
     if cfg.data_dir is not None:

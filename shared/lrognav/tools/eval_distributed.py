@@ -89,6 +89,7 @@ def evaluate_distributed(
         "LROGNAV_GOAL_PREDICTOR_MODEL_PATH": cfg.model_path,
         "LROGNAV_PERCEPTION_BACKEND": cfg.perception,
         "LROGNAV_PERCEPTION_SEED": str(cfg.seed),
+        **{f"LROGNAV_PERCEPTION_{k.upper()}": str(v) for k, v in cfg.perception_settings},
         "LROGNAV_ROOM_CLIP_SEED": str(cfg.seed),
         "LROGNAV_MAPPER_MAP_SIZE_CELLS": str(cfg.map_size_cells),
         "LROGNAV_MAPPER_HEIGHT_BAND": cfg.height_band,

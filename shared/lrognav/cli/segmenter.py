@@ -1,0 +1,181 @@
+"""``lrognav train-segmenter``: render frames, train the small RedNet, evaluate, export to ONNX.
+
+See :mod:`lrognav.training.segmenter` for what lands in ``--out``. torch is imported inside the
+handler, so ``lrognav --help`` works without it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from lrognav.cli import CliError
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "train-segmenter",
+        help="train the RedNet segmenter on rendered frames, evaluate it, export it to ONNX",
+        description="Render RGB-D frames with ground-truth labels from the training houses "
+        "(cached in --cache-dir), train the small RedNet (Adam, cross-entropy with deep "
+        "supervision), report per-class IoU and mIoU on frames of the evaluation houses, and "
+        "export the ONNX model with its model card. Rerunning the same command resumes "
+        "OUT/last.pt.",
+    )
+    p.add_argument(
+        "--houses",
+        nargs="+",
+        default=["gibson-training", "procedural:0-99"],
+        metavar="SPEC",
+        help="training houses: procedural:SEED, procedural:A-B, gibson:NAME, gibson-training "
+        "(default: gibson-training procedural:0-99)",
+    )
+    p.add_argument(
+        "--eval-houses",
+        nargs="+",
+        default=["gibson-development"],
+        metavar="SPEC",
+        help="evaluation houses (default gibson-development, the 5 floors no model trains on)",
+    )
+    p.add_argument("--out", type=Path, required=True, metavar="RUN_DIR", help="run folder")
+    p.add_argument(
+        "--cache-dir", type=Path, default=None, metavar="DIR", help="frames (default OUT/frames)"
+    )
+    p.add_argument("--frames-per-house", type=int, default=60, metavar="N", help="default 60")
+    p.add_argument("--eval-frames-per-house", type=int, default=40, metavar="N", help="default 40")
+    p.add_argument(
+        "--object-fraction",
+        type=float,
+        default=0.5,
+        help="share of frames facing an object instance (default 0.5; the rest random)",
+    )
+    p.add_argument("--size", default="160x120", help="camera WxH the frames are rendered at")
+    p.add_argument(
+        "--render-set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="a renderer option (JSON value or plain string), passed to lrognav.world.render."
+        "Renderer; repeatable",
+    )
+    p.add_argument("--config", default="small", help="RedNet config (default small)")
+    p.add_argument("--steps", type=int, default=6000, metavar="N", help="optimiser steps")
+    p.add_argument("--batch-size", type=int, default=8, metavar="B", help="default 8")
+    p.add_argument("--lr", type=float, default=1e-3, help="initial learning rate (1e-3)")
+    p.add_argument("--seed", type=int, default=0, help="frames and training seed (default 0)")
+    p.add_argument("--threads", type=int, default=1, metavar="T", help="torch threads (1)")
+    p.add_argument(
+        "--max-minutes", type=float, default=None, metavar="M", help="stop (checkpointed) after M"
+    )
+    p.add_argument("--log-every", type=int, default=25, metavar="N", help="CSV row every N steps")
+    p.add_argument(
+        "--export",
+        type=Path,
+        default=None,
+        metavar="ONNX",
+        help="where the model goes (default OUT/rednet-small.onnx)",
+    )
+    p.add_argument("--maps", type=Path, default=None, help="SemExp maps for gibson: houses")
+    p.add_argument("--rooms-dir", type=Path, default=None, help="3D Scene Graph .scn folder")
+    p.add_argument(
+        "--data-dir", type=Path, default=None, help="research data (default $LROGNAV_DATA_DIR)"
+    )
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    p.set_defaults(func=_train_segmenter)
+
+
+def _options(items: list[str]) -> tuple[tuple[str, object], ...]:
+    out = []
+    for item in items:
+        key, sep, text = item.partition("=")
+        if not sep or not key.strip():
+            raise CliError(f"--render-set {item!r}: expected KEY=VALUE")
+        try:
+            value = json.loads(text)
+        except json.JSONDecodeError:
+            value = text
+        out.append((key.strip(), value))
+    return tuple(out)
+
+
+def _train_segmenter(args: argparse.Namespace) -> int:
+    import os
+
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    from lrognav.cli.house_args import data_dir_from_args
+    from lrognav.learning.dataset import BuildError, HousePaths, expand_house_specs
+    from lrognav.models.rednet import RedNetCheckpointError, rednet_config
+    from lrognav.training.segmenter import (
+        FrameSettings,
+        SegmenterTrainError,
+        SegmenterTrainOptions,
+        train_segmenter,
+    )
+
+    try:
+        width, height = (int(v) for v in args.size.lower().split("x"))
+    except ValueError:
+        raise CliError(f"--size {args.size!r}: expected WxH, e.g. 160x120") from None
+    paths = HousePaths(maps=args.maps, rooms_dir=args.rooms_dir, data_dir=data_dir_from_args(args))
+    try:
+        cfg = rednet_config(args.config)
+        train = expand_house_specs(args.houses, paths)
+        evaluation = expand_house_specs(args.eval_houses, paths)
+        opts = SegmenterTrainOptions(
+            out_dir=args.out,
+            train_houses=tuple(train),
+            eval_houses=tuple(evaluation),
+            frames=FrameSettings(
+                frames_per_house=args.frames_per_house,
+                seed=args.seed,
+                camera_width=width,
+                camera_height=height,
+                input_width=cfg.input_width,
+                input_height=cfg.input_height,
+                object_fraction=args.object_fraction,
+                render_options=_options(args.render_set),
+            ),
+            eval_frames_per_house=args.eval_frames_per_house,
+            cache_dir=args.cache_dir,
+            config=args.config,
+            steps=args.steps,
+            batch_size=args.batch_size,
+            lr=args.lr,
+            seed=args.seed,
+            threads=args.threads,
+            max_minutes=args.max_minutes,
+            log_every=args.log_every,
+            progress=not args.no_progress,
+            export_path=args.export,
+            paths=paths,
+        )
+    except (BuildError, ValueError) as exc:
+        raise CliError(str(exc)) from None
+    print(
+        f"train-segmenter: config {args.config}, {len(train)} training houses, "
+        f"{len(evaluation)} evaluation houses, {args.frames_per_house} frames per house, "
+        f"{args.steps} steps of batch {args.batch_size}, into {args.out}",
+        flush=True,
+    )
+    try:
+        report = train_segmenter(opts, log=lambda msg: print(msg, file=sys.stderr, flush=True))
+    except (SegmenterTrainError, RedNetCheckpointError) as exc:
+        raise CliError(str(exc)) from None
+    except TypeError as exc:
+        if "Renderer" in str(exc) or "unexpected keyword" in str(exc):
+            raise CliError(f"--render-set: {exc}") from None
+        raise
+    onnx = report["onnx"]
+    print(f"evaluation on {report['eval_frames']} frames of {', '.join(report['eval_houses'])}:")
+    for name, value in onnx["iou"].items():
+        if value is not None:
+            print(f"  {name:<14} IoU {value:.3f}  ({onnx['truth_pixels'].get(name, 0)} px)")
+    miou = onnx["miou_objects"]
+    print(
+        f"  mIoU (objects present) {'-' if miou is None else f'{miou:.3f}'}, with none "
+        f"{onnx['miou_with_none']:.3f}, pixel accuracy {onnx['pixel_accuracy']:.3f}"
+    )
+    print(f"model: {report['model']}")
+    return 0

@@ -1,0 +1,613 @@
+"""Train the RedNet segmenter on rendered frames: frames, training, evaluation, export.
+
+Consumes house specs (``procedural:A-B``, ``gibson-training``, ``gibson:NAME``, as
+``lrognav dataset build`` reads them) and produces, in ``out_dir``:
+
+- ``frames/`` (or ``cache_dir``): one ``.npz`` per house and frame setting (``rgb`` (N, h, w, 3)
+  uint8, ``depth_m`` (N, h, w) float16, ``labels`` (N, h, w) uint8, at the network's input size),
+  named by the hash of everything that made it, so a rerun reuses what exists and a change of
+  settings renders anew;
+- ``last.pt``: our RedNet checkpoint (:func:`lrognav.models.rednet.save_checkpoint`) with the
+  optimiser, the step and the options; a rerun of the same command resumes it;
+- ``train_log.csv``: step, epoch, lr, loss, frames/s, wall seconds;
+- ``eval.json``: per-class IoU and mIoU on the evaluation houses' frames (torch and the exported
+  ONNX through the runtime backend);
+- the ONNX model (``rednet-small.onnx`` unless told), its card in the metadata, and ``.md``
+  beside it: data, steps, losses, evaluation, sha256.
+
+Frames. A pose is a random valid agent cell with a random heading, or (``object_fraction`` of
+them) a valid cell 0.6-3 m from an object instance, facing it (a random pose in a house mostly
+sees walls). The camera is the simulator's (160x120, 79 deg, 0.88 m); frames are resized to the
+network's input with the runtime's own :func:`lrognav.perception.rednet.resize_frame`, labels
+nearest. Labels are the renderer's (0 none, object index + 1); anything beyond the 16 classes
+(``LABEL_OTHER``) counts as none. ``render_options`` go to the renderer as keyword arguments
+(an appearance switch, when the renderer has one, is one ``--render-set`` away).
+
+Training: Adam, cosine learning-rate decay, RedNet's deep-supervision cross-entropy with class
+weights ``min(10, sqrt(f_none / f_c))`` from the training labels, horizontal flips.
+Evaluation: one confusion matrix over every pixel of the evaluation frames at the network's
+input size; IoU_c = TP / (TP + FP + FN); mIoU over the object classes present in the ground
+truth (``none`` reported apart, as it dominates).
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import hashlib
+import json
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from lrognav.categories import LABEL_NONE
+from lrognav.learning.dataset import HousePaths
+
+FRAMES_VERSION = "lrognav.segmenter_frames/1"
+LOG_CSV = "train_log.csv"
+LAST = "last.pt"
+EVAL_JSON = "eval.json"
+DEFAULT_MODEL_NAME = "rednet-small.onnx"
+MIN_OBJECT_DISTANCE_M = 0.6
+MAX_OBJECT_DISTANCE_M = 3.0
+HEADING_NOISE_RAD = 0.3
+MAX_CLASS_WEIGHT = 10.0
+
+
+class SegmenterTrainError(RuntimeError):
+    """Training that cannot start or go on; the message says why."""
+
+
+@dataclass(frozen=True)
+class FrameSettings:
+    """How frames are made (everything that goes into a frame file's name)."""
+
+    frames_per_house: int = 60
+    seed: int = 0
+    camera_width: int = 160
+    camera_height: int = 120
+    hfov_deg: float = 79.0
+    camera_height_m: float = 0.88
+    input_width: int = 128
+    input_height: int = 96
+    object_fraction: float = 0.5
+    render_options: tuple[tuple[str, Any], ...] = ()
+
+    def __post_init__(self) -> None:
+        if self.frames_per_house < 1:
+            raise ValueError(f"frames per house must be >= 1, got {self.frames_per_house}")
+        if not 0.0 <= self.object_fraction <= 1.0:
+            raise ValueError(f"object_fraction must be in [0, 1], got {self.object_fraction}")
+
+    def file_key(self, spec: str) -> str:
+        values = {"version": FRAMES_VERSION, "house": spec, **dataclasses.asdict(self)}
+        values["render_options"] = [list(kv) for kv in self.render_options]
+        text = json.dumps(values, sort_keys=True, default=str)
+        return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+@dataclass
+class Frames:
+    rgb: np.ndarray  # (N, h, w, 3) uint8
+    depth_m: np.ndarray  # (N, h, w) float32
+    labels: np.ndarray  # (N, h, w) uint8
+    houses: list[str] = field(default_factory=list)
+
+    def __len__(self) -> int:
+        return int(self.rgb.shape[0])
+
+
+def _seed_of(spec: str, seed: int) -> int:
+    return int.from_bytes(hashlib.sha256(f"{seed}:{spec}".encode()).digest()[:8], "little")
+
+
+def sample_poses(house, n: int, rng: np.random.Generator, object_fraction: float):  # noqa: ANN001, ANN201
+    """``n`` camera poses ``(x_m, y_m, yaw_rad)``: random valid cells and headings, and
+    ``object_fraction`` of them facing an object instance from 0.6-3 m."""
+    from lrognav.world.house import NO_INSTANCE
+    from lrognav.world.motion import DiscFootprint
+
+    valid = np.argwhere(DiscFootprint.for_agent(house).valid_cells)
+    if len(valid) == 0:
+        raise SegmenterTrainError(f"house {house.name}: no cell the agent can stand on")
+    xs, ys = house.cell_to_world(valid[:, 0], valid[:, 1])  # elementwise on arrays
+    centres = []
+    for obj in house.objects:
+        cells = np.argwhere(house.object_map == obj.instance_id)
+        if obj.instance_id != NO_INSTANCE and len(cells):
+            centres.append(house.cell_to_world(*cells.mean(axis=0)))
+    poses = []
+    for _ in range(n):
+        if centres and rng.random() < object_fraction:
+            cx, cy = centres[int(rng.integers(len(centres)))]
+            d = np.hypot(xs - cx, ys - cy)
+            near = np.flatnonzero((d >= MIN_OBJECT_DISTANCE_M) & (d <= MAX_OBJECT_DISTANCE_M))
+            if len(near):
+                i = int(near[rng.integers(len(near))])
+                yaw = math.atan2(cy - ys[i], cx - xs[i]) + rng.normal(0.0, HEADING_NOISE_RAD)
+                poses.append((float(xs[i]), float(ys[i]), float(yaw)))
+                continue
+        i = int(rng.integers(len(valid)))
+        poses.append((float(xs[i]), float(ys[i]), float(rng.uniform(-math.pi, math.pi))))
+    return poses
+
+
+def render_house_frames(house, settings: FrameSettings, rng: np.random.Generator) -> Frames:  # noqa: ANN001
+    """``settings.frames_per_house`` frames of ``house`` at the network's input size."""
+    from lrognav.perception.rednet import N_LABELS, resize_frame, resize_labels
+    from lrognav.world.render import Renderer
+
+    w, h = settings.input_width, settings.input_height
+    n = settings.frames_per_house
+    rgb = np.empty((n, h, w, 3), np.uint8)
+    depth = np.empty((n, h, w), np.float32)
+    labels = np.empty((n, h, w), np.uint8)
+    poses = sample_poses(house, n, rng, settings.object_fraction)
+    with Renderer(
+        house,
+        width=settings.camera_width,
+        height=settings.camera_height,
+        hfov_deg=settings.hfov_deg,
+        camera_height_m=settings.camera_height_m,
+        **dict(settings.render_options),
+    ) as renderer:
+        for k, pose in enumerate(poses):
+            f = renderer.render(*pose)
+            rgb[k], depth[k] = resize_frame(f.rgb, f.depth_m, w, h)
+            lab = resize_labels(f.labels, w, h)
+            labels[k] = np.where(lab < N_LABELS, lab, LABEL_NONE)
+    return Frames(rgb, depth, labels, [house.name] * n)
+
+
+def load_frames(
+    specs: Sequence[str],
+    settings: FrameSettings,
+    cache_dir: Path,
+    paths: HousePaths | None = None,
+    log: Callable[[str], None] = print,
+    progress: bool = True,
+) -> Frames:
+    """The frames of every house, rendered once into ``cache_dir`` and read from there after."""
+    from lrognav.world.sources import HouseSpecError, load_house
+
+    paths = paths or HousePaths()
+    cache_dir.mkdir(parents=True, exist_ok=True)
+    parts: list[Frames] = []
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(specs), unit="house", desc="frames", dynamic_ncols=True)
+    rendered = 0
+    t0 = time.perf_counter()
+    for spec in specs:
+        path = cache_dir / f"{spec.replace(':', '_')}-{settings.file_key(spec)}.npz"
+        if not path.is_file():
+            try:
+                house = load_house(
+                    spec, maps=paths.maps, rooms_dir=paths.rooms_dir, data_dir=paths.data_dir
+                )
+            except (HouseSpecError, ValueError) as exc:
+                raise SegmenterTrainError(f"house {spec}: {exc}") from None
+            frames = render_house_frames(
+                house, settings, np.random.default_rng(_seed_of(spec, settings.seed))
+            )
+            tmp = path.with_name(path.stem + ".tmp.npz")
+            np.savez_compressed(
+                tmp,
+                rgb=frames.rgb,
+                depth_m=frames.depth_m.astype(np.float16),
+                labels=frames.labels,
+            )
+            tmp.replace(path)
+            rendered += 1
+        with np.load(path) as data:
+            parts.append(
+                Frames(
+                    data["rgb"],
+                    data["depth_m"].astype(np.float32),
+                    data["labels"],
+                    [spec] * len(data["rgb"]),
+                )
+            )
+        if bar is not None:
+            bar.update(1)
+    if bar is not None:
+        bar.close()
+    log(
+        f"frames: {sum(len(p) for p in parts)} from {len(specs)} houses ({rendered} rendered, "
+        f"{len(specs) - rendered} from {cache_dir}) in {time.perf_counter() - t0:.1f} s"
+    )
+    return Frames(
+        np.concatenate([p.rgb for p in parts]),
+        np.concatenate([p.depth_m for p in parts]),
+        np.concatenate([p.labels for p in parts]),
+        [h for p in parts for h in p.houses],
+    )
+
+
+# ---- metrics ----------------------------------------------------------------------------------
+
+
+def confusion(pred: np.ndarray, truth: np.ndarray, n: int) -> np.ndarray:
+    """(n, n) int64 counts, rows truth, columns prediction."""
+    idx = truth.astype(np.int64).ravel() * n + pred.astype(np.int64).ravel()
+    return np.bincount(idx, minlength=n * n).reshape(n, n)
+
+
+def iou_report(matrix: np.ndarray, names: Sequence[str]) -> dict[str, Any]:
+    """Per-class IoU (None where the class is in neither truth nor prediction), the mIoU over
+    the object classes present in the truth, and the same with ``none`` included."""
+    tp = np.diag(matrix).astype(np.float64)
+    fp = matrix.sum(axis=0) - tp
+    fn = matrix.sum(axis=1) - tp
+    union = tp + fp + fn
+    iou = {
+        name: (float(tp[c] / union[c]) if union[c] > 0 else None) for c, name in enumerate(names)
+    }
+    present = [c for c in range(len(names)) if matrix[c].sum() > 0]
+    objects = [c for c in present if c != LABEL_NONE]
+    return {
+        "iou": iou,
+        "miou_objects": float(np.mean([tp[c] / union[c] for c in objects])) if objects else None,
+        "miou_with_none": float(np.mean([tp[c] / union[c] for c in present])) if present else None,
+        "pixel_accuracy": float(tp.sum() / max(1, matrix.sum())),
+        "classes_present": [names[c] for c in present],
+        "pixels": int(matrix.sum()),
+        "truth_pixels": {names[c]: int(matrix[c].sum()) for c in present},
+    }
+
+
+# ---- training ---------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class SegmenterTrainOptions:
+    out_dir: Path
+    train_houses: tuple[str, ...]
+    eval_houses: tuple[str, ...]
+    frames: FrameSettings = FrameSettings()
+    eval_frames_per_house: int = 40
+    cache_dir: Path | None = None
+    config: str = "small"
+    steps: int = 6000
+    batch_size: int = 8
+    lr: float = 1e-3
+    seed: int = 0
+    threads: int | None = 1
+    max_minutes: float | None = None
+    log_every: int = 25
+    progress: bool = True
+    export_path: Path | None = None
+    paths: HousePaths = HousePaths()
+
+    def __post_init__(self) -> None:
+        for name in ("steps", "batch_size", "log_every", "eval_frames_per_house"):
+            if getattr(self, name) < 1:
+                raise ValueError(
+                    f"{name.replace('_', '-')} must be >= 1, got {getattr(self, name)}"
+                )
+        if self.lr <= 0:
+            raise ValueError(f"lr must be positive, got {self.lr}")
+        if self.max_minutes is not None and self.max_minutes <= 0:
+            raise ValueError(f"max-minutes must be positive, got {self.max_minutes}")
+
+    def resumable(self) -> dict[str, Any]:
+        """What must not change between a run and its resumption."""
+        return {
+            "config": self.config,
+            "steps": self.steps,
+            "batch_size": self.batch_size,
+            "lr": self.lr,
+            "seed": self.seed,
+            "train_houses": list(self.train_houses),
+            "frames": json.loads(json.dumps(dataclasses.asdict(self.frames), default=str)),
+        }
+
+
+def class_weights(labels: np.ndarray, n: int) -> np.ndarray:
+    counts = np.bincount(labels.ravel(), minlength=n).astype(np.float64)
+    freq = counts / max(1.0, counts.sum())
+    weights = np.ones(n)
+    none = max(freq[LABEL_NONE], 1e-12)
+    seen = freq > 0
+    weights[seen] = np.minimum(MAX_CLASS_WEIGHT, np.sqrt(none / freq[seen]))
+    weights[LABEL_NONE] = 1.0
+    return weights.astype(np.float32)
+
+
+class _Log:
+    FIELDS = ("step", "epoch", "lr", "loss", "frames_per_s", "wall_s")
+
+    def __init__(self, path: Path, resume_step: int) -> None:
+        self.path = path
+        rows = []
+        if path.is_file() and resume_step > 0:
+            with path.open() as f:
+                rows = [r for r in csv.DictReader(f) if int(r["step"]) <= resume_step]
+        with path.open("w", newline="") as f:
+            writer = csv.DictWriter(f, self.FIELDS)
+            writer.writeheader()
+            writer.writerows(rows)
+        self.rows = rows
+
+    def add(self, row: dict[str, Any]) -> None:
+        self.rows.append(row)
+        with self.path.open("a", newline="") as f:
+            csv.DictWriter(f, self.FIELDS).writerow(row)
+
+
+def predict(model, frames: Frames, batch_size: int = 16) -> np.ndarray:  # noqa: ANN001
+    """Argmax channels of a torch :class:`RedNetSegmenter` for every frame."""
+    import torch
+
+    out = np.empty(frames.labels.shape, np.uint8)
+    model.eval()
+    with torch.no_grad():
+        for i in range(0, len(frames), batch_size):
+            rgb = torch.from_numpy(frames.rgb[i : i + batch_size]).permute(0, 3, 1, 2).float()
+            depth = torch.from_numpy(frames.depth_m[i : i + batch_size])[:, None]
+            out[i : i + batch_size] = model(rgb, depth).argmax(1).numpy().astype(np.uint8)
+    return out
+
+
+def train_segmenter(opts: SegmenterTrainOptions, log: Callable[[str], None] = print) -> dict:  # noqa: C901, PLR0912, PLR0915
+    """Frames, training (resumable), evaluation, export; returns the evaluation report."""
+    import torch
+
+    from lrognav.models.rednet import (
+        LABEL_NAMES,
+        N_LABELS,
+        RedNet,
+        RedNetSegmenter,
+        deep_supervision_loss,
+        export_onnx,
+        load_rednet,
+        rednet_config,
+        save_checkpoint,
+    )
+
+    if opts.threads:
+        torch.set_num_threads(int(opts.threads))
+    out = Path(opts.out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    try:
+        cfg = rednet_config(opts.config)
+    except ValueError as exc:
+        raise SegmenterTrainError(str(exc)) from None
+    if (cfg.input_width, cfg.input_height) != (opts.frames.input_width, opts.frames.input_height):
+        raise SegmenterTrainError(
+            f"frames are {opts.frames.input_width}x{opts.frames.input_height}, config "
+            f"{cfg.name!r} reads {cfg.input_width}x{cfg.input_height}"
+        )
+    cache = Path(opts.cache_dir) if opts.cache_dir else out / "frames"
+    train = load_frames(opts.train_houses, opts.frames, cache, opts.paths, log, opts.progress)
+    eval_settings = dataclasses.replace(
+        opts.frames, frames_per_house=opts.eval_frames_per_house, seed=opts.frames.seed + 1
+    )
+    evaluation = load_frames(opts.eval_houses, eval_settings, cache, opts.paths, log, opts.progress)
+    overlap = sorted(set(opts.train_houses) & set(opts.eval_houses))
+    if overlap:
+        raise SegmenterTrainError(f"houses {overlap} are in both the training and evaluation sets")
+
+    torch.manual_seed(opts.seed)
+    net = RedNet(cfg)
+    optimiser = torch.optim.Adam(net.parameters(), lr=opts.lr)
+    step, wall_before = 0, 0.0
+    last = out / LAST
+    if last.is_file():
+        resumed, info = load_rednet(last)
+        meta = info["meta"]
+        if meta.get("options") != opts.resumable():
+            raise SegmenterTrainError(
+                f"{last} was trained with other settings ({meta.get('options')}); use another "
+                "--out or the same settings"
+            )
+        net = resumed
+        optimiser = torch.optim.Adam(net.parameters(), lr=opts.lr)
+        optimiser.load_state_dict(meta["optimizer"])
+        step, wall_before = int(meta["step"]), float(meta.get("wall_s", 0.0))
+        log(f"resuming {last} at step {step}")
+    model = RedNetSegmenter(net)
+    weights = torch.from_numpy(class_weights(train.labels, N_LABELS))
+    csv_log = _Log(out / LOG_CSV, step)
+
+    def save(at_step: int, wall_s: float) -> None:
+        save_checkpoint(
+            last,
+            net,
+            step=at_step,
+            wall_s=wall_s,
+            optimizer=optimiser.state_dict(),
+            options=opts.resumable(),
+        )
+
+    n = len(train)
+    per_epoch = max(1, n // opts.batch_size)
+    t0 = time.perf_counter()
+    deadline = t0 + opts.max_minutes * 60 if opts.max_minutes else None
+    bar = None
+    if opts.progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=opts.steps, initial=step, unit="step", desc="train", dynamic_ncols=True)
+    stopped = None
+    window_loss, window_frames, window_t = [], 0, time.perf_counter()
+    model.train()
+    while step < opts.steps:
+        if deadline is not None and time.perf_counter() > deadline:
+            stopped = f"--max-minutes {opts.max_minutes}"
+            break
+        epoch, k = divmod(step, per_epoch)
+        order = np.random.default_rng([opts.seed, epoch]).permutation(n)
+        idx = np.sort(order[k * opts.batch_size : (k + 1) * opts.batch_size])
+        rng = np.random.default_rng([opts.seed, epoch, k, 1])
+        flip = rng.random(len(idx)) < 0.5
+        rgb = train.rgb[idx].copy()
+        depth = train.depth_m[idx].copy()
+        labels = train.labels[idx].copy()
+        rgb[flip], depth[flip], labels[flip] = (
+            rgb[flip][:, :, ::-1],
+            depth[flip][:, :, ::-1],
+            labels[flip][:, :, ::-1],
+        )
+        lr = opts.lr * 0.5 * (1.0 + math.cos(math.pi * step / opts.steps))
+        for group in optimiser.param_groups:
+            group["lr"] = lr
+        outputs = model.forward_train(
+            torch.from_numpy(rgb).permute(0, 3, 1, 2).float(),
+            torch.from_numpy(depth)[:, None],
+        )
+        loss = deep_supervision_loss(outputs, torch.from_numpy(labels).long(), weights)
+        optimiser.zero_grad(set_to_none=True)
+        loss.backward()
+        optimiser.step()
+        step += 1
+        window_loss.append(loss.item())
+        window_frames += len(idx)
+        if bar is not None:
+            bar.update(1)
+            bar.set_postfix_str(f"loss {window_loss[-1]:.3f}")
+        if step % opts.log_every == 0 or step == opts.steps:
+            now = time.perf_counter()
+            csv_log.add(
+                {
+                    "step": step,
+                    "epoch": f"{step / per_epoch:.3f}",
+                    "lr": f"{lr:.6g}",
+                    "loss": f"{np.mean(window_loss):.5f}",
+                    "frames_per_s": f"{window_frames / max(1e-9, now - window_t):.2f}",
+                    "wall_s": f"{wall_before + now - t0:.1f}",
+                }
+            )
+            window_loss, window_frames, window_t = [], 0, now
+            save(step, wall_before + now - t0)
+    if bar is not None:
+        bar.close()
+    wall_s = wall_before + time.perf_counter() - t0
+    save(step, wall_s)
+    log(
+        f"trained to step {step} of {opts.steps} ({stopped or 'done'}), {wall_s / 60:.1f} min "
+        f"in all"
+    )
+
+    model.eval()
+    matrix = confusion(predict(model, evaluation), evaluation.labels, N_LABELS)
+    torch_report = iou_report(matrix, LABEL_NAMES)
+    onnx_path = Path(opts.export_path) if opts.export_path else out / DEFAULT_MODEL_NAME
+    last_losses = [float(r["loss"]) for r in csv_log.rows[-4:]]
+    card_extra = {
+        "training": {
+            "steps": step,
+            "target_steps": opts.steps,
+            "stopped": stopped,
+            "batch_size": opts.batch_size,
+            "lr": opts.lr,
+            "optimizer": "Adam, cosine decay",
+            "loss": "deep-supervision cross-entropy (5 heads), sqrt inverse-frequency weights",
+            "last_loss": float(np.mean(last_losses)) if last_losses else None,
+            "wall_s": wall_s,
+            "threads": torch.get_num_threads(),
+            "seed": opts.seed,
+        },
+        "data": {
+            "train_houses": list(opts.train_houses),
+            "train_frames": len(train),
+            "eval_houses": list(opts.eval_houses),
+            "eval_frames": len(evaluation),
+            "frames": json.loads(json.dumps(dataclasses.asdict(opts.frames), default=str)),
+        },
+        "evaluation": {
+            "miou_objects": torch_report["miou_objects"],
+            "miou_with_none": torch_report["miou_with_none"],
+            "iou": torch_report["iou"],
+        },
+    }
+    card = export_onnx(net, onnx_path, card_extra)
+    # The artefact itself, through the runtime backend: the numbers are the shipped file's.
+    from lrognav.perception.rednet import OnnxSegmenter
+
+    seg = OnnxSegmenter.load(onnx_path, threads=opts.threads or 1)
+    onnx_pred = np.stack(
+        [
+            seg.labels[seg.logits(r, d).argmax(0)]
+            for r, d in zip(evaluation.rgb, evaluation.depth_m, strict=True)
+        ]
+    )
+    onnx_report = iou_report(confusion(onnx_pred, evaluation.labels, N_LABELS), LABEL_NAMES)
+    report = {
+        "torch": torch_report,
+        "onnx": onnx_report,
+        "eval_houses": list(opts.eval_houses),
+        "eval_frames": len(evaluation),
+        "steps": step,
+        "model": str(onnx_path),
+    }
+    (out / EVAL_JSON).write_text(json.dumps(report, indent=2))
+    md = onnx_path.with_suffix(".md")
+    md.write_text(model_card_markdown(card, onnx_path, report))
+    log(
+        f"wrote {onnx_path} ({onnx_path.stat().st_size / 1e6:.2f} MB), {md.name}, {out / EVAL_JSON}"
+    )
+    return report
+
+
+def model_card_markdown(card: dict, onnx_path: Path, report: dict) -> str:
+    from lrognav.training.export import sha256_file
+
+    t, d = card["training"], card["data"]
+    size = onnx_path.stat().st_size
+    rows = ["| class | IoU | truth pixels |", "|---|---|---|"]
+    for name, value in report["onnx"]["iou"].items():
+        pixels = report["onnx"]["truth_pixels"].get(name, 0)
+        rows.append(f"| {name} | {'-' if value is None else f'{value:.3f}'} | {pixels} |")
+    miou = report["onnx"]["miou_objects"]
+    lines = [
+        f"# {onnx_path.name}",
+        "",
+        f"RedNet RGB-D segmenter, config `{card['config_name']}` ({card['input_width']}x"
+        f"{card['input_height']} input, {len(card['labels'])} classes: none + the 15 Gibson "
+        "objects), for the `rednet` perception backend.",
+        "",
+        "## File",
+        "",
+        f"- size: {size} bytes ({size / 1e6:.2f} MB)",
+        f"- sha256: `{sha256_file(onnx_path)}`",
+        f"- ONNX opset {card['opset']}; inputs rgb (N, 3, H, W) 0-255 and depth_m (N, 1, H, W) "
+        "metres (0 = no reading); output logits; normalisation inside the graph",
+        "- model card JSON in metadata key `lrognav.model_card`",
+        f"- parity onnxruntime vs torch: max abs diff {card['parity']['max_abs_diff']:.3g} on "
+        "logits (tolerance 1e-4)",
+        "",
+        "## Data",
+        "",
+        f"- training: {d['train_frames']} frames from {len(d['train_houses'])} house specs "
+        f"({', '.join(d['train_houses'][:6])}{' ...' if len(d['train_houses']) > 6 else ''})",
+        f"- evaluation: {d['eval_frames']} frames from {', '.join(d['eval_houses'])}",
+        f"- frames: {json.dumps(d['frames'])}",
+        "",
+        "## Training",
+        "",
+        f"- steps: {t['steps']} of {t['target_steps']}"
+        + (f" (stopped: {t['stopped']})" if t["stopped"] else ""),
+        f"- batch {t['batch_size']}, lr {t['lr']}, {t['optimizer']}; loss: {t['loss']}",
+        f"- last logged loss: {t['last_loss']}",
+        f"- wall time: {t['wall_s'] / 60:.1f} min on {t['threads']} CPU thread(s)",
+        "",
+        "## Evaluation",
+        "",
+        f"On the evaluation frames (the exported file through the runtime backend, at the "
+        f"network's input size): mIoU over the object classes present "
+        f"{'-' if miou is None else f'{miou:.3f}'}, with none "
+        f"{report['onnx']['miou_with_none']:.3f}, pixel accuracy "
+        f"{report['onnx']['pixel_accuracy']:.3f}.",
+        "",
+        *rows,
+        "",
+    ]
+    return "\n".join(lines)
