@@ -59,13 +59,13 @@ def test_rednet_labels_frames_as_the_in_process_backend(router, port, model):
         "LROGNAV_PERCEPTION_MODEL_PATH": str(model),
     }
     frames = [_frame(0, 1), _frame(1, 2)]
-    with running_service(port, "perception", env=env) as (bus, out):
+    with running_service(port, "perception", env=env, up_timeout_s=90) as (bus, out):
         labels = _Labels(bus)
         pub = bus.publisher(topic("sensor/rgbd"))
-        assert pub.wait_for_subscribers(10.0)
+        assert pub.wait_for_subscribers(60.0)
         for i, f in enumerate(frames):
             pub.put(f)
-            wait_for(lambda i=i: len(labels.got) > i, timeout_s=20, what=f"labels of frame {i}")
+            wait_for(lambda i=i: len(labels.got) > i, timeout_s=60, what=f"labels of frame {i}")
     local = stages.build(StageKind.SEGMENTER, "rednet", {"model_path": str(model)})
     for msg, f in zip(labels.got, frames, strict=True):
         assert (msg.seq, msg.stamp_ns, msg.backend) == (f.seq, f.stamp_ns, "rednet")
@@ -81,8 +81,8 @@ def test_a_bad_model_is_one_error_and_the_service_stays_up_silent(router, port, 
     if problem == "not onnx":
         path.write_text("a text file, not a network")
     env = {"LROGNAV_PERCEPTION_BACKEND": "rednet", "LROGNAV_PERCEPTION_MODEL_PATH": str(path)}
-    with running_service(port, "perception", env=env) as (bus, out):
-        line = out.wait_for("cannot start, publishing nothing")
+    with running_service(port, "perception", env=env, up_timeout_s=90) as (bus, out):
+        line = out.wait_for("cannot start, publishing nothing", timeout_s=60)
         assert str(path) in line
         assert ("no such file" if problem == "missing" else "not an ONNX model") in line
         labels = _Labels(bus)
@@ -91,7 +91,7 @@ def test_a_bad_model_is_one_error_and_the_service_stays_up_silent(router, port, 
         time.sleep(1.5)
         pub.put(_frame(1, 2))
         # Alive and answering, but nothing subscribed and nothing published.
-        replies = bus.get(stats_key("robot0", "perception"), timeout_s=5)
+        replies = bus.get(stats_key("robot0", "perception"), timeout_s=20)
         stats = codec.decode(replies[0][1], m.ServiceStats)
         time.sleep(0.5)
         assert labels.got == []

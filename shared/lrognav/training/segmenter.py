@@ -298,10 +298,10 @@ class SegmenterTrainOptions:
             raise ValueError(f"max-minutes must be positive, got {self.max_minutes}")
 
     def resumable(self) -> dict[str, Any]:
-        """What must not change between a run and its resumption."""
+        """What must not change between a run and its resumption (``steps`` may grow: the
+        cosine schedule then follows the new total from the step reached)."""
         return {
             "config": self.config,
-            "steps": self.steps,
             "batch_size": self.batch_size,
             "lr": self.lr,
             "seed": self.seed,
