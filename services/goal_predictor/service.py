@@ -1,6 +1,8 @@
 """The goal-predictor process (``python -m services.goal_predictor``); see README.md.
 
-Consumes ``map/semantic`` and ``task/goal``; produces ``goal/long_term`` (same seq and stamp as
+Consumes ``map/delta`` (rebuilding the mapper's map; a gap is filled from ``map/keyframe``) or,
+with ``map_input=full``, whole maps on ``map/semantic`` (a mapper that publishes only those),
+and ``task/goal``; produces ``goal/long_term`` (same seq and stamp as
 the map) and, when the policy has one, ``goal/potentials`` (the value map it chose from). Its
 policy is a goal backend of :data:`lrognav.stages.BACKENDS` (``method``); the latest
 ``perception/room`` belief goes to the policy as a side input.
@@ -16,16 +18,23 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from typing import Literal
 
 import numpy as np
 
 from lrognav import messages as m
 from lrognav import stages
 from lrognav.agent import MapSnapshot, goal_message
+from lrognav.mapping.delta import Applied, MapReceiver
 from lrognav.planning import DecisionOutcome
 from lrognav.stages import StageKind
 from lrognav.topics import topic
+from lrognav.transport.map_feed import KeyframeFetcher
 from lrognav.transport.service import Service, service_main
+
+MapMessage = m.SemanticMap | m.SemanticMapDelta
+# Deltas queue (each one is needed to rebuild the map); the decision is taken on the newest.
+DELTA_QUEUE_LENGTH = 64
 
 
 @dataclass(frozen=True)
@@ -50,6 +59,10 @@ class _GoalPredictorBase:
     room_wait_s: float = field(
         default=1.0, metadata={"help": "lock-step: longest wait for a map's room belief, s"}
     )
+    map_input: Literal["delta", "full"] = field(
+        default="delta",
+        metadata={"help": "map/delta from our mapper, or whole maps on map/semantic"},
+    )
 
     def __post_init__(self) -> None:
         stages.backend(StageKind.GOAL, self.method)
@@ -71,7 +84,7 @@ class GoalPredictorService:
         self.target: str | None = None
         self.task_stamp_ns: int | None = None  # = the stamp of its episode's frame 0
         self.policy_episode: int | None = None  # the task stamp the policy was last reset for
-        self.pending: m.SemanticMap | None = None  # a map that came before its task goal
+        self.pending: MapMessage | None = None  # a map that came before its task goal
         self.last_frame: tuple[int, int] | None = None
         self.last_goal: m.LongTermGoal | None = None
         self.reported_fallback: str | None = None
@@ -79,12 +92,19 @@ class GoalPredictorService:
         # Lock-step with a room-reading method: a map waits for the belief of its own frame.
         self.join_rooms = cfg.lockstep and "perception/room" in entry.inputs
         self.beliefs: dict[tuple[int, int], m.RoomBelief] = {}  # by frame, the newest few
-        self.waiting: tuple[m.SemanticMap, float] | None = None  # a map, since when
+        self.waiting: tuple[MapMessage, float] | None = None  # a map, since when
         self.warned_no_room = False
         self.pub_goal = svc.publisher(topic("goal/long_term"))
         self.pub_potentials = svc.publisher(topic("goal/potentials"))
         svc.subscribe(topic("task/goal"), self.on_task)
-        svc.subscribe(topic("map/semantic"), self.on_map)
+        self.maps = MapReceiver()
+        self.fetch_keyframe = KeyframeFetcher(svc)
+        if cfg.map_input == "delta":
+            svc.subscribe(
+                topic("map/delta"), self.on_delta, latest=False, queue_length=DELTA_QUEUE_LENGTH
+            )
+        else:
+            svc.subscribe(topic("map/semantic"), self.on_map)
         if self.join_rooms:
             # Every belief counts (one per frame): none may be dropped for a newer one.
             svc.subscribe(topic("perception/room"), self.on_room, latest=False)
@@ -128,7 +148,16 @@ class GoalPredictorService:
             pending, self.pending = self.pending, None
             self.on_map(pending)
 
-    def on_map(self, msg: m.SemanticMap, wait_for_room: bool = True) -> None:
+    def on_delta(self, msg: m.SemanticMapDelta) -> None:
+        result = self.maps.take(msg, self.fetch_keyframe)
+        if result in (Applied.STALE, Applied.GAP):
+            self.svc.note_dropped(topic("map/delta"))
+            return
+        if result == Applied.APPLIED and self.svc.pending(topic("map/delta")):
+            return  # a newer map is queued: decide on that one (latest wins, as whole maps do)
+        self.on_map(msg)
+
+    def on_map(self, msg: MapMessage, wait_for_room: bool = True) -> None:
         # Frame 0 of an episode waits for that episode's task (matched by stamp).
         if self.target is None or (msg.seq == 0 and msg.stamp_ns != self.task_stamp_ns):
             self.pending = msg
@@ -148,6 +177,8 @@ class GoalPredictorService:
                 if self.waiting is None or _frame_of(self.waiting[0]) != frame:
                     self.waiting = (msg, time.monotonic())  # a newer map replaces an older one
                 return
+        if isinstance(msg, m.SemanticMapDelta) and not self.maps.holds(msg):
+            return  # it waited, and a newer map has been applied since (that one is decided)
         # A new episode starts at frame 0; a (re)started process joins one in its middle, so the
         # policy is also reset the first time it sees a map of a task it was not reset for.
         if msg.seq == 0 or self.policy_episode != self.task_stamp_ns:
@@ -155,8 +186,11 @@ class GoalPredictorService:
             self.policy_episode = self.task_stamp_ns
             if msg.seq > 0:
                 self.svc.log.info("joined the episode at frame %d: policy reset", msg.seq)
-        reads = getattr(self.policy, "map_channels", None)
-        snapshot = MapSnapshot.from_message(msg, only=reads(self.target) if reads else None)
+        if isinstance(msg, m.SemanticMapDelta):
+            snapshot = self.maps.snapshot()
+        else:
+            reads = getattr(self.policy, "map_channels", None)
+            snapshot = MapSnapshot.from_message(msg, only=reads(self.target) if reads else None)
         decision = self.policy.select(snapshot, self.target, room_belief)
         reason = getattr(self.policy, "fallback_reason", None)
         if reason is not None and reason != self.reported_fallback:
@@ -170,6 +204,8 @@ class GoalPredictorService:
         # The value map only changes with a new decision; a kept goal repeats the last one.
         if not self.cfg.publish_potentials or decision.outcome == DecisionOutcome.KEPT:
             return
+        if not self.pub_potentials.has_subscribers():
+            return  # nobody watches: a 480 x 480 float map per decision is not worth encoding
         # A learned policy's potentials when its model ran this step, else the value map.
         stack = getattr(self.policy, "potentials", None)
         if stack is not None:

@@ -1,7 +1,12 @@
 """The mapper process (``python -m services.mapper``, ``lrognav-mapper``); see README.md.
 
-Consumes ``sensor/rgbd`` and ``perception/semantic``; produces ``map/semantic`` (uint8 channels,
-value x 255, SemExp layout). Lock-step: a frame's depth and labels are paired by (seq, stamp);
+Consumes ``sensor/rgbd`` and ``perception/semantic``; produces ``map/delta`` (what each frame
+changed, with a keyframe for each new map and every ``keyframe_every`` frames; the goal
+predictor and the planner rebuild the map from it), answers ``map/keyframe`` (the whole current
+map, for a consumer that missed a delta), and publishes ``map/semantic`` (the whole map: uint8
+channels, value x 255, SemExp layout) while anyone subscribes to it (monitors, the ROS 2 bridge,
+an external goal predictor); encoding 4.6 MB per frame for nobody cost more than mapping it.
+Lock-step: a frame's depth and labels are paired by (seq, stamp);
 free-running: a frame is mapped with its own labels (whichever of the two comes first waits for
 the other) unless the next frame comes before them; then it is mapped with the newest labels of
 its episode, whatever frame they came from (a slow detector delays the map by one frame, never
@@ -14,12 +19,14 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+from lrognav import codec
 from lrognav import messages as m
 from lrognav.agent import MappingStage, MapSnapshot, mapper_config_for_frame
 from lrognav.lockstep import JoinEvent, SeqJoiner
+from lrognav.mapping.delta import DEFAULT_KEYFRAME_EVERY, MapDeltaEncoder
 from lrognav.mapping.mapper import HEIGHT_BAND_DEFAULT, HEIGHT_BANDS_M
 from lrognav.stages import Frame
-from lrognav.topics import topic
+from lrognav.topics import MAP_KEYFRAME, query_key, topic
 from lrognav.transport.service import Service, service_main
 
 
@@ -35,12 +42,18 @@ class MapperServiceConfig:
         default=HEIGHT_BAND_DEFAULT,
         metadata={"help": "obstacle and category height band: " + ", ".join(HEIGHT_BANDS_M)},
     )
+    keyframe_every: int = field(
+        default=DEFAULT_KEYFRAME_EVERY,
+        metadata={"help": "map/delta: send the whole map every N frames"},
+    )
 
     def __post_init__(self) -> None:
         if self.height_band not in HEIGHT_BANDS_M:
             raise ValueError(
                 f"height_band {self.height_band!r}: expected one of {', '.join(HEIGHT_BANDS_M)}"
             )
+        if self.keyframe_every < 1:
+            raise ValueError(f"keyframe_every must be at least 1, got {self.keyframe_every}")
         if self.map_size_cells < 100:
             raise ValueError("map_size_cells must be at least 100 (the 5 m vision range)")
 
@@ -50,7 +63,7 @@ class MapperService:
         self.cfg = cfg
         self.svc = svc
         self.stage: MappingStage | None = None
-        self.last: m.SemanticMap | None = None
+        self.last: tuple[MapSnapshot, int] | None = None  # the last map and its frame's stamp
         self.latest_labels: m.SemanticFrame | None = None
         # Free-running state: the frame waiting for its labels, the episode's first capture.
         self.waiting: m.RgbdFrame | None = None
@@ -59,7 +72,11 @@ class MapperService:
         self.episode_mapped = False
         parts = {"rgbd": topic("sensor/rgbd"), "labels": topic("perception/semantic")}
         self.joiner = SeqJoiner(tuple(parts), on_drop=lambda name: svc.note_dropped(parts[name]))
+        self.encoder = MapDeltaEncoder(cfg.keyframe_every)
+        self.last_delta: m.SemanticMapDelta | None = None
         self.pub = svc.publisher(topic("map/semantic"))
+        self.pub_delta = svc.publisher(topic("map/delta"))
+        svc.queryable(query_key(svc.bus_config.robot, MAP_KEYFRAME), self.on_keyframe_query)
         svc.subscribe(parts["rgbd"], self.on_frame)
         svc.subscribe(parts["labels"], self.on_labels)
 
@@ -107,15 +124,19 @@ class MapperService:
             self._map(event, parts["rgbd"], parts["labels"])
 
     def _map(self, event: JoinEvent, msg: m.RgbdFrame, labels: m.SemanticFrame) -> None:
-        if event == JoinEvent.REPEAT and self.last is not None:
-            self.pub.put(self.last)
+        if event == JoinEvent.REPEAT and self.last_delta is not None:
+            self.pub_delta.put(self.last_delta)
+            if self.last is not None and self.pub.has_subscribers():
+                self.pub.put(self.last[0].to_message(self.last[1]))
             return
         frame = Frame.from_message(msg)
         if event == JoinEvent.NEW_EPISODE or self.stage is None:
-            self.stage = MappingStage(
-                mapper_config_for_frame(frame, self.cfg.map_size_cells, self.cfg.height_band)
-            )
+            config = mapper_config_for_frame(frame, self.cfg.map_size_cells, self.cfg.height_band)
+            if self.stage is None or self.stage.config != config:
+                # a new camera: new arrays; the same one reuses them (no 40 MB churn per episode)
+                self.stage = MappingStage(config)
             self.stage.reset(frame.pose)
+            self.encoder.start(msg.stamp_ns)
             self.svc.log.info(
                 "new episode: map of %d cells around (%.2f, %.2f), hfov %.1f deg",
                 self.cfg.map_size_cells,
@@ -124,8 +145,20 @@ class MapperService:
                 math.degrees(frame.hfov_rad),
             )
         snapshot: MapSnapshot = self.stage.run(frame, labels.labels)
-        self.last = snapshot.to_message(msg.stamp_ns)
-        self.pub.put(self.last)
+        self.last_delta = self.encoder.delta(
+            snapshot, msg.stamp_ns, self.stage.mapper.last_update_box
+        )
+        self.pub_delta.put(self.last_delta)
+        self.last = (snapshot, msg.stamp_ns)
+        if self.pub.has_subscribers():
+            self.pub.put(snapshot.to_message(msg.stamp_ns))
+
+    def on_keyframe_query(self, _payload: bytes, _params: str) -> tuple[bytes, str]:
+        """The whole current map (from Zenoh's thread; the map lives on the spin thread)."""
+        keyframe = self.svc.call_on_spin(self.encoder.keyframe, timeout_s=5.0)
+        if keyframe is None:
+            raise LookupError("no map yet")
+        return codec.encode(keyframe), codec.encoding_of(m.SemanticMapDelta)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -1,11 +1,14 @@
 """The planner process (``python -m services.planner``, ``lrognav-planner``); see README.md.
 
-Consumes ``map/semantic`` and ``goal/long_term`` of the same frame; produces ``cmd/action`` (the
+Consumes ``map/delta`` (rebuilding the mapper's map; a gap is filled from ``map/keyframe``; with
+``map_input=full``, whole maps on ``map/semantic``) and ``goal/long_term`` of the same frame;
+produces ``cmd/action`` (the
 discrete action for that frame, same seq) or, in velocity mode, ``cmd/vel`` for a real base.
 """
 
 from __future__ import annotations
 
+import collections
 import time
 from dataclasses import dataclass, field
 from typing import Literal
@@ -13,9 +16,16 @@ from typing import Literal
 from lrognav import messages as m
 from lrognav.agent import MapSnapshot, PlanningStage, goal_channels
 from lrognav.lockstep import JoinEvent, SeqJoiner
+from lrognav.mapping.delta import Applied, MapReceiver
 from lrognav.planning import VelocityConfig, VelocityController
 from lrognav.topics import topic
+from lrognav.transport.map_feed import KeyframeFetcher
 from lrognav.transport.service import Service, service_main
+
+MapMessage = m.SemanticMap | m.SemanticMapDelta
+# Deltas received and not yet applied (a map waits for its goal); beyond this many the oldest
+# go, and the gap they leave is filled from the mapper's keyframe.
+DELTA_BUFFER = 64
 
 
 @dataclass(frozen=True)
@@ -32,6 +42,10 @@ class PlannerServiceConfig:
     max_angular_radps: float = field(
         default=1.0, metadata={"help": "velocity mode: turn rate bound, rad/s"}
     )
+    map_input: Literal["delta", "full"] = field(
+        default="delta",
+        metadata={"help": "map/delta from our mapper, or whole maps on map/semantic"},
+    )
 
 
 class PlannerService:
@@ -44,16 +58,41 @@ class PlannerService:
                 max_linear_mps=cfg.max_linear_mps, max_angular_radps=cfg.max_angular_radps
             )
         )
-        parts = {"map": topic("map/semantic"), "goal": topic("goal/long_term")}
+        map_topic = topic("map/delta" if cfg.map_input == "delta" else "map/semantic")
+        parts = {"map": map_topic, "goal": topic("goal/long_term")}
         self.joiner = SeqJoiner(tuple(parts), on_drop=lambda name: svc.note_dropped(parts[name]))
+        self.map_topic = map_topic
+        self.maps = MapReceiver()
+        self.fetch_keyframe = KeyframeFetcher(svc)
+        self.deltas: collections.deque[m.SemanticMapDelta] = collections.deque()
         self.last_action: m.ActionCommand | None = None
         self.last_command_s: float | None = None
         self.pub_action = svc.publisher(topic("cmd/action"))
         self.pub_vel = svc.publisher(topic("cmd/vel"))
-        svc.subscribe(topic("map/semantic"), lambda msg: self._joined(self.joiner.add("map", msg)))
+        if cfg.map_input == "delta":
+            svc.subscribe(map_topic, self.on_delta, latest=False, queue_length=DELTA_BUFFER)
+        else:
+            svc.subscribe(map_topic, lambda msg: self._joined(self.joiner.add("map", msg)))
         svc.subscribe(
             topic("goal/long_term"), lambda msg: self._joined(self.joiner.add("goal", msg))
         )
+
+    def on_delta(self, msg: m.SemanticMapDelta) -> None:
+        self.deltas.append(msg)
+        while len(self.deltas) > DELTA_BUFFER:
+            self.deltas.popleft()
+        self._joined(self.joiner.add("map", msg))
+
+    def _snapshot(self, msg: MapMessage, target: str) -> MapSnapshot | None:
+        """The map of ``msg``'s frame: every buffered delta up to it applied in order."""
+        if isinstance(msg, m.SemanticMap):
+            return MapSnapshot.from_message(msg, only=goal_channels(target))
+        upto = (msg.map_stamp_ns, msg.update)
+        while self.deltas and (self.deltas[0].map_stamp_ns, self.deltas[0].update) <= upto:
+            self.maps.take(self.deltas.popleft(), self.fetch_keyframe)
+        if not self.maps.holds(msg) and self.maps.take(msg, self.fetch_keyframe) != Applied.APPLIED:
+            return None  # the map has moved past this frame (a resync brought a newer one)
+        return self.maps.snapshot()
 
     def _joined(self, joined) -> None:
         if joined is None:
@@ -66,9 +105,12 @@ class PlannerService:
         if event == JoinEvent.NEW_EPISODE:
             self.stage.reset()
             self.velocity.reset()
-        map_msg: m.SemanticMap = parts["map"]
+        map_msg: MapMessage = parts["map"]
         goal: m.LongTermGoal = parts["goal"]
-        snapshot = MapSnapshot.from_message(map_msg, only=goal_channels(goal.target))
+        snapshot = self._snapshot(map_msg, goal.target)
+        if snapshot is None:
+            self.svc.note_dropped(self.map_topic)
+            return
         if self.cfg.command_mode == "velocity":
             # SemExp's collision rule reads a forward step that moved under 0.2 m as a bump; a
             # base under velocity control moves a few cm per frame, which that rule would take

@@ -25,7 +25,7 @@ from collections.abc import Mapping
 from types import MappingProxyType
 from typing import Any
 
-from lrognav.topics import ALIVE, ROOT, SIM_RESET, STATS, topic
+from lrognav.topics import ALIVE, MAP_KEYFRAME, ROOT, SIM_RESET, STATS, topic
 
 # identity (certificate CN) -> topic names it may put. The planner alone commands the base;
 # the ROS 2 bridge's /cmd_vel teleop is deliberately not here: a second commander on cmd/* is
@@ -38,7 +38,7 @@ PUBLISHES: Mapping[str, tuple[str, ...]] = MappingProxyType(
         "kobuki": ("sensor/odom", "sensor/base", "sensor/base_event"),
         "perception": ("perception/semantic",),
         "room_clip": ("perception/room",),
-        "mapper": ("map/semantic",),
+        "mapper": ("map/semantic", "map/delta"),
         "goal_predictor": ("goal/long_term", "goal/potentials"),
         "planner": ("cmd/action", "cmd/vel"),
         "recorder": (),
@@ -47,10 +47,17 @@ PUBLISHES: Mapping[str, tuple[str, ...]] = MappingProxyType(
     }
 )
 # Request/response endpoints: identity -> (queryables it may declare, endpoints it may ask).
+# The mapper answers the whole map to a consumer that missed a delta (lrognav.mapping.delta).
 QUERYABLES: Mapping[str, tuple[str, ...]] = MappingProxyType(
-    {"sim": (SIM_RESET,), "camera": (SIM_RESET,)}
+    {"sim": (SIM_RESET,), "camera": (SIM_RESET,), "mapper": (MAP_KEYFRAME,)}
 )
-ASKS: Mapping[str, tuple[str, ...]] = MappingProxyType({"operator": (SIM_RESET,)})
+ASKS: Mapping[str, tuple[str, ...]] = MappingProxyType(
+    {
+        "operator": (SIM_RESET,),
+        "goal_predictor": (MAP_KEYFRAME,),
+        "planner": (MAP_KEYFRAME,),
+    }
+)
 
 
 def any_robot(name: str) -> str:

@@ -328,6 +328,64 @@ class SemanticMap(Message):
         return self
 
 
+class SemanticMapDelta(Message):
+    """What changed in the mapper's map with one frame (``map/delta``), or all of it (a keyframe).
+
+    The map itself is :class:`SemanticMap`'s: same header, uint8 channels. ``values`` are the new
+    contents of channels ``changed`` in the window ``[row0 : row0 + h, col0 : col0 + w]``
+    (``h, w = values.shape[1:]``); every other cell keeps its value. A receiver applies update
+    ``n`` only on top of update ``n - 1`` of the same map (``map_stamp_ns``: the stamp of the
+    frame the map was started with; a new episode is a new map), or takes a keyframe
+    (``keyframe``: all channels, the whole map) whatever it holds. Anything else is a gap: the
+    receiver must not guess, it asks the mapper's ``map/keyframe`` queryable for the whole map
+    (see :mod:`lrognav.mapping.delta`). A repeat of the update it holds changes nothing (a
+    resent frame).
+    """
+
+    SCHEMA: ClassVar[str] = "SemanticMapDelta"
+    VERSION: ClassVar[int] = 1
+
+    map_stamp_ns: int = Field(ge=0)
+    update: int = Field(ge=0)
+    keyframe: bool
+    map_shape: tuple[int, int, int]  # channels, rows, cols of the whole map
+    channel_names: tuple[str, ...]
+    row0: int = Field(ge=0)
+    col0: int = Field(ge=0)
+    changed: tuple[int, ...]
+    values: MapStack
+    resolution_m: float = Field(gt=0)
+    origin_x_m: float
+    origin_y_m: float
+    agent_pose: Pose2D
+    agent_row: int
+    agent_col: int
+
+    @model_validator(mode="after")
+    def _window(self) -> SemanticMapDelta:
+        n, rows, cols = self.map_shape
+        if min(self.map_shape) < 1 or len(self.channel_names) != n:
+            raise ValueError(f"map_shape {self.map_shape} with {len(self.channel_names)} names")
+        if self.values.dtype != np.uint8:
+            raise ValueError(f"values must be uint8 (value x 255), got {self.values.dtype}")
+        if len(set(self.changed)) != len(self.changed) or not all(0 <= c < n for c in self.changed):
+            raise ValueError(
+                f"changed {self.changed}: channel indices must be unique, in 0..{n - 1}"
+            )
+        k, h, w = self.values.shape
+        if k != len(self.changed):
+            raise ValueError(f"{k} value planes for {len(self.changed)} changed channels")
+        if self.row0 + h > rows or self.col0 + w > cols:
+            raise ValueError(
+                f"window {h}x{w} at ({self.row0}, {self.col0}) leaves the {rows}x{cols} map"
+            )
+        if self.keyframe and (k, h, w) != self.map_shape:
+            raise ValueError(f"a keyframe holds the whole map {self.map_shape}, got {(k, h, w)}")
+        if self.keyframe and self.changed != tuple(range(n)):
+            raise ValueError("a keyframe lists every channel in order")
+        return self
+
+
 class Potentials(Message):
     """Potential maps the goal predictor chose its goal from (for monitoring and analysis)."""
 
@@ -551,6 +609,7 @@ MESSAGE_TYPES: tuple[type[Message], ...] = (
     SemanticFrame,
     RoomBelief,
     SemanticMap,
+    SemanticMapDelta,
     Potentials,
     LongTermGoalV1,
     LongTermGoal,

@@ -107,6 +107,16 @@ TOPICS: tuple[Topic, ...] = (
         per_frame=True,
     ),
     Topic(
+        "map/delta",
+        m.SemanticMapDelta,
+        10.0,
+        "what each frame changed in the semantic map, with periodic keyframes "
+        "(the stack's map input; the whole map on map/keyframe)",
+        codecs={"values": _ZLIB},
+        large=True,
+        per_frame=True,
+    ),
+    Topic(
         "goal/potentials",
         m.Potentials,
         None,
@@ -138,6 +148,7 @@ TOPICS: tuple[Topic, ...] = (
 
 # Request/response endpoints (queryables), named here so nothing else spells them.
 SIM_RESET = "sim/reset"  # SimReset -> SimResetReply
+MAP_KEYFRAME = "map/keyframe"  # (empty) -> SemanticMapDelta keyframe of the mapper's current map
 
 _BY_NAME: Mapping[str, Topic] = MappingProxyType({t.name: t for t in TOPICS})
 

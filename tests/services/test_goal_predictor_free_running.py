@@ -36,7 +36,11 @@ def _map(seq: int, stamp_ns: int) -> m.SemanticMap:
 @pytest.fixture
 def predictor(router, port):
     # INFO: the test reads its task lines
-    with running_service(port, "goal_predictor", env={"LROGNAV_LOG_LEVEL": "INFO"}) as running:
+    with running_service(
+        port,
+        "goal_predictor",
+        env={"LROGNAV_LOG_LEVEL": "INFO", "LROGNAV_GOAL_PREDICTOR_MAP_INPUT": "full"},
+    ) as running:
         yield running
 
 

@@ -61,7 +61,7 @@ def test_lrognav_publishes_its_goal_and_four_potentials(router, port, tmp_path):
         "o2r": peak("o2r", (20, 20), 1.0, channel=t),
     }
     path = write_model(tmp_path / "lrognav.onnx", "lrognav", values)
-    cfg = GoalPredictorConfig(method="lrognav", model_path=str(path), threads=1)
+    cfg = GoalPredictorConfig(method="lrognav", model_path=str(path), threads=1, map_input="full")
     with (
         Service("goal_predictor", client_config(port), cfg) as svc,
         Bus(client_config(port)) as bus,
@@ -90,6 +90,7 @@ def test_a_missing_model_runs_fbe_and_every_goal_says_why(router, port, tmp_path
     env = {
         "LROGNAV_GOAL_PREDICTOR_METHOD": "lrognav",
         "LROGNAV_GOAL_PREDICTOR_MODEL_PATH": str(missing),
+        "LROGNAV_GOAL_PREDICTOR_MAP_INPUT": "full",
     }
     with running_service(port, "goal_predictor", env=env) as (bus, out):
         listener = _Listener(bus)

@@ -42,7 +42,9 @@ def _run(port, cfg, body) -> None:  # noqa: ANN001
 
 def test_a_map_is_decided_with_the_belief_of_its_own_frame(router, port, tmp_path):
     path = write_model(tmp_path / "lrognav.onnx", "lrognav", room_sensitive=True)
-    cfg = GoalPredictorConfig(method="lrognav", model_path=str(path), threads=1, room_wait_s=30.0)
+    cfg = GoalPredictorConfig(
+        method="lrognav", model_path=str(path), threads=1, room_wait_s=30.0, map_input="full"
+    )
     own = belief_message([(4, 0.6), (2, 0.3), (7, 0.1)], seq=0, stamp_ns=1000, backend="gt")
     other = belief_message([(1, 0.9)], seq=1, stamp_ns=999, backend="gt")
     goals: list[m.LongTermGoal] = []
@@ -77,7 +79,9 @@ def test_a_map_is_decided_with_the_belief_of_its_own_frame(router, port, tmp_pat
 
 def test_without_a_room_service_a_map_goes_on_after_room_wait_s(router, port, tmp_path):
     path = write_model(tmp_path / "lrognav.onnx", "lrognav", room_sensitive=True)
-    cfg = GoalPredictorConfig(method="lrognav", model_path=str(path), threads=1, room_wait_s=0.3)
+    cfg = GoalPredictorConfig(
+        method="lrognav", model_path=str(path), threads=1, room_wait_s=0.3, map_input="full"
+    )
     goals: list[tuple[float, m.LongTermGoal]] = []
 
     def body(bus: Bus) -> None:
@@ -97,7 +101,12 @@ def test_without_a_room_service_a_map_goes_on_after_room_wait_s(router, port, tm
 def test_free_running_decides_at_once_with_the_latest_belief(router, port, tmp_path):
     path = write_model(tmp_path / "lrognav.onnx", "lrognav", room_sensitive=True)
     cfg = GoalPredictorConfig(
-        method="lrognav", model_path=str(path), threads=1, lockstep=False, room_wait_s=30.0
+        method="lrognav",
+        model_path=str(path),
+        threads=1,
+        lockstep=False,
+        room_wait_s=30.0,
+        map_input="full",
     )
     goals: list[m.LongTermGoal] = []
 

@@ -35,11 +35,12 @@ def test_a_goal_predictor_started_mid_episode_answers_every_map(router, port):
     """A restarted goal predictor never sees frame 0 of the running episode; it must reset its
     policy on the first map of that episode's task instead of failing on every map."""
     goals: list[m.LongTermGoal] = []
+    cfg = GoalPredictorConfig(map_input="full")  # whole maps, as an external mapper sends them
     with (
-        Service("goal_predictor", client_config(port), GoalPredictorConfig()) as svc,
+        Service("goal_predictor", client_config(port), cfg) as svc,
         Bus(client_config(port)) as bus,
     ):
-        GoalPredictorService(GoalPredictorConfig(), svc)
+        GoalPredictorService(cfg, svc)
         spin = threading.Thread(target=svc.spin)
         spin.start()
         bus.subscribe(topic("goal/long_term"), lambda g, _raw: goals.append(g))

@@ -88,8 +88,9 @@ def test_a_burst_of_frames_keeps_the_mapper_bounded_and_every_drop_counted(route
         proc.terminate()
         proc.wait(timeout=30)
     ins = {t.key.rsplit("/", 2)[-2] + "/" + t.key.rsplit("/", 1)[-1]: t for t in stats.topics if t.direction == m.Direction.IN}  # fmt: skip
-    (out,) = [t for t in stats.topics if t.direction == m.Direction.OUT]
-    mapped = out.messages
+    outs = {t.key.rsplit("/", 1)[-1]: t for t in stats.topics if t.direction == m.Direction.OUT}
+    mapped = outs["delta"].messages  # every mapped frame sends its delta
+    assert outs["semantic"].messages <= mapped  # and its whole map, while this test subscribes
     assert 0 < mapped < n  # a real burst: it could not map them all
     for name in ("sensor/rgbd", "perception/semantic"):
         t = ins[name]

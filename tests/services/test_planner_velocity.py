@@ -65,7 +65,9 @@ def _goal(msg: m.SemanticMap, x_m: float, found: bool) -> m.LongTermGoal:
 
 @pytest.fixture
 def planner(router, port):
-    with running_service(port, "planner", "--command-mode", "velocity") as running:
+    with running_service(
+        port, "planner", "--command-mode", "velocity", "--map-input", "full"
+    ) as running:
         yield running
 
 

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import collections
 import concurrent.futures
+import ctypes
 import logging
 import os
 import queue
@@ -265,6 +266,16 @@ class Service:
                 return
         raise KeyError(f"service {self.name} does not subscribe {key}")
 
+    def pending(self, topic: Topic) -> int:
+        """Messages of ``topic`` received and not yet handled (a handler that must see every
+        message, map deltas, can still act on the newest only)."""
+        key = topic.key(self.bus_config.robot)
+        for sub in self._subs:
+            if sub.key == key:
+                with sub.lock:
+                    return len(sub.pending)
+        raise KeyError(f"service {self.name} does not subscribe {key}")
+
     def every(self, period_s: float, fn: Callable[[], None]) -> None:
         """Call ``fn()`` on the spin thread every ``period_s`` (first call one period from now)."""
         if period_s <= 0:
@@ -407,6 +418,18 @@ def service_main(
     except (BusError, ValueError) as exc:
         print(f"{name}: {exc}", file=sys.stderr)
         return 1
+
+
+def release_freed_memory() -> None:
+    """Hand memory that was freed back to the system (glibc's ``malloc_trim``; no-op elsewhere).
+
+    A service that swaps a large working set (the sim loading another house) otherwise keeps
+    the freed pages of the old one in its heap: its resident set then follows the largest house
+    it ever loaded, which a soak cannot tell from a leak."""
+    try:
+        ctypes.CDLL("libc.so.6").malloc_trim(0)
+    except (OSError, AttributeError):
+        pass
 
 
 def configure_logging(level: str | None = None) -> None:
