@@ -1,14 +1,18 @@
 """Pipeline benchmark: the time of one agent step, in process and through the services.
 
-The same episodes (procedural houses, FBE, 160x120 frames) run twice in one invocation:
+The same episodes (procedural houses, FBE, 160x120 frames, a goal decided every step) run both
+ways in one invocation, ``--rounds`` times, alternating, so both see the same load:
 1. in process: the simulator step (render + motion), perception (gt), the map update, the goal
-   policy and the planner, each timed;
-2. distributed: the five services over Zenoh (client -> Python router -> client, shared memory,
-   no compression, as ``lrognav up`` runs them), timed per step end to end, with each
-   service's handler time read from its stats queryable; transport is what is left.
-Both share this machine's cores with each other's processes. Read the ratios.
+   policy and the planner, each timed; the step is perception to the simulator's next frame;
+2. distributed: the services over Zenoh (client -> Python router -> client, shared memory, no
+   compression, as ``lrognav up`` runs them; the map travels as ``map/delta``). The step is the
+   time between consecutive ``cmd/action`` arrivals (action n to action n + 1: the sim's step
+   and render, perception, mapping, the goal and the plan), so episode resets count neither way.
+   Each service's handler time comes from its stats queryable, its CPU time from /proc.
+On a shared machine the load changes from minute to minute: read the per-round ratios and
+their median.
 
-    python benchmarks/pipeline.py [--episodes 3] [--max-steps 120]
+    python benchmarks/pipeline.py [--episodes 3] [--max-steps 120] [--rounds 2]
 """
 
 from __future__ import annotations
@@ -18,6 +22,7 @@ import os
 import socket
 import statistics
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -49,7 +54,8 @@ def in_process(jobs, cfg) -> dict:  # noqa: ANN001
                 agent.mapping = MappingStage(mapper_config_for_frame(frame, cfg.map_size_cells))
                 agent.mapping.reset(frame.pose)
                 while not obs.done:
-                    frame = sim.frame(obs)
+                    t_frame = time.perf_counter()
+                    frame = sim.frame(obs)  # the sim service builds it too
                     t0 = time.perf_counter()
                     labels = agent.segmenter.segment(frame)
                     t1 = time.perf_counter()
@@ -65,11 +71,11 @@ def in_process(jobs, cfg) -> dict:  # noqa: ANN001
                     t5 = time.perf_counter()
                     for k, dt in zip(
                         ("perception", "map", "goal", "plan", "sim"),
-                        (t1 - t0, t2 - t1, t3 - t2, t4 - t3, t5 - t4),
+                        (t1 - t0, t2 - t1, t3 - t2, t4 - t3, t5 - t4 + t0 - t_frame),
                         strict=True,
                     ):
                         t[k].append(dt)
-                    t["agent"].append(t5 - t0)
+                    t["agent"].append(t5 - t_frame)
                     steps += 1
     return {
         "steps": steps,
@@ -78,8 +84,18 @@ def in_process(jobs, cfg) -> dict:  # noqa: ANN001
     }
 
 
+def _cpu_s(pid: int) -> float | None:
+    """User + system CPU seconds of a live process (None once it is gone)."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return None
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
 def distributed(jobs, cfg) -> dict:  # noqa: ANN001
     from lrognav.tools.eval_distributed import evaluate_distributed
+    from lrognav.topics import topic
     from lrognav.transport.service import fetch_stats
 
     with socket.socket() as s:
@@ -87,7 +103,8 @@ def distributed(jobs, cfg) -> dict:  # noqa: ANN001
         port = s.getsockname()[1]
     listen = f"tcp/127.0.0.1:{port}"
     rows = []
-    stats_box = {}
+    stats_box: dict = {}
+    arrivals: list[tuple[float, int]] = []  # (perf_counter, seq) of each first cmd/action
 
     def take(new):  # noqa: ANN001, ANN202
         rows.extend(new)
@@ -98,8 +115,19 @@ def distributed(jobs, cfg) -> dict:  # noqa: ANN001
     original = ed._run_one
 
     def run_one(bus, watch, job, index, robot, done, timeout_s):  # noqa: ANN001, ANN202
+        if "sub" not in stats_box:
+            seen: set[tuple[int, int]] = set()
+
+            def on_action(a, _raw):  # noqa: ANN001, ANN202
+                if (a.seq, a.stamp_ns) not in seen:  # a resent frame's action counts once
+                    seen.add((a.seq, a.stamp_ns))
+                    arrivals.append((time.perf_counter(), a.seq))
+
+            stats_box["sub"] = bus.subscribe(topic("cmd/action"), on_action)
+        arrivals.append((time.perf_counter(), -1))  # an episode boundary
         row = original(bus, watch, job, index, robot, done, timeout_s)
         stats_box["stats"] = fetch_stats(bus, robot)
+        stats_box["cpu"] = {st.service: _cpu_s(st.pid) for st in stats_box["stats"]}
         return row
 
     ed._run_one = run_one
@@ -110,18 +138,27 @@ def distributed(jobs, cfg) -> dict:  # noqa: ANN001
     finally:
         ed._run_one = original
     steps = sum(r.steps for r in rows)
-    episode_s = sum(r.wall_s for r in rows)
+    intervals = [
+        b[0] - a[0]
+        for a, b in zip(arrivals, arrivals[1:], strict=False)
+        if a[1] >= 0 and b[1] == a[1] + 1
+    ]
     handler = {}
     for st in stats_box.get("stats", []):
         total = sum(
             t.handler_time_mean_ms * t.messages for t in st.topics if t.direction.value == "in"
         )
         handler[st.service] = total / max(steps, 1)
+    cpu = {k: 1e3 * v / max(steps, 1) for k, v in stats_box.get("cpu", {}).items() if v}
     return {
         "steps": steps,
-        "step_ms": 1e3 * episode_s / max(steps, 1),
+        "step_ms": 1e3 * float(np.mean(intervals)),
+        "step_median_ms": 1e3 * statistics.median(intervals),
+        "intervals": len(intervals),
+        "episode_ms": 1e3 * sum(r.wall_s for r in rows) / max(steps, 1),
         "wall_s": wall,
         "handler_ms_per_step": handler,
+        "cpu_ms_per_step": cpu,
         "rows": rows,
     }
 
@@ -132,6 +169,7 @@ def main() -> None:
     )
     ap.add_argument("--episodes", type=int, default=3, help="episodes (procedural house 1)")
     ap.add_argument("--max-steps", type=int, default=120)
+    ap.add_argument("--rounds", type=int, default=2, help="in process, distributed, alternating")
     args = ap.parse_args()
     os.environ.setdefault("MUJOCO_GL", "egl")
     from lrognav.evaluation import EvalConfig, HouseJob
@@ -144,29 +182,48 @@ def main() -> None:
             "procedural:1", tuple(range(args.episodes)), n_sampled=max(5, args.episodes), seed=0
         )
     ]
-    a = in_process(jobs, cfg)
-    b = distributed(jobs, cfg)
     print(
-        f"\npipeline benchmark: FBE, 160x120, procedural house 1, {args.episodes} episodes, {os.cpu_count()} cores shared"
+        f"pipeline benchmark: FBE, 160x120, procedural house 1, {args.episodes} episodes, "
+        f"{args.rounds} rounds, {os.cpu_count()} cores shared (load {os.getloadavg()[0]:.1f})"
     )
-    print(f"\nin process ({a['steps']} steps): mean ms per step")
-    for k in ("sim", "perception", "map", "goal", "plan"):
-        print(f"  {k:<11} {a[k]:7.2f}")
+    ratios, medians = [], []
+    for r in range(args.rounds):
+        a = in_process(jobs, cfg)
+        b = distributed(jobs, cfg)
+        print(f"\nround {r + 1}: in process ({a['steps']} steps): mean ms per step")
+        for k in ("sim", "perception", "map", "goal", "plan"):
+            print(f"  {k:<11} {a[k]:7.2f}")
+        print(
+            f"  {'total':<11} {a['agent']:7.2f}   (median {a['step_median_ms']:.2f}; "
+            f"{1e3 / a['agent']:.1f} steps/s)"
+        )
+        print(
+            f"distributed ({b['steps']} steps, {b['intervals']} action-to-action intervals): "
+            f"{b['step_ms']:.2f} ms per step (median {b['step_median_ms']:.2f}; "
+            f"{1e3 / b['step_ms']:.1f} steps/s; {b['episode_ms']:.2f} with the resets)"
+        )
+        handled = 0.0
+        for svc, ms in sorted(b["handler_ms_per_step"].items()):
+            cpu = b["cpu_ms_per_step"].get(svc)
+            cpu_text = f", process CPU {cpu:7.2f}" if cpu is not None else ""
+            print(f"  {svc:<15} handlers {ms:7.2f} ms/step{cpu_text}")
+            handled += ms
+        print(f"  transport and waiting (the rest) {b['step_ms'] - handled:7.2f} ms/step")
+        ratio = b["step_ms"] / a["agent"]
+        ratios.append(ratio)
+        medians.append(b["step_median_ms"] / a["step_median_ms"])
+        same = all(row.steps > 0 for row in b["rows"])
+        print(
+            f"ratio distributed / in-process step: mean {ratio:.2f}, median {medians[-1]:.2f}; "
+            f"episodes completed distributed: {len(b['rows'])} ({'ok' if same else 'check'})"
+        )
     print(
-        f"  {'total':<11} {a['agent']:7.2f}   (median {a['step_median_ms']:.2f}; {1e3 / a['agent']:.1f} steps/s)"
+        f"\nratio over {args.rounds} rounds: mean-step ratios "
+        + ", ".join(f"{x:.2f}" for x in ratios)
+        + f" (median {statistics.median(ratios):.2f}); median-step ratios "
+        + ", ".join(f"{x:.2f}" for x in medians)
+        + f" (median {statistics.median(medians):.2f})"
     )
-    print(
-        f"\ndistributed ({b['steps']} steps): {b['step_ms']:.2f} ms per step end to end ({1e3 / b['step_ms']:.1f} steps/s)"
-    )
-    handled = 0.0
-    for svc, ms in sorted(b["handler_ms_per_step"].items()):
-        print(f"  {svc:<15} handlers {ms:7.2f} ms/step")
-        handled += ms
-    # The sim's handler is its action handler: the step, the render and the publishing.
-    print(f"  transport (the rest)    {b['step_ms'] - handled:7.2f} ms/step")
-    print(f"\nratio distributed / in-process step: {b['step_ms'] / a['agent']:.2f}")
-    same = all(r.steps > 0 for r in b["rows"])
-    print(f"episodes completed distributed: {len(b['rows'])} ({'ok' if same else 'check'})")
 
 
 if __name__ == "__main__":
