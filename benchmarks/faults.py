@@ -260,15 +260,8 @@ def _one_fault(
     os.kill(old_pid, FAULTS[fault])
     recovery_s = None
     note = []
-    if service == "sim":
-        # The world's state (pose, step, path) dies with the sim process: once a new sim is up,
-        # the episode's driver starts the episode again, as `lrognav eval` would.
-        while time.monotonic() < deadline and (child.proc is None or child.proc.pid == old_pid):
-            time.sleep(0.05)
-        _wait_alive(bus, ROBOT, ("sim",), 120)
-        ep.start(_reset(bus, house, episode_index))
-        step_at_fault = 0
-        note.append("episode started again from step 0")
+    # A restarted sim resumes the episode at the step it was killed in (its state file, which
+    # `lrognav up --restart` gives it), so every service's row reads the same way.
     while time.monotonic() < deadline:
         with ep.lock:
             progressed = [t for t, s in ep.step_times if t > t_fault and s >= step_at_fault + 2]

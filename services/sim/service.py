@@ -9,6 +9,11 @@ Lock-step mode (evaluation): frame n is published, and only an action carrying `
 the agent; the next frame is n + 1. An action for any other frame is counted and ignored, and a
 frame nobody answered is sent again after ``resend_after_s`` (map fusion is a max, so a repeat
 changes nothing downstream), which makes the start order of the services irrelevant.
+A restarted sim resumes its episode (``state_file``, which ``lrognav up --restart`` sets): after
+every step it writes the episode's reset request, the actions taken and the stamp of the frame it
+shows; a new process replays those actions in the same deterministic world (the odometry noise is
+seeded per episode) and shows that frame again with its original stamp, so the services take it
+for a resent frame and answer it as before, and the episode goes on as if nothing had happened.
 Free-running mode (robot-like): the world advances every 1 / ``rate_hz`` seconds with the
 latest velocity command (zero after ``cmd_timeout_s``, as a real base's watchdog) or the latest
 discrete action, and publishes a frame each tick.
@@ -17,6 +22,7 @@ discrete action, and publishes a frame each tick.
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import os
 import sys
@@ -29,7 +35,7 @@ from lrognav import messages as m
 from lrognav.config import BusConfig, load_config
 from lrognav.topics import SIM_RESET, query_key, topic
 from lrognav.transport.bus import BusError
-from lrognav.transport.service import Service, configure_logging
+from lrognav.transport.service import Service, configure_logging, release_freed_memory
 from lrognav.world.episode_source import EpisodeSourceConfig, load_house_episodes, pick_episode
 from lrognav.world.episodes import Episode
 from lrognav.world.house import House
@@ -53,11 +59,18 @@ class SimConfig(EpisodeSourceConfig):
     resend_after_s: float = field(
         default=2.0, metadata={"help": "lock-step: resend an unanswered frame, s"}
     )
+    state_file: Path | None = field(
+        default=None,
+        metadata={"help": "keep the running episode here, so a restarted sim resumes it"},
+    )
 
     def __post_init__(self) -> None:
         super().__post_init__()
         if self.rate_hz <= 0 or self.resend_after_s <= 0 or self.cmd_timeout_s <= 0:
             raise ValueError("rate_hz, resend_after_s and cmd_timeout_s must be positive")
+
+
+STATE_VERSION = 1
 
 
 class SimService:
@@ -86,6 +99,11 @@ class SimService:
         self.ignored_actions = 0
         self.velocity: tuple[float, float, float] | None = None  # linear, angular, when
         self.pending_action: m.DiscreteAction | None = None
+        # What the state file holds: the episode's reset, and every motion since ("a", action)
+        # or ("v", linear, angular, dt), replayed by a restarted sim.
+        self.house_spec: str | None = None  # what load() was given (house.name differs)
+        self.reset_request: dict | None = None
+        self.motions: list[list] = []
         self._pub_rgbd = svc.publisher(topic("sensor/rgbd"))
         self._pub_odom = svc.publisher(topic("sensor/odom"))
         self._pub_labels = svc.publisher(topic("sim/semantic"))
@@ -111,6 +129,8 @@ class SimService:
     def load(self, spec: str) -> None:
         house, episodes = load_house_episodes(self.cfg, spec, self._data_dir())
         self.house, self.episodes = house, episodes
+        self.house_spec = spec
+        release_freed_memory()
         self.svc.log.info(
             "house %s: %.1f m2 navigable, %d episodes",
             house.name,
@@ -119,7 +139,11 @@ class SimService:
         )
 
     def reset(self, request: m.SimReset) -> m.SimResetReply:
-        if request.house and (self.house is None or request.house != self.house.name):
+        # A reset names the house by its spec (procedural:1), the house calls itself by its
+        # name (procedural-1): either means "this house", which stays loaded.
+        if request.house and (
+            self.house is None or request.house not in (self.house_spec, self.house.name)
+        ):
             self.load(request.house)
         elif self.house is None:
             self.load(self.cfg.house)
@@ -133,6 +157,12 @@ class SimService:
         self.frame_stamp = None
         self.velocity = None
         self.pending_action = None
+        self.reset_request = {
+            "house": self.house_spec,
+            "target": request.target,
+            "episode_index": request.episode_index,
+        }
+        self.motions = []
         reply = m.SimResetReply(
             episode_id=self.episode_id,
             house=self.house.name,
@@ -150,6 +180,7 @@ class SimService:
         # The task goal carries frame 0's stamp, so services can tell which episode it belongs to.
         self.frame_stamp = (0, time.time_ns())
         self.episode_stamp = self.frame_stamp[1]
+        self.save_state()
         self.publish_task()
         self.publish_status()
         self.publish_frame()
@@ -241,11 +272,16 @@ class SimService:
 
     def _apply(self, action: m.DiscreteAction) -> None:
         self.obs = self.sim.step(action)
+        self.motions.append(["a", int(action)])
         self.frame_seq += 1
         self._after_step()
 
     def _after_step(self) -> None:
         assert self.obs is not None
+        # The next frame's stamp is fixed before it is saved: a sim restarted after this shows
+        # the frame with this stamp, which downstream takes for a resend if it saw it already.
+        self.frame_stamp = (self.frame_seq, time.time_ns())
+        self.save_state()
         self.publish_status()
         if self.obs.done:
             r = self.obs.result
@@ -279,8 +315,97 @@ class SimService:
         ):
             linear, angular = self.velocity[0], self.velocity[1]
         self.obs = self.sim.step_velocity(linear, angular, 1.0 / self.cfg.rate_hz)
+        self.motions.append(["v", linear, angular, 1.0 / self.cfg.rate_hz])
         self.frame_seq += 1
         self._after_step()
+
+    # ---- surviving a restart ---------------------------------------------------------------
+    def save_state(self) -> None:
+        """Write the episode so far (atomically: a crash leaves the old file or the new one)."""
+        path = self.cfg.state_file
+        if path is None or self.reset_request is None or self.frame_stamp is None:
+            return
+        state = {
+            "version": STATE_VERSION,
+            "reset": self.reset_request,
+            "episode_id": self.episode_id,
+            "episode_stamp_ns": self.episode_stamp,
+            "frame": list(self.frame_stamp),
+            "motions": self.motions,
+        }
+        tmp = path.with_name(path.name + ".tmp")
+        tmp.write_text(json.dumps(state))
+        os.replace(tmp, path)
+
+    def resume(self) -> bool:
+        """Resume the episode in ``state_file``: replay its motions, show its frame again.
+        False (and a fresh start) when there is none or it cannot be read."""
+        path = self.cfg.state_file
+        if path is None or not path.is_file():
+            return False
+        try:
+            state = json.loads(path.read_text())
+            if state.get("version") != STATE_VERSION:
+                raise ValueError(f"state version {state.get('version')!r}")
+            request = m.SimReset(**state["reset"])
+            motions = [list(x) for x in state["motions"]]
+            seq, stamp = (int(v) for v in state["frame"])
+            episode_stamp = int(state["episode_stamp_ns"])
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            self.svc.log.warning("cannot resume from %s (%s): starting afresh", path, exc)
+            return False
+        if seq != len(motions):
+            self.svc.log.warning(
+                "cannot resume from %s: frame %d after %d motions", path, seq, len(motions)
+            )
+            return False
+        t0 = time.monotonic()
+        try:
+            if self.house is None or request.house != self.house_spec:
+                self.load(request.house)
+        except (ValueError, FileNotFoundError) as exc:
+            self.svc.log.warning("cannot resume from %s (%s): starting afresh", path, exc)
+            return False
+        assert self.house is not None
+        episode = pick_episode(
+            self.cfg, self.house, self.episodes, request.target, request.episode_index
+        )
+        obs = self.sim.reset(self.house, episode)
+        for motion in motions:
+            if obs.done:
+                break
+            if motion[0] == "a":
+                obs = self.sim.step(m.DiscreteAction(motion[1]))
+            else:
+                obs = self.sim.step_velocity(float(motion[1]), float(motion[2]), float(motion[3]))
+        self.obs, self.episode = obs, episode
+        self.reset_request = state["reset"]
+        self.motions = motions
+        self.frame_seq = seq
+        self.frame_stamp = (seq, stamp)
+        self.episode_stamp = episode_stamp
+        if self.episode_id != state.get("episode_id"):
+            self.svc.log.warning(
+                "state file %s names episode %s, the house gives %s: starting afresh",
+                path,
+                state.get("episode_id"),
+                self.episode_id,
+            )
+            self.obs = self.episode = None
+            self.reset_request = None
+            return False
+        self.svc.log.warning(
+            "resumed episode %s at step %d (%d motions replayed in %.1f s)",
+            self.episode_id,
+            obs.step,
+            len(motions),
+            time.monotonic() - t0,
+        )
+        self.publish_task()
+        self.publish_status()
+        if not obs.done:
+            self.publish_frame()
+        return True
 
     def resend_if_stale(self) -> None:
         if (
@@ -297,9 +422,10 @@ def run(cfg: SimConfig, bus_cfg: BusConfig, *, signals: bool = True) -> int:
             svc.install_signal_handlers()
         sim = SimService(cfg, svc)
         try:
-            sim.load(cfg.house)
-            if cfg.autostart:
-                sim.reset(m.SimReset())
+            if not sim.resume():
+                sim.load(cfg.house)
+                if cfg.autostart:
+                    sim.reset(m.SimReset())
             svc.spin()
         finally:
             sim.sim.close()

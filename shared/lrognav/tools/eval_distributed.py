@@ -133,7 +133,14 @@ def _run_one(
 ) -> EpisodeRow | None:  # noqa: ANN001
     t0 = time.perf_counter()
     request = m.SimReset(house=job.house_spec, episode_index=index)
-    replies = bus.get(query_key(robot, SIM_RESET), codec.encode(request), timeout_s=120)
+    deadline = time.monotonic() + 120
+    while True:
+        replies = bus.get(query_key(robot, SIM_RESET), codec.encode(request), timeout_s=120)
+        if replies or time.monotonic() > deadline:
+            break
+        # No reply at all: the sim's token is up but its reset queryable not yet (a slow start,
+        # or a sim restarting); ask again rather than fail the run.
+        time.sleep(0.5)
     if not replies or not replies[0][3]:
         reason = replies[0][1].decode(errors="replace") if replies else "no reply"
         raise RuntimeError(f"sim refused {job.house_spec} episode {index}: {reason}")
