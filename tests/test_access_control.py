@@ -16,13 +16,14 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 import zenoh
 
 from lrognav import messages as m
 from lrognav.access import PUBLISHES, access_control
 from lrognav.config import BusConfig
-from lrognav.topics import topic
+from lrognav.topics import alive_key, alive_pattern, topic
 from lrognav.transport.bus import Bus, BusError
 from tests.bus.helpers import ROOT, LineReader, child_env, wait_for
 
@@ -236,3 +237,51 @@ def test_deploy_readme_says_who_may_publish_what():
             rows[match.group(1)] = set(re.findall(r"`([a-z_]+/[a-z_]+)`", match.group(2)))
     for identity, names in PUBLISHES.items():
         assert rows.get(identity) == set(names), f"deploy/README.md row for {identity}"
+
+
+@needs_openssl
+def test_lrognav_up_connects_each_service_with_its_own_certificate(tmp_path, port):
+    """``lrognav up --tls-dir``: behind the TLS + ACL router, the perception service it starts
+    connects as ``perception`` (its token and its puts pass the router's list); without its own
+    certificate it could not connect to a TLS-only router at all."""
+    certs = _certs(tmp_path, [*PUBLISHES, "router"])
+    conf = tmp_path / "router.json5"
+    conf.write_text(DEPLOY_ACL.read_text().replace("/etc/zenoh/certs", str(certs)))
+    env = {**child_env(port), "LROGNAV_ZENOH_CONFIG": str(conf), "LROGNAV_PERCEPTION_BACKEND": "gt"}
+    args = ["up", "--listen", f"tls/localhost:{port}", "--tls-dir", str(certs), "perception"]
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "lrognav.cli", *args],
+        cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+    )  # fmt: skip
+    out = LineReader(proc.stdout)
+    got: list[int] = []
+    try:
+        out.wait_for("router listening on", timeout_s=30)
+        with Bus(_as(certs, "mapper", port)) as mapper, Bus(_as(certs, "sim", port)) as sim:
+            wait_for(
+                lambda: alive_key("robot0", "perception") in mapper.alive(alive_pattern()),
+                timeout_s=90,
+                what="perception up behind TLS",
+            )
+            mapper.subscribe(topic("perception/semantic"), lambda msg, _raw: got.append(msg.seq))
+            pub = sim.publisher(topic("sim/semantic"))
+            assert pub.wait_for_subscribers(30.0)
+            labels = np.zeros((12, 16), np.uint8)
+            for seq in range(3):
+                pub.put(m.SemanticFrame(seq=seq, labels=labels, backend="sim"))
+                time.sleep(0.1)
+            wait_for(lambda: got, timeout_s=30, what="perception's labels through the ACL")
+    finally:
+        proc.terminate()
+        proc.wait(timeout=30)
+    assert got and set(got) <= {0, 1, 2}, out.text()
+
+
+def test_lrognav_up_tls_dir_without_a_services_certificate_is_one_line(tmp_path):
+    res = subprocess.run(
+        [sys.executable, "-m", "lrognav.cli", "up", "--tls-dir", str(tmp_path), "perception"],
+        cwd=ROOT, env=child_env(1), capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    assert res.returncode != 0
+    assert "TLS file" in res.stderr and "lrognav certs" in res.stderr
+    assert "Traceback" not in res.stderr

@@ -36,6 +36,13 @@ def register(sub: argparse._SubParsersAction) -> None:
         "reported, and with --restart killed and restarted (default "
         "$LROGNAV_UP_HANG_TIMEOUT_S or 5; 0 = off)",
     )
+    p.add_argument(
+        "--tls-dir",
+        type=Path,
+        metavar="DIR",
+        help="behind a TLS + ACL router: each service connects with DIR/<service>.crt/.key and "
+        "DIR/ca.crt (made by `lrognav certs DIR`), so the router knows it by name",
+    )
     p.add_argument("--duration", type=float, metavar="S", help="stop everything after S seconds")
     p.add_argument("--list", action="store_true", help="list the services that can be started")
     p.set_defaults(func=cmd_up)
@@ -161,6 +168,7 @@ def cmd_up(args: argparse.Namespace) -> int:
             robot=robot,
             restart=args.restart,
             hang_timeout_s=args.hang_timeout,
+            tls_dir=args.tls_dir,
         ).run(args.duration)
     # ValueError: a malformed --listen endpoint or --hang-timeout
     except (BusError, ValueError) as exc:

@@ -12,9 +12,13 @@ threads run) is found through its stats queryable: every ``PROBE_PERIOD_S`` the 
 at least once (so a slow start never counts) and then answers nothing for ``hang_timeout_s``
 (default 5 s, ``LROGNAV_UP_HANG_TIMEOUT_S``, ``lrognav up --hang-timeout``) is reported as hung;
 with ``restart=True`` its process group is SIGKILLed (a stopped process takes no SIGTERM) and it
-is restarted as a dead one would be. Stats rather than liveliness: a token outlives a stopped
+is restarted as a dead one would be; one whose CPU time keeps growing meanwhile is busy, not
+hung (a sim compiling a large house on a loaded machine), and counts as hung only after
+``BUSY_HANG_TIMEOUT_S``. Stats rather than liveliness: a token outlives a stopped
 session by the router's lease (10 s), while a stats answer needs the process to run. Children
-that never answer stats (``monitor``) are only watched for their exit.
+that never answer stats (``monitor``) are only watched for their exit. With ``restart=True``
+the sim also gets a state file in a folder that lives as long as the launcher
+(``LROGNAV_SIM_STATE_FILE``), so a restarted sim resumes its episode instead of forgetting it.
 """
 
 from __future__ import annotations
@@ -23,9 +27,11 @@ import ctypes
 import importlib.util
 import itertools
 import os
+import shutil
 import signal
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from collections.abc import Callable
@@ -41,10 +47,17 @@ from lrognav.transport.bus import Bus
 from lrognav.transport.router import host_router
 
 GRACE_S = 5.0
+# The certificate the launcher's probe and a monitor connect with (`lrognav certs` makes it).
+TLS_READER = "operator"
 # A child that ran this long before dying restarts after 1 s again, not after the grown backoff.
 BACKOFF_RESET_S = 10.0
 PROBE_PERIOD_S = 1.0
 DEFAULT_HANG_TIMEOUT_S = 5.0
+# A child that stops answering while it keeps using CPU is busy, not hung (the sim compiling a
+# house holds the interpreter's lock: on a loaded machine that is tens of seconds without a
+# stats answer), up to this long; a stopped or deadlocked one uses next to none.
+BUSY_HANG_TIMEOUT_S = 120.0
+BUSY_CPU_S = 0.1  # CPU seconds since its last answer that make a silent child busy
 _COLORS = ("36", "33", "35", "32", "34", "31", "96", "93")
 
 
@@ -97,6 +110,7 @@ class _Child:
         self.next_start_s = 0.0
         self.reported = False
         self.last_answer_s: float | None = None  # last stats answer from this process
+        self.cpu_at_answer_s: float | None = None  # its CPU time then
         self.hung_reported = False
 
 
@@ -114,6 +128,7 @@ class Launcher:
         connect: tuple[str, ...] | None = None,
         out: TextIO | None = None,
         hang_timeout_s: float | None = None,
+        tls_dir: Path | None = None,
     ) -> None:
         self.listen = listen
         self.robot = robot
@@ -134,6 +149,15 @@ class Launcher:
         if mode not in ("client", "peer"):
             raise ValueError(f"LROGNAV_UP_CHILD_MODE={mode!r}: expected client or peer")
         self.child_bus = BusConfig(mode=mode, connect=connect, robot=robot, compression=False)
+        # Behind a TLS + ACL router each child connects with its own certificate, so the
+        # router's access list knows it by name (lrognav.access); the launcher's own probe and a
+        # monitor only read, as the operator. Checked now: a missing file is one error up front.
+        self.tls_dir = tls_dir
+        self._child_buses = {
+            c.spec.name: self._bus_for(TLS_READER if c.spec.name == "monitor" else c.spec.name)
+            for c in self.children
+        }
+        self._probe_bus = replace(self._bus_for(TLS_READER), mode="client", connect_timeout_s=30)
         if hang_timeout_s is None:
             hang_timeout_s = float(
                 os.environ.get("LROGNAV_UP_HANG_TIMEOUT_S", DEFAULT_HANG_TIMEOUT_S)
@@ -142,6 +166,12 @@ class Launcher:
         if hang_timeout_s < 0:
             raise ValueError(f"hang timeout must be >= 0 s, got {hang_timeout_s}")
         self.hang_timeout_s = hang_timeout_s
+        self._state_dir: str | None = None  # with restart: what a restarted child resumes from
+
+    def _bus_for(self, identity: str) -> BusConfig:
+        if self.tls_dir is None:
+            return self.child_bus
+        return replace(self.child_bus, tls_dir=Path(self.tls_dir), tls_identity=identity)
 
     def say(self, name: str, color: str, line: str) -> None:
         with self._lock:
@@ -165,7 +195,11 @@ class Launcher:
         self.say("up", "1", line)
 
     def _start(self, child: _Child) -> None:
-        env = {**os.environ, **self.child_bus.to_env(), **child.spec.env, "PYTHONUNBUFFERED": "1"}
+        bus = self._child_buses.get(child.spec.name, self.child_bus)
+        env = {**os.environ, **bus.to_env(), **child.spec.env, "PYTHONUNBUFFERED": "1"}
+        if self._state_dir is not None and child.spec.name == "sim":
+            # A restarted sim resumes its episode from here (services/sim/service.py).
+            env.setdefault("LROGNAV_SIM_STATE_FILE", str(Path(self._state_dir) / "sim.json"))
         child.proc = subprocess.Popen(
             child.spec.argv,
             stdout=subprocess.PIPE,
@@ -205,6 +239,8 @@ class Launcher:
         router = None
         probe: threading.Thread | None = None
         self._probe_stop.clear()
+        if self.restart:
+            self._state_dir = tempfile.mkdtemp(prefix="lrognav-up-")
         try:
             if self.host_router_here:
                 router = host_router(self.listen, robot=self.robot)
@@ -232,6 +268,9 @@ class Launcher:
             if router is not None:
                 router.close()
                 self._note("router closed")
+            if self._state_dir is not None:
+                shutil.rmtree(self._state_dir, ignore_errors=True)
+                self._state_dir = None
             if threading.current_thread() is threading.main_thread():
                 for s, h in previous.items():
                     signal.signal(s, h)
@@ -240,7 +279,7 @@ class Launcher:
         """Ask every service for its stats each PROBE_PERIOD_S; note which pids answered."""
         timeout_s = min(PROBE_PERIOD_S, max(0.2, self.hang_timeout_s / 2))
         try:
-            bus = Bus(replace(self.child_bus, mode="client", connect_timeout_s=30))
+            bus = Bus(self._probe_bus)
         except Exception as exc:  # no router to ask: hang detection is off, exits still count
             self._note(f"cannot probe services for hangs: {exc}")
             return
@@ -266,6 +305,7 @@ class Launcher:
                     for child in self.children:
                         if child.proc is not None and child.proc.pid in answered:
                             child.last_answer_s = now
+                            child.cpu_at_answer_s = _cpu_s(child.proc.pid)
                 self._probe_stop.wait(max(0.0, PROBE_PERIOD_S - (now - t0)))
 
     def _check_hung(self, child: _Child, now: float) -> None:
@@ -277,6 +317,12 @@ class Launcher:
             return
         if child.hung_reported:
             return
+        with self._lock:
+            cpu_then = child.cpu_at_answer_s
+        cpu_now = _cpu_s(proc.pid)
+        busy = cpu_then is not None and cpu_now is not None and cpu_now - cpu_then >= BUSY_CPU_S
+        if busy and now - last <= max(BUSY_HANG_TIMEOUT_S, self.hang_timeout_s):
+            return  # working (its CPU time grows), just not answering yet
         child.hung_reported = True
         state = _proc_state(proc.pid)
         what = (
@@ -348,6 +394,16 @@ class Launcher:
                 child.reader.join(timeout=1.0)
         if running:
             self._note(f"stopped {len(running)} process(es)")
+
+
+def _cpu_s(pid: int) -> float | None:
+    """User + system CPU seconds of a process, or None when it is gone."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            fields = f.read().rsplit(")", 1)[1].split()
+    except OSError:
+        return None
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def _proc_state(pid: int) -> str:
