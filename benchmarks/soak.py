@@ -7,6 +7,9 @@ restart interrupted, and SR / SPL over the run. Rows and samples go to ``--out``
 (``soak.jsonl``), so a long soak can be read while it runs.
 
     python benchmarks/soak.py --episodes 200 --out runs/soak
+
+Exits 1 when an episode got stuck or a service grew by more than ``--max-growth-pct`` over its
+size after the warm-up (``tests/test_soak.py``, marked slow, runs a short soak this way).
 """
 
 from __future__ import annotations
@@ -40,6 +43,9 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--timeout-s", type=float, default=300.0, help="an episode longer is stuck")
     ap.add_argument("--out", type=Path, default=Path("runs/soak"))
+    ap.add_argument(
+        "--max-growth-pct", type=float, default=10.0, help="a service growing more fails the soak"
+    )
     args = ap.parse_args()
     os.environ.setdefault("MUJOCO_GL", "egl")
     from lrognav.evaluation import EvalConfig, procedural_jobs
@@ -104,18 +110,30 @@ def main() -> None:
             f"SR {100 * sum(r.success for r in rows) / n:.1f}  SPL {100 * sum(r.spl for r in rows) / n:.1f}"
         )
     print(f"stuck: {stuck or 'none'}")
+    failed = stuck is not None
     if len(samples) > args.warmup:
         base, after = samples[args.warmup - 1], samples[args.warmup :]
-        print(f"\nresident memory, MB: after episode {args.warmup} -> largest after it (growth)")
+        mid = samples[args.warmup + (len(samples) - args.warmup) // 2 - 1]
+        print(
+            f"\nresident memory, MB: after episode {args.warmup} -> at episode "
+            f"{samples.index(mid) + 1} -> at the end ({len(samples)}) -> largest after "
+            f"{args.warmup} (growth)"
+        )
         for svc, (pid, mb) in sorted(base.items()):
             later = [s[svc][1] for s in after if svc in s and s[svc][1] is not None]
             pids = {s[svc][0] for s in after if svc in s}
             if mb and later:
                 peak = max(later)
+                growth = 100 * (peak - mb) / mb
                 note = "" if pids == {pid} else f"  (restarted: pids {sorted(pids)})"
+                over = growth > args.max_growth_pct
+                failed |= over
                 print(
-                    f"  {svc:<15} {mb:7.1f} -> {peak:7.1f}  ({100 * (peak - mb) / mb:+.1f} %){note}"
+                    f"  {svc:<15} {mb:7.1f} -> {mid.get(svc, (0, 0))[1] or 0:7.1f} -> "
+                    f"{later[-1]:7.1f} -> {peak:7.1f}  ({growth:+.1f} %)"
+                    f"{'  OVER ' + str(args.max_growth_pct) + ' %' if over else ''}{note}"
                 )
+    raise SystemExit(1 if failed else 0)
 
 
 if __name__ == "__main__":
