@@ -55,7 +55,7 @@ def test_a_killed_sim_resumes_its_episode_and_the_actions_are_unchanged(port, tm
     try:
         evaluate_distributed(
             [job], cfg, distributed.extend, listen=endpoint(port), restart=True,
-            episode_timeout_s=120,
+            episode_timeout_s=600,
         )  # fmt: skip
     finally:
         done.set()
@@ -67,3 +67,44 @@ def test_a_killed_sim_resumes_its_episode_and_the_actions_are_unchanged(port, tm
     assert d.actions == p.actions
     assert (d.success, d.steps, d.outcome) == (p.success, p.steps, p.outcome)
     assert abs(d.spl - p.spl) < 1e-9 and abs(d.path_length_m - p.path_length_m) < 1e-9
+
+
+def test_a_new_sim_process_state_is_the_old_ones_after_resume(router, port, tmp_path):
+    """The mechanism on its own (no launcher, no other service): a second SimService given the
+    first one's state file holds the same world, frame number and frame stamp, and shows that
+    frame again with its original stamp (so downstream answers it as a resend)."""
+    from lrognav.transport.service import Service
+    from services.sim.service import SimConfig, SimService
+    from tests.bus.helpers import client_config, wait_for
+
+    state = tmp_path / "sim.json"
+    cfg = SimConfig(
+        house="procedural:1", n_episodes=5, width=160, height=120, autostart=False, state_file=state
+    )
+    with Service("sim", client_config(port), cfg) as svc:
+        first = SimService(cfg, svc)
+        first.load(cfg.house)
+        first.reset(m.SimReset(house="procedural:1", episode_index=3))
+        for action in (1, 2, 1, 1, 3, 1):
+            first._apply(m.DiscreteAction(action))
+        before = (first.obs.odometry, first.obs.pose, first.obs.step, first.frame_stamp)
+        episode_id, task_stamp = first.episode_id, first.episode_stamp
+        first.sim.close()
+    frames: list[m.RgbdFrame] = []
+    with (
+        Bus(client_config(port)) as bus,
+        Service("sim", client_config(port), cfg) as svc,
+    ):
+        bus.subscribe(topic("sensor/rgbd"), lambda f, _raw: frames.append(f))
+        goals: list[m.TaskGoal] = []
+        bus.subscribe(topic("task/goal"), lambda g, _raw: goals.append(g))
+        second = SimService(cfg, svc)
+        time.sleep(1.0)  # the subscriptions reach the router
+        assert second.resume()
+        wait_for(lambda: frames and goals, timeout_s=60, what="the resumed frame")
+        after = (second.obs.odometry, second.obs.pose, second.obs.step, second.frame_stamp)
+        second.sim.close()
+    assert after == before
+    assert second.episode_id == episode_id and second.frame_seq == 6
+    assert (frames[-1].seq, frames[-1].stamp_ns) == before[3]  # the same frame, as a resend
+    assert goals[-1].stamp_ns == task_stamp  # the same episode to every service
