@@ -13,6 +13,8 @@ import signal
 import threading
 import time
 
+import pytest
+
 from lrognav import messages as m
 from lrognav.config import BusConfig
 from lrognav.evaluation import EvalConfig, HouseJob, run_job
@@ -44,6 +46,7 @@ def _kill_sim_at(port: int, step: int, done: threading.Event, out: dict) -> None
         sub.undeclare()
 
 
+@pytest.mark.timeout(900)  # about 40 s on a quiet machine; a loaded one loads houses slowly
 def test_a_killed_sim_resumes_its_episode_and_the_actions_are_unchanged(port, tmp_path):
     os.environ.setdefault("MUJOCO_GL", "egl")
     cfg = EvalConfig(method="fbe", width=160, height=120, max_steps=60, failure_pictures=False)
