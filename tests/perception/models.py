@@ -11,9 +11,13 @@ def small_rednet(seed: int = 4):  # noqa: ANN201 - lrognav.models.rednet.RedNet 
 
     from lrognav.models.rednet import RedNet, rednet_config
 
+    torch.manual_seed(seed)  # the same network every run: parity is a property of one model
     net = RedNet(rednet_config("small"))
     g = torch.Generator().manual_seed(seed)
     with torch.no_grad():
+        # Logits of a trained model's scale (units, not the hundreds a random deep stack gives),
+        # so the 1e-4 parity bound means what it means for a real model.
+        net.final_deconv.weight.mul_(0.1)
         for name, t in net.state_dict().items():
             if name.endswith("running_var"):
                 t.copy_(torch.rand(t.shape, generator=g) + 0.5)
