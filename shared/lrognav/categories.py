@@ -164,7 +164,8 @@ LABEL_NONE = 0
 LABEL_OFFSET = 1
 LABEL_OTHER = len(GIBSON_OBJECTS) + LABEL_OFFSET  # 16: a segment that is none of the 15
 
-# Mask R-CNN (COCO, torchvision 1-based ids) -> Gibson object index (lrog_spec 1.1).
+# Mask R-CNN class -> Gibson object index (lrog_spec 1.1), keyed as SemExp keys it: by
+# detectron2's contiguous 0-based index over the 80 COCO classes (56 = chair).
 COCO_TO_GIBSON: dict[int, int] = {
     56: 0,
     57: 1,
@@ -181,6 +182,27 @@ COCO_TO_GIBSON: dict[int, int] = {
     75: 12,
     41: 13,
     39: 14,
+}
+
+# The 80 COCO category ids (the ids of the COCO annotation files, 1..90 with gaps, which
+# torchvision's detection models output as ``labels``) in contiguous order: the contiguous index
+# of category id ``COCO_CATEGORY_IDS[k]`` is ``k``.
+COCO_CATEGORY_IDS: tuple[int, ...] = (
+    *range(1, 12),
+    *range(13, 26),
+    27,
+    28,
+    *range(31, 45),
+    *range(46, 66),
+    67,
+    70,
+    *range(72, 83),
+    *range(84, 91),
+)
+
+# The same mapping keyed by COCO category id (torchvision's labels: 62 = chair).
+COCO_CATEGORY_ID_TO_GIBSON: dict[int, int] = {
+    COCO_CATEGORY_IDS[k]: gibson for k, gibson in COCO_TO_GIBSON.items()
 }
 
 # 3D Scene Graph objects carry COCO class names: those of the 15 Gibson objects (the classes of

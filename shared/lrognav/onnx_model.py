@@ -312,3 +312,51 @@ class OnnxPotentialModel:
 def model_card_json(card: dict[str, Any]) -> str:
     """The card as stored in the metadata (sorted keys: a stable file for the same card)."""
     return json.dumps(card, sort_keys=True)
+
+
+def open_onnx_session(path: str | Path, role: str, device: str = "cpu", threads: int = 1) -> Any:
+    """An onnxruntime ``InferenceSession`` for any of our exported models (the segmenters use it):
+    ``device`` "cpu", or "cuda" with CPU fallback, ``threads`` intra-op threads. ``role`` names
+    the model in errors ("maskrcnn segmenter model"); every failure is one
+    :class:`ModelLoadError` naming the file and the problem. The caller checks the graph and its
+    card (``session.get_modelmeta().custom_metadata_map``)."""
+    path = Path(path)
+
+    def fail(problem: str) -> ModelLoadError:
+        return ModelLoadError(f"{role} {path}: {problem}")
+
+    if device not in DEVICES:
+        raise fail(f"device {device!r} is not one of {DEVICES}")
+    if threads < 1:
+        raise fail(f"threads must be >= 1, got {threads}")
+    if not path.exists():
+        raise fail("no such file")
+    if not path.is_file():
+        raise fail("not a file")
+    try:
+        import onnxruntime as ort
+    except ImportError as exc:
+        raise fail(f"onnxruntime is not installed ({exc})") from None
+    try:
+        import onnx
+    except ImportError:
+        onnx = None  # onnxruntime's own message below is less clear, but still one error
+    if onnx is not None:
+        try:
+            onnx.load(str(path), load_external_data=False)
+        except Exception as exc:  # noqa: BLE001 - any parse failure means "not an ONNX model"
+            raise fail(f"not an ONNX model ({type(exc).__name__}: {exc})") from None
+    options = ort.SessionOptions()
+    options.intra_op_num_threads = threads
+    options.inter_op_num_threads = 1
+    options.log_severity_level = 3
+    providers = ["CPUExecutionProvider"]
+    if device == "cuda":
+        if "CUDAExecutionProvider" in ort.get_available_providers():
+            providers = ["CUDAExecutionProvider", "CPUExecutionProvider"]
+        else:
+            log.warning("%s: CUDAExecutionProvider is not available; running on CPU", path)
+    try:
+        return ort.InferenceSession(str(path), sess_options=options, providers=providers)
+    except Exception as exc:  # noqa: BLE001 - onnxruntime raises its own hierarchy
+        raise fail(f"not a loadable ONNX model ({type(exc).__name__}: {exc})") from None

@@ -192,6 +192,50 @@ class GroundTruthSegmenterSettings:
 
 
 @dataclass(frozen=True)
+class MaskRcnnSettings:
+    """``maskrcnn``: torchvision's COCO Mask R-CNN exported to ONNX, COCO classes mapped onto the
+    15 objects as SemExp maps them."""
+
+    maskrcnn_model_path: str = dataclasses.field(
+        default="",
+        metadata={"help": "maskrcnn: ONNX file from `lrognav export-segmenter maskrcnn`"},
+    )
+    maskrcnn_score_threshold: float = dataclasses.field(
+        default=0.9, metadata={"help": "maskrcnn: keep detections scoring above (SemExp: 0.9)"}
+    )
+    maskrcnn_mask_threshold: float = dataclasses.field(
+        default=0.5, metadata={"help": "maskrcnn: mask probability a pixel needs"}
+    )
+    maskrcnn_min_size: int = dataclasses.field(
+        default=800, metadata={"help": "maskrcnn: network short side in px (trained at 800)"}
+    )
+    maskrcnn_max_size: int = dataclasses.field(
+        default=1333, metadata={"help": "maskrcnn: network long side at most, px"}
+    )
+    device: str = dataclasses.field(
+        default="cpu", metadata={"help": "onnxruntime device of a learned backend, cpu or cuda"}
+    )
+    threads: int = dataclasses.field(
+        default=2, metadata={"help": "onnxruntime intra-op threads of a learned backend"}
+    )
+
+    def __post_init__(self) -> None:
+        for name in ("maskrcnn_score_threshold", "maskrcnn_mask_threshold"):
+            value = getattr(self, name)
+            if not 0.0 <= value <= 1.0:
+                raise ValueError(f"{name} must be in [0, 1], got {value}")
+        if not 1 <= self.maskrcnn_min_size <= self.maskrcnn_max_size:
+            raise ValueError(
+                f"need 1 <= maskrcnn_min_size <= maskrcnn_max_size, got "
+                f"{self.maskrcnn_min_size} and {self.maskrcnn_max_size}"
+            )
+        if self.device not in ("cpu", "cuda"):
+            raise ValueError(f"device must be cpu or cuda, got {self.device!r}")
+        if self.threads < 1:
+            raise ValueError(f"threads must be >= 1, got {self.threads}")
+
+
+@dataclass(frozen=True)
 class FrontierSettings:
     seed: int = 0
     replan_every_steps: int = 10
@@ -302,6 +346,15 @@ BACKENDS: tuple[Backend, ...] = (
         GroundTruthSegmenterSettings,
         "simulator ground-truth labels, optionally through a detector-error model",
         inputs=("sim/semantic",),
+    ),
+    Backend(
+        StageKind.SEGMENTER,
+        "maskrcnn",
+        "lrognav.perception.maskrcnn:build_segmenter",
+        MaskRcnnSettings,
+        "torchvision COCO Mask R-CNN (R50-FPN) in onnxruntime, COCO classes mapped as SemExp",
+        inputs=("sensor/rgbd",),
+        extra="perception",
     ),
     Backend(
         StageKind.ROOMS,
