@@ -18,6 +18,7 @@ from lrognav.agent import AgentConfig, ObjectNavAgent
 from lrognav.cli import build_parser
 from lrognav.config import load_config
 from lrognav.evaluation import EvalConfig
+from lrognav.onnx_model import ModelLoadError
 from lrognav.stages import BACKENDS, Frame, StageKind, UnknownBackendError
 from lrognav.tools.demo import DemoConfig
 
@@ -48,9 +49,15 @@ def _subparser(command: str) -> argparse.ArgumentParser:
 
 @pytest.mark.parametrize("entry", BACKENDS, ids=lambda b: f"{b.kind.value}-{b.name}")
 def test_every_backend_is_reachable_from_every_entry_point(entry: stages.Backend) -> None:
-    # the library: built, and it honours its protocol
-    stage = stages.build(entry.kind, entry.name)
-    assert isinstance(stage, stages.PROTOCOLS[entry.kind])
+    # the library: built, and it honours its protocol; a backend that runs a model file only
+    # the user can give (maskrcnn) is one clear error naming the setting without it
+    try:
+        stage = stages.build(entry.kind, entry.name)
+    except ModelLoadError as exc:
+        assert "model_path" in str(exc)
+        stage = None
+    else:
+        assert isinstance(stage, stages.PROTOCOLS[entry.kind])
     # its service: the environment variable and the flag the card names
     service, setting = stages.SERVICE_OF_KIND[entry.kind]
     cfg_cls = _service_config(entry.kind)
@@ -79,7 +86,8 @@ def test_every_backend_is_reachable_from_every_entry_point(entry: stages.Backend
     EvalConfig(**{field_name: entry.name})
     DemoConfig(**{field_name: entry.name})
     agent_field = {StageKind.GOAL: "method", StageKind.SEGMENTER: "segmenter"}[entry.kind]
-    ObjectNavAgent(AgentConfig(**{agent_field: entry.name}))
+    if stage is not None:
+        ObjectNavAgent(AgentConfig(**{agent_field: entry.name}))
     # the contract card
     card = (ROOT / "services" / service / "README.md").read_text()
     assert f"| `{entry.name}` |" in card
