@@ -1,0 +1,208 @@
+"""Segmenter benchmark: per-frame time of each segmenter backend at 160x120 and 640x480.
+
+The backends are those of :data:`lrognav.stages.BACKENDS` (segmenter kind). A backend whose
+settings name a model file (a field ending in ``model_path``) runs only when one is given
+(``--model NAME=FILE``, or the maskrcnn options below); otherwise it is listed as skipped. Each
+runs on frames the simulator renders of a procedural house at both sizes (``gt`` reads their
+ground-truth labels, the learned backends their RGB); ``--frames`` timed frames after one
+warm-up, median reported.
+
+For ``maskrcnn`` the whole backend (resize, onnxruntime, pasting, labels) is timed, and its
+network alone in onnxruntime and in torch eager (torchvision's modules, the same weights, the
+same network-size input), with the ratio eager / onnxruntime, all in one run with ``--threads``
+intra-op threads. The model comes from ``--maskrcnn-model FILE.onnx`` (onnxruntime only),
+``--maskrcnn-checkpoint FILE.pth`` (exported here; eager too) or ``--maskrcnn-random`` (a
+random-weight checkpoint in the published format, exported here: the network's time does not
+depend on the weights, the pasting's on how many detections pass the threshold, printed). The
+network's input follows the frame (``--min-size`` = the frame's height) unless ``--min-size N``.
+
+    python benchmarks/perception.py --maskrcnn-random [--frames 3] [--threads 1]
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import os
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+SIZES: tuple[tuple[int, int], ...] = ((160, 120), (640, 480))  # width, height
+
+
+def _median_ms(fn, frames: int) -> float:  # noqa: ANN001
+    fn()  # warm-up: onnxruntime's first run allocates and picks kernels
+    times = []
+    for _ in range(frames):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return 1e3 * statistics.median(times)
+
+
+def rendered_frames(seed: int) -> dict[tuple[int, int], object]:
+    """One simulator frame per size, from the first episode of a procedural house."""
+    from lrognav.evaluation import job_episodes, procedural_jobs
+    from lrognav.world.simulator import Simulator, SimulatorConfig
+
+    frames = {}
+    house, episodes = job_episodes(procedural_jobs(1, seed, 1)[0])
+    for width, height in SIZES:
+        with Simulator(SimulatorConfig(width=width, height=height, seed=seed)) as sim:
+            obs = sim.reset(house, episodes[0])
+            frames[(width, height)] = sim.frame(obs)
+    return frames
+
+
+def model_fields(entry) -> list[str]:  # noqa: ANN001
+    return [f.name for f in dataclasses.fields(entry.settings) if f.name.endswith("model_path")]
+
+
+def maskrcnn_model(args: argparse.Namespace, tmp: Path) -> tuple[Path | None, Path | None]:
+    """(onnx file, checkpoint or None) for maskrcnn, exporting where asked."""
+    if args.maskrcnn_model:
+        return Path(args.maskrcnn_model), args.maskrcnn_checkpoint
+    checkpoint = args.maskrcnn_checkpoint
+    if checkpoint is None and not args.maskrcnn_random:
+        return None, None
+    import torch
+
+    from lrognav.models.maskrcnn import export_maskrcnn, write_random_checkpoint
+
+    torch.set_num_threads(args.threads)
+    if checkpoint is None:
+        checkpoint = write_random_checkpoint(tmp / "random-maskrcnn.pth")
+    out = tmp / "maskrcnn.onnx"
+    t0 = time.perf_counter()
+    card = export_maskrcnn(checkpoint, out)
+    print(
+        f"exported {checkpoint.name} in {time.perf_counter() - t0:.0f} s; parity {card['parity']}"
+    )
+    return out, Path(checkpoint)
+
+
+def maskrcnn_rows(onnx_path: Path, checkpoint: Path | None, frames, args) -> list[str]:  # noqa: ANN001
+    from lrognav import stages
+    from lrognav.perception.maskrcnn import INPUT_NAME, network_size
+
+    eager = None
+    if checkpoint is not None:
+        try:
+            import torch
+
+            from lrognav.models.maskrcnn import ExportableMaskRcnn, load_checkpoint
+        except ImportError as exc:
+            print(f"maskrcnn: no torch eager column ({exc})")
+        else:
+            torch.set_num_threads(args.threads)
+            eager = ExportableMaskRcnn(load_checkpoint(checkpoint)).eval()
+    rows = []
+    for (width, height), frame in frames.items():
+        min_size = args.min_size or height
+        seg = stages.build(
+            "segmenter",
+            "maskrcnn",
+            {
+                "maskrcnn_model_path": str(onnx_path),
+                "threads": args.threads,
+                "maskrcnn_min_size": min_size,
+            },
+        )
+        backend_ms = _median_ms(lambda s=seg, f=frame: s.segment(f), args.frames)
+        detections = seg.detect(frame.rgb)
+        kept = int((detections.scores > seg.score_threshold).sum())
+        net_h, net_w = network_size(height, width, min_size, seg.max_size)
+        image = np.random.default_rng(0).random((1, 3, net_h, net_w), dtype=np.float32)
+        session = seg.model.session
+        feed = {INPUT_NAME: image}
+        ort_ms = _median_ms(lambda s=session, f=feed: s.run(None, f), args.frames)
+        if eager is not None:
+            import torch
+
+            tensor = torch.from_numpy(image)
+
+            def run_eager(tensor=tensor) -> None:  # noqa: ANN001
+                with torch.inference_mode():
+                    eager(tensor)
+
+            eager_ms = _median_ms(run_eager, args.frames)
+            eager_cells = f"{eager_ms:.0f} | {eager_ms / ort_ms:.2f}x"
+        else:
+            eager_cells = "- | -"
+        rows.append(
+            f"| maskrcnn | {width}x{height} | {net_w}x{net_h} | {backend_ms:.0f} | {ort_ms:.0f} | "
+            f"{eager_cells} | {len(detections.scores)} ({kept} > {seg.score_threshold}) |"
+        )
+        print(rows[-1], flush=True)
+    return rows
+
+
+def generic_rows(entry, settings: dict, frames, args) -> list[str]:  # noqa: ANN001
+    from lrognav import stages
+
+    rows = []
+    for (width, height), frame in frames.items():
+        seg = stages.build("segmenter", entry.name, {"threads": args.threads, **settings})
+        ms = _median_ms(lambda s=seg, f=frame: s.segment(f), args.frames)
+        rows.append(f"| {entry.name} | {width}x{height} | - | {ms:.2f} | - | - | - | - |")
+        print(rows[-1], flush=True)
+    return rows
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--frames", type=int, default=3, help="timed frames per case (3)")
+    parser.add_argument("--threads", type=int, default=1, help="intra-op threads of both (1)")
+    parser.add_argument("--min-size", type=int, default=0, help="network short side (frame's)")
+    parser.add_argument("--maskrcnn-model", default=None, metavar="FILE.onnx")
+    parser.add_argument("--maskrcnn-checkpoint", type=Path, default=None, metavar="FILE.pth")
+    parser.add_argument("--maskrcnn-random", action="store_true", help="random-weight model")
+    parser.add_argument(
+        "--model",
+        action="append",
+        default=[],
+        metavar="NAME=FILE",
+        help="model file of another backend (its *model_path setting)",
+    )
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args()
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    from lrognav import stages
+
+    given = dict(item.split("=", 1) for item in args.model)
+    print(
+        f"machine: {os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f}; "
+        f"{args.threads} thread(s), median of {args.frames} frames"
+    )
+    frames = rendered_frames(args.seed)
+    rows = [
+        "| backend | frame | network input | backend ms/frame (onnxruntime) | network onnxruntime ms "
+        "| network torch eager ms | eager / onnxruntime | detections |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    with tempfile.TemporaryDirectory() as tmp:
+        for entry in stages.backends("segmenter"):
+            fields = model_fields(entry)
+            if entry.name == "maskrcnn":
+                onnx_path, checkpoint = maskrcnn_model(args, Path(tmp))
+                if onnx_path is None:
+                    print(
+                        "maskrcnn: skipped (no --maskrcnn-model, --maskrcnn-checkpoint or "
+                        "--maskrcnn-random)"
+                    )
+                    continue
+                rows += maskrcnn_rows(onnx_path, checkpoint, frames, args)
+            elif fields and entry.name not in given:
+                print(f"{entry.name}: skipped (no model file: --model {entry.name}=FILE)")
+            else:
+                settings = {fields[0]: given[entry.name]} if fields else {}
+                rows += generic_rows(entry, settings, frames, args)
+    print("\n" + "\n".join(rows))
+
+
+if __name__ == "__main__":
+    main()
