@@ -7,6 +7,8 @@ of the state dict) written by the tests.
 
 from __future__ import annotations
 
+import argparse
+
 import numpy as np
 import pytest
 
@@ -24,7 +26,8 @@ from lrognav.categories import (  # noqa: E402
     LABEL_NONE,
     LABEL_OFFSET,
 )
-from lrognav.cli import main  # noqa: E402
+from lrognav.cli import CliError  # noqa: E402
+from lrognav.cli import segmenter as segmenter_cli  # noqa: E402
 from lrognav.models.maskrcnn import (  # noqa: E402
     GATED,
     DetectorLimits,
@@ -120,7 +123,7 @@ def test_the_published_and_the_plain_random_state_dict_formats_both_load(tmp_pat
             lambda p: torch.save(
                 {**build_network().state_dict(), "rpn.head.conv.0.0.weight": torch.zeros(3)}, p
             ),
-            "tensor shapes differ",
+            "does not match maskrcnn_resnet50_fpn: size mismatch for rpn.head.conv.0.0.weight",
         ),
     ],
     ids=["missing", "garbage", "a-list", "faster-rcnn", "two-classes", "a-wrong-shape"],
@@ -132,12 +135,19 @@ def test_a_bad_checkpoint_is_one_clear_error(tmp_path, make, match):
         load_checkpoint(path)
 
 
-def test_the_cli_reports_a_bad_checkpoint_in_one_line(tmp_path, capsys):
+def test_the_cli_reports_a_bad_checkpoint_in_one_line(tmp_path):
+    # the command's own parser and handler (the whole `lrognav` parser also needs zenoh, which
+    # the export venv lacks)
     bad = tmp_path / "bad.pth"
     bad.write_text("no")
-    status = main(["export-segmenter", "maskrcnn", "--checkpoint", str(bad), "--out", "x.onnx"])
-    err = capsys.readouterr().err.strip()
-    assert status == 2 and "not a torch checkpoint" in err and len(err.splitlines()) == 1
+    parser = argparse.ArgumentParser(prog="lrognav")
+    segmenter_cli.register(parser.add_subparsers())
+    args = parser.parse_args(
+        ["export-segmenter", "maskrcnn", "--checkpoint", str(bad), "--out", str(tmp_path / "x")]
+    )
+    with pytest.raises(CliError, match="not a torch checkpoint") as error:
+        args.func(args)
+    assert len(str(error.value).splitlines()) == 1 and not (tmp_path / "x").exists()
 
 
 def test_the_runtime_matches_torchvisions_own_model_on_a_frame(exported):

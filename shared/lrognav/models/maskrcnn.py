@@ -136,8 +136,10 @@ def load_checkpoint(path: str | Path, limits: DetectorLimits | None = None) -> n
     try:
         state = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # noqa: BLE001 - pickle, zip and torch errors all mean "unreadable"
+        # torch's own message runs over many lines of advice on weights_only: keep its first
+        detail = (str(exc).strip().splitlines() or [""])[0][:200]
         raise MaskRcnnExportError(
-            f"{fail}: not a torch checkpoint ({type(exc).__name__}: {exc})"
+            f"{fail}: not a torch checkpoint ({type(exc).__name__}: {detail})"
         ) from None
     if not isinstance(state, dict) or not all(isinstance(v, torch.Tensor) for v in state.values()):
         raise MaskRcnnExportError(
@@ -156,18 +158,16 @@ def load_checkpoint(path: str | Path, limits: DetectorLimits | None = None) -> n
             "category mapping reads COCO labels)"
         )
     model = build_network(limits)
-    result = model.load_state_dict(state, strict=False)
-    if result.missing_keys or result.unexpected_keys:
-        raise MaskRcnnExportError(
-            f"{fail}: state dict does not match {ARCHITECTURE}: "
-            f"{len(result.missing_keys)} missing (e.g. {result.missing_keys[:3]}), "
-            f"{len(result.unexpected_keys)} unexpected (e.g. {result.unexpected_keys[:3]})"
-        )
     try:
-        model.load_state_dict(state, strict=True)  # shapes
-    except RuntimeError as exc:
-        first = str(exc).splitlines()[1:2] or [str(exc)]
-        raise MaskRcnnExportError(f"{fail}: tensor shapes differ: {first[0].strip()}") from None
+        model.load_state_dict(state, strict=True)
+    except RuntimeError as exc:  # missing / unexpected keys, size mismatches: one line each
+        problems = [line.strip() for line in str(exc).splitlines()[1:] if line.strip()]
+        first = problems[0] if problems else str(exc)
+        first = first if len(first) <= 300 else first[:300] + " ..."
+        more = f" (and {len(problems) - 1} more)" if len(problems) > 1 else ""
+        raise MaskRcnnExportError(
+            f"{fail}: the state dict does not match {ARCHITECTURE}: {first}{more}"
+        ) from None
     return model.eval()
 
 
