@@ -8,6 +8,7 @@ of the state dict) written by the tests.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 
 import numpy as np
 import pytest
@@ -178,13 +179,15 @@ def test_the_runtime_matches_torchvisions_own_model_on_a_frame(exported):
     )
     print("paste: max abs vs torchvision", worst)
     assert worst < 2e-3
-    # the label image by the backend's rules, from torchvision's own pasted masks
+    # the label image by the backend's rules, from torchvision's own pasted masks; random
+    # weights seldom pick one of the 15 mapped classes, so both sides relabel the detections
+    # round-robin over them (the same ids on both sides)
+    mapped = sorted(COCO_CATEGORY_ID_TO_GIBSON)
+    ids = np.array([mapped[i % len(mapped)] for i in range(len(got.scores))], np.int64)
     expected = np.full((height, width), LABEL_NONE, np.uint8)
     for i in np.argsort(want["scores"], kind="stable"):
-        gibson = COCO_CATEGORY_ID_TO_GIBSON.get(int(want["labels"][i]))
-        if gibson is not None:
-            expected[want["masks"][i, 0] >= 0.5] = gibson + LABEL_OFFSET
-    labels = seg.labels(got, height, width)
+        expected[want["masks"][i, 0] >= 0.5] = COCO_CATEGORY_ID_TO_GIBSON[ids[i]] + LABEL_OFFSET
+    labels = seg.labels(dataclasses.replace(got, coco_ids=ids), height, width)
     agree = float((labels == expected).mean())
     print("labels: agreement with torchvision", agree, "labelled", float((expected > 0).mean()))
     assert (expected > 0).mean() > 0.01 and agree > 0.995
