@@ -18,6 +18,7 @@ from lrognav.agent import AgentConfig, ObjectNavAgent
 from lrognav.cli import build_parser
 from lrognav.config import load_config
 from lrognav.evaluation import EvalConfig
+from lrognav.onnx_model import ModelLoadError
 from lrognav.stages import BACKENDS, Frame, StageKind, UnknownBackendError
 from lrognav.tools.demo import DemoConfig
 
@@ -60,10 +61,16 @@ def _required_settings(entry: stages.Backend, tmp_path: Path) -> dict:
 def test_every_backend_is_reachable_from_every_entry_point(
     entry: stages.Backend, tmp_path: Path
 ) -> None:
-    # the library: built, and it honours its protocol
+    # the library: built, and it honours its protocol; a backend that runs a model file only
+    # the user can give (maskrcnn) is one clear error naming the setting without it
     required = _required_settings(entry, tmp_path)
-    stage = stages.build(entry.kind, entry.name, required)
-    assert isinstance(stage, stages.PROTOCOLS[entry.kind])
+    try:
+        stage = stages.build(entry.kind, entry.name, required)
+    except ModelLoadError as exc:
+        assert "model_path" in str(exc)
+        stage = None
+    else:
+        assert isinstance(stage, stages.PROTOCOLS[entry.kind])
     # its service: the environment variable and the flag the card names
     service, setting = stages.SERVICE_OF_KIND[entry.kind]
     cfg_cls = _service_config(entry.kind)
@@ -93,7 +100,10 @@ def test_every_backend_is_reachable_from_every_entry_point(
     DemoConfig(**{field_name: entry.name})
     agent_field = {StageKind.GOAL: "method", StageKind.SEGMENTER: "segmenter"}[entry.kind]
     settings_field = {StageKind.GOAL: "policy_settings", StageKind.SEGMENTER: "segmenter_settings"}
-    ObjectNavAgent(AgentConfig(**{agent_field: entry.name, settings_field[entry.kind]: required}))
+    if stage is not None:
+        ObjectNavAgent(
+            AgentConfig(**{agent_field: entry.name, settings_field[entry.kind]: required})
+        )
     # the contract card
     card = (ROOT / "services" / service / "README.md").read_text()
     assert f"| `{entry.name}` |" in card
@@ -212,6 +222,11 @@ def test_library_code_reads_no_environment() -> None:
     assert not offenders, offenders
 
 
+# Modules whose own names coincide with a backend's but mean something else: the world's
+# appearance "random" (per-house materials) is not the goal backend "random".
+OTHER_VOCABULARIES = {"lrognav.world.appearance"}
+
+
 def test_no_backend_is_named_outside_the_registry_and_its_module() -> None:
     """A backend name as a string literal in a choice list, Literal or comparison would be a
     second table; only stages.py, the backend's own module and tests may spell them."""
@@ -225,7 +240,7 @@ def test_no_backend_is_named_outside_the_registry_and_its_module() -> None:
             if "shared" in path.parts
             else ""
         )
-        if path.name == "stages.py" or module in own_modules:
+        if path.name == "stages.py" or module in own_modules or module in OTHER_VOCABULARIES:
             continue
         for node in ast.walk(ast.parse(path.read_text())):
             literal_sets = []

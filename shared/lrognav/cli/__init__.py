@@ -22,6 +22,7 @@ _COMMAND_MODULES: tuple[str, ...] = (
     "lrognav.cli.certs",
     "lrognav.cli.train",
     "lrognav.cli.segmenter",
+    "lrognav.cli.export_segmenter",
 )
 
 
