@@ -16,13 +16,17 @@ newest frame every 1 / ``rate_hz`` seconds.
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass, field
 
 from lrognav import messages as m
 from lrognav import stages
+from lrognav.onnx_model import ModelLoadError
 from lrognav.stages import Frame, StageKind
 from lrognav.topics import topic
 from lrognav.transport.service import Service, service_main
+
+log = logging.getLogger("room_clip")
 
 
 @dataclass(frozen=True)
@@ -55,8 +59,17 @@ class RoomClipService:
         self.cfg = cfg
         self.svc = svc
         entry = stages.backend(StageKind.ROOMS, cfg.backend)
-        self.classifier = stages.build(StageKind.ROOMS, cfg.backend, cfg)
         self.pub = svc.publisher(topic("perception/room"))
+        self.classifier = None
+        try:
+            self.classifier = stages.build(StageKind.ROOMS, cfg.backend, cfg)
+        except (ModelLoadError, ImportError) as exc:
+            # The stack keeps running without beliefs (a room method then decides without
+            # them after its room_wait_s), rather than losing a service to a bad file.
+            log.error(
+                "room_clip: backend %r cannot start: %s; publishing no beliefs", cfg.backend, exc
+            )
+            return
         self.last_frame: tuple[int, int] | None = None  # (seq, stamp) of the last belief
         self.last_belief: m.RoomBelief | None = None
         self.latest: Frame | None = None  # free-running: the newest frame

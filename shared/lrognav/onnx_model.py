@@ -312,3 +312,66 @@ class OnnxPotentialModel:
 def model_card_json(card: dict[str, Any]) -> str:
     """The card as stored in the metadata (sorted keys: a stable file for the same card)."""
     return json.dumps(card, sort_keys=True)
+
+
+# ---- any other exported network (room classifiers, segmenters) ---------------------------------
+
+
+def open_session(
+    path: str | Path, what: str, device: str = "cpu", threads: int = 2
+) -> tuple[Any, dict[str, Any]]:
+    """An onnxruntime session of ``path`` and its model card (the JSON under
+    :data:`MODEL_CARD_KEY`), for any exported network; ``what`` names the model in errors
+    ("room model", ...). One :class:`ModelLoadError` for a missing file, a file that is not ONNX,
+    a model onnxruntime rejects or a missing or malformed card; the caller checks the card's
+    contents and the graph's ports."""
+    path = Path(path)
+
+    def fail(problem: str) -> ModelLoadError:
+        return ModelLoadError(f"{what} {path}: {problem}")
+
+    if device not in DEVICES:
+        raise fail(f"device {device!r} is not one of {DEVICES}")
+    if threads < 1:
+        raise fail(f"threads must be >= 1, got {threads}")
+    if not path.exists():
+        raise fail("no such file")
+    if not path.is_file():
+        raise fail("not a file")
+    try:
+        import onnxruntime as ort
+    except ImportError as exc:
+        raise fail(f"onnxruntime is not installed ({exc})") from None
+    try:
+        import onnx
+    except ImportError:
+        onnx = None
+    if onnx is not None:
+        try:
+            onnx.load(str(path), load_external_data=False)
+        except Exception as exc:  # noqa: BLE001 - any parse failure means "not an ONNX model"
+            raise fail(f"not an ONNX model ({type(exc).__name__}: {exc})") from None
+    options = ort.SessionOptions()
+    options.intra_op_num_threads = threads
+    options.inter_op_num_threads = 1
+    options.log_severity_level = 3
+    providers = ["CPUExecutionProvider"]
+    if device == "cuda":
+        if "CUDAExecutionProvider" in ort.get_available_providers():
+            providers = ["CUDAExecutionProvider", "CPUExecutionProvider"]
+        else:
+            log.warning("%s: CUDAExecutionProvider is not available; running on CPU", path)
+    try:
+        session = ort.InferenceSession(str(path), sess_options=options, providers=providers)
+    except Exception as exc:  # noqa: BLE001 - onnxruntime raises its own hierarchy
+        raise fail(f"not a loadable ONNX model ({type(exc).__name__}: {exc})") from None
+    meta = session.get_modelmeta().custom_metadata_map
+    if MODEL_CARD_KEY not in meta:
+        raise fail(f"no model card (metadata_props key {MODEL_CARD_KEY!r})")
+    try:
+        card = json.loads(meta[MODEL_CARD_KEY])
+    except json.JSONDecodeError as exc:
+        raise fail(f"the model card is not JSON ({exc})") from None
+    if not isinstance(card, dict):
+        raise fail(f"the model card must be a JSON object, got {type(card).__name__}")
+    return session, card

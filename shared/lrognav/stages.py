@@ -16,9 +16,10 @@ Stage kinds:
   convention; reads ``frame.rgb`` and ``frame.depth_m`` (the ``gt`` backend reads the simulator's
   ``frame.truth_labels`` instead).
 - ``rooms``: ``classify(frame) -> RoomBelief`` (most likely rooms first). ``gt`` (the
-  simulator's true room, ``frame.truth_room``, through the training data's confusion model)
-  stands in until the perception issue adds classifiers; the in-process agent runs it on each
-  frame for a goal backend that reads ``perception/room``, ``services/room_clip`` publishes it.
+  simulator's true room, ``frame.truth_room``, through the training data's confusion model);
+  ``trained`` and ``clip`` read ``frame.rgb`` (exported networks, top 3); the in-process agent
+  runs the backend on each frame for a goal backend that reads ``perception/room``,
+  ``services/room_clip`` publishes it.
 - ``goal``: ``select(snapshot, target, room_belief) -> GoalDecision``; ``room_belief`` is the
   belief of the same frame in lock-step (the goal predictor waits for it, as the in-process
   agent computes it before the goal step), else the latest ``perception/room`` value, or None.
@@ -278,6 +279,49 @@ class GroundTruthRoomSettings:
             raise ValueError(f"confusion_accuracy must be in [0, 1], got {self.confusion_accuracy}")
 
 
+@dataclass(frozen=True)
+class OnnxRoomSettings:
+    """``trained`` / ``clip`` rooms: an exported room network in onnxruntime, top 3 rooms."""
+
+    model_path: str = dataclasses.field(
+        default="",
+        metadata={
+            "help": "trained/clip rooms: ONNX room model ('' = trained: the shipped one; "
+            "clip: required, from `lrognav export-clip-rooms`)"
+        },
+    )
+    device: str = dataclasses.field(
+        default="cpu", metadata={"help": "trained/clip rooms: onnxruntime device, cpu or cuda"}
+    )
+    threads: int = dataclasses.field(
+        default=1, metadata={"help": "trained/clip rooms: onnxruntime intra-op threads"}
+    )
+
+    def __post_init__(self) -> None:
+        if self.device not in ("cpu", "cuda"):
+            raise ValueError(f"device must be cpu or cuda, got {self.device!r}")
+        if self.threads < 1:
+            raise ValueError(f"threads must be >= 1, got {self.threads}")
+
+
+@dataclass(frozen=True)
+class ClipRoomSettings(OnnxRoomSettings):
+    """``clip`` rooms: the exported open_clip image encoder and its precomputed prompt features."""
+
+    similarity: str = dataclasses.field(
+        default="clip",
+        metadata={
+            "help": "clip rooms: clip (logit_scale x cosine, the authors' code) or dot (the "
+            "paper's pseudocode: raw feature dot products)"
+        },
+    )
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.similarity not in ("clip", "dot"):
+            raise ValueError(f"similarity must be clip or dot, got {self.similarity!r}")
+
+
 # ---- the table --------------------------------------------------------------------------------
 
 
@@ -310,6 +354,24 @@ BACKENDS: tuple[Backend, ...] = (
         GroundTruthRoomSettings,
         "simulator's true room of the agent through a seeded confusion model",
         inputs=("sim/semantic",),
+    ),
+    Backend(
+        StageKind.ROOMS,
+        "trained",
+        "lrognav.perception.rooms_onnx:build_trained",
+        OnnxRoomSettings,
+        "small CNN trained on rendered frames (ONNX), top 3 of its softmax",
+        inputs=("sensor/rgbd",),
+        extra="perception",
+    ),
+    Backend(
+        StageKind.ROOMS,
+        "clip",
+        "lrognav.perception.rooms_onnx:build_clip",
+        ClipRoomSettings,
+        "open_clip zero-shot (ONNX image encoder, precomputed prompt features), PredictRoomTypes top 3",
+        inputs=("sensor/rgbd",),
+        extra="perception",
     ),
     Backend(
         StageKind.GOAL,

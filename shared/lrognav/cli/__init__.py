@@ -21,6 +21,7 @@ _COMMAND_MODULES: tuple[str, ...] = (
     "lrognav.cli.dataset",
     "lrognav.cli.certs",
     "lrognav.cli.train",
+    "lrognav.cli.rooms",
 )
 
 

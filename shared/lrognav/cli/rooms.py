@@ -1,0 +1,350 @@
+"""Room-classifier subcommands: ``room-frames``, ``train-rooms``, ``eval-rooms``,
+``export-clip-rooms``.
+
+- ``room-frames``: render labelled frames (the room under the view centre) of houses to one
+  ``.npz`` (:mod:`lrognav.perception.rooms_frames`);
+- ``train-rooms``: train the ``trained`` classifier on such frames, export it to ONNX with its
+  card, score it on development frames (:mod:`lrognav.training.rooms`; torch);
+- ``eval-rooms``: top-1 / top-3 and the confusion matrix of any rooms backend on frames;
+- ``export-clip-rooms``: an open_clip checkpoint to the ``clip`` room model (torch + open_clip).
+
+Heavy imports (mujoco, torch, open_clip) stay inside the handlers.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import sys
+from pathlib import Path
+
+from lrognav import stages
+from lrognav.cli import CliError
+from lrognav.stages import StageKind
+
+
+def _key_values(items: list[str], flag: str) -> tuple[tuple[str, object], ...]:
+    out = []
+    for item in items:
+        key, sep, text = item.partition("=")
+        if not sep or not key:
+            raise CliError(f"{flag} {item!r}: expected KEY=VALUE")
+        try:
+            value = json.loads(text)
+        except json.JSONDecodeError:
+            value = text
+        out.append((key.strip(), value))
+    return tuple(out)
+
+
+def _size(text: str) -> tuple[int, int]:
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise CliError(f"--size {text!r}: expected WxH, e.g. 160x120") from None
+    if w < 16 or h < 16:
+        raise CliError("--size must be at least 16x16")
+    return w, h
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "room-frames",
+        help="render labelled room frames (the room under the view centre) of houses",
+        description="Render frames from random navigable cells and headings of each house, "
+        "labelled with the room under the camera's view centre, to one .npz for train-rooms "
+        "and eval-rooms. Houses: procedural:SEED, procedural:A-B, gibson:NAME, gibson-training "
+        "(the 20 training floors), gibson-development (the 5 development floors).",
+    )
+    p.add_argument("--houses", nargs="+", required=True, metavar="SPEC")
+    p.add_argument("--frames-per-house", type=int, default=200, metavar="N")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--size", default="160x120", help="camera WxH (default 160x120)")
+    p.add_argument(
+        "--render-option",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="a keyword argument of the renderer (JSON value or plain string), e.g. "
+        "appearance=random where the renderer has it; repeatable",
+    )
+    p.add_argument("--data-dir", type=Path, default=None, help="research data (gibson houses)")
+    p.add_argument("--out", type=Path, required=True, metavar="FILE.npz")
+    p.set_defaults(func=cmd_room_frames)
+
+    p = sub.add_parser(
+        "train-rooms",
+        help="train the `trained` room classifier on room frames, export it to ONNX",
+        description="Train RoomNet on --train frames for a fixed number of steps (CPU), export "
+        "MODEL.onnx with its card (parity with torch checked to 1e-4), score it on --dev frames "
+        "and write MODEL.md (data, steps, losses, evaluation, sha256).",
+    )
+    p.add_argument("--train", type=Path, required=True, metavar="FRAMES.npz")
+    p.add_argument("--dev", type=Path, default=None, metavar="FRAMES.npz", help="scored at the end")
+    p.add_argument("--out", type=Path, required=True, metavar="MODEL.onnx")
+    p.add_argument("--steps", type=int, default=3000)
+    p.add_argument("--batch-size", type=int, default=64)
+    p.add_argument("--lr", type=float, default=3e-3)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--input-size", default="80x60", help="network input WxH (default 80x60)")
+    p.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1)")
+    p.set_defaults(func=cmd_train_rooms)
+
+    p = sub.add_parser(
+        "eval-rooms",
+        help="top-1 / top-3 and the confusion matrix of a rooms backend on room frames",
+    )
+    p.add_argument("--frames", type=Path, required=True, metavar="FRAMES.npz")
+    p.add_argument(
+        "--rooms",
+        default="trained",
+        choices=stages.backend_names(StageKind.ROOMS),
+        help="; ".join(f"{b.name}: {b.help}" for b in stages.backends(StageKind.ROOMS)),
+    )
+    p.add_argument("--rooms-model", default="", metavar="MODEL.onnx", help="trained/clip model")
+    p.add_argument(
+        "--truth",
+        choices=("view", "agent"),
+        default="view",
+        help="gt only: feed it the view-centre room (the confusion model alone) or the room of "
+        "the camera's own cell (what the simulator gives it)",
+    )
+    p.add_argument(
+        "--rooms-set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="another setting of the rooms backend, e.g. confusion_accuracy=0.7, similarity=dot",
+    )
+    p.add_argument("--json", type=Path, default=None, help="also write the scores as JSON")
+    p.set_defaults(func=cmd_eval_rooms)
+
+    p = sub.add_parser(
+        "export-clip-rooms",
+        help="an open_clip checkpoint to the `clip` room model (ONNX + prompt features)",
+        description="Export the image encoder of a local open_clip checkpoint to ONNX and "
+        "precompute the text features of the 19 room prompts 'a photo of a {room}' beside it "
+        "(MODEL.text.npz). Needs torch, torchvision and open_clip_torch (pip install "
+        '"lrognav[export]").',
+    )
+    p.add_argument("checkpoint", type=Path, help="open_clip checkpoint (.pt, .bin, .safetensors)")
+    p.add_argument("--model-name", default="ViT-B-32", help="open_clip model name (ViT-B-32)")
+    p.add_argument(
+        "--model-config", type=Path, default=None, help="register this open_clip config JSON first"
+    )
+    p.add_argument("--out", type=Path, required=True, metavar="MODEL.onnx")
+    p.set_defaults(func=cmd_export_clip)
+
+
+def _data_dir(args: argparse.Namespace) -> Path | None:
+    from lrognav.cli.house_args import DATA_DIR_ENV
+
+    if args.data_dir is not None:
+        return args.data_dir
+    env = os.environ.get(DATA_DIR_ENV)
+    return Path(env) if env else None
+
+
+def cmd_room_frames(args: argparse.Namespace) -> int:
+    from lrognav.learning.dataset import BuildError, HousePaths, expand_house_specs
+    from lrognav.perception.rooms_frames import FrameSettings, render_frames
+    from lrognav.world.procedural import GenerationError
+    from lrognav.world.sources import HouseSpecError, load_house
+
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    width, height = _size(args.size)
+    if args.frames_per_house < 1:
+        raise CliError("--frames-per-house must be >= 1")
+    data_dir = _data_dir(args)
+    try:
+        specs = expand_house_specs(args.houses, HousePaths(data_dir=data_dir))
+    except BuildError as exc:
+        raise CliError(str(exc)) from None
+
+    def houses():  # noqa: ANN202 - one house in memory at a time
+        for spec in specs:
+            try:
+                yield load_house(spec, data_dir=data_dir)
+            except (HouseSpecError, GenerationError) as exc:
+                raise CliError(str(exc)) from None
+
+    settings = FrameSettings(
+        width=width,
+        height=height,
+        renderer_options=_key_values(args.render_option, "--render-option"),
+    )
+
+    def progress(name: str, n: int) -> None:
+        print(f"{name}: {n} frames", file=sys.stderr)
+
+    try:
+        frames = render_frames(
+            houses(), args.frames_per_house, args.seed, settings, progress=progress
+        )
+    except TypeError as exc:  # a render option the renderer does not take
+        raise CliError(f"--render-option: {exc}") from None
+    command = "lrognav room-frames " + " ".join(sys.argv[2:])
+    frames = dataclasses.replace(frames, meta={**frames.meta, "command": command})
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    frames.save(args.out)
+    counts = frames.counts()
+    from lrognav.categories import GIBSON_ROOMS
+
+    print(
+        f"wrote {args.out}: {len(frames)} frames from {len(specs)} houses; per room: "
+        + ", ".join(f"{GIBSON_ROOMS[i]} {c}" for i, c in enumerate(counts) if c)
+    )
+    return 0
+
+
+def _houses_summary(names: list[str]) -> list[str]:
+    gibson = [n for n in names if not n.startswith("procedural")]
+    procedural = [n for n in names if n.startswith("procedural")]
+    out = []
+    if gibson:
+        out.append(f"{len(gibson)} Gibson floors: {' '.join(gibson)}")
+    if procedural:
+        out.append(f"{len(procedural)} procedural houses ({procedural[0]} .. {procedural[-1]})")
+    return out
+
+
+def cmd_train_rooms(args: argparse.Namespace) -> int:
+    import torch
+
+    from lrognav.perception.rooms_eval import score_backend
+    from lrognav.perception.rooms_frames import RoomFrames, RoomFramesError
+    from lrognav.perception.rooms_onnx import OnnxRoomClassifier, OnnxRoomModel
+    from lrognav.training import rooms as tr
+
+    torch.set_num_threads(max(1, args.threads))
+    w, h = _size(args.input_size)
+    try:
+        train_frames = RoomFrames.load(args.train)
+        dev_frames = RoomFrames.load(args.dev) if args.dev else None
+        config = tr.RoomTrainConfig(
+            height=h,
+            width=w,
+            steps=args.steps,
+            batch_size=args.batch_size,
+            lr=args.lr,
+            seed=args.seed,
+        )
+    except (RoomFramesError, ValueError) as exc:
+        raise CliError(str(exc)) from None
+    if dev_frames is not None:
+        overlap = set(map(str, train_frames.house)) & set(map(str, dev_frames.house))
+        if overlap:
+            raise CliError(f"--train and --dev share houses: {', '.join(sorted(overlap))}")
+    try:
+        result = tr.train(train_frames, config, log=lambda s: print(s, file=sys.stderr))
+    except tr.TrainRoomsError as exc:
+        raise CliError(str(exc)) from None
+    names = list(dict.fromkeys(map(str, train_frames.house)))
+    record = {
+        "command": "lrognav train-rooms " + " ".join(sys.argv[2:]) if len(sys.argv) > 2 else "",
+        "train_frames": len(train_frames),
+        "train_houses": names,
+        "train_houses_summary": _houses_summary(names),
+        "frames_meta": dict(train_frames.meta),
+        "renderer_options": dict(train_frames.meta.get("renderer_options", {})),
+        "losses": result.losses,
+        "train_top1": result.train_accuracy,
+        "train_wall_s": result.wall_s,
+        "device": f"CPU, {torch.get_num_threads()} torch thread(s)",
+        "caveat": "",
+    }
+    parity_source = dev_frames if dev_frames is not None and len(dev_frames) else train_frames
+    try:
+        card = tr.export(result, args.out, parity_source, record)
+    except tr.TrainRoomsError as exc:
+        raise CliError(str(exc)) from None
+    evaluation_md = "_No development frames given._"
+    if dev_frames is not None:
+        model = OnnxRoomModel.load(args.out, "trained", threads=1)
+        scores = score_backend("trained", OnnxRoomClassifier(model), dev_frames)
+        dev_names = list(dict.fromkeys(map(str, dev_frames.house)))
+        card["evaluation"] = {
+            "frames": dev_names,
+            "top1": scores.top1,
+            "top3": scores.top3,
+            "chance_top1": scores.chance_top1,
+            "confusion": scores.confusion,
+        }
+        references = []
+        for truth in ("view", "agent"):
+            gt = stages.build(StageKind.ROOMS, "gt", {"seed": 0})
+            ref = score_backend(f"gt (truth: {truth})", gt, dev_frames, truth=truth)
+            references.append(ref)
+            card["evaluation"][f"gt_{truth}"] = {"top1": ref.top1, "top3": ref.top3}
+        evaluation_md = (
+            f"{len(dev_frames)} frames of {', '.join(dev_names)}, made by "
+            f"`{dev_frames.meta.get('command', '?')}`; scored by `lrognav eval-rooms --frames "
+            f"DEV.npz --rooms trained --rooms-model {args.out}`.\n\n"
+            + scores.markdown()
+            + "\n\nFor reference, the `gt` backend (the simulator's true room through the seeded "
+            "confusion model at its default accuracy 0.7; `--rooms gt --truth view|agent`): fed "
+            "the view-centre room it scores the confusion model itself; fed the room of the "
+            "camera's own cell, as the simulator gives it in an episode, it also pays for every "
+            "frame that looks into another room.\n\n"
+            + "\n".join(
+                f"- {r.backend}: top-1 {r.top1:.3f}, top-3 {r.top3:.3f}" for r in references
+            )
+        )
+        print(evaluation_md)
+    card["caveat"] = tr.caveat(card)
+    tr.store_card(args.out, card)
+    md = tr.write_card_markdown(args.out, card, evaluation_md, result.losses)
+    print(f"wrote {args.out} (parity {card['parity_max_abs']:.2e}) and {md}")
+    return 0
+
+
+def cmd_eval_rooms(args: argparse.Namespace) -> int:
+    from lrognav.onnx_model import ModelLoadError
+    from lrognav.perception.rooms_eval import score_backend
+    from lrognav.perception.rooms_frames import RoomFrames, RoomFramesError
+
+    try:
+        frames = RoomFrames.load(args.frames)
+    except RoomFramesError as exc:
+        raise CliError(str(exc)) from None
+    settings = dict(_key_values(args.rooms_set, "--rooms-set"))
+    if args.rooms_model:
+        settings["model_path"] = args.rooms_model
+    try:
+        classifier = stages.build(StageKind.ROOMS, args.rooms, settings)
+    except (ModelLoadError, ImportError, ValueError, TypeError) as exc:
+        raise CliError(str(exc)) from None
+    name = args.rooms if args.rooms != "gt" else f"gt (truth: {args.truth})"
+    scores = score_backend(
+        name, classifier, frames, truth=args.truth if args.rooms == "gt" else "view"
+    )
+    print(scores.markdown())
+    if args.json:
+        args.json.write_text(json.dumps(scores.to_dict(), indent=1))
+        print(f"wrote {args.json}")
+    return 0
+
+
+def cmd_export_clip(args: argparse.Namespace) -> int:
+    try:
+        import open_clip  # noqa: F401 - fail here, with the extra to install, not mid-export
+        import torchvision  # noqa: F401
+
+        from lrognav.training.rooms_clip import ClipExportError, export_clip
+    except ImportError as exc:
+        raise CliError(
+            f"export-clip-rooms needs torch, torchvision and open_clip_torch ({exc}); "
+            'pip install "lrognav[export]"'
+        ) from None
+    os.environ.setdefault("HF_HUB_OFFLINE", "1")  # a local file only: never wait on a download
+    try:
+        card = export_clip(args.checkpoint, args.out, args.model_name, args.model_config)
+    except ClipExportError as exc:
+        raise CliError(str(exc)) from None
+    print(
+        f"wrote {args.out} and {Path(args.out).with_suffix('.text.npz')} ({card['model_name']}, "
+        f"D={card['embed_dim']}, parity {card['parity_max_abs']:.2e})"
+    )
+    return 0

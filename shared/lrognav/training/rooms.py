@@ -1,0 +1,310 @@
+"""Train the ``trained`` room classifier on labelled frames and export it to ONNX (torch only).
+
+Consumes :class:`~lrognav.perception.rooms_frames.RoomFrames` (rendered training houses, and
+optionally development frames for the report); produces ``MODEL.onnx`` (the room model card of
+:mod:`lrognav.perception.rooms_onnx` in its metadata, the training record included) and
+``MODEL.md`` (the card for people: data, steps, losses, evaluation, sha256 of the ``.onnx``).
+
+The network (:class:`RoomNet`): RGB in [0, 1] at ``height`` x ``width`` (the frames resized as
+the runtime resizes them, :func:`lrognav.perception.rooms_onnx.image_input`), normalised inside
+the graph, five 3x3 stride-2 conv + batch-norm + ReLU blocks, global average
+pooling, dropout, a linear layer to 19 logits. Cross-entropy with weights 1 / sqrt(frequency)
+per room (the rooms are far from balanced: corridors and bedrooms dominate), AdamW, cosine
+learning rate, horizontal flips and brightness jitter. The steps are fixed in advance; the
+development frames never choose anything, they are only scored at the end.
+
+The export fails unless onnxruntime and torch agree to ``tolerance`` (1e-4) on the logits of
+real frames.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from lrognav.categories import GIBSON_ROOMS
+from lrognav.onnx_model import MODEL_CARD_KEY
+from lrognav.perception.rooms_frames import RoomFrames
+from lrognav.perception.rooms_onnx import CARD_FORMAT, InputSpec, image_input
+
+N_ROOMS = len(GIBSON_ROOMS)
+OPSET = 17
+# ImageNet statistics: the frames are rendered, so any fixed normalisation serves; these are
+# the ones every torchvision backbone expects.
+MEAN = (0.485, 0.456, 0.406)
+STD = (0.229, 0.224, 0.225)
+
+
+class TrainRoomsError(RuntimeError):
+    """Frames or settings that cannot train, or an export that disagrees with torch."""
+
+
+@dataclass(frozen=True)
+class RoomTrainConfig:
+    height: int = 60
+    width: int = 80
+    channels: tuple[int, ...] = (24, 48, 96, 128, 160)
+    dropout: float = 0.2
+    steps: int = 3000
+    batch_size: int = 64
+    lr: float = 3e-3
+    weight_decay: float = 1e-4
+    seed: int = 0
+    log_every_steps: int = 100
+
+    def __post_init__(self) -> None:
+        if self.steps < 1 or self.batch_size < 1:
+            raise ValueError("steps and batch_size must be >= 1")
+        if self.height < 16 or self.width < 16:
+            raise ValueError("the input must be at least 16x16")
+
+
+class RoomNet(nn.Module):
+    def __init__(self, config: RoomTrainConfig) -> None:
+        super().__init__()
+        self.register_buffer("mean", torch.tensor(MEAN).view(1, 3, 1, 1))
+        self.register_buffer("std", torch.tensor(STD).view(1, 3, 1, 1))
+        layers: list[nn.Module] = []
+        c_in = 3
+        for c in config.channels:
+            layers += [
+                nn.Conv2d(c_in, c, 3, stride=2, padding=1, bias=False),
+                nn.BatchNorm2d(c),
+                nn.ReLU(inplace=True),
+            ]
+            c_in = c
+        self.features = nn.Sequential(*layers)
+        self.head = nn.Sequential(nn.Dropout(config.dropout), nn.Linear(c_in, N_ROOMS))
+
+    def forward(self, rgb: torch.Tensor) -> torch.Tensor:
+        x = (rgb - self.mean) / self.std
+        x = self.features(x).mean(dim=(2, 3))
+        return self.head(x)
+
+
+def input_spec(config: RoomTrainConfig) -> InputSpec:
+    return InputSpec("rgb", config.height, config.width, "stretch", "bilinear")
+
+
+def prepare(frames: RoomFrames, config: RoomTrainConfig) -> np.ndarray:
+    """The frames resized as the runtime resizes them, (N, 3, H, W) uint8 (exact: the runtime's
+    resampling rounds to 8 bits)."""
+    spec = input_spec(config)
+    out = np.empty((len(frames), 3, config.height, config.width), np.uint8)
+    for i, rgb in enumerate(frames.rgb):
+        out[i] = np.rint(image_input(rgb, spec)[0] * 255.0).astype(np.uint8)
+    return out
+
+
+def class_weights(labels: np.ndarray) -> np.ndarray:
+    counts = np.bincount(labels, minlength=N_ROOMS).astype(np.float64)
+    w = np.where(counts > 0, 1.0 / np.sqrt(np.maximum(counts, 1.0)), 0.0)
+    return (w / (w[counts > 0].mean() if (counts > 0).any() else 1.0)).astype(np.float32)
+
+
+def _augment(x: torch.Tensor, gen: torch.Generator) -> torch.Tensor:
+    n = x.shape[0]
+    flip = torch.rand(n, generator=gen) < 0.5
+    x = torch.where(flip.view(n, 1, 1, 1), x.flip(3), x)
+    gain = 1.0 + 0.2 * (torch.rand(n, 1, 1, 1, generator=gen) - 0.5)
+    return (x * gain).clamp(0.0, 1.0)
+
+
+@dataclass
+class TrainResult:
+    model: RoomNet
+    config: RoomTrainConfig
+    losses: list[tuple[int, float]]  # (step, mean training loss since the last entry)
+    train_accuracy: float  # top-1 on the training frames, eval mode
+    wall_s: float
+
+
+def train(frames: RoomFrames, config: RoomTrainConfig, log: Any = print) -> TrainResult:
+    """Train a :class:`RoomNet` on ``frames`` for ``config.steps`` steps (CPU, this process's
+    torch threads)."""
+    if len(frames) < config.batch_size:
+        raise TrainRoomsError(f"{len(frames)} frames is fewer than one batch ({config.batch_size})")
+    torch.manual_seed(config.seed)
+    gen = torch.Generator().manual_seed(config.seed)
+    t0 = time.time()
+    x_all = torch.from_numpy(prepare(frames, config))
+    y_all = torch.from_numpy(frames.room.astype(np.int64))
+    model = RoomNet(config)
+    loss_fn = nn.CrossEntropyLoss(weight=torch.from_numpy(class_weights(frames.room)))
+    opt = torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
+    sched = torch.optim.lr_scheduler.LambdaLR(
+        opt, lambda s: 0.5 * (1.0 + math.cos(math.pi * min(s, config.steps) / config.steps))
+    )
+    losses: list[tuple[int, float]] = []
+    running, count = 0.0, 0
+    model.train()
+    for step in range(1, config.steps + 1):
+        idx = torch.randint(len(x_all), (config.batch_size,), generator=gen)
+        x = _augment(x_all[idx].float() / 255.0, gen)
+        loss = loss_fn(model(x), y_all[idx])
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        sched.step()
+        running += float(loss.detach())
+        count += 1
+        if step % config.log_every_steps == 0 or step == config.steps:
+            losses.append((step, running / count))
+            log(f"step {step}/{config.steps} loss {running / count:.4f} ({time.time() - t0:.0f} s)")
+            running, count = 0.0, 0
+    model.eval()
+    with torch.no_grad():
+        correct = 0
+        for i in range(0, len(x_all), 256):
+            logits = model(x_all[i : i + 256].float() / 255.0)
+            correct += int((logits.argmax(1) == y_all[i : i + 256]).sum())
+    return TrainResult(model, config, losses, correct / len(x_all), time.time() - t0)
+
+
+def _sha256(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def export(
+    result: TrainResult,
+    path: str | Path,
+    parity_frames: RoomFrames,
+    record: dict[str, Any],
+    tolerance: float = 1e-4,
+    n_parity: int = 32,
+) -> dict[str, Any]:
+    """Write ``path`` (.onnx with the card) and check it against torch on up to ``n_parity``
+    real frames; returns the card. :class:`TrainRoomsError` when they differ by more than
+    ``tolerance`` on any logit."""
+    import warnings
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    config = result.config
+    model = result.model.eval()
+    example = torch.zeros(1, 3, config.height, config.width)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)
+        torch.onnx.export(
+            model,
+            (example,),
+            str(path),
+            input_names=["rgb"],
+            output_names=["logits"],
+            dynamic_axes={"rgb": {0: "batch"}, "logits": {0: "batch"}},
+            dynamo=False,
+            opset_version=OPSET,
+        )
+    spec = input_spec(config)
+    card: dict[str, Any] = {
+        "format": CARD_FORMAT,
+        "kind": "trained",
+        "rooms": list(GIBSON_ROOMS),
+        "input": asdict(spec),
+        "output": "logits",
+        "network": "RoomNet (lrognav.training.rooms)",
+        "config": {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(config).items()},
+        "parameters": int(sum(p.numel() for p in model.parameters())),
+        **record,
+    }
+    store_card(path, card)
+    card["parity_max_abs"] = parity(model, path, parity_frames, n_parity, tolerance)
+    return card
+
+
+def store_card(path: str | Path, card: dict[str, Any]) -> None:
+    """Write ``card`` into the model's metadata (replacing any card there)."""
+    import onnx
+
+    proto = onnx.load(str(path))
+    del proto.metadata_props[:]
+    entry = proto.metadata_props.add()
+    entry.key, entry.value = MODEL_CARD_KEY, json.dumps(card, sort_keys=True)
+    onnx.save(proto, str(path))
+
+
+def caveat(card: dict[str, Any]) -> str:
+    """What the numbers mean given how the frames looked."""
+    if card.get("renderer_options"):
+        return (
+            "Trained and scored on frames rendered with "
+            f"{card['renderer_options']}; see the renderer for what those options vary."
+        )
+    return (
+        "The frames were rendered with the renderer's default look, in which every room's floor "
+        "has the texture of its room category (lrognav.world.scene.ROOM_FLOOR_STYLES) and "
+        "furniture is coloured by kind. The classifier can therefore read the room off the floor "
+        "colour, and these accuracies are an upper bound of what it would reach on real images "
+        "or on frames with randomised appearance; retrain with the renderer's appearance "
+        "randomisation (`lrognav room-frames --render-option ...`) once it exists."
+    )
+
+
+def parity(model: nn.Module, path: Path, frames: RoomFrames, n: int, tolerance: float) -> float:
+    """Largest |onnxruntime - torch| over the logits of the first ``n`` frames, each through the
+    runtime's own preprocessing; :class:`TrainRoomsError` above ``tolerance``."""
+    from lrognav.perception.rooms_onnx import OnnxRoomModel
+
+    runtime = OnnxRoomModel.load(path, "trained", threads=1)
+    worst = 0.0
+    for rgb in frames.rgb[:n]:
+        x = image_input(rgb, runtime.spec)
+        with torch.no_grad():
+            want = model(torch.from_numpy(x)).numpy()[0]
+        got = runtime.raw_output(rgb)
+        worst = max(worst, float(np.abs(got - want).max()))
+    if not worst <= tolerance:
+        raise TrainRoomsError(f"{path}: onnxruntime and torch differ by {worst:.3g} > {tolerance}")
+    return worst
+
+
+def write_card_markdown(
+    path: Path, card: dict[str, Any], evaluation_md: str, loss_rows: list[tuple[int, float]]
+) -> Path:
+    """``MODEL.md`` beside ``MODEL.onnx``."""
+    onnx_path = Path(path)
+    md = onnx_path.with_suffix(".md")
+    cfg = card["config"]
+    loss_table = "\n".join(f"| {s} | {v:.4f} |" for s, v in loss_rows)
+    text = f"""# {onnx_path.stem}: the `trained` room classifier
+
+A small CNN (`RoomNet`, {card["parameters"]:,} parameters) that reads one RGB frame and scores the
+19 Gibson room types; the `trained` backend of the `rooms` stage (`lrognav.perception.rooms_onnx`)
+publishes its top 3. Trained here on CPU by `lrognav train-rooms` ({card["command"]}).
+
+- **File**: `{onnx_path.name}`, {onnx_path.stat().st_size / 1e6:.2f} MB, sha256 `{_sha256(onnx_path)}`
+- **Input**: RGB resized (PIL-style bilinear) to {cfg["width"]}x{cfg["height"]}, in [0, 1]; output 19 logits
+- **Labels**: the room under the camera's view centre (`lrognav.perception.rooms_frames`)
+- **Training data**: {card["train_frames"]} frames from {len(card["train_houses"])} houses
+  ({", ".join(card["train_houses_summary"])}), made by `{card["frames_meta"].get("command", "?")}`;
+  renderer options: {card["renderer_options"] or "none (the default look)"}
+- **Steps**: {cfg["steps"]} x batch {cfg["batch_size"]}, AdamW lr {cfg["lr"]} cosine, weight decay
+  {cfg["weight_decay"]}, seed {cfg["seed"]}, {card["train_wall_s"]:.0f} s on {card["device"]}
+- **Training top-1** (eval mode, training frames): {card["train_top1"]:.3f}
+- **ONNX parity**: max |onnxruntime - torch| = {card["parity_max_abs"]:.2e} on the logits of real frames
+
+## Training loss (mean over each logging interval)
+
+| step | loss |
+|---|---|
+{loss_table}
+
+## Evaluation on the development floors
+
+{evaluation_md}
+
+## Caveat
+
+{card["caveat"]}
+"""
+    md.write_text(text)
+    return md
