@@ -61,6 +61,8 @@ class EvalConfig:
     model_path: str = ""  # a learned method's ONNX file ("" = the shipped one)
     # Other fields of the goal backend's settings, e.g. (("fusion", "uncertainty"),).
     policy_settings: tuple[tuple[str, object], ...] = ()
+    rooms: str = "gt"  # the rooms backend, run for a method that reads room beliefs
+    rooms_model_path: str = ""  # its ONNX model (trained: "" = the shipped one)
 
     def __post_init__(self) -> None:
         from dataclasses import fields
@@ -69,6 +71,7 @@ class EvalConfig:
 
         entry = stages.backend(stages.StageKind.GOAL, self.method)
         stages.backend(stages.StageKind.SEGMENTER, self.perception)
+        stages.backend(stages.StageKind.ROOMS, self.rooms)
         known = {f.name for f in fields(entry.settings)}
         unknown = sorted({k for k, _ in self.policy_settings} - known)
         if unknown:
@@ -239,6 +242,8 @@ class _EpisodeRunner:
                 map_size_cells=cfg.map_size_cells,
                 height_band=cfg.height_band,
                 policy_settings=cfg.goal_settings(),
+                rooms=cfg.rooms,
+                rooms_settings={"model_path": cfg.rooms_model_path} if cfg.rooms_model_path else {},
             )
         )
         agent.reset(ep.goal_category)

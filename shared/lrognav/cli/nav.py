@@ -33,6 +33,23 @@ def add_backend_arguments(p: argparse.ArgumentParser, default_method: str = "fbe
     )
 
 
+def add_rooms_arguments(p: argparse.ArgumentParser) -> None:
+    """``--rooms`` (rooms backend, from the table) and ``--rooms-model``."""
+    p.add_argument(
+        "--rooms",
+        default="gt",
+        choices=stages.backend_names(StageKind.ROOMS),
+        help="room classifier, run for a method that reads room beliefs (default gt). "
+        + _backend_help(StageKind.ROOMS),
+    )
+    p.add_argument(
+        "--rooms-model",
+        default="",
+        metavar="MODEL.onnx",
+        help="ONNX model of the trained/clip rooms backend (trained: default the shipped one)",
+    )
+
+
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("demo", help="run one 'find a <category>' episode through the whole stack")
     p.add_argument(
@@ -47,6 +64,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     # The demo shows the method: LROGNav when its model is installed (eval stays explicit: fbe).
     add_backend_arguments(p, default_goal_method())
+    add_rooms_arguments(p)
     p.add_argument(
         "--size", default="160x120", help="camera WxH (default 160x120, what the mapper consumes)"
     )
@@ -139,6 +157,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
         episode_index=args.episode_index,
         method=args.method,
         perception=args.perception,
+        rooms=args.rooms,
+        rooms_model_path=args.rooms_model,
         width=width,
         height=height,
         max_steps=args.max_steps,
@@ -197,6 +217,7 @@ def register_eval(sub: argparse._SubParsersAction) -> None:
         "eval", help="SR / SPL / DTS of a method over an episode set, with 95%% intervals"
     )
     add_backend_arguments(p)
+    add_rooms_arguments(p)
     p.add_argument(
         "--houses",
         default="procedural",
@@ -288,6 +309,8 @@ def cmd_eval(args: argparse.Namespace) -> int:
         cfg = ev.EvalConfig(
             method=args.method,
             perception=args.perception,
+            rooms=args.rooms,
+            rooms_model_path=args.rooms_model,
             data_dir=str(data_dir) if data_dir else None,
             seed=args.seed,
             width=width,
@@ -355,6 +378,8 @@ def cmd_eval(args: argparse.Namespace) -> int:
     meta = {
         "method": args.method,
         "perception": args.perception,
+        "rooms": args.rooms,
+        "rooms_model_path": args.rooms_model,
         "source": source,
         "distributed": args.distributed,
         "size": args.size,

@@ -316,10 +316,10 @@ def cmd_eval_rooms(args: argparse.Namespace) -> int:
         classifier = stages.build(StageKind.ROOMS, args.rooms, settings)
     except (ModelLoadError, ImportError, ValueError, TypeError) as exc:
         raise CliError(str(exc)) from None
-    name = args.rooms if args.rooms != "gt" else f"gt (truth: {args.truth})"
-    scores = score_backend(
-        name, classifier, frames, truth=args.truth if args.rooms == "gt" else "view"
-    )
+    # --truth matters only to a backend that reads the simulator's true room
+    reads_truth = "sim/semantic" in stages.backend(StageKind.ROOMS, args.rooms).inputs
+    name = f"{args.rooms} (truth: {args.truth})" if reads_truth else args.rooms
+    scores = score_backend(name, classifier, frames, truth=args.truth if reads_truth else "view")
     print(scores.markdown())
     if args.json:
         args.json.write_text(json.dumps(scores.to_dict(), indent=1))

@@ -43,6 +43,8 @@ class DemoConfig:
     episode_index: int = 0
     method: str = field(default_factory=default_goal_method)
     perception: str = "gt"
+    rooms: str = "gt"
+    rooms_model_path: str = ""
     width: int = 160
     height: int = 120
     max_steps: int = 500
@@ -163,6 +165,8 @@ def run_demo(cfg: DemoConfig) -> int:
         "LROGNAV_SIM_MAX_STEPS": str(cfg.max_steps),
         "LROGNAV_GOAL_PREDICTOR_METHOD": cfg.method,
         "LROGNAV_PERCEPTION_BACKEND": cfg.perception,
+        "LROGNAV_ROOM_CLIP_BACKEND": cfg.rooms,
+        "LROGNAV_ROOM_CLIP_MODEL_PATH": cfg.rooms_model_path,
         "LROGNAV_LOG_LEVEL": "WARNING",
     }
     if cfg.data_dir is not None:

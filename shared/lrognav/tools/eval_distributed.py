@@ -90,6 +90,8 @@ def evaluate_distributed(
         "LROGNAV_PERCEPTION_BACKEND": cfg.perception,
         "LROGNAV_PERCEPTION_SEED": str(cfg.seed),
         "LROGNAV_ROOM_CLIP_SEED": str(cfg.seed),
+        "LROGNAV_ROOM_CLIP_BACKEND": cfg.rooms,
+        "LROGNAV_ROOM_CLIP_MODEL_PATH": cfg.rooms_model_path,
         "LROGNAV_MAPPER_MAP_SIZE_CELLS": str(cfg.map_size_cells),
         "LROGNAV_MAPPER_HEIGHT_BAND": cfg.height_band,
         "LROGNAV_LOG_LEVEL": "WARNING",
