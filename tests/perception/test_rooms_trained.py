@@ -132,3 +132,22 @@ def test_the_rooms_runtime_imports_and_runs_without_torch(model_path):
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert out.returncode == 0 and out.stdout.strip() == "ok", out.stderr
+
+
+def test_the_shipped_model_is_small_described_and_the_default():
+    import hashlib
+
+    from lrognav.perception.rooms_onnx import shipped_trained_model
+
+    path = shipped_trained_model()
+    assert path.is_file() and path.stat().st_size <= 15 * 1024 * 1024
+    card_md = path.with_suffix(".md").read_text()
+    assert hashlib.sha256(path.read_bytes()).hexdigest() in card_md
+    model = OnnxRoomModel.load(path, "trained")
+    evaluation = model.card["evaluation"]
+    assert set(evaluation["houses"]) == {"Cosmos", "Merom", "Mifflinburg", "Pinesdale", "Tolstoy"}
+    assert not set(evaluation["houses"]) & set(model.card["train_houses"])
+    assert f"top-1 {evaluation['top1']:.3f}, top-3 {evaluation['top3']:.3f}" in card_md
+    classifier = stages.build(StageKind.ROOMS, "trained")  # no path: the shipped model
+    belief = classifier.classify(Frame(seq=0, rgb=np.full((120, 160, 3), 128, np.uint8)))
+    assert len(belief.rooms) == 3

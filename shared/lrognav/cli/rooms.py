@@ -213,9 +213,7 @@ def _houses_summary(names: list[str]) -> list[str]:
 def cmd_train_rooms(args: argparse.Namespace) -> int:
     import torch
 
-    from lrognav.perception.rooms_eval import score_backend
     from lrognav.perception.rooms_frames import RoomFrames, RoomFramesError
-    from lrognav.perception.rooms_onnx import OnnxRoomClassifier, OnnxRoomModel
     from lrognav.training import rooms as tr
 
     torch.set_num_threads(max(1, args.threads))
@@ -260,42 +258,8 @@ def cmd_train_rooms(args: argparse.Namespace) -> int:
         card = tr.export(result, args.out, parity_source, record)
     except tr.TrainRoomsError as exc:
         raise CliError(str(exc)) from None
-    evaluation_md = "_No development frames given._"
-    if dev_frames is not None:
-        model = OnnxRoomModel.load(args.out, "trained", threads=1)
-        scores = score_backend("trained", OnnxRoomClassifier(model), dev_frames)
-        dev_names = list(dict.fromkeys(map(str, dev_frames.house)))
-        card["evaluation"] = {
-            "frames": dev_names,
-            "top1": scores.top1,
-            "top3": scores.top3,
-            "chance_top1": scores.chance_top1,
-            "confusion": scores.confusion,
-        }
-        references = []
-        for truth in ("view", "agent"):
-            gt = stages.build(StageKind.ROOMS, "gt", {"seed": 0})
-            ref = score_backend(f"gt (truth: {truth})", gt, dev_frames, truth=truth)
-            references.append(ref)
-            card["evaluation"][f"gt_{truth}"] = {"top1": ref.top1, "top3": ref.top3}
-        evaluation_md = (
-            f"{len(dev_frames)} frames of {', '.join(dev_names)}, made by "
-            f"`{dev_frames.meta.get('command', '?')}`; scored by `lrognav eval-rooms --frames "
-            f"DEV.npz --rooms trained --rooms-model {args.out}`.\n\n"
-            + scores.markdown()
-            + "\n\nFor reference, the `gt` backend (the simulator's true room through the seeded "
-            "confusion model at its default accuracy 0.7; `--rooms gt --truth view|agent`): fed "
-            "the view-centre room it scores the confusion model itself; fed the room of the "
-            "camera's own cell, as the simulator gives it in an episode, it also pays for every "
-            "frame that looks into another room.\n\n"
-            + "\n".join(
-                f"- {r.backend}: top-1 {r.top1:.3f}, top-3 {r.top3:.3f}" for r in references
-            )
-        )
-        print(evaluation_md)
-    card["caveat"] = tr.caveat(card)
-    tr.store_card(args.out, card)
-    md = tr.write_card_markdown(args.out, card, evaluation_md, result.losses)
+    md, evaluation_md = tr.finish_card(args.out, card, dev_frames, result.losses)
+    print(evaluation_md)
     print(f"wrote {args.out} (parity {card['parity_max_abs']:.2e}) and {md}")
     return 0
 

@@ -267,6 +267,62 @@ def parity(model: nn.Module, path: Path, frames: RoomFrames, n: int, tolerance: 
     return worst
 
 
+def finish_card(
+    path: str | Path,
+    card: dict[str, Any],
+    dev_frames: RoomFrames | None,
+    loss_rows: list[tuple[int, float]],
+) -> tuple[Path, str]:
+    """Score the exported model on ``dev_frames`` (and the ``gt`` backend on the same frames
+    for reference), store the card with its evaluation in the model, write ``MODEL.md``;
+    returns that path and the evaluation's Markdown."""
+    from lrognav import stages
+    from lrognav.perception.rooms_eval import score_backend
+    from lrognav.perception.rooms_onnx import OnnxRoomClassifier, OnnxRoomModel
+    from lrognav.stages import StageKind
+
+    path = Path(path)
+    evaluation_md = "_No development frames given._"
+    if dev_frames is not None:
+        model = OnnxRoomModel.load(path, "trained", threads=1)
+        scores = score_backend("trained", OnnxRoomClassifier(model), dev_frames)
+        dev_names = list(dict.fromkeys(map(str, dev_frames.house)))
+        card["evaluation"] = {
+            "frames": len(dev_frames),
+            "houses": dev_names,
+            "frames_command": dev_frames.meta.get("command", ""),
+            "top1": scores.top1,
+            "top3": scores.top3,
+            "chance_top1": scores.chance_top1,
+            "confusion": scores.confusion,
+        }
+        references = []
+        for truth in ("view", "agent"):
+            gt = stages.build(StageKind.ROOMS, "gt", {"seed": 0})
+            ref = score_backend(f"gt (truth: {truth})", gt, dev_frames, truth=truth)
+            references.append(ref)
+            card["evaluation"][f"gt_{truth}"] = {"top1": ref.top1, "top3": ref.top3}
+        evaluation_md = (
+            f"{len(dev_frames)} frames of {', '.join(dev_names)}, made by "
+            f"`{dev_frames.meta.get('command', '?')}`; scored by `lrognav eval-rooms --frames "
+            f"DEV.npz --rooms trained --rooms-model {path.name}`.\n\n"
+            + scores.markdown()
+            + "\n\nFor reference, the `gt` backend (the simulator's true room through the seeded "
+            "confusion model at its default confusion_accuracy 0.7, which is the mean probability "
+            "its Dirichlet draws give the true room, so its top room is right more often than "
+            "that; `lrognav eval-rooms --rooms gt --truth view|agent`): fed the view-centre room "
+            "it scores the confusion model itself; fed "
+            "the room of the camera's own cell, as the simulator gives it in an episode, it also "
+            "pays for every frame that looks into another room.\n\n"
+            + "\n".join(
+                f"- {r.backend}: top-1 {r.top1:.3f}, top-3 {r.top3:.3f}" for r in references
+            )
+        )
+    card["caveat"] = caveat(card)
+    store_card(path, card)
+    return write_card_markdown(path, card, evaluation_md, loss_rows), evaluation_md
+
+
 def write_card_markdown(
     path: Path, card: dict[str, Any], evaluation_md: str, loss_rows: list[tuple[int, float]]
 ) -> Path:
