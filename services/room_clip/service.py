@@ -12,6 +12,10 @@ frame (a resent frame gets its earlier belief again), which is exactly what the 
 agent does before its goal step, so the goal predictor, waiting for the belief of each map's
 frame, decides as in process. Free-running (``lockstep=false``, a robot): a belief of the
 newest frame every 1 / ``rate_hz`` seconds.
+
+A learned backend whose model cannot be loaded (``ModelLoadError``, or its extra not installed)
+is one error line at start-up; the service then stays up, alive and answering stats, with no
+subscriptions and no beliefs, rather than taking the stack down with it.
 """
 
 from __future__ import annotations
