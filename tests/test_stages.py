@@ -62,15 +62,20 @@ def test_every_backend_is_reachable_from_every_entry_point(
     entry: stages.Backend, tmp_path: Path
 ) -> None:
     # the library: built, and it honours its protocol; a backend that runs a model file only
-    # the user can give (maskrcnn) is one clear error naming the setting without it
+    # the user can give (maskrcnn, clip) is one clear error naming how to get it without it
     required = _required_settings(entry, tmp_path)
-    try:
-        stage = stages.build(entry.kind, entry.name, required)
-    except ModelLoadError as exc:
-        assert "model_path" in str(exc)
-        stage = None
+    stage = None
+    if (entry.kind, entry.name) == (StageKind.ROOMS, "clip"):
+        # no open_clip weights can be shipped: without a model it says how to make one
+        with pytest.raises(ModelLoadError, match="export-clip-rooms"):
+            stages.build(entry.kind, entry.name)
     else:
-        assert isinstance(stage, stages.PROTOCOLS[entry.kind])
+        try:
+            stage = stages.build(entry.kind, entry.name, required)
+        except ModelLoadError as exc:
+            assert "model_path" in str(exc)
+        else:
+            assert isinstance(stage, stages.PROTOCOLS[entry.kind])
     # its service: the environment variable and the flag the card names
     service, setting = stages.SERVICE_OF_KIND[entry.kind]
     cfg_cls = _service_config(entry.kind)
@@ -82,25 +87,26 @@ def test_every_backend_is_reachable_from_every_entry_point(
     # every settings field of the backend is a field of its service's config
     names = {f.name for f in dataclasses.fields(cfg_cls)}
     assert {f.name for f in dataclasses.fields(entry.settings)} <= names
-    if entry.kind == StageKind.ROOMS:
-        # One rooms backend so far: eval and demo have no flag for it, the agent a field.
+    if entry.kind == StageKind.ROOMS and entry.name != "clip":
         ObjectNavAgent(AgentConfig(method="lrognav", rooms=entry.name))
-        card = (ROOT / "services" / service / "README.md").read_text()
-        assert f"| `{entry.name}` |" in card
-        return
     # lrognav eval / lrognav demo, the in-process agent
-    flag = {StageKind.GOAL: "--method", StageKind.SEGMENTER: "--perception"}[entry.kind]
+    flag = {StageKind.GOAL: "--method", StageKind.SEGMENTER: "--perception",
+            StageKind.ROOMS: "--rooms"}[entry.kind]  # fmt: skip
     for command in ("eval", "demo"):
         argv = [flag, entry.name] + (["--out", "x"] if command == "eval" else [])
         ns = _subparser(command).parse_args(argv)
         assert getattr(ns, flag.lstrip("-")) == entry.name
         assert entry.name in _subparser(command).format_help()
-    field_name = {StageKind.GOAL: "method", StageKind.SEGMENTER: "perception"}[entry.kind]
+    field_name = {StageKind.GOAL: "method", StageKind.SEGMENTER: "perception",
+                  StageKind.ROOMS: "rooms"}[entry.kind]  # fmt: skip
     EvalConfig(**{field_name: entry.name})
     DemoConfig(**{field_name: entry.name})
-    agent_field = {StageKind.GOAL: "method", StageKind.SEGMENTER: "segmenter"}[entry.kind]
-    settings_field = {StageKind.GOAL: "policy_settings", StageKind.SEGMENTER: "segmenter_settings"}
-    if stage is not None:
+    if entry.kind != StageKind.ROOMS and stage is not None:
+        agent_field = {StageKind.GOAL: "method", StageKind.SEGMENTER: "segmenter"}[entry.kind]
+        settings_field = {
+            StageKind.GOAL: "policy_settings",
+            StageKind.SEGMENTER: "segmenter_settings",
+        }
         ObjectNavAgent(
             AgentConfig(**{agent_field: entry.name, settings_field[entry.kind]: required})
         )
@@ -124,8 +130,8 @@ def test_an_unknown_backend_is_one_error_listing_the_known(kind: StageKind) -> N
         _subparser("eval").parse_args([flag, "nope", "--out", "x"])
     with pytest.raises(ValueError, match="known"):
         EvalConfig(**{"method" if kind == StageKind.GOAL else "perception": "nope"})
-    with pytest.raises(UnknownBackendError, match="known: gt"):
-        stages.backend(StageKind.ROOMS, "clip")
+    with pytest.raises(UnknownBackendError, match="known: gt, trained, clip"):
+        stages.backend(StageKind.ROOMS, "nope")
 
 
 def test_settings_come_from_the_services_config_and_defaults() -> None:
@@ -230,7 +236,10 @@ OTHER_VOCABULARIES = {"lrognav.world.appearance"}
 def test_no_backend_is_named_outside_the_registry_and_its_module() -> None:
     """A backend name as a string literal in a choice list, Literal or comparison would be a
     second table; only stages.py, the backend's own module and tests may spell them."""
-    names = {b.name for b in BACKENDS}
+    # "clip" also names the goal predictor's frozen CLIP text-embedding table
+    # (models.config.EMBEDDING_TABLES): the same CLIP, another setting's vocabulary.
+    other_vocabularies = {"clip"}
+    names = {b.name for b in BACKENDS} - other_vocabularies
     own_modules = {b.factory.split(":")[0] for b in BACKENDS}
     files = [*(ROOT / "shared" / "lrognav").rglob("*.py"), *(ROOT / "services").rglob("*.py")]
     offenders = []

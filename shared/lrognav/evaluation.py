@@ -66,6 +66,8 @@ class EvalConfig:
     appearance: str = DEFAULT_APPEARANCE
     # Fields of the segmenter backend's settings, e.g. (("model_path", "seg.onnx"),).
     perception_settings: tuple[tuple[str, object], ...] = ()
+    rooms: str = "gt"  # the rooms backend, run for a method that reads room beliefs
+    rooms_model_path: str = ""  # its ONNX model (trained: "" = the shipped one)
 
     def __post_init__(self) -> None:
         from dataclasses import fields
@@ -73,6 +75,7 @@ class EvalConfig:
         from lrognav import stages
 
         check_appearance(self.appearance)
+        stages.backend(stages.StageKind.ROOMS, self.rooms)
         for kind, name, settings in (
             (stages.StageKind.GOAL, self.method, self.policy_settings),
             (stages.StageKind.SEGMENTER, self.perception, self.perception_settings),
@@ -253,6 +256,8 @@ class _EpisodeRunner:
                 map_size_cells=cfg.map_size_cells,
                 height_band=cfg.height_band,
                 policy_settings=cfg.goal_settings(),
+                rooms=cfg.rooms,
+                rooms_settings={"model_path": cfg.rooms_model_path} if cfg.rooms_model_path else {},
             )
         )
         agent.reset(ep.goal_category)

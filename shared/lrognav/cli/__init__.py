@@ -23,6 +23,7 @@ _COMMAND_MODULES: tuple[str, ...] = (
     "lrognav.cli.train",
     "lrognav.cli.segmenter",
     "lrognav.cli.export_segmenter",
+    "lrognav.cli.rooms",
 )
 
 

@@ -56,6 +56,23 @@ def perception_settings(args: argparse.Namespace) -> tuple[tuple[str, object], .
     return tuple(items)
 
 
+def add_rooms_arguments(p: argparse.ArgumentParser) -> None:
+    """``--rooms`` (rooms backend, from the table) and ``--rooms-model``."""
+    p.add_argument(
+        "--rooms",
+        default="gt",
+        choices=stages.backend_names(StageKind.ROOMS),
+        help="room classifier, run for a method that reads room beliefs (default gt). "
+        + _backend_help(StageKind.ROOMS),
+    )
+    p.add_argument(
+        "--rooms-model",
+        default="",
+        metavar="MODEL.onnx",
+        help="ONNX model of the trained/clip rooms backend (trained: default the shipped one)",
+    )
+
+
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("demo", help="run one 'find a <category>' episode through the whole stack")
     p.add_argument(
@@ -70,6 +87,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     # The demo shows the method: LROGNav when its model is installed (eval stays explicit: fbe).
     add_backend_arguments(p, default_goal_method())
+    add_rooms_arguments(p)
     p.add_argument(
         "--size", default="160x120", help="camera WxH (default 160x120, what the mapper consumes)"
     )
@@ -176,6 +194,8 @@ def _demo_config(args: argparse.Namespace, width: int, height: int):  # noqa: AN
         method=args.method,
         perception=args.perception,
         perception_settings=perception_settings(args),
+        rooms=args.rooms,
+        rooms_model_path=args.rooms_model,
         width=width,
         height=height,
         max_steps=args.max_steps,
@@ -230,6 +250,7 @@ def register_eval(sub: argparse._SubParsersAction) -> None:
         "eval", help="SR / SPL / DTS of a method over an episode set, with 95%% intervals"
     )
     add_backend_arguments(p)
+    add_rooms_arguments(p)
     p.add_argument(
         "--houses",
         default="procedural",
@@ -329,6 +350,8 @@ def cmd_eval(args: argparse.Namespace) -> int:
             method=args.method,
             perception=args.perception,
             perception_settings=perception_settings(args),
+            rooms=args.rooms,
+            rooms_model_path=args.rooms_model,
             data_dir=str(data_dir) if data_dir else None,
             seed=args.seed,
             width=width,
@@ -398,6 +421,8 @@ def cmd_eval(args: argparse.Namespace) -> int:
         "method": args.method,
         "perception": args.perception,
         "perception_settings": dict(cfg.perception_settings),
+        "rooms": args.rooms,
+        "rooms_model_path": args.rooms_model,
         "source": source,
         "distributed": args.distributed,
         "size": args.size,

@@ -45,6 +45,8 @@ class DemoConfig:
     perception: str = "gt"
     # Fields of the segmenter backend's settings, e.g. (("model_path", "seg.onnx"),).
     perception_settings: tuple[tuple[str, object], ...] = ()
+    rooms: str = "gt"
+    rooms_model_path: str = ""
     width: int = 160
     height: int = 120
     max_steps: int = 500
@@ -178,6 +180,8 @@ def run_demo(cfg: DemoConfig) -> int:
         "LROGNAV_GOAL_PREDICTOR_METHOD": cfg.method,
         "LROGNAV_PERCEPTION_BACKEND": cfg.perception,
         **{f"LROGNAV_PERCEPTION_{k.upper()}": str(v) for k, v in cfg.perception_settings},
+        "LROGNAV_ROOM_CLIP_BACKEND": cfg.rooms,
+        "LROGNAV_ROOM_CLIP_MODEL_PATH": cfg.rooms_model_path,
         "LROGNAV_LOG_LEVEL": "WARNING",
     }
     if cfg.data_dir is not None:
