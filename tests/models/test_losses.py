@@ -122,7 +122,7 @@ def outputs_for(pred: dict[str, torch.Tensor], log_sigma: float = 0.0) -> dict[s
 
 
 def test_lrognav_loss_object_terms_by_hand():
-    cfg = model_config("tiny", "decoders-o", loss_pixels="mapped")
+    cfg = model_config("tiny", "decoders-o", loss_pixels="mapped", photometric_loss="l1")
     labels = {"object": const(0.25), "loss_mask": TOP_ROW}
     total, terms = lrognav_loss(outputs_for({"object": const(0.5)}), labels, cfg)
     ssim_err = (1 - ssim_of_constants(0.5, 0.25)) / 2
@@ -137,7 +137,7 @@ def test_lrognav_loss_object_terms_by_hand():
 
 
 def test_lrognav_loss_uses_separate_sigmas_for_pho_and_ssim():
-    cfg = model_config("tiny", "decoders-o", loss_pixels="mapped")
+    cfg = model_config("tiny", "decoders-o", loss_pixels="mapped", photometric_loss="l1")
     out = outputs_for({"object": const(0.5)})
     out["object_log_sigma"][:, 0] = LN2  # photometric channel only
     _, terms = lrognav_loss(out, {"object": const(0.25), "loss_mask": TOP_ROW}, cfg)
@@ -148,7 +148,7 @@ def test_lrognav_loss_uses_separate_sigmas_for_pho_and_ssim():
 
 
 def test_lrognav_loss_area_ignores_the_mask_object_uses_it():
-    cfg = model_config("tiny", "decoders-oa", loss_pixels="mapped")
+    cfg = model_config("tiny", "decoders-oa", loss_pixels="mapped", photometric_loss="l1")
     none = torch.zeros_like(TOP_ROW)
     out = outputs_for({"object": const(0.5), "area": const(0.5)})
     labels = {"object": const(0.25), "area": const(0.0), "loss_mask": none}
@@ -162,7 +162,7 @@ def test_lrognav_loss_area_ignores_the_mask_object_uses_it():
 
 
 def test_lrognav_loss_o2r_signed_is_rescaled_for_ssim():
-    cfg = model_config("tiny", loss_pixels="mapped")
+    cfg = model_config("tiny", loss_pixels="mapped", photometric_loss="l1")
     out = outputs_for({"object": const(0.25), "area": const(0.0), "o2r": const(-0.5)})
     labels = {"object": const(0.25), "area": const(0.0), "o2r": const(0.5), "loss_mask": TOP_ROW}
     _, terms = lrognav_loss(out, labels, cfg)
@@ -174,7 +174,7 @@ def test_lrognav_loss_o2r_signed_is_rescaled_for_ssim():
 
 
 def test_lrognav_loss_o2r_positive_clamps_the_label():
-    cfg = model_config("tiny", "o2r-positive", decoders=("object", "o2r"), loss_pixels="mapped")
+    cfg = model_config("tiny", "o2r-positive", decoders=("object", "o2r"), loss_pixels="mapped", photometric_loss="l1")
     out = outputs_for({"object": const(0.25), "o2r": const(0.25)})
     labels = {"object": const(0.25), "o2r": const(-0.5), "loss_mask": TOP_ROW}
     _, terms = lrognav_loss(out, labels, cfg)
@@ -184,7 +184,7 @@ def test_lrognav_loss_o2r_positive_clamps_the_label():
 
 
 def test_lrognav_loss_needs_the_uncertainty_heads():
-    cfg = model_config("tiny", "decoders-o", loss_pixels="mapped")
+    cfg = model_config("tiny", "decoders-o", loss_pixels="mapped", photometric_loss="l1")
     with pytest.raises(KeyError, match="object_log_sigma"):
         lrognav_loss({"object": const(0.5)}, {"object": const(0.5), "loss_mask": TOP_ROW}, cfg)
 
@@ -265,9 +265,9 @@ def _support_labels():
 def test_pixel_weights_by_loss_pixels():
     loss_mask, support = _support_labels()
     labels = {"loss_mask": loss_mask, "support": support}
-    mapped = pixel_weights("object", labels, model_config("tiny", loss_pixels="mapped"))
+    mapped = pixel_weights("object", labels, model_config("tiny", loss_pixels="mapped", photometric_loss="l1"))
     assert torch.equal(mapped, loss_mask)
-    assert pixel_weights("area", labels, model_config("tiny", loss_pixels="mapped")) is None
+    assert pixel_weights("area", labels, model_config("tiny", loss_pixels="mapped", photometric_loss="l1")) is None
     assert torch.equal(
         pixel_weights("object", labels, model_config("tiny", loss_pixels="frontier")), support
     )
@@ -294,8 +294,9 @@ def test_balanced_loss_weighs_the_frontier_as_much_as_the_rest():
     out = {"object": pred, "object_log_sigma": torch.zeros(1, 30, 4, 4)}
     labels = {"object": y, "loss_mask": loss_mask, "support": support}
     _, balanced = lrognav_loss(out, labels, cfg)
-    _, mapped = lrognav_loss(out, labels, model_config("tiny", "decoders-o", loss_pixels="mapped"))
-    assert balanced["object_pho"].item() == pytest.approx(0.8 / 2, rel=1e-6)
+    _, mapped = lrognav_loss(out, labels, model_config("tiny", "decoders-o", loss_pixels="mapped", photometric_loss="l1"))
+    # The tiny preset's squared error: 0.8^2 on half the weight, against a quarter of it.
+    assert balanced["object_pho"].item() == pytest.approx(0.64 / 2, rel=1e-6)
     assert mapped["object_pho"].item() == pytest.approx(0.8 / 4, rel=1e-6)
 
 
@@ -313,6 +314,27 @@ def test_loss_pixels_is_checked_and_not_hashed():
     with pytest.raises(ValueError, match="loss_pixels"):
         model_config("tiny", loss_pixels="everywhere")
     assert (
-        model_config("tiny", loss_pixels="mapped").config_hash()
+        model_config("tiny", loss_pixels="mapped", photometric_loss="l1").config_hash()
         == model_config("tiny").config_hash()
     )
+
+
+def test_photometric_l2_and_sigma_floor():
+    loss_mask, support = _support_labels()
+    y = torch.zeros(1, 15, 4, 4)
+    y[0, :, 0, 0] = 0.8
+    out = {"object": torch.zeros(1, 15, 4, 4), "object_log_sigma": torch.zeros(1, 30, 4, 4)}
+    labels = {"object": y, "loss_mask": loss_mask, "support": support}
+    l2 = model_config("tiny", "decoders-o", loss_pixels="mapped", photometric_loss="l2")
+    _, terms = lrognav_loss(out, labels, l2)
+    assert terms["object_pho"].item() == pytest.approx(0.64 / 4, rel=1e-6)
+    # log sigma -10 (sigma 4.5e-5) is read as the floor 0.01: 0.64 / 0.01 + ln 0.01 on one cell.
+    out["object_log_sigma"] = torch.full((1, 30, 4, 4), -10.0)
+    floored = model_config("tiny", "decoders-o", loss_pixels="mapped", photometric_loss="l2", loss_sigma_floor=0.01)
+    _, terms = lrognav_loss(out, labels, floored)
+    expected = (0.64 / 0.01 + 4 * math.log(0.01)) / 4
+    assert terms["object_pho"].item() == pytest.approx(expected, rel=1e-5)
+    with pytest.raises(ValueError, match="photometric_loss"):
+        model_config("tiny", photometric_loss="huber")
+    with pytest.raises(ValueError, match="loss_sigma_floor"):
+        model_config("tiny", loss_sigma_floor=-1.0)

@@ -22,6 +22,7 @@ TOKENS: tuple[str, ...] = ("rooms", "llm", "target", "distance", "direction")
 EMBEDDING_TABLES = ("learned", "clip")
 # Which cells the Swin-Unet's L1 + SSIM terms average over (training only; lrognav.models.losses).
 LOSS_PIXELS = ("mapped", "frontier", "balanced")
+PHOTOMETRIC_LOSSES = ("l1", "l2")
 CLIP_TEXT_DIM = 512  # ViT-B/32 text features
 # Bumped whenever a change to the network code changes what a config builds.
 MODEL_VERSION = "lrognav.models/1"
@@ -57,6 +58,10 @@ class ModelConfig:
     loss averages over: ``"mapped"`` (the release's mask), ``"frontier"`` (the paper's valid
     pixels V: the label-support cells only) or ``"balanced"`` (half the weight on the support
     cells, half on the other cells of the release's mask; :mod:`.losses` says why).
+    ``photometric_loss`` (training only, not hashed either): the error of the photometric term,
+    ``"l1"`` (the paper's equation) or ``"l2"`` (its text: "MSE-based"; :mod:`.losses`).
+    ``loss_sigma_floor`` (training only, not hashed): the loss reads ``max(sigma, floor)``
+    (0: the network's own bound only; :mod:`.losses`).
     """
 
     name: str = "custom"
@@ -85,6 +90,8 @@ class ModelConfig:
     unet_embedding: int = 48
     top_k_rooms: int = 3
     loss_pixels: str = "mapped"
+    photometric_loss: str = "l1"
+    loss_sigma_floor: float = 0.0
 
     def __post_init__(self) -> None:
         setattr_ = object.__setattr__  # frozen: normalise in place once
@@ -105,6 +112,13 @@ class ModelConfig:
             )
         if self.loss_pixels not in LOSS_PIXELS:
             raise ValueError(f"loss_pixels must be one of {LOSS_PIXELS}, got {self.loss_pixels!r}")
+        if self.photometric_loss not in PHOTOMETRIC_LOSSES:
+            raise ValueError(
+                f"photometric_loss must be one of {PHOTOMETRIC_LOSSES}, "
+                f"got {self.photometric_loss!r}"
+            )
+        if not 0.0 <= self.loss_sigma_floor < 1.0:
+            raise ValueError(f"loss_sigma_floor must be in [0, 1), got {self.loss_sigma_floor}")
         if self.text_embedding_dim == 0:
             default = self.embed_dim if self.embedding_table == "learned" else CLIP_TEXT_DIM
             setattr_(self, "text_embedding_dim", default)
@@ -206,13 +220,14 @@ class ModelConfig:
 
     def config_hash(self) -> str:
         """16 hex digits naming what this config builds (neither the name nor the training-only
-        ``loss_pixels`` is part of it)."""
+        loss settings ``loss_pixels``, ``photometric_loss`` and ``loss_sigma_floor`` are part of
+        it)."""
         body = {k: v for k, v in self.to_dict().items() if k not in _NOT_HASHED}
         text = json.dumps({"version": MODEL_VERSION, "config": body}, sort_keys=True)
         return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
-_NOT_HASHED = frozenset({"name", "loss_pixels"})
+_NOT_HASHED = frozenset({"name", "loss_pixels", "photometric_loss", "loss_sigma_floor"})
 
 CONFIGS: dict[str, ModelConfig] = {
     # One CPU core, about an hour of training: 24 m at 0.25 m cells, 24x24 tokens of 48, three
@@ -224,9 +239,10 @@ CONFIGS: dict[str, ModelConfig] = {
     # of CPU (2.2 s wall), about 0.8 s network and 0.65 s loss (the SSIM and uncertainty terms
     # over 31 channels at 96 x 96); PONI's UNet at the same size took 1.53 s. That is well above
     # the ~0.4 s aimed for: about 2 500 steps (40 000 samples) per CPU hour.
-    # Balanced loss cells: with the release's mask (every mapped cell) the L1 median and the free
-    # per-pixel sigma let the first tiny model predict flat zeros on the frontiers (stop 9).
-    "tiny": ModelConfig(name="tiny", cell_dim=16, loss_pixels="balanced"),
+    # Squared photometric error on balanced cells: the first tiny model, trained with the L1 of
+    # the paper's equation over every mapped cell, predicted flat zeros on the frontiers (the
+    # median of labels that are mostly 0 there; stop 9). lrognav.models.losses says why.
+    "tiny": ModelConfig(name="tiny", cell_dim=16, loss_pixels="balanced", photometric_loss="l2"),
     # The paper's Swin-B widths at 384x384 (96x96 tokens of 128, window 12), two blocks per
     # decoder stage (Swin-Unet's decoder depths; mirroring the encoder's 18 would double the
     # size): 123.2 M parameters, 493 MB fp32.
@@ -241,6 +257,7 @@ CONFIGS: dict[str, ModelConfig] = {
         window_size=12,
         drop_path=0.2,
         loss_pixels="balanced",
+        photometric_loss="l2",
     ),
     # PONI's UNet (object + area, sigmoid). Widths 3/4 of PONI's (nsf 32, embedding 64) so the
     # fp32 file ships under 15 MB: 2.46 M parameters, 9.9 MB.

@@ -14,6 +14,15 @@ log sigma_s``, each with its own learned per-pixel uncertainty (the network's
 summed over terms and decoders without hand-tuned weights. The paper's text calls the
 photometric term MSE-based while its equation is L1; the equation is what is implemented.
 
+The photometric error (``config.photometric_loss``): ``"l1"`` is the equation's ``|m - m_hat|``;
+``"l2"`` its square, the text's "MSE-based" reading and PONI's error. The two differ in what the
+network converges to where the inputs leave the label uncertain: the conditional median (L1) or
+the mean (L2), whatever the learned sigma. A frontier's object label is 0 unless an instance of
+that category lies within 10 m, so across the training set it is 0 more often than not, and the
+L1 optimum is then 0 on most frontiers: the first tiny model (L1, stop 9) predicted flat zeros
+there and its argmax had nothing to rank. The mean keeps "this frontier is likelier" as a larger
+value, which is what the policy's argmax needs; the tiny and base presets use it.
+
 Which pixels (``config.loss_pixels``):
 - ``"mapped"``: as released, object and O2R average over ``loss_mask`` (mapped cells of the
   complete map), area over all pixels. Labels are non-zero only on the frontier blocks, a few
@@ -31,6 +40,7 @@ Because ``log sigma`` is free, the total goes negative once errors are small: co
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 
 import torch
@@ -187,10 +197,12 @@ def lrognav_loss(
                 f"{key} must have {2 * c} channels (pho, ssim), got {log_sigma.shape[1]}"
             )
         mask = pixel_weights(name, labels, config)
-        pho = (pred - y).abs()
+        pho = (pred - y).abs() if config.photometric_loss == "l1" else (pred - y) ** 2
         ssim = ssim_map(_unit_range(name, pred, config), _unit_range(name, y, config), window)
         ssim_err = ((1.0 - ssim) / 2.0).clamp(0.0, 1.0)
         # split, not slicing: a slice's backward zero-fills the whole tensor once per slice.
+        if config.loss_sigma_floor > 0:
+            log_sigma = log_sigma.clamp(min=math.log(config.loss_sigma_floor))
         sigma_pho, sigma_ssim = log_sigma.split(c, dim=1)
         terms[f"{name}_pho"] = uncertainty_term(pho, sigma_pho, mask)
         terms[f"{name}_ssim"] = uncertainty_term(ssim_err, sigma_ssim, mask)
