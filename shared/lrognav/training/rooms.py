@@ -239,13 +239,13 @@ def caveat(card: dict[str, Any]) -> str:
             "Trained and scored on frames rendered with "
             f"{card['renderer_options']}; see the renderer for what those options vary."
         )
+    from lrognav.world.appearance import DEFAULT_APPEARANCE
+
     return (
-        "The frames were rendered with the renderer's default look, in which every room's floor "
-        "has the texture of its room category (lrognav.world.scene.ROOM_FLOOR_STYLES) and "
-        "furniture is coloured by kind. The classifier can therefore read the room off the floor "
-        "colour, and these accuracies are an upper bound of what it would reach on real images "
-        "or on frames with randomised appearance; retrain with the renderer's appearance "
-        "randomisation (`lrognav room-frames --render-option ...`) once it exists."
+        f"The frames were rendered with the renderer's default look (appearance "
+        f"{DEFAULT_APPEARANCE!r}: lrognav.world.appearance draws floors, walls and furniture "
+        "colours per house from pools shared by every room and object type), so no colour "
+        "names the room; compare the accuracies above with the most-frequent-room guess."
     )
 
 
