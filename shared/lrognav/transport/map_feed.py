@@ -7,6 +7,8 @@ the ``fetch_keyframe`` that :meth:`lrognav.mapping.delta.MapReceiver.take` calls
 
 from __future__ import annotations
 
+import time
+
 from lrognav import codec
 from lrognav import messages as m
 from lrognav.codec import DecodeError
@@ -14,18 +16,31 @@ from lrognav.topics import MAP_KEYFRAME, query_key
 from lrognav.transport.service import Service
 
 KEYFRAME_TIMEOUT_S = 2.0
+# After a query that got nothing, deltas go on arriving (each a gap until a keyframe): asking
+# again for each would block the consumer for KEYFRAME_TIMEOUT_S per delta, so it would fall
+# behind and rarely reach the mapper's own periodic keyframe in its queue. Ask at most this often.
+RETRY_AFTER_S = 1.0
 
 
 class KeyframeFetcher:
     """``fetch()`` -> the mapper's whole map now, or None when it does not answer."""
 
-    def __init__(self, svc: Service, timeout_s: float = KEYFRAME_TIMEOUT_S) -> None:
+    def __init__(
+        self,
+        svc: Service,
+        timeout_s: float = KEYFRAME_TIMEOUT_S,
+        retry_after_s: float = RETRY_AFTER_S,
+    ) -> None:
         self.svc = svc
         self.timeout_s = timeout_s
+        self.retry_after_s = retry_after_s
         self.failed = False  # the last fetch got nothing (said once until one succeeds)
+        self._retry_at = 0.0
 
     def __call__(self) -> m.SemanticMapDelta | None:
         assert self.svc.bus is not None
+        if self.failed and time.monotonic() < self._retry_at:
+            return None
         key = query_key(self.svc.bus_config.robot, MAP_KEYFRAME)
         reasons = []
         for _key, payload, encoding, ok in self.svc.bus.get(key, timeout_s=self.timeout_s):
@@ -52,4 +67,5 @@ class KeyframeFetcher:
                 "; ".join(reasons) or f"no reply within {self.timeout_s:.1f} s",
             )
         self.failed = True
+        self._retry_at = time.monotonic() + self.retry_after_s
         return None
