@@ -71,7 +71,7 @@ def test_late_consumers_resync_from_the_mappers_keyframe_and_then_follow_its_del
         assert [d.update for d in deltas] == list(range(6)) and deltas[0].keyframe
         assert not any(d.keyframe for d in deltas[1:])
 
-        gp = GoalPredictorService(GoalPredictorConfig(), gp_svc)
+        gp = GoalPredictorService(GoalPredictorConfig(map_input="delta"), gp_svc)
         planner = PlannerService(PlannerServiceConfig(), planner_svc)
         threads += [_spin(gp_svc), _spin(planner_svc)]
         assert task.wait_for_subscribers(5.0)
