@@ -27,6 +27,24 @@ _COMMAND_MODULES: tuple[str, ...] = (
 )
 
 
+def key_values(items: list[str], flag: str) -> list[tuple[str, object]]:
+    """``KEY=VALUE`` options (a JSON value, else the plain string), in order; one CliError
+    naming ``flag`` for an item without ``=``."""
+    import json
+
+    out = []
+    for item in items:
+        key, sep, text = item.partition("=")
+        if not sep or not key.strip():
+            raise CliError(f"{flag} {item!r}: expected KEY=VALUE")
+        try:
+            value = json.loads(text)
+        except json.JSONDecodeError:
+            value = text
+        out.append((key.strip(), value))
+    return out
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="lrognav",

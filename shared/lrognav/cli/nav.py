@@ -7,7 +7,7 @@ import os
 from pathlib import Path
 
 from lrognav import default_goal_method, stages
-from lrognav.cli import CliError
+from lrognav.cli import CliError, key_values
 from lrognav.config import DEFAULT_ROUTER_ENDPOINT
 from lrognav.mapping.mapper import HEIGHT_BANDS_M
 from lrognav.stages import StageKind
@@ -50,7 +50,7 @@ def add_backend_arguments(p: argparse.ArgumentParser, default_method: str = "fbe
 
 def perception_settings(args: argparse.Namespace) -> tuple[tuple[str, object], ...]:
     """``--perception-model`` and ``--perception-set`` as segmenter settings."""
-    items = _key_values(args.perception_set, "--perception-set")
+    items = key_values(args.perception_set, "--perception-set")
     if args.perception_model:
         items.insert(0, ("model_path", str(Path(args.perception_model).resolve())))
     return tuple(items)
@@ -209,22 +209,6 @@ def _demo_config(args: argparse.Namespace, width: int, height: int):  # noqa: AN
     )
 
 
-def _key_values(items: list[str], flag: str = "--policy-set") -> list[tuple[str, object]]:
-    import json
-
-    out = []
-    for item in items:
-        key, sep, text = item.partition("=")
-        if not sep or not key:
-            raise CliError(f"{flag} {item!r}: expected KEY=VALUE")
-        try:
-            value = json.loads(text)
-        except json.JSONDecodeError:
-            value = text
-        out.append((key.strip(), value))
-    return out
-
-
 def cmd_compare(args: argparse.Namespace) -> int:
     from lrognav import evaluation as ev
 
@@ -360,7 +344,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
             map_size_cells=args.map_size_cells,
             failure_pictures=not args.no_failure_pictures,
             model_path=args.model_path,
-            policy_settings=tuple(_key_values(args.policy_set)),
+            policy_settings=tuple(key_values(args.policy_set, "--policy-set")),
             appearance=args.appearance,
             **({"height_band": args.height_band} if args.height_band else {}),
         )

@@ -21,22 +21,8 @@ import sys
 from pathlib import Path
 
 from lrognav import stages
-from lrognav.cli import CliError
+from lrognav.cli import CliError, key_values
 from lrognav.stages import StageKind
-
-
-def _key_values(items: list[str], flag: str) -> tuple[tuple[str, object], ...]:
-    out = []
-    for item in items:
-        key, sep, text = item.partition("=")
-        if not sep or not key:
-            raise CliError(f"{flag} {item!r}: expected KEY=VALUE")
-        try:
-            value = json.loads(text)
-        except json.JSONDecodeError:
-            value = text
-        out.append((key.strip(), value))
-    return tuple(out)
 
 
 def _size(text: str) -> tuple[int, int]:
@@ -173,7 +159,7 @@ def cmd_room_frames(args: argparse.Namespace) -> int:
     settings = FrameSettings(
         width=width,
         height=height,
-        renderer_options=_key_values(args.render_option, "--render-option"),
+        renderer_options=tuple(key_values(args.render_option, "--render-option")),
     )
 
     def progress(name: str, n: int) -> None:
@@ -273,7 +259,7 @@ def cmd_eval_rooms(args: argparse.Namespace) -> int:
         frames = RoomFrames.load(args.frames)
     except RoomFramesError as exc:
         raise CliError(str(exc)) from None
-    settings = dict(_key_values(args.rooms_set, "--rooms-set"))
+    settings = dict(tuple(key_values(args.rooms_set, "--rooms-set")))
     if args.rooms_model:
         settings["model_path"] = args.rooms_model
     try:

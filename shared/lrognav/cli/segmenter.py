@@ -7,11 +7,10 @@ handler, so ``lrognav --help`` works without it.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
-from lrognav.cli import CliError
+from lrognav.cli import CliError, key_values
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -86,20 +85,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_train_segmenter)
 
 
-def _options(items: list[str]) -> tuple[tuple[str, object], ...]:
-    out = []
-    for item in items:
-        key, sep, text = item.partition("=")
-        if not sep or not key.strip():
-            raise CliError(f"--render-set {item!r}: expected KEY=VALUE")
-        try:
-            value = json.loads(text)
-        except json.JSONDecodeError:
-            value = text
-        out.append((key.strip(), value))
-    return tuple(out)
-
-
 def _train_segmenter(args: argparse.Namespace) -> int:
     import os
 
@@ -135,7 +120,7 @@ def _train_segmenter(args: argparse.Namespace) -> int:
                 input_width=cfg.input_width,
                 input_height=cfg.input_height,
                 object_fraction=args.object_fraction,
-                render_options=_options(args.render_set),
+                render_options=tuple(key_values(args.render_set, "--render-set")),
             ),
             eval_frames_per_house=args.eval_frames_per_house,
             cache_dir=args.cache_dir,
