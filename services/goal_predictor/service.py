@@ -59,12 +59,9 @@ class _GoalPredictorBase:
     room_wait_s: float = field(
         default=1.0, metadata={"help": "lock-step: longest wait for a map's room belief, s"}
     )
-    # Whole maps by default: the goal predictor is the service that runs across the laptop link,
-    # and over a slow one (5 Mbit/s) a 4.6 MB keyframe, needed after any lost delta, does not
-    # arrive within its query timeout (tests/test_link_split.py); deltas stay one setting away.
     map_input: Literal["delta", "full"] = field(
-        default="full",
-        metadata={"help": "whole maps on map/semantic, or map/delta from our mapper"},
+        default="delta",
+        metadata={"help": "map/delta from our mapper, or whole maps on map/semantic"},
     )
 
     def __post_init__(self) -> None:

@@ -23,7 +23,7 @@ from lrognav import codec
 from lrognav import messages as m
 from lrognav.agent import MappingStage, MapSnapshot, mapper_config_for_frame
 from lrognav.lockstep import JoinEvent, SeqJoiner
-from lrognav.mapping.delta import DEFAULT_KEYFRAME_EVERY, MapDeltaEncoder
+from lrognav.mapping.delta import DEFAULT_KEYFRAME_EVERY, KEYFRAME_CODECS, MapDeltaEncoder
 from lrognav.mapping.mapper import HEIGHT_BAND_DEFAULT, HEIGHT_BANDS_M
 from lrognav.stages import Frame
 from lrognav.topics import MAP_KEYFRAME, query_key, topic
@@ -125,7 +125,7 @@ class MapperService:
 
     def _map(self, event: JoinEvent, msg: m.RgbdFrame, labels: m.SemanticFrame) -> None:
         if event == JoinEvent.REPEAT and self.last_delta is not None:
-            self.pub_delta.put(self.last_delta)
+            self._put_delta(self.last_delta)
             if self.last is not None and self.pub.has_subscribers():
                 self.pub.put(self.last[0].to_message(self.last[1]))
             return
@@ -148,17 +148,20 @@ class MapperService:
         self.last_delta = self.encoder.delta(
             snapshot, msg.stamp_ns, self.stage.mapper.last_update_box
         )
-        self.pub_delta.put(self.last_delta)
+        self._put_delta(self.last_delta)
         self.last = (snapshot, msg.stamp_ns)
         if self.pub.has_subscribers():
             self.pub.put(snapshot.to_message(msg.stamp_ns))
+
+    def _put_delta(self, delta: m.SemanticMapDelta) -> None:
+        self.pub_delta.put(delta, KEYFRAME_CODECS if delta.keyframe else None)
 
     def on_keyframe_query(self, _payload: bytes, _params: str) -> tuple[bytes, str]:
         """The whole current map (from Zenoh's thread; the map lives on the spin thread)."""
         keyframe = self.svc.call_on_spin(self.encoder.keyframe, timeout_s=5.0)
         if keyframe is None:
             raise LookupError("no map yet")
-        return codec.encode(keyframe), codec.encoding_of(m.SemanticMapDelta)
+        return codec.encode(keyframe, KEYFRAME_CODECS), codec.encoding_of(m.SemanticMapDelta)
 
 
 def main(argv: list[str] | None = None) -> int:

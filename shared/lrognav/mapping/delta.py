@@ -24,11 +24,16 @@ from enum import StrEnum
 
 import numpy as np
 
+from lrognav import codec
 from lrognav import messages as m
 from lrognav.categories import ONLINE_MAP_CHANNELS
 from lrognav.mapping.snapshot import MAP_SCALE, MapSnapshot, dequantize_map
 
 DEFAULT_KEYFRAME_EVERY = 50
+# A keyframe is mostly unmapped cells: deflated it is a few percent of its 4.6 MB (12 ms at
+# level 1, once per keyframe_every frames), so a consumer behind a 5 Mbit/s link can resync
+# within its query timeout. Deltas stay raw: their windows are small and change every frame.
+KEYFRAME_CODECS: dict[str, codec.ArrayCodec] = {"values": codec.ArrayCodec("zlib", level=1)}
 
 
 class Applied(StrEnum):

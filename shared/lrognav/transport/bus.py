@@ -186,9 +186,10 @@ class Publisher:
             express=express,
         )
 
-    def put(self, message: Message) -> int:
-        """Encode and send; returns the payload size in bytes."""
-        return self.put_bytes(encode(message, self.codecs))
+    def put(self, message: Message, codecs: dict[str, ArrayCodec] | None = None) -> int:
+        """Encode and send; returns the payload size in bytes. ``codecs`` override the
+        publisher's for this message (the mapper deflates only its keyframes)."""
+        return self.put_bytes(encode(message, {**self.codecs, **codecs} if codecs else self.codecs))
 
     def put_bytes(self, payload: bytes) -> int:
         shm_buf = self._bus.shm_buffer(payload) if self._use_shm else None
