@@ -4,6 +4,14 @@ Consumes ``map/delta`` (rebuilding the mapper's map; a gap is filled from ``map/
 ``map_input=full``, whole maps on ``map/semantic``) and ``goal/long_term`` of the same frame;
 produces ``cmd/action`` (the
 discrete action for that frame, same seq) or, in velocity mode, ``cmd/vel`` for a real base.
+
+Planning ahead: when a frame's map comes before its goal (always, in lock-step: the goal
+predictor decides on that map), the planner plans it at once with the previous frame's goal,
+on the second core while the goal predictor decides. A goal that asks for the same plan
+(:func:`lrognav.agent.plan_key`: FBE keeps its frontier for several steps, a found target stays
+the goal) is answered with that step at once; any other goal undoes the guess (planner state
+restored) and plans from scratch, so every action is the one planning after the goal would
+give (``tests/services/test_equivalence*.py``).
 """
 
 from __future__ import annotations
@@ -14,7 +22,7 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 from lrognav import messages as m
-from lrognav.agent import MapSnapshot, PlanningStage, goal_channels
+from lrognav.agent import MapSnapshot, PlanningStage, goal_channels, plan_key
 from lrognav.lockstep import JoinEvent, SeqJoiner
 from lrognav.mapping.delta import Applied, MapReceiver
 from lrognav.planning import VelocityConfig, VelocityController
@@ -26,6 +34,17 @@ MapMessage = m.SemanticMap | m.SemanticMapDelta
 # Deltas received and not yet applied (a map waits for its goal); beyond this many the oldest
 # go, and the gap they leave is filled from the mapper's keyframe.
 DELTA_BUFFER = 64
+
+
+@dataclass
+class _Guess:
+    """A frame planned ahead with the previous frame's goal, and the state to undo it."""
+
+    frame: tuple[int, int]
+    key: tuple
+    step: object  # PlanStep
+    before: tuple  # PlanningStage.checkpoint() before the guess
+    snapshot: MapSnapshot
 
 
 @dataclass(frozen=True)
@@ -67,6 +86,10 @@ class PlannerService:
         self.deltas: collections.deque[m.SemanticMapDelta] = collections.deque()
         self.last_action: m.ActionCommand | None = None
         self.last_command_s: float | None = None
+        # The last frame planned (seq, stamp), its map and goal: the guess for the next frame.
+        self.last_planned: tuple[tuple[int, int], int, m.LongTermGoal] | None = None
+        self.guess: _Guess | None = None
+        self.guesses = {"hit": 0, "miss": 0}
         self.pub_action = svc.publisher(topic("cmd/action"))
         self.pub_vel = svc.publisher(topic("cmd/vel"))
         if cfg.map_input == "delta":
@@ -81,7 +104,38 @@ class PlannerService:
         self.deltas.append(msg)
         while len(self.deltas) > DELTA_BUFFER:
             self.deltas.popleft()
-        self._joined(self.joiner.add("map", msg))
+        joined = self.joiner.add("map", msg)
+        if joined is not None:
+            self._joined(joined)
+        else:
+            self._plan_ahead(msg)
+
+    def _plan_ahead(self, msg: m.SemanticMapDelta) -> None:
+        """Plan ``msg``'s frame with the last goal while its own goal is being decided."""
+        last = self.last_planned
+        frame = (msg.seq, msg.stamp_ns)
+        if (
+            last is None
+            or self.guess is not None
+            or msg.seq != last[0][0] + 1  # only the next frame of the same map (episode)
+            or msg.stamp_ns <= last[0][1]
+            or msg.map_stamp_ns != last[1]
+            or self.joiner.open_frames() != [frame]  # an older frame still waits for its goal
+        ):
+            return
+        snapshot = self._snapshot(msg, last[2].target)
+        if snapshot is None:
+            return
+        before = self.stage.checkpoint()
+        if self.cfg.command_mode == "velocity":
+            self.stage.reset_motion()  # as _joined does
+        try:
+            step = self.stage.run(snapshot, last[2])
+        except ValueError:
+            # The old goal does not fit this map (the real goal is planned when it comes).
+            self.stage.restore(before)
+            return
+        self.guess = _Guess(frame, plan_key(last[2]), step, before, snapshot)
 
     def _snapshot(self, msg: MapMessage, target: str) -> MapSnapshot | None:
         """The map of ``msg``'s frame: every buffered delta up to it applied in order."""
@@ -102,21 +156,33 @@ class PlannerService:
             if self.last_action is not None and self.cfg.command_mode == "discrete":
                 self.pub_action.put(self.last_action)
             return
+        map_msg: MapMessage = parts["map"]
+        goal: m.LongTermGoal = parts["goal"]
+        guess, self.guess = self.guess, None
+        frame = (map_msg.seq, map_msg.stamp_ns)
+        if guess is not None and (guess.frame != frame or plan_key(goal) != guess.key):
+            self.stage.restore(guess.before)  # a wrong guess: as if it never ran
+            self.guesses["miss"] += 1
+            guess = None
         if event == JoinEvent.NEW_EPISODE:
             self.stage.reset()
             self.velocity.reset()
-        map_msg: MapMessage = parts["map"]
-        goal: m.LongTermGoal = parts["goal"]
-        snapshot = self._snapshot(map_msg, goal.target)
-        if snapshot is None:
-            self.svc.note_dropped(self.map_topic)
-            return
-        if self.cfg.command_mode == "velocity":
-            # SemExp's collision rule reads a forward step that moved under 0.2 m as a bump; a
-            # base under velocity control moves a few cm per frame, which that rule would take
-            # for a wall ahead on every frame. A real base has bumpers (sensor/base_event).
-            self.stage.reset_motion()
-        step = self.stage.run(snapshot, goal)
+        if guess is not None:
+            self.guesses["hit"] += 1
+            snapshot, step = guess.snapshot, guess.step
+        else:
+            snapshot = self._snapshot(map_msg, goal.target)
+            if snapshot is None:
+                self.svc.note_dropped(self.map_topic)
+                return
+            if self.cfg.command_mode == "velocity":
+                # SemExp's collision rule reads a forward step that moved under 0.2 m as a bump;
+                # a base under velocity control moves a few cm per frame, which that rule would
+                # take for a wall ahead on every frame. A real base has bumpers.
+                self.stage.reset_motion()
+            step = self.stage.run(snapshot, goal)
+        if isinstance(map_msg, m.SemanticMapDelta):
+            self.last_planned = (frame, map_msg.map_stamp_ns, goal)
         if self.cfg.command_mode == "discrete":
             self.last_action = m.ActionCommand(
                 stamp_ns=map_msg.stamp_ns, seq=map_msg.seq, action=step.action

@@ -67,6 +67,7 @@ __all__ = [
     "goal_mask_for",
     "goal_message",
     "mapper_config_for",
+    "plan_key",
     "quantize_map",
 ]
 
@@ -187,6 +188,14 @@ def goal_message(
     )
 
 
+def plan_key(goal: m.LongTermGoal) -> tuple:
+    """What of a goal the planner reads (with the map, :func:`goal_mask_for`): two goals with the
+    same key give the same step on the same map and planner state."""
+    if goal.source == m.GoalSource.TARGET:
+        return (True, goal.target, goal.target_found)
+    return (False, goal.row, goal.col, goal.target_found)
+
+
 def goal_mask_for(goal: m.LongTermGoal, snapshot: MapSnapshot) -> np.ndarray:
     """The planner's goal cells from a long-term goal: every mapped target cell once the target
     is found (as the policy chose from the same map), else the one goal cell."""
@@ -215,6 +224,14 @@ class PlanningStage:
         """Skip the collision check on the next run (velocity control: no discrete step)."""
         self._prev = None
         self._last_action = None
+
+    def checkpoint(self) -> tuple:
+        """The stage's state before a :meth:`run`, for :meth:`restore`."""
+        return (self.planner.checkpoint(), self._prev, self._last_action)
+
+    def restore(self, state: tuple) -> None:
+        planner, self._prev, self._last_action = state
+        self.planner.restore(planner)
 
     def run(self, snapshot: MapSnapshot, goal: m.LongTermGoal) -> PlanStep:
         pose = snapshot.grid_pose()

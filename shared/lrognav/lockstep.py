@@ -45,6 +45,10 @@ class SeqJoiner:
             if self.on_drop is not None:
                 self.on_drop(name)
 
+    def open_frames(self) -> list[tuple[int, int]]:
+        """The frames (seq, stamp) that have some parts and wait for the rest, oldest first."""
+        return sorted(self._parts, key=lambda f: f[1])
+
     def add(self, name: str, message: Any) -> tuple[JoinEvent, dict[str, Any]] | None:
         if name not in self.names:
             raise KeyError(f"unknown part {name!r}; expected one of {self.names}")

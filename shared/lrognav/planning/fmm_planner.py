@@ -239,6 +239,27 @@ class LocalPlanner:
         self._last_goal: np.ndarray | None = None
         self._last_distance_cells = math.inf
 
+    def checkpoint(self) -> tuple:
+        """Everything :meth:`observe_motion` and :meth:`plan` change, for :meth:`restore`
+        (a planner that plans ahead on a guess and must undo it when the guess was wrong)."""
+        return (
+            self._shape,
+            None if self._collision is None else self._collision.copy(),
+            None if self._visited is None else self._visited.copy(),
+            self._col_width,
+            self._cache,  # replaced, never changed in place
+            self._last_goal,  # likewise
+            self._last_distance_cells,
+        )
+
+    def restore(self, state: tuple) -> None:
+        """Back to a :meth:`checkpoint` (which stays usable: the arrays are copied again)."""
+        shape, collision, visited, self._col_width, self._cache, self._last_goal, dist = state
+        self._shape = shape
+        self._collision = None if collision is None else collision.copy()
+        self._visited = None if visited is None else visited.copy()
+        self._last_distance_cells = dist
+
     @property
     def collision_map(self) -> np.ndarray | None:
         """Cells marked blocked by collisions this episode, ``(H, W) bool`` (read-only view)."""
