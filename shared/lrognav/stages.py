@@ -346,6 +346,13 @@ class GroundTruthRoomSettings:
         default=4.0, metadata={"help": "gt rooms: Dirichlet concentration of single reports"}
     )
     seed: int = dataclasses.field(default=0, metadata={"help": "confusion-model seed"})
+    confusion_file: str = dataclasses.field(
+        default="",
+        metadata={
+            "help": "gt rooms: a room classifier's measured confusion (lrognav eval-rooms "
+            "--json) instead of confusion_accuracy"
+        },
+    )
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.confusion_accuracy <= 1.0:

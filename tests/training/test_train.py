@@ -224,6 +224,27 @@ def test_init_starts_from_another_runs_weights(cache_dir, tmp_path, capsys):
     assert torch.allclose(start[key], after[key], atol=1e-6)
     capsys.readouterr()
     # A network of another shape is refused in one line.
-    assert main(train_args(cache_dir, tmp_path / "x", "poni", 1, "--init", str(first / "last.pt"))) == 2
+    assert (
+        main(train_args(cache_dir, tmp_path / "x", "poni", 1, "--init", str(first / "last.pt")))
+        == 2
+    )
     err = capsys.readouterr().err
     assert "--init" in err and "they differ" in err and len(err.strip().splitlines()) == 1
+
+
+def test_a_measured_room_confusion_reaches_the_training_beliefs(cache_dir, tmp_path):
+    import json
+
+    import numpy as np
+
+    from lrognav.learning.inputs import measured_confusion
+    from lrognav.training.trainer import TrainError, open_cache
+
+    counts = np.eye(19, 20, k=1)  # every room read as the next one (the last as "none")
+    path = tmp_path / "rooms.json"
+    path.write_text(json.dumps({"confusion": counts.tolist()}))
+    cache = open_cache(cache_dir, "training cache", path)
+    np.testing.assert_array_equal(cache.confusion.matrix[:18], measured_confusion(counts)[:18])
+    assert cache.confusion.matrix[0, 1] == 1.0
+    with pytest.raises(TrainError, match="room confusion file"):
+        open_cache(cache_dir, "training cache", tmp_path / "missing.json")

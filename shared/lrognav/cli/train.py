@@ -83,6 +83,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         metavar="CKPT",
         help="start from this checkpoint's weights (same network; fresh optimizer and schedule)",
     )
+    train.add_argument(
+        "--room-confusion",
+        type=Path,
+        default=None,
+        metavar="FILE.json",
+        help="draw the room beliefs from a room classifier's measured confusion (`lrognav "
+        "eval-rooms --json`) instead of the default 0.7-accuracy model",
+    )
     train.add_argument("--no-progress", action="store_true", help="no progress bar")
     train.set_defaults(func=_train)
 
@@ -151,6 +159,7 @@ def _train(args: argparse.Namespace) -> int:
         num_workers=args.num_workers,
         text_embeddings=args.text_embeddings,
         init=args.init,
+        room_confusion=args.room_confusion,
         progress=not args.no_progress,
         overrides=_overrides(args.set),
     )

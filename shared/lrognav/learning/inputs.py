@@ -28,8 +28,10 @@ Tokens (names are the ONNX input names, in :data:`INPUT_NAMES`):
 
 from __future__ import annotations
 
+import json
 import math
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -400,6 +402,55 @@ def default_confusion(accuracy: float = 0.7) -> np.ndarray:
     matrix = np.full((N_ROOMS, N_ROOMS), off)
     np.fill_diagonal(matrix, accuracy)
     return matrix
+
+
+def measured_confusion(counts: np.ndarray, fallback_accuracy: float = 0.7) -> np.ndarray:
+    """P(reported top room | true room) from a room classifier's measured counts: ``counts[t, p]``
+    frames of true room ``t`` whose top room was ``p`` (``(19, 19)``, or ``(19, 20)`` as
+    ``lrognav eval-rooms`` writes it, whose last column, no room reported, is dropped: the
+    belief model always reports rooms). A true room with no counted frame keeps the
+    :func:`default_confusion` row at ``fallback_accuracy``."""
+    counts = np.asarray(counts, np.float64)
+    if (
+        counts.ndim != 2
+        or counts.shape[0] != N_ROOMS
+        or counts.shape[1] not in (N_ROOMS, N_ROOMS + 1)
+    ):
+        raise ValueError(
+            f"a room confusion matrix is {N_ROOMS} x {N_ROOMS} (or {N_ROOMS + 1} columns with "
+            f"'none'), got shape {counts.shape}"
+        )
+    if (counts < 0).any() or not np.isfinite(counts).all():
+        raise ValueError("room confusion counts must be finite and not negative")
+    counts = counts[:, :N_ROOMS]
+    matrix = default_confusion(fallback_accuracy)
+    seen = counts.sum(axis=1) > 0
+    matrix[seen] = counts[seen] / counts[seen].sum(axis=1, keepdims=True)
+    return matrix
+
+
+def load_confusion(path: str | Path, fallback_accuracy: float = 0.7) -> np.ndarray:
+    """:func:`measured_confusion` of a JSON file: ``lrognav eval-rooms --json`` output (key
+    ``confusion``) or a room model card (``evaluation.confusion``)."""
+    path = Path(path)
+    try:
+        data = json.loads(path.read_text())
+    except OSError as exc:
+        raise ValueError(f"room confusion file {path}: {exc.strerror or exc}") from None
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"room confusion file {path} is not JSON: {exc}") from None
+    counts = data.get("confusion") if isinstance(data, dict) else None
+    if counts is None and isinstance(data, dict):
+        counts = (data.get("evaluation") or {}).get("confusion")
+    if counts is None:
+        raise ValueError(
+            f"room confusion file {path} has no 'confusion' (write one with "
+            "`lrognav eval-rooms --json FILE`)"
+        )
+    try:
+        return measured_confusion(np.asarray(counts, np.float64), fallback_accuracy)
+    except ValueError as exc:
+        raise ValueError(f"room confusion file {path}: {exc}") from None
 
 
 @dataclass(frozen=True)

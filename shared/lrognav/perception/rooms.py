@@ -16,7 +16,7 @@ import numpy as np
 
 from lrognav import messages as m
 from lrognav.categories import GIBSON_ROOMS, room_index
-from lrognav.learning.inputs import RoomConfusion, default_confusion
+from lrognav.learning.inputs import RoomConfusion, default_confusion, load_confusion
 from lrognav.stages import Frame, GroundTruthRoomSettings
 
 
@@ -62,7 +62,10 @@ class GroundTruthRoomClassifier:
 
 
 def build_ground_truth(settings: GroundTruthRoomSettings) -> GroundTruthRoomClassifier:
-    confusion = RoomConfusion(
-        default_confusion(settings.confusion_accuracy), settings.confusion_concentration
+    matrix = (
+        load_confusion(settings.confusion_file, settings.confusion_accuracy)
+        if settings.confusion_file
+        else default_confusion(settings.confusion_accuracy)
     )
+    confusion = RoomConfusion(matrix, settings.confusion_concentration)
     return GroundTruthRoomClassifier(confusion, settings.seed)

@@ -111,6 +111,8 @@ class TrainOptions:
     num_workers: int = 0
     text_embeddings: Path | None = None
     init: Path | None = None
+    # a measured room confusion (lrognav eval-rooms --json) for the beliefs training draws
+    room_confusion: Path | None = None
     progress: bool = True
     overrides: dict = field(default_factory=dict)
 
@@ -154,8 +156,16 @@ def write_json_atomic(path: Path, data: dict) -> None:
     os.replace(tmp, path)
 
 
-def open_cache(path: Path | None, what: str):  # noqa: ANN201 - TrainingCache
+def open_cache(path: Path | None, what: str, room_confusion: Path | None = None):  # noqa: ANN201 - TrainingCache
     from lrognav.learning.cache import TrainingCache
+    from lrognav.learning.inputs import RoomConfusion, load_confusion
+
+    confusion = None
+    if room_confusion is not None:
+        try:
+            confusion = RoomConfusion(load_confusion(room_confusion))
+        except ValueError as exc:
+            raise TrainError(str(exc)) from None
 
     if path is None:
         raise TrainError(f"no {what} given")
@@ -163,7 +173,7 @@ def open_cache(path: Path | None, what: str):  # noqa: ANN201 - TrainingCache
     if not path.is_dir():
         raise TrainError(f"{what} {path} is not a folder (build one with `lrognav dataset cache`)")
     try:
-        return TrainingCache(path)
+        return TrainingCache(path, confusion)
     except (ValueError, OSError, KeyError) as exc:
         raise TrainError(f"{what} {path}: {exc}") from None
 
@@ -391,7 +401,9 @@ def _unwrap(model: torch.nn.Module) -> torch.nn.Module:
     return model.module if hasattr(model, "module") else model
 
 
-def evaluate(model, loader, loss_for, config, device, autocast, head_errors=None) -> dict[str, float]:  # noqa: ANN001
+def evaluate(
+    model, loader, loss_for, config, device, autocast, head_errors=None
+) -> dict[str, float]:  # noqa: ANN001
     """The loss terms (and ``total``) averaged over every example of ``loader``, and the
     ``head_errors`` metrics (``"<d>_l1"``, ``"<d>_l1_frontier"``) when that function is given."""
     was_training = model.training
@@ -437,9 +449,13 @@ def train(opts: TrainOptions, log=print, dist: _Dist | None = None) -> dict:  # 
 
     api = models_api()
     config = resolve_config(opts.config, opts.ablation, opts.overrides)
-    cache = open_cache(opts.data, "training cache")
+    cache = open_cache(opts.data, "training cache", opts.room_confusion)
     check_spec(config, cache.spec, f"training cache {opts.data}")
-    val_cache = open_cache(opts.val_data, "validation cache") if opts.val_data else None
+    val_cache = (
+        open_cache(opts.val_data, "validation cache", opts.room_confusion)
+        if opts.val_data
+        else None
+    )
     if val_cache is not None:
         check_spec(config, val_cache.spec, f"validation cache {opts.val_data}")
 
@@ -673,7 +689,12 @@ def train(opts: TrainOptions, log=print, dist: _Dist | None = None) -> dict:  # 
         val_now = val_loader is not None and (step % opts.val_every == 0 or step == total_steps)
         if val_now:
             last_val = evaluate(
-                _unwrap(model), val_loader, api.loss_for, config, device, autocast,
+                _unwrap(model),
+                val_loader,
+                api.loss_for,
+                config,
+                device,
+                autocast,
                 getattr(api, "head_errors", None),
             )
             for k, v in last_val.items():
