@@ -112,6 +112,9 @@ class _Child:
         self.last_answer_s: float | None = None  # last stats answer from this process
         self.cpu_at_answer_s: float | None = None  # its CPU time then
         self.hung_reported = False
+        # While silent: (when, CPU time) the last busy verdict was taken from, and the verdict.
+        self.silent_cpu: tuple[float, float] | None = None
+        self.silent_busy = False
 
 
 class Launcher:
@@ -215,6 +218,8 @@ class Launcher:
         child.started_s = time.monotonic()
         child.last_answer_s = None
         child.hung_reported = False
+        child.silent_cpu = None
+        child.silent_busy = False
         proc = child.proc
 
         def pump() -> None:
@@ -317,11 +322,19 @@ class Launcher:
             return
         if child.hung_reported:
             return
-        with self._lock:
-            cpu_then = child.cpu_at_answer_s
         cpu_now = _cpu_s(proc.pid)
-        busy = cpu_then is not None and cpu_now is not None and cpu_now - cpu_then >= BUSY_CPU_S
-        if busy and now - last <= max(BUSY_HANG_TIMEOUT_S, self.hang_timeout_s):
+        with self._lock:
+            ref = child.silent_cpu
+            if ref is None or ref[0] < last:  # silent since its last answer: start from there
+                cpu_then = child.cpu_at_answer_s
+                ref = None if cpu_then is None else (last, cpu_then)
+        # Busy means its CPU time grows now, over the last hang_timeout_s: a process stopped
+        # right after a busy stretch has used CPU since its last answer but uses none any more.
+        if ref is not None and cpu_now is not None and now - ref[0] >= self.hang_timeout_s:
+            child.silent_busy = cpu_now - ref[1] >= BUSY_CPU_S
+            ref = (now, cpu_now)
+        child.silent_cpu = ref
+        if child.silent_busy and now - last <= max(BUSY_HANG_TIMEOUT_S, self.hang_timeout_s):
             return  # working (its CPU time grows), just not answering yet
         child.hung_reported = True
         state = _proc_state(proc.pid)
