@@ -7,6 +7,8 @@ runs on frames the simulator renders of a procedural house at both sizes (``gt``
 ground-truth labels, the learned backends their RGB); ``--frames`` timed frames after one
 warm-up, median reported.
 
+For ``rednet`` (the shipped model unless ``--model rednet=FILE``) the backend, and its network
+alone in onnxruntime and in torch eager (the ``--rednet-config`` network, random weights).
 For ``maskrcnn`` the whole backend (resize, onnxruntime, pasting, labels) is timed, and its
 network alone in onnxruntime and in torch eager (torchvision's modules, the same weights, the
 same network-size input), with the ratio eager / onnxruntime, all in one run with ``--threads``
@@ -56,6 +58,12 @@ def rendered_frames(seed: int) -> dict[tuple[int, int], object]:
             obs = sim.reset(house, episodes[0])
             frames[(width, height)] = sim.frame(obs)
     return frames
+
+
+def shipped_rednet() -> Path:
+    from lrognav.perception.rednet import default_model_path
+
+    return default_model_path()
 
 
 def model_fields(entry) -> list[str]:  # noqa: ANN001
@@ -141,6 +149,52 @@ def maskrcnn_rows(onnx_path: Path, checkpoint: Path | None, frames, args) -> lis
     return rows
 
 
+def rednet_rows(settings: dict, frames, args) -> list[str]:  # noqa: ANN001
+    """The rednet backend, and its network alone in onnxruntime and in torch eager (the
+    ``--rednet-config`` network with random weights: its time does not depend on them)."""
+    from lrognav import stages
+
+    eager = None
+    try:
+        import torch
+
+        from lrognav.models.rednet import RedNetSegmenter, build_rednet
+    except ImportError as exc:
+        print(f"rednet: no torch eager column ({exc})")
+    else:
+        torch.set_num_threads(args.threads)
+        torch.manual_seed(args.seed)
+        eager = RedNetSegmenter(build_rednet(args.rednet_config)).eval()
+    rows = []
+    for (width, height), frame in frames.items():
+        seg = stages.build("segmenter", "rednet", {"threads": args.threads, **settings})
+        backend_ms = _median_ms(lambda s=seg, f=frame: s.segment(f), args.frames)
+        rng = np.random.default_rng(args.seed)
+        feed = {
+            "rgb": (255 * rng.random((1, 3, seg.height, seg.width))).astype(np.float32),
+            "depth_m": (5 * rng.random((1, 1, seg.height, seg.width))).astype(np.float32),
+        }
+        ort_ms = _median_ms(lambda s=seg.session, f=feed: s.run(None, f), args.frames)
+        eager_cells = "- | -"
+        if eager is not None and eager.net.config.input_width == seg.width:
+            import torch
+
+            tensors = [torch.from_numpy(feed[k]) for k in ("rgb", "depth_m")]
+
+            def run_eager(tensors=tensors) -> None:  # noqa: ANN001
+                with torch.inference_mode():
+                    eager(*tensors)
+
+            eager_ms = _median_ms(run_eager, args.frames)
+            eager_cells = f"{eager_ms:.2f} | {eager_ms / ort_ms:.2f}x"
+        rows.append(
+            f"| rednet | {width}x{height} | {seg.width}x{seg.height} | {backend_ms:.2f} | "
+            f"{ort_ms:.2f} | {eager_cells} | - |"
+        )
+        print(rows[-1], flush=True)
+    return rows
+
+
 def generic_rows(entry, settings: dict, frames, args) -> list[str]:  # noqa: ANN001
     from lrognav import stages
 
@@ -167,6 +221,9 @@ def main() -> None:
         default=[],
         metavar="NAME=FILE",
         help="model file of another backend (its *model_path setting)",
+    )
+    parser.add_argument(
+        "--rednet-config", default="small", help="RedNet config of the eager column (small)"
     )
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
@@ -196,6 +253,8 @@ def main() -> None:
                     )
                     continue
                 rows += maskrcnn_rows(onnx_path, checkpoint, frames, args)
+            elif entry.name == "rednet" and (given.get("rednet") or shipped_rednet().is_file()):
+                rows += rednet_rows({fields[0]: given.get("rednet", "")}, frames, args)
             elif fields and entry.name not in given:
                 print(f"{entry.name}: skipped (no model file: --model {entry.name}=FILE)")
             else:

@@ -207,8 +207,11 @@ class RednetSegmenterSettings:
     threads: int = dataclasses.field(
         default=1, metadata={"help": "rednet: onnxruntime intra-op threads"}
     )
+    # Where an unsure pixel is called an object, FBE goes to it and stops: with the first small
+    # RedNet, 0.0 gave SR 7 % on the development floors. Chosen by FBE's SPL on procedural houses
+    # 9300-9339 (0.9, 0.95, 0.98, 0.99, 0.995; rednet-small.md), not on the development floors.
     min_score: float = dataclasses.field(
-        default=0.0,
+        default=0.98,
         metadata={"help": "rednet: a pixel whose top class probability is below this is none"},
     )
 

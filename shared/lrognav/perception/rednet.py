@@ -177,7 +177,8 @@ def build_segmenter(settings: RednetSegmenterSettings) -> OnnxSegmenter:
     if not settings.model_path and not path.is_file():
         raise _fail(
             path,
-            "no such file (no RedNet is shipped yet: train one with `lrognav train-segmenter` "
-            "and give its .onnx as model_path)",
+            "no such file (the shipped rednet-small.onnx is missing from this install: "
+            "reinstall lrognav, or train one with `lrognav train-segmenter` and give its .onnx "
+            "as model_path)",
         )
     return OnnxSegmenter.load(path, settings.device, settings.threads, settings.min_score)
