@@ -1,5 +1,6 @@
 """A small RedNet with random weights (and BatchNorm statistics), exported as the runtime reads
-it: what the tests of the ``rednet`` backend run, since no trained model is shipped yet."""
+it: what the tests of the ``rednet`` backend run, so they test the backend and not the shipped
+weights (``test_rednet_shipped.py`` tests those)."""
 
 from __future__ import annotations
 
