@@ -76,7 +76,10 @@ class SimConfig(EpisodeSourceConfig):
             raise ValueError("rate_hz, resend_after_s and cmd_timeout_s must be positive")
 
 
-STATE_VERSION = 1
+# v2: JSON lines, a header for the episode and then one line per step (its motion and the frame
+# it shows), appended: rewriting the whole episode each step grew with its length (16 % of the
+# sim's time in a soak). A torn last line, from a crash mid-write, is ignored on resume.
+STATE_VERSION = 2
 
 
 class SimService:
@@ -111,6 +114,8 @@ class SimService:
         self.house_spec: str | None = None  # what load() was given (house.name differs)
         self.reset_request: dict | None = None
         self.motions: list[list] = []
+        self._state_episode: int | None = None  # the episode whose header the state file holds
+        self._state_motions = 0  # motions in the state file
         self._pub_rgbd = svc.publisher(topic("sensor/rgbd"))
         self._pub_odom = svc.publisher(topic("sensor/odom"))
         self._pub_labels = svc.publisher(topic("sim/semantic"))
@@ -328,21 +333,54 @@ class SimService:
 
     # ---- surviving a restart ---------------------------------------------------------------
     def save_state(self) -> None:
-        """Write the episode so far (atomically: a crash leaves the old file or the new one)."""
+        """Record the episode so far: its header (atomically) when the episode is new, else one
+        appended line with the step's motion and the frame the sim now shows."""
         path = self.cfg.state_file
         if path is None or self.reset_request is None or self.frame_stamp is None:
             return
-        state = {
-            "version": STATE_VERSION,
-            "reset": self.reset_request,
-            "episode_id": self.episode_id,
-            "episode_stamp_ns": self.episode_stamp,
-            "frame": list(self.frame_stamp),
-            "motions": self.motions,
-        }
-        tmp = path.with_name(path.name + ".tmp")
-        tmp.write_text(json.dumps(state))
-        os.replace(tmp, path)
+        if self._state_episode != self.episode_stamp:
+            header = {
+                "version": STATE_VERSION,
+                "reset": self.reset_request,
+                "episode_id": self.episode_id,
+                "episode_stamp_ns": self.episode_stamp,
+            }
+            entries = [{"motion": mo, "frame": None} for mo in self.motions] or [{"motion": None}]
+            entries[-1]["frame"] = list(self.frame_stamp)
+            lines = [header, *entries]
+            tmp = path.with_name(path.name + ".tmp")
+            tmp.write_text("".join(json.dumps(line) + "\n" for line in lines))
+            os.replace(tmp, path)
+            self._state_episode = self.episode_stamp
+            self._state_motions = len(self.motions)
+            return
+        new = self.motions[self._state_motions :]
+        entries = [{"motion": mo, "frame": None} for mo in new] or [{"motion": None}]
+        entries[-1]["frame"] = list(self.frame_stamp)
+        with path.open("a") as f:
+            f.write("".join(json.dumps(e) + "\n" for e in entries))
+        self._state_motions = len(self.motions)
+
+    @staticmethod
+    def read_state(path: Path) -> dict:
+        """The state file as one record: header fields, ``motions`` and the last ``frame``."""
+        lines = path.read_text().split("\n")
+        state = json.loads(lines[0])
+        if state.get("version") != STATE_VERSION:
+            raise ValueError(f"state version {state.get('version')!r}")
+        motions, frame = [], None
+        for line in lines[1:]:
+            try:
+                entry = json.loads(line)
+            except json.JSONDecodeError:
+                break  # the last line, torn by a crash mid-write (or the final newline)
+            if entry.get("motion") is not None:
+                motions.append(entry["motion"])
+            if entry.get("frame") is not None:
+                frame = entry["frame"]
+        if frame is None:
+            raise ValueError("no frame recorded")
+        return {**state, "motions": motions, "frame": frame}
 
     def resume(self) -> bool:
         """Resume the episode in ``state_file``: replay its motions, show its frame again.
@@ -351,9 +389,7 @@ class SimService:
         if path is None or not path.is_file():
             return False
         try:
-            state = json.loads(path.read_text())
-            if state.get("version") != STATE_VERSION:
-                raise ValueError(f"state version {state.get('version')!r}")
+            state = self.read_state(path)
             request = m.SimReset(**state["reset"])
             motions = [list(x) for x in state["motions"]]
             seq, stamp = (int(v) for v in state["frame"])
@@ -388,6 +424,7 @@ class SimService:
         self.obs, self.episode = obs, episode
         self.reset_request = state["reset"]
         self.motions = motions
+        self._state_episode, self._state_motions = episode_stamp, len(motions)
         self.frame_seq = seq
         self.frame_stamp = (seq, stamp)
         self.episode_stamp = episode_stamp

@@ -75,7 +75,8 @@ def test_a_killed_sim_resumes_its_episode_and_the_actions_are_unchanged(port, tm
 def test_a_new_sim_process_state_is_the_old_ones_after_resume(router, port, tmp_path):
     """The mechanism on its own (no launcher, no other service): a second SimService given the
     first one's state file holds the same world, frame number and frame stamp, and shows that
-    frame again with its original stamp (so downstream answers it as a resend)."""
+    frame again with its original stamp (so downstream answers it as a resend). A line torn by
+    a crash mid-write is not a step."""
     from lrognav.transport.service import Service
     from services.sim.service import SimConfig, SimService
     from tests.bus.helpers import client_config, wait_for
@@ -93,6 +94,10 @@ def test_a_new_sim_process_state_is_the_old_ones_after_resume(router, port, tmp_
         before = (first.obs.odometry, first.obs.pose, first.obs.step, first.frame_stamp)
         episode_id, task_stamp = first.episode_id, first.episode_stamp
         first.sim.close()
+    # Appended, not rewritten: the episode's header, frame 0, then one line per step.
+    assert len(state.read_text().splitlines()) == 1 + 1 + 6
+    with state.open("a") as f:
+        f.write('{"motion": ["a", 1], "fr')  # a crash in the middle of the next step's line
     frames: list[m.RgbdFrame] = []
     with (
         Bus(client_config(port)) as bus,
