@@ -27,6 +27,17 @@ _COMMAND_MODULES: tuple[str, ...] = (
 )
 
 
+def frame_size(text: str, flag: str = "--size") -> tuple[int, int]:
+    """A ``WxH`` option as (width, height), at least 16 x 16; one CliError naming ``flag``."""
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise CliError(f"{flag} {text!r}: expected WxH, e.g. 160x120") from None
+    if w < 16 or h < 16:
+        raise CliError(f"{flag} must be at least 16x16")
+    return w, h
+
+
 def key_values(items: list[str], flag: str) -> list[tuple[str, object]]:
     """``KEY=VALUE`` options (a JSON value, else the plain string), in order; one CliError
     naming ``flag`` for an item without ``=``."""

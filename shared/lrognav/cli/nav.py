@@ -7,7 +7,7 @@ import os
 from pathlib import Path
 
 from lrognav import default_goal_method, stages
-from lrognav.cli import CliError, key_values
+from lrognav.cli import CliError, frame_size, key_values
 from lrognav.config import DEFAULT_ROUTER_ENDPOINT
 from lrognav.mapping.mapper import HEIGHT_BANDS_M
 from lrognav.stages import StageKind
@@ -146,23 +146,6 @@ def cmd_backends(args: argparse.Namespace) -> int:
     return 0
 
 
-def _env_data_dir() -> Path | None:
-    from lrognav.cli.house_args import DATA_DIR_ENV
-
-    value = os.environ.get(DATA_DIR_ENV)
-    return Path(value) if value else None
-
-
-def _size(text: str) -> tuple[int, int]:
-    try:
-        w, h = (int(v) for v in text.lower().split("x"))
-    except ValueError:
-        raise CliError(f"--size {text!r}: expected WxH, e.g. 160x120") from None
-    if w < 16 or h < 16:
-        raise CliError("--size must be at least 16x16")
-    return w, h
-
-
 def cmd_demo(args: argparse.Namespace) -> int:
     from lrognav.categories import GOAL_CATEGORIES
     from lrognav.tools.demo import run_demo
@@ -172,7 +155,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
         raise CliError(
             f"unknown target {args.target!r}; expected one of {', '.join(GOAL_CATEGORIES)}"
         )
-    width, height = _size(args.size)
+    width, height = frame_size(args.size)
     os.environ.setdefault("MUJOCO_GL", "egl")
     try:
         cfg = _demo_config(args, width, height)
@@ -185,6 +168,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 
 def _demo_config(args: argparse.Namespace, width: int, height: int):  # noqa: ANN202 - DemoConfig
+    from lrognav.cli.house_args import data_dir_from_args
     from lrognav.tools.demo import DemoConfig
 
     return DemoConfig(
@@ -204,7 +188,7 @@ def _demo_config(args: argparse.Namespace, width: int, height: int):  # noqa: AN
         out_dir=args.out,
         monitor=args.monitor,
         video=not args.no_video,
-        data_dir=args.data_dir or _env_data_dir(),
+        data_dir=data_dir_from_args(args),
         base=args.base,
     )
 
@@ -314,7 +298,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
 
     from lrognav import evaluation as ev
 
-    width, height = _size(args.size)
+    width, height = frame_size(args.size)
     os.environ.setdefault("MUJOCO_GL", "egl")
     try:
         if args.maps or args.episodes_dir:
@@ -328,7 +312,9 @@ def cmd_eval(args: argparse.Namespace) -> int:
             source = f"{n} episodes on procedural houses {args.seed}..{args.seed + len(jobs) - 1} ({args.per_house} per house, sampler seed {args.seed})"
     except (FileNotFoundError, ValueError) as exc:
         raise CliError(str(exc)) from None
-    data_dir = _env_data_dir()
+    from lrognav.cli.house_args import data_dir_from_args
+
+    data_dir = data_dir_from_args(args)
     try:
         cfg = ev.EvalConfig(
             method=args.method,

@@ -21,18 +21,8 @@ import sys
 from pathlib import Path
 
 from lrognav import stages
-from lrognav.cli import CliError, key_values
+from lrognav.cli import CliError, frame_size, key_values
 from lrognav.stages import StageKind
-
-
-def _size(text: str) -> tuple[int, int]:
-    try:
-        w, h = (int(v) for v in text.lower().split("x"))
-    except ValueError:
-        raise CliError(f"--size {text!r}: expected WxH, e.g. 160x120") from None
-    if w < 16 or h < 16:
-        raise CliError("--size must be at least 16x16")
-    return w, h
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -124,15 +114,6 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=cmd_export_clip)
 
 
-def _data_dir(args: argparse.Namespace) -> Path | None:
-    from lrognav.cli.house_args import DATA_DIR_ENV
-
-    if args.data_dir is not None:
-        return args.data_dir
-    env = os.environ.get(DATA_DIR_ENV)
-    return Path(env) if env else None
-
-
 def cmd_room_frames(args: argparse.Namespace) -> int:
     from lrognav.learning.dataset import BuildError, HousePaths, expand_house_specs
     from lrognav.perception.rooms_frames import FrameSettings, render_frames
@@ -140,10 +121,12 @@ def cmd_room_frames(args: argparse.Namespace) -> int:
     from lrognav.world.sources import HouseSpecError, load_house
 
     os.environ.setdefault("MUJOCO_GL", "egl")
-    width, height = _size(args.size)
+    width, height = frame_size(args.size)
     if args.frames_per_house < 1:
         raise CliError("--frames-per-house must be >= 1")
-    data_dir = _data_dir(args)
+    from lrognav.cli.house_args import data_dir_from_args
+
+    data_dir = data_dir_from_args(args)
     try:
         specs = expand_house_specs(args.houses, HousePaths(data_dir=data_dir))
     except BuildError as exc:
@@ -203,7 +186,7 @@ def cmd_train_rooms(args: argparse.Namespace) -> int:
     from lrognav.training import rooms as tr
 
     torch.set_num_threads(max(1, args.threads))
-    w, h = _size(args.input_size)
+    w, h = frame_size(args.input_size, "--input-size")
     try:
         train_frames = RoomFrames.load(args.train)
         dev_frames = RoomFrames.load(args.dev) if args.dev else None

@@ -10,7 +10,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from lrognav.cli import CliError, key_values
+from lrognav.cli import CliError, frame_size, key_values
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -99,10 +99,7 @@ def _train_segmenter(args: argparse.Namespace) -> int:
         train_segmenter,
     )
 
-    try:
-        width, height = (int(v) for v in args.size.lower().split("x"))
-    except ValueError:
-        raise CliError(f"--size {args.size!r}: expected WxH, e.g. 160x120") from None
+    width, height = frame_size(args.size)
     paths = HousePaths(maps=args.maps, rooms_dir=args.rooms_dir, data_dir=data_dir_from_args(args))
     try:
         cfg = rednet_config(args.config)
