@@ -25,7 +25,7 @@ from lrognav import messages as m
 from lrognav.agent import MapSnapshot, PlanningStage, goal_channels, plan_key
 from lrognav.lockstep import JoinEvent, SeqJoiner
 from lrognav.mapping.delta import Applied, MapReceiver
-from lrognav.planning import VelocityConfig, VelocityController
+from lrognav.planning import PlanStep, VelocityConfig, VelocityController
 from lrognav.topics import topic
 from lrognav.transport.map_feed import KeyframeFetcher
 from lrognav.transport.service import Service, service_main
@@ -42,7 +42,7 @@ class _Guess:
 
     frame: tuple[int, int]
     key: tuple
-    step: object  # PlanStep
+    step: PlanStep
     before: tuple  # PlanningStage.checkpoint() before the guess
     snapshot: MapSnapshot
 
