@@ -299,10 +299,28 @@ class PoniSettings:
     decide_every_steps: int = dataclasses.field(
         default=1, metadata={"help": "poni/lrognav: run the model every N steps (PONI: 1)"}
     )
+    switch_margin: float = dataclasses.field(
+        default=1.0,
+        metadata={
+            "help": "poni/lrognav: a new goal replaces the current one only when its potential "
+            "beats the current goal's by this fraction (0: PONI's plain argmax each step)"
+        },
+    )
+    give_up_steps: int = dataclasses.field(
+        default=60,
+        metadata={
+            "help": "poni/lrognav: drop and blacklist a goal the agent gets no 0.25 m nearer "
+            "to in N steps (0: never)"
+        },
+    )
     seed: int = 0
     replan_every_steps: int = 10  # of the frontier fallback
 
     def __post_init__(self) -> None:
+        if self.switch_margin < 0:
+            raise ValueError(f"switch_margin must be >= 0, got {self.switch_margin}")
+        if self.give_up_steps < 0:
+            raise ValueError(f"give_up_steps must be >= 0, got {self.give_up_steps}")
         if self.device not in ("cpu", "cuda"):
             raise ValueError(f"device must be cpu or cuda, got {self.device!r}")
         if self.threads < 1:

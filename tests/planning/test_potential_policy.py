@@ -260,3 +260,85 @@ def test_gt_rooms_report_the_true_room_through_the_confusion_model():
     b = build_ground_truth(GroundTruthRoomSettings(seed=1))
     a.reset(7), b.reset(7)
     assert a.classify(Frame(seq=0, truth_room=2)) == b.classify(Frame(seq=0, truth_room=2))
+
+
+def _two_peaks(tmp_path):
+    obj = blank("object")
+    obj[T, 2, 20] = 0.9  # fused 0.45: the first goal, cell (20, 200)
+    obj[T, 2, 21] = 0.85  # fused 0.425, just east of it
+    return write_model(tmp_path / "two.onnx", "poni", {"object": obj})
+
+
+def test_the_goal_stays_unless_a_new_one_beats_it_by_the_margin(tmp_path):
+    path = _two_peaks(tmp_path)
+    # 10 cells west the crop shifts with the agent: the 0.45 block now covers cols 190..199 and
+    # the old goal (20, 200) lies in the 0.425 block, 6 % below the new argmax.
+    moved = dict(row=120.5, col=110.5)
+    stage = _build("poni", path)  # default margin 1: 0.45 <= 2 * 0.425, keep
+    assert (stage.select(_snapshot(_channels()), TARGET, None).goal_col) == 200
+    kept = stage.select(_snapshot(_channels(), seq=1, **moved), TARGET, None)
+    assert (kept.goal_row, kept.goal_col) == (20, 200)
+    assert kept.value_map[20, 200] == pytest.approx(0.425)
+    plain = _build("poni", path, switch_margin=0.0)  # PONI's plain argmax follows the peak
+    plain.select(_snapshot(_channels()), TARGET, None)
+    switched = plain.select(_snapshot(_channels(), seq=1, **moved), TARGET, None)
+    assert (switched.goal_row, switched.goal_col) == (20, 190)
+
+
+def test_a_goal_reached_without_being_explored_is_never_chosen_again(tmp_path):
+    stage = _build("poni", _two_peaks(tmp_path))
+    assert stage.select(_snapshot(_channels()), TARGET, None).goal_col == 200
+    # The agent stands 15 cells from the goal (inside the 1 m box), which is still unexplored.
+    near = stage.select(_snapshot(_channels(), seq=1, row=35.5, col=200.5), TARGET, None)
+    assert stage.blacklist == ((20, 200),)
+    assert max(abs(near.goal_row - 35), abs(near.goal_col - 200)) > 20
+    back = stage.select(_snapshot(_channels(), seq=2), TARGET, None)
+    assert max(abs(back.goal_row - 20), abs(back.goal_col - 200)) > 10  # its 0.5 m are out
+    assert back.value_map[10:31, 190:211].max() == 0.0
+    stage.reset(TARGET)
+    assert stage.blacklist == ()
+
+
+def test_a_goal_the_agent_gets_no_nearer_to_is_given_up(tmp_path):
+    stage = _build("poni", _two_peaks(tmp_path), give_up_steps=5)
+    goals = [stage.select(_snapshot(_channels(), seq=i), TARGET, None) for i in range(7)]
+    assert [(g.goal_row, g.goal_col) for g in goals[:5]] == [(20, 200)] * 5
+    assert stage.blacklist == ((20, 200),)
+    assert max(abs(goals[5].goal_row - 20), abs(goals[5].goal_col - 200)) > 10
+    # progress resets the count: an agent walking towards the goal keeps it
+    walker = _build("poni", _two_peaks(tmp_path), give_up_steps=5)
+    rows = [120.5 - 8 * i for i in range(7)]  # 0.4 m nearer each step
+    walked = [
+        walker.select(_snapshot(_channels(), seq=i, row=r), TARGET, None)
+        for i, r in enumerate(rows)
+    ]
+    assert walker.blacklist == ()
+    assert all(g.value_map is not None for g in walked)
+
+
+def test_commitment_settings_are_checked():
+    with pytest.raises(ValueError, match="switch_margin"):
+        stages.build("goal", "poni", {"switch_margin": -0.1})
+    with pytest.raises(ValueError, match="give_up_steps"):
+        stages.build("goal", "lrognav", {"give_up_steps": -1})
+
+
+def test_goals_taking_turns_still_run_out(tmp_path):
+    obj = blank("object")
+    obj[T, 2, 20] = 0.9  # A: (20, 200)
+    obj[T, 20, 2] = 0.85  # B: (200, 20)
+    stage = _build(
+        "poni", write_model(tmp_path / "ab.onnx", "poni", {"object": obj}), switch_margin=0.0,
+        give_up_steps=3,
+    )  # fmt: skip
+    goals = []
+    for i in range(10):
+        channels = _channels()
+        if i % 2:
+            channels[ONLINE_EXPLORED, 20:30, 200:210] = 1.0  # A seen: B is the goal this step
+        goals.append(stage.select(_snapshot(channels, seq=i), TARGET, None))
+    cells = [(g.goal_row, g.goal_col) for g in goals]
+    assert cells[:4] == [(20, 200), (200, 20), (20, 200), (200, 20)]
+    # A was the goal on steps 0, 2, 4 (never nearer): it runs out although each turn was short
+    assert (20, 200) in stage.blacklist
+    assert (20, 200) not in cells[6:]

@@ -24,6 +24,16 @@ Per decision (lrog_spec 5.2, PONI's policy, run every ``decide_every_steps`` ste
    zero explored cells (explored channel >= 0.5) and the ``(2 * 20 + 1)^2`` cell square (1 m)
    around the agent; the argmax is the goal cell. Nothing left above 0: the frontier goal of
    that step (:meth:`FrontierPolicy.explore`).
+6. Commitment (ours; PONI has none). The crop follows the agent, so two far-apart cells can
+   swap places as the argmax from one step to the next; the agent then turns back and forth
+   between them until the step limit (most of our failed episodes before this rule). So the
+   current goal stays while its fused potential is still above 0 and the new argmax does not
+   beat it by ``switch_margin`` (a fraction of its value; 0 is PONI's plain argmax). A goal the
+   agent gets no ``progress_m`` nearer to in ``give_up_steps`` steps as the goal (counted over
+   every time it is chosen, so goals taking turns run out too), or one it came within the
+   1 m box of without exploring it (seen through a doorway, behind furniture), is dropped and
+   its ``blacklist_radius_m`` surroundings are never chosen again this episode (FBE's rule for
+   frontiers it cannot clear).
 
 Fallback. A model file that is missing or does not load, or a run that raises, is logged once
 (``logging.warning`` with the reason) and from then on the stage behaves as ``fbe`` exactly;
@@ -34,6 +44,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -113,6 +124,36 @@ class Fusion:
         return np.asarray(fused, np.float32)
 
 
+@dataclass(frozen=True)
+class Commitment:
+    """When the learned goal may change (module doc, step 6); distances in metres."""
+
+    switch_margin: float = 1.0
+    give_up_steps: int = 60
+    progress_m: float = 0.25
+    blacklist_radius_m: float = 0.5
+
+    def __post_init__(self) -> None:
+        if not self.switch_margin >= 0:
+            raise ValueError(f"switch_margin must be >= 0, got {self.switch_margin}")
+        if self.give_up_steps < 0:
+            raise ValueError(f"give_up_steps must be >= 0 (0: never), got {self.give_up_steps}")
+        if not (self.progress_m >= 0 and self.blacklist_radius_m >= 0):
+            raise ValueError("progress_m and blacklist_radius_m must be >= 0")
+
+
+@dataclass
+class _Goal:
+    """A goal chosen this episode: its cell, the agent's best distance to it (cells), and the
+    steps it has been the goal since that best (a goal chosen again resumes its count, so two
+    goals taking turns still run out)."""
+
+    row: int
+    col: int
+    best_cells: float
+    stale_steps: int = 0
+
+
 class PotentialPolicyStage:
     """A goal stage running the exported potential network, FBE as its fallback.
 
@@ -130,6 +171,7 @@ class PotentialPolicyStage:
         fusion: Fusion,
         *,
         decide_every_steps: int = 1,
+        commitment: Commitment | None = None,
         frontier: FrontierPolicyConfig | None = None,
         seed: int = 0,
         fallback_reason: str | None = None,
@@ -139,6 +181,7 @@ class PotentialPolicyStage:
         self.method = method
         self.fusion = fusion
         self.decide_every_steps = decide_every_steps
+        self.commitment = commitment or Commitment()
         self.frontier = FrontierPolicy(frontier or FrontierPolicyConfig(seed=seed))
         self.fbe = MapPolicyStage(self.frontier, seed)  # what the stage is once it falls back
         self.model: OnnxPotentialModel | None = None
@@ -151,6 +194,9 @@ class PotentialPolicyStage:
         self._decision: GoalDecision | None = None
         self._decided_step = 0
         self._target = -1
+        self._goal: _Goal | None = None
+        self._goals: list[_Goal] = []
+        self._blacklist: list[tuple[int, int]] = []
         if model is None:
             self._fall_back(fallback_reason or "no model")
         else:
@@ -206,7 +252,15 @@ class PotentialPolicyStage:
         self._target = goal_index(target)
         self._decision = None
         self._decided_step = 0
+        self._goal = None
+        self._goals = []
+        self._blacklist = []
         self.potentials = None
+
+    @property
+    def blacklist(self) -> tuple[tuple[int, int], ...]:
+        """Goal cells dropped this episode (their surroundings are never chosen again)."""
+        return tuple(self._blacklist)
 
     def map_channels(self, target: str) -> tuple[int, ...] | None:
         """Every channel while the model runs (None); FBE's once fallen back."""
@@ -249,6 +303,53 @@ class PotentialPolicyStage:
         return decision
 
     # ---- the model's goal -----------------------------------------------------------------------
+    def _drop_stale_goal(
+        self,
+        goal_map: np.ndarray,
+        explored: np.ndarray,
+        agent_row: int,
+        agent_col: int,
+        resolution_m: float,
+    ) -> None:
+        """Forget the committed goal once it is worth nothing or stalled; blacklist it when the
+        agent got near it without exploring it, or made no progress towards it."""
+        goal = self._goal
+        if goal is None:
+            return
+        cfg = self.commitment
+        d = math.hypot(goal.row - agent_row, goal.col - agent_col)
+        if d < goal.best_cells - cfg.progress_m / resolution_m:
+            goal.best_cells, goal.stale_steps = d, 0
+        else:
+            goal.stale_steps += 1
+        stalled = 0 < cfg.give_up_steps <= goal.stale_steps
+        box = round(MASK_SIZE_M / resolution_m)
+        near = max(abs(goal.row - agent_row), abs(goal.col - agent_col)) <= box  # masked anyway
+        if stalled or (near and not explored[goal.row, goal.col]):
+            self._blacklist.append((goal.row, goal.col))
+        if stalled or near or not goal_map[goal.row, goal.col] > 0:
+            self._goal = None
+
+    def _adopt(self, row: int, col: int, distance_cells: float, snapshot: MapSnapshot) -> _Goal:
+        """The record of goal ``(row, col)``: one chosen before within the blacklist radius, moved
+        to this cell, or a new one."""
+        r = max(1, round(self.commitment.blacklist_radius_m / snapshot.resolution_m))
+        for goal in self._goals:
+            if max(abs(goal.row - row), abs(goal.col - col)) <= r:
+                goal.row, goal.col = row, col
+                return goal
+        goal = _Goal(row, col, distance_cells)
+        self._goals.append(goal)
+        return goal
+
+    def _mask_blacklist(self, goal_map: np.ndarray, resolution_m: float) -> None:
+        r = max(1, round(self.commitment.blacklist_radius_m / resolution_m))
+        h, w = goal_map.shape
+        for row, col in self._blacklist:
+            goal_map[
+                max(row - r, 0) : min(row + r + 1, h), max(col - r, 0) : min(col + r + 1, w)
+            ] = 0
+
     def _predict(
         self, snapshot: MapSnapshot, room_belief: m.RoomBelief | None
     ) -> GoalDecision | None:
@@ -283,18 +384,29 @@ class PotentialPolicyStage:
                 per_category = HEAD_CHANNELS[head] > 1 and sigma.shape[0] >= HEAD_CHANNELS[head]
                 log_sigma[head] = sigma[t] if per_category else sigma[0]
         goal_map = potential_to_map(self.fusion.fuse(planes, log_sigma), window, shape)
-        goal_map[channels[ONLINE_EXPLORED] >= 0.5] = 0.0
+        explored = channels[ONLINE_EXPLORED] >= 0.5
+        goal_map[explored] = 0.0
         ar = min(max(int(row), 0), shape[0] - 1)
         ac = min(max(int(col), 0), shape[1] - 1)
         r = round(MASK_SIZE_M / snapshot.resolution_m)
         goal_map[max(ar - r, 0) : ar + r + 1, max(ac - r, 0) : ac + r + 1] = 0.0
+        self._drop_stale_goal(goal_map, explored, ar, ac, snapshot.resolution_m)
+        self._mask_blacklist(goal_map, snapshot.resolution_m)
         goal_map.flags.writeable = False
         heads = [planes[k] for k in self.potential_names[1:]]
         self._potentials, self._pending = None, (goal_map, heads, window, shape)
         best = int(np.argmax(goal_map))
         if not goal_map.flat[best] > 0:
+            self._goal = None
             return None
         grow, gcol = divmod(best, shape[1])
+        kept = self._goal
+        if kept is not None and goal_map.flat[best] <= goal_map[kept.row, kept.col] * (
+            1.0 + self.commitment.switch_margin
+        ):
+            grow, gcol = kept.row, kept.col
+        elif kept is None or (kept.row, kept.col) != (grow, gcol):
+            self._goal = self._adopt(grow, gcol, math.hypot(grow - row, gcol - col), snapshot)
         mask = np.zeros(shape, bool)
         mask[grow, gcol] = True
         mask.flags.writeable = False
@@ -328,6 +440,9 @@ def _build(method: str, settings: PoniSettings, fusion: Fusion) -> PotentialPoli
         model,
         fusion,
         decide_every_steps=settings.decide_every_steps,
+        commitment=Commitment(
+            switch_margin=settings.switch_margin, give_up_steps=settings.give_up_steps
+        ),
         frontier=FrontierPolicyConfig(
             replan_every_steps=settings.replan_every_steps, seed=settings.seed
         ),
