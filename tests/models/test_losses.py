@@ -174,7 +174,13 @@ def test_lrognav_loss_o2r_signed_is_rescaled_for_ssim():
 
 
 def test_lrognav_loss_o2r_positive_clamps_the_label():
-    cfg = model_config("tiny", "o2r-positive", decoders=("object", "o2r"), loss_pixels="mapped", photometric_loss="l1")
+    cfg = model_config(
+        "tiny",
+        "o2r-positive",
+        decoders=("object", "o2r"),
+        loss_pixels="mapped",
+        photometric_loss="l1",
+    )
     out = outputs_for({"object": const(0.25), "o2r": const(0.25)})
     labels = {"object": const(0.25), "o2r": const(-0.5), "loss_mask": TOP_ROW}
     _, terms = lrognav_loss(out, labels, cfg)
@@ -265,9 +271,16 @@ def _support_labels():
 def test_pixel_weights_by_loss_pixels():
     loss_mask, support = _support_labels()
     labels = {"loss_mask": loss_mask, "support": support}
-    mapped = pixel_weights("object", labels, model_config("tiny", loss_pixels="mapped", photometric_loss="l1"))
+    mapped = pixel_weights(
+        "object", labels, model_config("tiny", loss_pixels="mapped", photometric_loss="l1")
+    )
     assert torch.equal(mapped, loss_mask)
-    assert pixel_weights("area", labels, model_config("tiny", loss_pixels="mapped", photometric_loss="l1")) is None
+    assert (
+        pixel_weights(
+            "area", labels, model_config("tiny", loss_pixels="mapped", photometric_loss="l1")
+        )
+        is None
+    )
     assert torch.equal(
         pixel_weights("object", labels, model_config("tiny", loss_pixels="frontier")), support
     )
@@ -294,7 +307,9 @@ def test_balanced_loss_weighs_the_frontier_as_much_as_the_rest():
     out = {"object": pred, "object_log_sigma": torch.zeros(1, 30, 4, 4)}
     labels = {"object": y, "loss_mask": loss_mask, "support": support}
     _, balanced = lrognav_loss(out, labels, cfg)
-    _, mapped = lrognav_loss(out, labels, model_config("tiny", "decoders-o", loss_pixels="mapped", photometric_loss="l1"))
+    _, mapped = lrognav_loss(
+        out, labels, model_config("tiny", "decoders-o", loss_pixels="mapped", photometric_loss="l1")
+    )
     # The tiny preset's squared error: 0.8^2 on half the weight, against a quarter of it.
     assert balanced["object_pho"].item() == pytest.approx(0.64 / 2, rel=1e-6)
     assert mapped["object_pho"].item() == pytest.approx(0.8 / 4, rel=1e-6)
@@ -305,7 +320,11 @@ def test_head_errors_on_the_frontier():
     cfg = model_config("tiny", "decoders-o")
     y = torch.zeros(1, 15, 4, 4)
     y[0, :, 0, 0] = 0.8
-    errors = head_errors({"object": torch.zeros(1, 15, 4, 4)}, {"object": y, "loss_mask": loss_mask, "support": support}, cfg)
+    errors = head_errors(
+        {"object": torch.zeros(1, 15, 4, 4)},
+        {"object": y, "loss_mask": loss_mask, "support": support},
+        cfg,
+    )
     assert errors["object_l1"].item() == pytest.approx(0.2)
     assert errors["object_l1_frontier"].item() == pytest.approx(0.8)
 
@@ -330,7 +349,9 @@ def test_photometric_l2_and_sigma_floor():
     assert terms["object_pho"].item() == pytest.approx(0.64 / 4, rel=1e-6)
     # log sigma -10 (sigma 4.5e-5) is read as the floor 0.01: 0.64 / 0.01 + ln 0.01 on one cell.
     out["object_log_sigma"] = torch.full((1, 30, 4, 4), -10.0)
-    floored = model_config("tiny", "decoders-o", loss_pixels="mapped", photometric_loss="l2", loss_sigma_floor=0.01)
+    floored = model_config(
+        "tiny", "decoders-o", loss_pixels="mapped", photometric_loss="l2", loss_sigma_floor=0.01
+    )
     _, terms = lrognav_loss(out, labels, floored)
     expected = (0.64 / 0.01 + 4 * math.log(0.01)) / 4
     assert terms["object_pho"].item() == pytest.approx(expected, rel=1e-5)
