@@ -170,6 +170,11 @@ services:
         EXTRAS: "predictor"
     image: lrognav/goal-predictor:0.1.0
     command: ["lrognav-goal-predictor"]
+    environment:
+      <<: *lrognav-env
+      # The shipped tiny LROGNav model, measured better than FBE on the development floors
+      # (shared/lrognav/data/models/lrognav-tiny.md); fbe, poni and random stay one variable away.
+      LROGNAV_GOAL_PREDICTOR_METHOD: ${LROGNAV_GOAL_PREDICTOR_METHOD:-lrognav}
 
   planner:
     <<: *lrognav-service
@@ -289,6 +294,7 @@ services:
     environment:
       <<: *laptop-env
       LROGNAV_ZENOH_TLS_IDENTITY: goal_predictor
+      LROGNAV_GOAL_PREDICTOR_METHOD: ${LROGNAV_GOAL_PREDICTOR_METHOD:-lrognav}
       # Off the sim no room belief comes per frame: decide with the latest one.
       LROGNAV_GOAL_PREDICTOR_LOCKSTEP: "false"
 

@@ -18,8 +18,9 @@ def models_dir():  # noqa: ANN201 - pathlib.Path, imported here to keep `import 
 
 # Whether the shipped LROGNav model beat frontier exploration on the development floors (its
 # model card's evaluation). The stack defaults to a learned model only when it is better than the
-# baseline it replaces: the tiny model shipped on 2026-12-18 is not (lrognav-tiny.md).
-SHIPPED_LROGNAV_BEATS_FBE = False
+# baseline it replaces: with the goal commitment of lrognav.planning.potential_policy the tiny
+# model is, on the same 200 development-floor episodes (lrognav-tiny.md, 2026-12-18).
+SHIPPED_LROGNAV_BEATS_FBE = True
 
 
 def default_goal_method() -> str:
