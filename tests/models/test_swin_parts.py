@@ -11,6 +11,7 @@ from lrognav.models.swin_unet import (  # noqa: E402
     MASK_NEG,
     PatchExpand,
     PatchMerging,
+    SwinBlock,
     WindowAttention,
     shifted_window_mask,
     window_partition,
@@ -28,6 +29,30 @@ def test_window_partition_round_trip_and_order():
     assert torch.equal(windows[1], x[0, 0:2, 2:4].reshape(4, 3))
     assert torch.equal(windows[4], x[1, 0:2, 0:2].reshape(4, 3))
     assert torch.equal(window_reverse(windows, 2, 4, 4), x)
+
+
+@pytest.mark.parametrize("shift", [False, True])
+def test_a_blocks_gather_is_swins_roll_and_window_partition(shift):
+    """The block's precomputed cell order gives what torch.roll + window_partition and
+    window_reverse + the roll back give (Swin's formulation), with and without tokens."""
+    torch.manual_seed(0)
+    block = SwinBlock(8, 8, 2, 4, shift, 2.0, 0.0, True).eval()
+    x, tokens = torch.randn(2, 64, 8), torch.randn(2, 3, 8)
+    s = block.shift
+    assert s == (2 if shift else 0)
+
+    def reference(x, tokens):
+        y = block.norm1(x).reshape(-1, 8, 8, 8)
+        y = torch.roll(y, shifts=(-s, -s), dims=(1, 2))
+        kv = None if tokens is None else block.attn.token_kv(block.norm1(tokens))
+        y = block.attn(window_partition(y, 4), block.n_windows, block.attn_mask, kv)
+        y = torch.roll(window_reverse(y, 4, 8, 8), shifts=(s, s), dims=(1, 2))
+        x = x + y.reshape(-1, 64, 8)
+        return x + block.mlp(block.norm2(x))
+
+    with torch.no_grad():
+        for t in (None, tokens):
+            torch.testing.assert_close(block(x, t), reference(x, t), rtol=0, atol=1e-6)
 
 
 def test_shifted_window_mask_by_hand():

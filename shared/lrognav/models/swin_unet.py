@@ -204,20 +204,25 @@ class SwinBlock(nn.Module):
         self.mlp = Mlp(dim, int(dim * mlp_ratio), dim)
         mask = shifted_window_mask(res, self.ws, self.shift) if self.shift else None
         self.register_buffer("attn_mask", mask, persistent=False)
+        # The cyclic shift and the window partition are one fixed permutation of the grid's
+        # cells: one gather each way instead of roll + reshape/permute. Same numbers; the ONNX
+        # graph loses four Slices, two Concats and a Transpose per roll (measured in
+        # benchmarks/predictor.py).
+        order = torch.arange(res * res).reshape(1, res, res, 1)
+        if self.shift:
+            order = torch.roll(order, shifts=(-self.shift, -self.shift), dims=(1, 2))
+        order = window_partition(order, self.ws).reshape(-1)
+        self.register_buffer("window_order", order, persistent=False)
+        self.register_buffer("grid_order", torch.argsort(order), persistent=False)
 
     def forward(self, x: torch.Tensor, tokens: torch.Tensor | None) -> torch.Tensor:
         """``x`` ``(B, L, C)`` tokens of a ``res x res`` grid; ``tokens`` ``(B, T, C)`` or None."""
-        res, ws, shift = self.res, self.ws, self.shift
-        c = x.shape[-1]
-        y = self.norm1(x).reshape(-1, res, res, c)
-        if shift:
-            y = torch.roll(y, shifts=(-shift, -shift), dims=(1, 2))
+        n, c = self.ws * self.ws, x.shape[-1]
+        windows = self.norm1(x).index_select(1, self.window_order).reshape(-1, n, c)
         token_kv = None if tokens is None else self.attn.token_kv(self.norm1(tokens))
-        y = self.attn(window_partition(y, ws), self.n_windows, self.attn_mask, token_kv)
-        y = window_reverse(y, ws, res, res)
-        if shift:
-            y = torch.roll(y, shifts=(shift, shift), dims=(1, 2))
-        x = x + self.drop_path(y.reshape(-1, res * res, c))
+        y = self.attn(windows, self.n_windows, self.attn_mask, token_kv)
+        y = y.reshape(-1, self.res * self.res, c).index_select(1, self.grid_order)
+        x = x + self.drop_path(y)
         return x + self.drop_path(self.mlp(self.norm2(x)))
 
 
