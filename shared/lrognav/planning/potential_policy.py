@@ -126,20 +126,13 @@ class Fusion:
 
 @dataclass(frozen=True)
 class Commitment:
-    """When the learned goal may change (module doc, step 6); distances in metres."""
+    """When the learned goal may change (module doc, step 6); distances in metres. The two
+    settings are :class:`~lrognav.stages.PoniSettings` fields, checked (and defaulted) there."""
 
-    switch_margin: float = 1.0
-    give_up_steps: int = 60
+    switch_margin: float = PoniSettings.switch_margin
+    give_up_steps: int = PoniSettings.give_up_steps
     progress_m: float = 0.25
     blacklist_radius_m: float = 0.5
-
-    def __post_init__(self) -> None:
-        if not self.switch_margin >= 0:
-            raise ValueError(f"switch_margin must be >= 0, got {self.switch_margin}")
-        if self.give_up_steps < 0:
-            raise ValueError(f"give_up_steps must be >= 0 (0: never), got {self.give_up_steps}")
-        if not (self.progress_m >= 0 and self.blacklist_radius_m >= 0):
-            raise ValueError("progress_m and blacklist_radius_m must be >= 0")
 
 
 @dataclass
@@ -310,6 +303,7 @@ class PotentialPolicyStage:
         agent_row: int,
         agent_col: int,
         resolution_m: float,
+        box_cells: int,
     ) -> None:
         """Forget the committed goal once it is worth nothing or stalled; blacklist it when the
         agent got near it without exploring it, or made no progress towards it."""
@@ -323,8 +317,8 @@ class PotentialPolicyStage:
         else:
             goal.stale_steps += 1
         stalled = 0 < cfg.give_up_steps <= goal.stale_steps
-        box = round(MASK_SIZE_M / resolution_m)
-        near = max(abs(goal.row - agent_row), abs(goal.col - agent_col)) <= box  # masked anyway
+        # inside the agent's masked box: worth 0 now, and seen unless something hides it
+        near = max(abs(goal.row - agent_row), abs(goal.col - agent_col)) <= box_cells
         if stalled or (near and not explored[goal.row, goal.col]):
             self._blacklist.append((goal.row, goal.col))
         if stalled or near or not goal_map[goal.row, goal.col] > 0:
@@ -390,7 +384,7 @@ class PotentialPolicyStage:
         ac = min(max(int(col), 0), shape[1] - 1)
         r = round(MASK_SIZE_M / snapshot.resolution_m)
         goal_map[max(ar - r, 0) : ar + r + 1, max(ac - r, 0) : ac + r + 1] = 0.0
-        self._drop_stale_goal(goal_map, explored, ar, ac, snapshot.resolution_m)
+        self._drop_stale_goal(goal_map, explored, ar, ac, snapshot.resolution_m, r)
         self._mask_blacklist(goal_map, snapshot.resolution_m)
         goal_map.flags.writeable = False
         heads = [planes[k] for k in self.potential_names[1:]]
