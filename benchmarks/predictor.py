@@ -3,8 +3,8 @@
 1. For each config (default tiny, poni, base) at its own input size, one forward pass of batch 1
    in torch eager and in onnxruntime (the same weights, exported here), both with ``--threads``
    intra-op threads (default 1: on a machine whose cores are busy, two torch threads are several
-   times slower than one), ``--reps`` timed runs after two warm-ups; prints the medians and the ratio
-   eager / onnxruntime (target: >= 1.5x).
+   times slower than one), ``--reps`` timed runs after two warm-ups, eager and onnxruntime taking
+   turns within each rep; prints the medians and the ratio eager / onnxruntime (target: >= 1.5x).
 2. The in-process agent step with a goal decided every step by the ``lrognav`` backend (tiny
    model): the simulator, gt perception, the mapper, the goal stage and the planner on
    procedural episodes; prints steps/s (target: >= 10) and the goal stage's share.
@@ -45,14 +45,22 @@ def _example_feed(spec, rng):  # noqa: ANN001, ANN202
 
 
 def _median_ms(fn, reps: int) -> float:  # noqa: ANN001
+    return _paired_median_ms([fn], reps)[0]
+
+
+def _paired_median_ms(fns: list, reps: int) -> list[float]:  # noqa: ANN001
+    """Median ms of each of ``fns``, timed in turn within every rep: on a shared machine the
+    load drifts over seconds, and timing one after the other would put the drift in the ratio."""
     for _ in range(2):
-        fn()
-    times = []
+        for fn in fns:
+            fn()
+    times: list[list[float]] = [[] for _ in fns]
     for _ in range(reps):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return 1e3 * statistics.median(times)
+        for fn, t in zip(fns, times, strict=True):
+            t0 = time.perf_counter()
+            fn()
+            t.append(time.perf_counter() - t0)
+    return [1e3 * statistics.median(t) for t in times]
 
 
 def eager_vs_onnxruntime(configs: list[str], reps: int, threads: int) -> None:
@@ -80,7 +88,6 @@ def eager_vs_onnxruntime(configs: list[str], reps: int, threads: int) -> None:
             with torch.inference_mode():
                 model(**tensors)
 
-        eager_ms = _median_ms(eager, reps)
         with tempfile.TemporaryDirectory() as tmp:
             path = Path(tmp) / f"{name}.onnx"
             export_onnx(model, path, tensors)
@@ -90,7 +97,9 @@ def eager_vs_onnxruntime(configs: list[str], reps: int, threads: int) -> None:
             session = ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
             declared = [i.name for i in session.get_inputs()]
             ort_feed = {k: feed[k] for k in declared}
-            ort_ms = _median_ms(lambda s=session, f=ort_feed: s.run(None, f), reps)
+            eager_ms, ort_ms = _paired_median_ms(
+                [eager, lambda s=session, f=ort_feed: s.run(None, f)], reps
+            )
         print(
             f"| {name} | {config.input_size_cells}^2 | {params / 1e6:.1f} M | {eager_ms:.1f} | "
             f"{ort_ms:.1f} | {eager_ms / ort_ms:.2f}x |",

@@ -109,3 +109,46 @@ def test_patch_merging_and_expand_shapes():
     assert PatchMerging(4, 6)(x).shape == (2, 4, 12)
     assert PatchExpand(4, 6, 2, 3)(x).shape == (2, 64, 3)
     assert PatchExpand(4, 6, 4, 5)(x).shape == (2, 256, 5)
+
+
+def test_masked_attention_weights_are_zero_not_subnormal():
+    """Swin's -100 mask left exp(-100) ~ 4e-44 in the softmax: float32 subnormals, which made
+    the shifted blocks' attention-times-values matmuls several times slower. Masked weights must
+    be exactly 0 and no weight subnormal."""
+    mask = shifted_window_mask(12, 6, 3)
+    scores = torch.randn(4, mask.shape[0], 2, 36, 36) * 3.0
+    weights = (scores + mask[None, :, None]).softmax(-1)
+    blocked = (mask != 0)[None, :, None].expand_as(weights)
+    assert torch.equal(weights[blocked], torch.zeros(int(blocked.sum())))
+    tiny = torch.finfo(torch.float32).tiny  # the smallest normal float32
+    assert not ((weights > 0) & (weights < tiny)).any()
+
+
+def test_the_decoder_heads_are_1x1_convolutions_of_the_final_cells():
+    """The heads run as matmuls on the final expansion's cells (onnxruntime wraps a Conv in
+    layout reorders); they must equal Conv2d(1x1) heads on the same cells."""
+    torch.manual_seed(0)
+    model = build_model(CONFIGS["tiny"]).eval()
+    decoder = model.decoders["object"]
+    with torch.no_grad():
+        decoder.sigma_head.weight.normal_(0.0, 0.5)
+        decoder.sigma_head.bias.normal_(0.0, 0.5)
+    size, grid, n = CONFIGS["tiny"].input_size_cells, CONFIGS["tiny"].token_grid, 15
+    x = torch.randn(2, (grid // 4) ** 2, model.config.stage_dim(2))
+    skips = [torch.randn(2, (grid >> i) ** 2, model.config.stage_dim(i)) for i in range(3)]
+    with torch.no_grad():
+        mean, log_sigma = decoder(x, skips, [None] * 3)
+        # The same decoder body, then the reference tail: PatchExpand, channels-first, Conv2d.
+        y = decoder.up0(x)
+        for j, (concat, stage) in enumerate(zip(decoder.concat, decoder.stages, strict=True)):
+            i = 1 - j
+            y = stage(concat(torch.cat([y, skips[i]], dim=-1)), None)
+            if i > 0:
+                y = decoder.ups[j](y)
+        cells = decoder.final(decoder.norm(y)).transpose(1, 2).reshape(2, -1, size, size)
+        want_mean = torch.sigmoid(decoder.mean_head(cells))
+        want_sigma = decoder.bound * torch.tanh(decoder.sigma_head(cells) / decoder.bound)
+    assert mean.shape == (2, n, size, size) and log_sigma.shape == (2, 2 * n, size, size)
+    torch.testing.assert_close(mean, want_mean, rtol=0, atol=1e-5)
+    torch.testing.assert_close(log_sigma, want_sigma, rtol=0, atol=1e-5)
+    assert log_sigma.std() > 0.01  # the sigma head is not zero here: the test can tell

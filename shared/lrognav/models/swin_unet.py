@@ -59,7 +59,11 @@ from lrognav.learning.inputs import (
 from lrognav.models.config import TOKENS, ModelConfig
 
 N_ROOM_ROWS = N_ROOMS + 1  # + UNKNOWN_ROOM
-MASK_NEG = -100.0  # Swin's additive mask: exp(-100) is 0 in fp32 without -inf NaN risks
+# Swin's additive mask. Swin uses -100, but exp(-100) ~ 4e-44 is a float32 subnormal: the masked
+# softmax weights came out subnormal and the attention-times-values matmuls of the shifted blocks
+# ran 5-10x slower in onnxruntime (and in torch). exp(-1e4) underflows to exactly 0; -1e4 is
+# still finite in float16, so AMP has no -inf NaN risk.
+MASK_NEG = -1.0e4
 
 
 def _init_weights(module: nn.Module) -> None:
@@ -143,10 +147,9 @@ class WindowAttention(nn.Module):
 
     def token_kv(self, tokens: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``(B, T, C)`` normalised tokens -> keys and values ``(B, 1, heads, T, d)``."""
-        b, t, _ = tokens.shape
         w = self.qkv.weight[self.dim :]
         bias = self.qkv.bias[self.dim :]
-        kv = F.linear(tokens, w, bias).reshape(b, t, 2, self.heads, self.head_dim)
+        kv = F.linear(tokens, w, bias).unflatten(-1, (2, self.heads, self.head_dim))
         kv = kv.permute(2, 0, 3, 1, 4).unsqueeze(2)
         return kv[0], kv[1]
 
@@ -158,7 +161,9 @@ class WindowAttention(nn.Module):
         token_kv: tuple[torch.Tensor, torch.Tensor] | None,
     ) -> torch.Tensor:
         """``x`` ``(B * nW, N, C)`` windows; ``mask`` ``(nW, N, N)``; returns the same shape."""
-        n, c = x.shape[1], x.shape[2]
+        # Sizes from the module, not x.shape: traced shapes become Shape/Gather/Concat chains in
+        # the ONNX graph, a few microseconds each per call in onnxruntime.
+        n, c = self.ws * self.ws, self.dim
         qkv = self.qkv(x).reshape(-1, n_windows, n, 3, self.heads, self.head_dim)
         qkv = qkv.permute(3, 0, 1, 4, 2, 5)  # 3, B, nW, heads, N, d
         q, k, v = qkv[0] * self.scale, qkv[1], qkv[2]
@@ -217,7 +222,7 @@ class SwinBlock(nn.Module):
 
     def forward(self, x: torch.Tensor, tokens: torch.Tensor | None) -> torch.Tensor:
         """``x`` ``(B, L, C)`` tokens of a ``res x res`` grid; ``tokens`` ``(B, T, C)`` or None."""
-        n, c = self.ws * self.ws, x.shape[-1]
+        n, c = self.ws * self.ws, self.attn.dim
         windows = self.norm1(x).index_select(1, self.window_order).reshape(-1, n, c)
         token_kv = None if tokens is None else self.attn.token_kv(self.norm1(tokens))
         y = self.attn(windows, self.n_windows, self.attn_mask, token_kv)
@@ -231,12 +236,12 @@ class PatchMerging(nn.Module):
 
     def __init__(self, res: int, dim: int) -> None:
         super().__init__()
-        self.res = res
+        self.res, self.dim = res, dim
         self.norm = nn.LayerNorm(4 * dim)
         self.reduction = nn.Linear(4 * dim, 2 * dim, bias=False)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        res, c = self.res, x.shape[-1]
+        res, c = self.res, self.dim
         x = x.reshape(-1, res, res, c)
         x = torch.cat([x[:, 0::2, 0::2], x[:, 1::2, 0::2], x[:, 0::2, 1::2], x[:, 1::2, 1::2]], -1)
         return self.reduction(self.norm(x.reshape(-1, (res // 2) ** 2, 4 * c)))
@@ -438,11 +443,16 @@ class SwinDecoder(nn.Module):
             x = stage(concat(torch.cat([x, skips[i]], dim=-1)), tokens[i])
             if i > 0:
                 x = self.ups[j](x)
-        x = self.final(self.norm(x))  # B, S*S, C
-        x = x.transpose(1, 2).reshape(-1, x.shape[-1], self.size, self.size)
-        mean = self.mean_head(x)
+        # The 1x1 heads as matmuls on the channels-first cells: the same per-cell sums as
+        # Conv2d(1x1), without the blocked-layout reorders onnxruntime wraps around a Conv
+        # (they cost more than the heads themselves; benchmarks/predictor.py).
+        x = self.final(self.norm(x)).transpose(1, 2)  # B, cell, S*S
+        shape = (-1, self.n_out, self.size, self.size)
+        mean = torch.matmul(self.mean_head.weight.flatten(1), x).reshape(shape)
+        sigma = torch.matmul(self.sigma_head.weight.flatten(1), x) + self.sigma_head.bias[:, None]
+        sigma = sigma.reshape(-1, 2 * self.n_out, self.size, self.size)
         mean = torch.tanh(mean) if self.activation == "tanh" else torch.sigmoid(mean)
-        log_sigma = self.bound * torch.tanh(self.sigma_head(x) / self.bound)
+        log_sigma = self.bound * torch.tanh(sigma / self.bound)
         return mean, log_sigma
 
 
