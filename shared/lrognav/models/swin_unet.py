@@ -40,7 +40,8 @@ encoder skip (the stage's input tokens), Linear(2C -> C), Swin blocks, PatchExpa
 x``patch`` expand to one ``cell_dim``-vector per cell (Swin-Unet: C; the tiny config keeps it
 small because everything at full resolution is a large share of a CPU step), then a 1x1 conv
 mean head and a 1x1 conv uncertainty head. The two heads share the expand (the release gives
-the uncertainty branch its own): the expand is most of a head's cost.
+the uncertainty branch its own): the expand is most of a head's cost. The heads are held as
+``Conv2d`` modules (the checkpoint layout) and run as matmuls over the cells.
 """
 
 from __future__ import annotations
