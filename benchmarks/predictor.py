@@ -44,10 +44,6 @@ def _example_feed(spec, rng):  # noqa: ANN001, ANN202
     return inputs.feed(INPUT_NAMES)
 
 
-def _median_ms(fn, reps: int) -> float:  # noqa: ANN001
-    return _paired_median_ms([fn], reps)[0]
-
-
 def _paired_median_ms(fns: list, reps: int) -> list[float]:  # noqa: ANN001
     """Median ms of each of ``fns``, timed in turn within every rep: on a shared machine the
     load drifts over seconds, and timing one after the other would put the drift in the ratio."""
