@@ -3,7 +3,7 @@
 For procedural houses (and the 25 Gibson training floors when ``LROGNAV_DATA_DIR`` is set), the
 houses are prepared first (complete maps and FMM distances into a cache, not timed), then the
 same build runs into fresh folders with ``--workers 1`` and ``--workers 2``: generation,
-compression and writing, timed end to end by :func:`lrognav.learning.build_dataset`. A per-stage
+compression and writing, timed end to end by :func:`lrognav.learning.dataset.build_dataset`. A per-stage
 breakdown of one worker's time per sample follows (start/goal, FMM path, crop + labels +
 modalities, record encoding). Target on the 2-core development machine: 10 samples/s.
 The machine is shared, so a control run first times the same generation loop in one process and
@@ -30,9 +30,10 @@ def stage_times(specs: list[str], paths, cache: Path, n: int) -> dict[str, float
     import cv2
 
     from lrognav.knowledge.o2r import load_authors_gibson
-    from lrognav.learning import DatasetConfig, choose_start_goal, fmm_path, make_sample
+    from lrognav.learning.config import DatasetConfig
     from lrognav.learning.dataset import load_spec_maps
-    from lrognav.learning.sample import sample_rng
+    from lrognav.learning.paths import choose_start_goal, fmm_path
+    from lrognav.learning.sample import make_sample, sample_rng
     from lrognav.learning.storage import encode_sample
 
     cv2.setNumThreads(1)
@@ -71,7 +72,9 @@ def _generate(n: int) -> float:
     import cv2
 
     from lrognav.knowledge.o2r import load_authors_gibson
-    from lrognav.learning import DatasetConfig, generate_sample, house_maps
+    from lrognav.learning.complete import house_maps
+    from lrognav.learning.config import DatasetConfig
+    from lrognav.learning.sample import generate_sample
     from lrognav.world.procedural import generate_house
 
     cv2.setNumThreads(1)
@@ -101,7 +104,7 @@ def scaling_control(n: int) -> None:
 
 
 def run(label: str, specs: list[str], n: int, paths) -> None:
-    from lrognav.learning import build_dataset
+    from lrognav.learning.dataset import build_dataset
 
     with tempfile.TemporaryDirectory(prefix="lrognav-bench-") as tmp:
         cache = Path(tmp) / "cache"
@@ -153,7 +156,7 @@ def main() -> int:
     )
     parser.add_argument("--no-gibson", action="store_true", help="skip the Gibson floors")
     args = parser.parse_args()
-    from lrognav.learning import HousePaths, expand_house_specs
+    from lrognav.learning.dataset import HousePaths, expand_house_specs
 
     print(f"machine: {os.cpu_count()} CPUs, numpy {np.__version__}")
     scaling_control(150)

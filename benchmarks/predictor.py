@@ -28,7 +28,7 @@ import numpy as np
 
 
 def _example_feed(spec, rng):  # noqa: ANN001, ANN202
-    from lrognav.learning.inputs import INPUT_NAMES, ModelInputs
+    from lrognav.inference.inputs import INPUT_NAMES, ModelInputs
 
     s = spec.input_size_cells
     inputs = ModelInputs(
@@ -63,7 +63,7 @@ def eager_vs_onnxruntime(configs: list[str], reps: int, threads: int) -> None:
     import onnxruntime as ort
     import torch
 
-    from lrognav.learning.inputs import InputSpec
+    from lrognav.inference.inputs import InputSpec
     from lrognav.models import build_model, export_onnx
     from lrognav.models.config import model_config
 

@@ -15,8 +15,8 @@ import onnx
 from onnx import TensorProto, helper, numpy_helper
 
 from lrognav.categories import GIBSON_OBJECTS, GIBSON_ROOMS, OBJECT_MAP_CHANNELS
-from lrognav.learning.inputs import HEAD_CHANNELS, InputSpec
-from lrognav.onnx_model import MODEL_CARD_KEY
+from lrognav.inference.inputs import HEAD_CHANNELS, InputSpec
+from lrognav.inference.onnx_model import MODEL_CARD_KEY
 
 SPEC = InputSpec(input_size_cells=24, crop_size_cells=240, resolution_m=0.05, top_k_rooms=3)
 HEADS = {"poni": ("object", "area"), "lrognav": ("object", "area", "o2r")}

@@ -10,8 +10,8 @@ import pytest
 
 from lrognav import default_goal_method, models_dir
 from lrognav.categories import GIBSON_OBJECTS, ONLINE_CATEGORY_OFFSET, ONLINE_EXPLORED
-from lrognav.learning.inputs import inputs_from_online_map
-from lrognav.onnx_model import OnnxPotentialModel
+from lrognav.inference.inputs import inputs_from_online_map
+from lrognav.inference.onnx_model import OnnxPotentialModel
 from lrognav.planning.potential_policy import DEFAULT_MODEL_FILES
 
 MAX_BYTES = 15 * 1024 * 1024

@@ -18,7 +18,7 @@ from lrognav.agent import AgentConfig, ObjectNavAgent
 from lrognav.cli import build_parser
 from lrognav.config import load_config
 from lrognav.evaluation import EvalConfig
-from lrognav.onnx_model import ModelLoadError
+from lrognav.inference.onnx_model import ModelLoadError
 from lrognav.stages import BACKENDS, Frame, StageKind, UnknownBackendError
 from lrognav.tools.demo import DemoConfig
 

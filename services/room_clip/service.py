@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 
 from lrognav import messages as m
 from lrognav import stages
-from lrognav.onnx_model import ModelLoadError
+from lrognav.inference.onnx_model import ModelLoadError
 from lrognav.stages import Frame, StageKind
 from lrognav.topics import topic
 from lrognav.transport.service import Service, service_main

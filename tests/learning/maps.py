@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 
 from lrognav.categories import FLOOR_CHANNEL, OBJECT_MAP_CHANNELS, WALL_CHANNEL
-from lrognav.learning import DatasetConfig
+from lrognav.learning.config import DatasetConfig
 from lrognav.world.house import NO_INSTANCE, House, ObjectInstance, Room
 
 # Crops only need to hold the hand-made houses; small crops keep the tests fast.

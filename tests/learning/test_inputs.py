@@ -13,23 +13,23 @@ from lrognav.categories import (
     ONLINE_OBSTACLE,
 )
 from lrognav.cli import main
-from lrognav.learning import DatasetReader, build_dataset
-from lrognav.learning.cache import CacheError, TrainingCache, build_cache
-from lrognav.learning.complete import NO_ROOM, pack_channels, unpack_channels
-from lrognav.learning.inputs import (
+from lrognav.inference.inputs import (
     UNKNOWN_ROOM,
     InputSpec,
-    RoomConfusion,
     belief_arrays,
     block_max,
     block_or,
     crop_window,
-    default_confusion,
     inputs_from_online_map,
-    inputs_from_sample,
-    labels_from_sample,
+    pack_channels,
     potential_to_map,
+    unpack_channels,
 )
+from lrognav.inference.rooms import NO_ROOM, RoomConfusion, default_confusion
+from lrognav.learning.cache import CacheError, TrainingCache, build_cache
+from lrognav.learning.dataset import build_dataset
+from lrognav.learning.examples import inputs_from_sample, labels_from_sample
+from lrognav.learning.storage import DatasetReader
 
 HOUSES = ["procedural:0", "procedural:1"]
 

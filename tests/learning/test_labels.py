@@ -7,17 +7,12 @@ import pytest
 from scipy import ndimage
 
 from lrognav.categories import GIBSON_OBJECTS, OBJECT_CHANNEL_OFFSET, room_index
+from lrognav.inference.rooms import NO_ROOM
 from lrognav.knowledge.o2r import load_authors_gibson
-from lrognav.learning import (
-    DatasetConfig,
-    fmm_distances,
-    frontier_labels,
-    frontiers,
-    house_maps,
-    make_sample,
-)
-from lrognav.learning.complete import NO_ROOM
-from lrognav.learning.labels import object_potential
+from lrognav.learning.complete import fmm_distances, house_maps
+from lrognav.learning.config import DatasetConfig
+from lrognav.learning.labels import frontier_labels, frontiers, object_potential
+from lrognav.learning.sample import make_sample
 
 from .maps import SMALL, bedroom_bathroom_house, box, planes
 
@@ -225,7 +220,7 @@ def poni_area_potential(
 
 
 def test_area_potential_matches_ponis_loop_on_real_samples():
-    from lrognav.learning import generate_sample
+    from lrognav.learning.sample import generate_sample
     from lrognav.world.procedural import generate_house
 
     cfg = DatasetConfig()

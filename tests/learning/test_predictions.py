@@ -6,11 +6,11 @@ import numpy as np
 import pytest
 
 from lrognav.cli import main
-from lrognav.learning import build_dataset
+from lrognav.inference.inputs import InputSpec
+from lrognav.inference.onnx_model import OnnxPotentialModel
 from lrognav.learning.cache import TrainingCache, build_cache
-from lrognav.learning.inputs import InputSpec
+from lrognav.learning.dataset import build_dataset
 from lrognav.learning.predictions import head_errors
-from lrognav.onnx_model import OnnxPotentialModel
 from tests.onnx_models import write_model
 
 

@@ -10,24 +10,19 @@ import skfmm
 from numpy import ma
 
 from lrognav.categories import GIBSON_OBJECTS, OBJECT_CHANNEL_OFFSET, room_index
-from lrognav.knowledge.o2r import load_authors_gibson
-from lrognav.learning import (
-    DatasetConfig,
-    choose_start_goal,
-    extra_modalities,
-    fmm_path,
-    generate_sample,
-    house_maps,
-    make_sample,
-    visibility_mask,
-)
-from lrognav.learning.complete import (
-    HouseMapsError,
-    distance_cache_path,
+from lrognav.inference.inputs import (
+    ABSENT_DIRECTION_BIN,
+    ABSENT_DISTANCE_M,
     pack_channels,
+    top_k_rooms,
     unpack_channels,
 )
-from lrognav.learning.modalities import ABSENT_DIRECTION_BIN, ABSENT_DISTANCE_M, top_k_rooms
+from lrognav.knowledge.o2r import load_authors_gibson
+from lrognav.learning.complete import HouseMapsError, distance_cache_path, house_maps
+from lrognav.learning.config import DatasetConfig
+from lrognav.learning.modalities import extra_modalities
+from lrognav.learning.paths import choose_start_goal, fmm_path, visibility_mask
+from lrognav.learning.sample import generate_sample, make_sample
 from lrognav.learning.storage import encode_sample
 from lrognav.world.house import House, ObjectInstance, Room
 from lrognav.world.procedural import generate_house

@@ -10,19 +10,20 @@ import pytest
 
 from lrognav.cli import main
 from lrognav.knowledge.o2r import load_authors_gibson
-from lrognav.learning import (
-    BuildError,
-    DatasetConfig,
+from lrognav.learning.complete import house_maps
+from lrognav.learning.config import DatasetConfig
+from lrognav.learning.dataset import BuildError, build_dataset, expand_house_specs
+from lrognav.learning.sample import generate_sample
+from lrognav.learning.storage import (
+    INDEX_NAME,
+    SHARDS_DIR,
     DatasetError,
     DatasetReader,
-    build_dataset,
     decode_sample,
     encode_sample,
-    expand_house_specs,
-    generate_sample,
-    house_maps,
+    read_record,
+    write_shard,
 )
-from lrognav.learning.storage import INDEX_NAME, SHARDS_DIR, read_record, write_shard
 from lrognav.world.procedural import generate_house
 
 HOUSES = ["procedural:0", "procedural:1"]
@@ -164,7 +165,7 @@ def test_cli_build_info_show(tmp_path, capsys):
 
 @pytest.mark.shared_data
 def test_gibson_training_floors(data_dir, tmp_path):
-    from lrognav.learning import HousePaths
+    from lrognav.learning.dataset import HousePaths
 
     specs = expand_house_specs(["gibson-train"], HousePaths(data_dir=data_dir))
     assert len(specs) == 25 and specs[0] == "gibson:Allensville"

@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import torch
 
-from lrognav.learning.inputs import N_MAP_CHANNELS, N_OBJECTS, UNKNOWN_ROOM
+from lrognav.inference.inputs import N_MAP_CHANNELS, N_OBJECTS, UNKNOWN_ROOM
 from lrognav.models import ModelConfig
 
 
 def random_inputs(config: ModelConfig, batch: int, seed: int = 0) -> dict[str, torch.Tensor]:
-    """Inputs shaped and typed as ``learning.inputs.stack_inputs`` builds them."""
+    """Inputs shaped and typed as ``inference.inputs.stack_inputs`` builds them."""
     g = torch.Generator().manual_seed(seed)
     s, k = config.input_size_cells, config.top_k_rooms
     present = torch.rand(batch, N_OBJECTS, generator=g) > 0.5

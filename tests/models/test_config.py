@@ -133,7 +133,7 @@ def test_unet_input_must_halve_four_times():
 
 
 def test_input_spec_matches_the_learning_defaults():
-    from lrognav.learning.inputs import InputSpec
+    from lrognav.inference.inputs import InputSpec
 
     for name in ("tiny", "poni", "lrog-unet"):
         assert CONFIGS[name].input_spec() == InputSpec()  # 96 cells over 24 m, top-3 LLM rooms

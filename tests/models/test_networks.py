@@ -7,7 +7,7 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
-from lrognav.learning.inputs import HEAD_CHANNELS, INPUT_NAMES, N_MAP_CHANNELS  # noqa: E402
+from lrognav.inference.inputs import HEAD_CHANNELS, INPUT_NAMES, N_MAP_CHANNELS  # noqa: E402
 from lrognav.models import ABLATIONS, CONFIGS, build_model, export_onnx, model_config  # noqa: E402
 from lrognav.models.config import TOKENS  # noqa: E402
 

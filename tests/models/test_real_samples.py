@@ -1,4 +1,4 @@
-"""The networks and losses take what ``learning.inputs`` builds from a real training sample."""
+"""The networks and losses take what ``learning.examples`` builds from a real training sample."""
 
 from __future__ import annotations
 
@@ -7,14 +7,12 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
+from lrognav.inference.inputs import INPUT_NAMES, stack_inputs  # noqa: E402
 from lrognav.knowledge.o2r import load_authors_gibson  # noqa: E402
-from lrognav.learning import DatasetConfig, generate_sample, house_maps  # noqa: E402
-from lrognav.learning.inputs import (  # noqa: E402
-    INPUT_NAMES,
-    inputs_from_sample,
-    labels_from_sample,
-    stack_inputs,
-)
+from lrognav.learning.complete import house_maps  # noqa: E402
+from lrognav.learning.config import DatasetConfig  # noqa: E402
+from lrognav.learning.examples import inputs_from_sample, labels_from_sample  # noqa: E402
+from lrognav.learning.sample import generate_sample  # noqa: E402
 from lrognav.models import CONFIGS, build_model, export_onnx, loss_for  # noqa: E402
 from lrognav.world.procedural import generate_house  # noqa: E402
 

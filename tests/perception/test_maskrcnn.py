@@ -27,7 +27,7 @@ from lrognav.categories import (
     LABEL_OFFSET,
     object_index,
 )
-from lrognav.onnx_model import ModelLoadError
+from lrognav.inference.onnx_model import ModelLoadError
 from lrognav.perception.maskrcnn import (
     CARD_FORMAT,
     CARD_KEY,

@@ -14,7 +14,7 @@ import pytest
 torch = pytest.importorskip("torch")
 
 from lrognav import stages  # noqa: E402
-from lrognav.onnx_model import MODEL_CARD_KEY, ModelLoadError  # noqa: E402
+from lrognav.inference.onnx_model import MODEL_CARD_KEY, ModelLoadError  # noqa: E402
 from lrognav.perception.rednet import OnnxSegmenter  # noqa: E402
 from lrognav.stages import Frame, Segmenter, StageKind  # noqa: E402
 from tests.bus.helpers import ROOT  # noqa: E402

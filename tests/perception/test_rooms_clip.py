@@ -31,7 +31,7 @@ except ImportError as exc:  # the default venv: torch 2.13 CPU without torchvisi
 
 from lrognav import stages
 from lrognav.categories import GIBSON_ROOMS
-from lrognav.onnx_model import ModelLoadError
+from lrognav.inference.onnx_model import ModelLoadError
 from lrognav.perception.rooms_onnx import OnnxRoomModel, image_input, softmax
 from lrognav.stages import Frame, StageKind
 from lrognav.training.rooms_clip import (

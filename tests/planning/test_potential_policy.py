@@ -17,8 +17,9 @@ from lrognav.categories import (
     ONLINE_OBSTACLE,
     goal_index,
 )
+from lrognav.inference.rooms import belief_message, belief_pairs
 from lrognav.mapping.snapshot import MapSnapshot, quantize_map
-from lrognav.perception.rooms import belief_message, belief_pairs, build_ground_truth
+from lrognav.perception.rooms import build_ground_truth
 from lrognav.planning.policies import DecisionOutcome
 from lrognav.planning.potential_policy import default_model_path
 from lrognav.stages import Frame, GroundTruthRoomSettings

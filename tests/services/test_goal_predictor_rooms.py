@@ -12,7 +12,7 @@ import numpy as np
 from lrognav import messages as m
 from lrognav import stages
 from lrognav.agent import MapSnapshot
-from lrognav.perception.rooms import belief_message
+from lrognav.inference.rooms import belief_message
 from lrognav.stages import StageKind
 from lrognav.topics import topic
 from lrognav.transport.bus import Bus

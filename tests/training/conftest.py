@@ -13,9 +13,9 @@ N_SAMPLES = 16
 
 @pytest.fixture(scope="session")
 def cache_dir(tmp_path_factory) -> Path:
-    from lrognav.learning import build_dataset
+    from lrognav.inference.inputs import InputSpec
     from lrognav.learning.cache import build_cache
-    from lrognav.learning.inputs import InputSpec
+    from lrognav.learning.dataset import build_dataset
 
     root = tmp_path_factory.mktemp("training")
     build_dataset(

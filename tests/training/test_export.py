@@ -14,7 +14,7 @@ ort = pytest.importorskip("onnxruntime")
 
 from lrognav.categories import GIBSON_OBJECTS, GIBSON_ROOMS, OBJECT_MAP_CHANNELS  # noqa: E402
 from lrognav.cli import main  # noqa: E402
-from lrognav.learning.inputs import INPUT_NAMES  # noqa: E402
+from lrognav.inference.inputs import INPUT_NAMES  # noqa: E402
 from lrognav.training.export import CARD_KEY, EVALUATION_BEGIN, EVALUATION_END  # noqa: E402
 
 
@@ -70,8 +70,8 @@ def test_export_card_embeddings_parity(runs, cache_dir, tmp_path, capsys, config
     assert outs[0].shape[0] == 3 and outs[0].shape[-1] == s
 
     # The runtime's loader accepts it and runs a real example.
+    from lrognav.inference.onnx_model import OnnxPotentialModel
     from lrognav.learning.cache import TrainingCache
-    from lrognav.onnx_model import OnnxPotentialModel
 
     loaded = OnnxPotentialModel.load(model, threads=1)
     example, _ = TrainingCache(cache_dir).example(0, np.random.default_rng(0))

@@ -237,7 +237,7 @@ def test_a_measured_room_confusion_reaches_the_training_beliefs(cache_dir, tmp_p
 
     import numpy as np
 
-    from lrognav.learning.inputs import measured_confusion
+    from lrognav.inference.rooms import measured_confusion
     from lrognav.training.trainer import TrainError, open_cache
 
     counts = np.eye(19, 20, k=1)  # every room read as the next one (the last as "none")

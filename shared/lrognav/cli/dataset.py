@@ -239,8 +239,8 @@ def _build(args: argparse.Namespace) -> int:
 
 
 def _cache(args: argparse.Namespace) -> int:
+    from lrognav.inference.inputs import InputSpec
     from lrognav.learning.cache import CacheError, build_cache
-    from lrognav.learning.inputs import InputSpec
 
     if args.workers <= 0:
         raise CliError(f"--workers must be positive, got {args.workers}")
@@ -266,9 +266,9 @@ def _cache(args: argparse.Namespace) -> int:
 def _predict(args: argparse.Namespace) -> int:
     import numpy as np
 
+    from lrognav.inference.onnx_model import ModelLoadError, ModelRunError, OnnxPotentialModel
     from lrognav.learning.cache import CacheError, TrainingCache
     from lrognav.learning.predictions import draw_predictions, head_errors
-    from lrognav.onnx_model import ModelLoadError, ModelRunError, OnnxPotentialModel
 
     if args.examples <= 0:
         raise CliError(f"--examples must be positive, got {args.examples}")

@@ -234,7 +234,7 @@ def cmd_train_rooms(args: argparse.Namespace) -> int:
 
 
 def cmd_eval_rooms(args: argparse.Namespace) -> int:
-    from lrognav.onnx_model import ModelLoadError
+    from lrognav.inference.onnx_model import ModelLoadError
     from lrognav.perception.rooms_eval import score_backend
     from lrognav.perception.rooms_frames import RoomFrames, RoomFramesError
 

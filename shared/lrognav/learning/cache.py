@@ -1,7 +1,7 @@
 """A training cache: built datasets reduced once to the network's resolution, read at memory speed.
 
 Consumes dataset folders of :mod:`lrognav.learning.dataset` (480 x 480 samples, bit-packed) and an
-:class:`~lrognav.learning.inputs.InputSpec`; produces a cache folder of flat arrays and
+:class:`~lrognav.inference.inputs.InputSpec`; produces a cache folder of flat arrays and
 :class:`TrainingCache`, which serves ``(ModelInputs, ModelLabels)`` per example. Decoding a
 sample and reducing it costs about 15 ms; a training step reads 16 of them, so the trainer would
 spend more time here than in the network without the cache. Everything that does not depend on
@@ -30,18 +30,16 @@ from pathlib import Path
 import numpy as np
 
 from lrognav.categories import GOAL_CATEGORIES
-from lrognav.learning.inputs import (
+from lrognav.inference.inputs import (
     N_MAP_CHANNELS,
     N_OBJECTS,
     InputSpec,
     ModelInputs,
-    ModelLabels,
-    RoomConfusion,
     assemble_inputs,
-    default_confusion,
     geometry_arrays,
-    labels_from_sample,
 )
+from lrognav.inference.rooms import RoomConfusion, default_confusion
+from lrognav.learning.examples import ModelLabels, labels_from_sample
 from lrognav.learning.storage import DatasetReader, read_manifest
 
 CACHE_VERSION = 1
@@ -70,8 +68,7 @@ def _reduce_chunk(task: _Chunk) -> dict:
         reader = _READERS[task.directory] = DatasetReader(task.directory)
     spec = InputSpec.from_dict(task.spec)
     s = spec.input_size_cells
-    from lrognav.learning.complete import unpack_channels
-    from lrognav.learning.inputs import block_or
+    from lrognav.inference.inputs import block_or, unpack_channels
 
     maps, masks, rooms, dists, dirs, counts, cells, values = [], [], [], [], [], [], [], []
     for position in range(task.start, task.stop):

@@ -41,10 +41,11 @@ from lrognav.categories import (
     ROOM_MAP_CHANNELS,
 )
 from lrognav.grid import disk as grid_disk
+from lrognav.inference.inputs import pack_channels, unpack_channels
+from lrognav.inference.rooms import NO_ROOM
 from lrognav.learning.config import DatasetConfig
 from lrognav.world.house import House
 
-NO_ROOM = -1
 _CACHE_FORMAT = "lrognav.learning.distances/1"
 
 
@@ -66,25 +67,6 @@ def publish_file(tmp: str | Path, path: str | Path) -> None:
 def disk(radius: int) -> np.ndarray:
     """The PONI disc (:func:`lrognav.grid.disk`) as a uint8 kernel."""
     return grid_disk(radius, np.uint8)
-
-
-def pack_channels(channels: np.ndarray) -> np.ndarray:
-    """``(C, H, W) bool`` with C <= 32 -> ``(H, W) uint32``, bit k = channel k."""
-    channels = np.asarray(channels, dtype=bool)
-    if channels.ndim != 3 or channels.shape[0] > 32:
-        raise ValueError(f"expected (C <= 32, H, W) channels, got shape {channels.shape}")
-    code = np.zeros(channels.shape[1:], np.uint32)
-    for k in range(channels.shape[0]):
-        code |= channels[k].astype(np.uint32) << np.uint32(k)
-    return code
-
-
-def unpack_channels(code: np.ndarray, n_channels: int) -> np.ndarray:
-    """Inverse of :func:`pack_channels`: ``(H, W) uint32`` -> ``(n_channels, H, W) bool``."""
-    code = np.ascontiguousarray(code, dtype="<u4")
-    # Little-endian bytes, least significant bit first: column k of ``bits`` is bit k.
-    bits = np.unpackbits(code.reshape(-1).view(np.uint8).reshape(-1, 4), axis=1, bitorder="little")
-    return bits[:, :n_channels].T.reshape(n_channels, *code.shape).astype(bool)
 
 
 def house_content_hash(house: House) -> str:

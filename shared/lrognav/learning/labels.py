@@ -1,7 +1,7 @@
 """Frontier labels of a partial-map crop: object, area and O2R potentials (lrog_spec 3.5).
 
 Consumes a crop's partial (input) map and complete map, as bit-packed ``(H, W) uint32`` codes
-(bit k = channel k, :func:`~lrognav.learning.complete.pack_channels`) or as ``(C, H, W) bool``
+(bit k = channel k, :func:`~lrognav.inference.inputs.pack_channels`) or as ``(C, H, W) bool``
 planes (:func:`frontier_labels`), the FMM distances to every object channel in metres and the
 room category per cell; produces the frontier cells, the label support (the dilated frontier
 mask) and the three potentials, plus PONI's two masks.
@@ -39,7 +39,8 @@ import cv2
 import numpy as np
 
 from lrognav.categories import FLOOR_CHANNEL, GIBSON_OBJECTS
-from lrognav.learning.complete import NO_ROOM, pack_channels
+from lrognav.inference.inputs import pack_channels
+from lrognav.inference.rooms import NO_ROOM
 from lrognav.learning.config import DatasetConfig
 
 _EPS = 1e-10

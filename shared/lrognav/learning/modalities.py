@@ -5,9 +5,11 @@ Consumes a crop's **partial** object and room maps (bit-packed ``(H, W) uint32``
 rooms); produces :class:`Modalities`:
 
 - per object category (15): whether an instance is mapped, and the distance (m) and direction
-  from the agent (the crop centre) to the nearest mapped instance. Instances are the connected
-  components of the category's partial-map channel (8-connected, as PONI's ``dirs``/``locs``
-  call really computes; ``DatasetConfig.component_connectivity``) and "nearest" is by centroid;
+  from the agent (the crop centre) to the nearest mapped instance
+  (:func:`lrognav.inference.inputs.nearest_instances`, the run time's too). Instances are the
+  connected components of the category's partial-map channel (8-connected, as PONI's
+  ``dirs``/``locs`` call really computes; ``DatasetConfig.component_connectivity``) and
+  "nearest" is by centroid;
   direction = ``atan2(d_row, d_col)`` in the crop frame (counter-clockwise from the crop's +x
   axis in the house's right-handed frame), in (-pi, pi], and its 8-way bin
   ``round(direction / 45 deg) mod 8`` (PONI's bins have no wrap-around, lrog_spec 9.9). Absent:
@@ -17,7 +19,7 @@ rooms); produces :class:`Modalities`:
   The centre is a waypoint, so it and that window are always visible: this is the complete room
   map's room at the agent, as the paper trains, without anything from outside the partial map.
 - the ``k`` rooms with the highest O2R score for every object (ties: lower room index), the LLM
-  prior, and their scores.
+  prior, and their scores (:func:`lrognav.inference.inputs.top_k_rooms`).
 
 Why only the partial map: the released code computes ``dirs``/``locs`` from the complete map
 (lrog_spec 9.9), which leaks the answer into the input; the tests change the complete map outside
@@ -28,20 +30,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import cv2
 import numpy as np
 
-from lrognav.categories import (
-    GIBSON_OBJECTS,
-    GIBSON_ROOMS,
-    OBJECT_CHANNEL_OFFSET,
-    ROOM_CHANNEL_OFFSET,
-)
-from lrognav.learning.complete import NO_ROOM, pack_channels
+from lrognav.categories import GIBSON_ROOMS, ROOM_CHANNEL_OFFSET
+from lrognav.inference.inputs import nearest_instances, pack_channels, top_k_rooms
+from lrognav.inference.rooms import NO_ROOM
 
-ABSENT_DISTANCE_M = -1.0
-ABSENT_DIRECTION_BIN = 8
-N_DIRECTION_BINS = 8
 AGENT_ROOM_WINDOW_M = 0.5
 
 
@@ -69,56 +63,6 @@ class Modalities:
                 "top_room_scores",
             )
         )
-
-
-def top_k_rooms(o2r_score: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
-    """Indices ``(M, k) int16`` and scores ``(M, k) float32`` of each object's best rooms."""
-    score = np.asarray(o2r_score, dtype=np.float64)
-    if not 0 < k <= score.shape[1]:
-        raise ValueError(f"top_k_rooms: k must be in 1..{score.shape[1]}, got {k}")
-    # Stable sort on -score keeps the lower room index first among equal scores.
-    order = np.argsort(-score, axis=1, kind="stable")[:, :k]
-    return order.astype(np.int16), np.take_along_axis(score, order, axis=1).astype(np.float32)
-
-
-def nearest_instances(
-    input_object_code: np.ndarray,
-    centre: tuple[int, int],
-    resolution_m: float,
-    connectivity: int = 8,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """(present, distance_m, direction_rad, bin) per object from a partial object-map code."""
-    n = len(GIBSON_OBJECTS)
-    present = np.zeros(n, bool)
-    distance = np.full(n, ABSENT_DISTANCE_M, np.float32)
-    direction = np.zeros(n, np.float32)
-    bins = np.full(n, ABSENT_DIRECTION_BIN, np.int8)
-    code = np.asarray(input_object_code, dtype=np.uint32)
-    bits = int(np.bitwise_or.reduce(code, axis=None))
-    cr, cc = centre
-    for m in range(n):
-        bit = OBJECT_CHANNEL_OFFSET + m
-        if not (bits >> bit) & 1:
-            continue
-        plane = ((code >> np.uint32(bit)) & np.uint32(1)).astype(np.uint8)
-        rows = np.flatnonzero(plane.any(axis=1))
-        cols = np.flatnonzero(plane.any(axis=0))
-        r0, c0 = int(rows[0]), int(cols[0])
-        sub = plane[r0 : rows[-1] + 1, c0 : cols[-1] + 1]
-        k, _, _, centroids = cv2.connectedComponentsWithStats(
-            sub, connectivity=connectivity, ltype=cv2.CV_32S
-        )
-        # OpenCV centroids are (x, y) = (col, row); label 0 is the background.
-        d_row = centroids[1:k, 1] + r0 - cr
-        d_col = centroids[1:k, 0] + c0 - cc
-        dist = np.hypot(d_row, d_col)
-        i = int(np.argmin(dist))
-        angle = float(np.arctan2(d_row[i], d_col[i]))
-        present[m] = True
-        distance[m] = dist[i] * resolution_m
-        direction[m] = angle
-        bins[m] = int(np.round(angle / (2 * np.pi / N_DIRECTION_BINS))) % N_DIRECTION_BINS
-    return present, distance, direction, bins
 
 
 def agent_room(input_room_code: np.ndarray, centre: tuple[int, int], resolution_m: float) -> int:

@@ -1,6 +1,6 @@
 """How well an exported goal predictor predicts its labels, in numbers and in pictures.
 
-Consumes an :class:`~lrognav.onnx_model.OnnxPotentialModel` (onnxruntime, no torch) and a
+Consumes an :class:`~lrognav.inference.onnx_model.OnnxPotentialModel` (onnxruntime, no torch) and a
 :class:`~lrognav.learning.cache.TrainingCache` (typically of development-floor samples no model
 trained on); produces per-head errors (:func:`head_errors`) and a figure of the predicted
 potentials beside their labels (:func:`draw_predictions`).

@@ -39,7 +39,9 @@ from lrognav.categories import (
     OBJECT_MAP_CHANNELS,
     ROOM_MAP_CHANNELS,
 )
-from lrognav.learning.complete import NO_ROOM, HouseMaps, unpack_channels
+from lrognav.inference.inputs import unpack_channels
+from lrognav.inference.rooms import NO_ROOM
+from lrognav.learning.complete import HouseMaps
 from lrognav.learning.config import DatasetConfig
 from lrognav.learning.labels import frontier_geometry, o2r_potential, object_potential
 from lrognav.learning.modalities import Modalities, modalities_from_codes

@@ -1,6 +1,6 @@
 """Goal-predictor networks: the paper's multi-channel Swin-Unet, PONI's UNet, their losses.
 
-Consumes the inputs of :mod:`lrognav.learning.inputs` and a :class:`ModelConfig`; produces
+Consumes the inputs of :mod:`lrognav.inference.inputs` and a :class:`ModelConfig`; produces
 ``torch.nn.Module`` s (:func:`build_model`) whose ``forward`` takes ``INPUT_NAMES`` in order and
 returns a dict of potentials (``model.output_names``), and the matching loss (:func:`loss_for`).
 Importing this package needs no torch (the config is plain Python); building a model does.
@@ -65,7 +65,7 @@ def export_onnx(model: nn.Module, path: str | Path, example: dict[str, torch.Ten
 
     import torch
 
-    from lrognav.learning.inputs import INPUT_NAMES
+    from lrognav.inference.inputs import INPUT_NAMES
 
     missing = [n for n in INPUT_NAMES if n not in example]
     if missing:

@@ -14,7 +14,7 @@ import hashlib
 import json
 from dataclasses import dataclass, fields
 
-from lrognav.learning.inputs import InputSpec
+from lrognav.inference.inputs import InputSpec
 
 ARCHITECTURES = ("swin", "unet")
 DECODERS: tuple[str, ...] = ("object", "area", "o2r")

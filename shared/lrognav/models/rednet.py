@@ -652,7 +652,7 @@ def export_onnx(
     tolerance: float = 1e-4,
 ) -> dict[str, Any]:
     """Write ``net`` (wrapped in :class:`RedNetSegmenter`) to ONNX with the model card in its
-    metadata (:data:`lrognav.onnx_model.MODEL_CARD_KEY`), after checking that onnxruntime's
+    metadata (:data:`lrognav.inference.onnx_model.MODEL_CARD_KEY`), after checking that onnxruntime's
     logits match torch's to ``tolerance`` on ``parity_inputs`` (default: two random frames,
     batch 2, so the dynamic batch axis is exercised). Returns the card as written."""
     import warnings
@@ -660,7 +660,7 @@ def export_onnx(
     import onnx
     import onnxruntime as ort
 
-    from lrognav.onnx_model import MODEL_CARD_KEY, model_card_json
+    from lrognav.inference.onnx_model import MODEL_CARD_KEY, model_card_json
 
     path = Path(path)
     cfg = net.config

@@ -1,6 +1,6 @@
 """The paper's multi-channel Swin-Unet goal predictor, with multimodal tokens and uncertainty heads.
 
-Consumes the batched network inputs of :mod:`lrognav.learning.inputs` (``INPUT_NAMES``: the
+Consumes the batched network inputs of :mod:`lrognav.inference.inputs` (``INPUT_NAMES``: the
 17-channel map ``(B, 17, S, S)`` and the token inputs) and a :class:`~.config.ModelConfig`;
 produces a dict of ``(B, C, S, S)`` potentials per decoder (``"object"``, ``"area"``, ``"o2r"``)
 and their log-uncertainties ``"<decoder>_log_sigma"`` ``(B, 2C, S, S)``: photometric
@@ -50,7 +50,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from lrognav.learning.inputs import (
+from lrognav.inference.inputs import (
     HEAD_CHANNELS,
     N_BELIEF_ROOMS,
     N_MAP_CHANNELS,

@@ -19,7 +19,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from lrognav.learning.inputs import HEAD_CHANNELS, N_MAP_CHANNELS
+from lrognav.inference.inputs import HEAD_CHANNELS, N_MAP_CHANNELS
 from lrognav.models.config import ModelConfig
 
 

@@ -14,7 +14,7 @@ bilinear), kept where the probability is at least ``mask_threshold``. Where inst
 the higher score wins (SemExp lets the higher category index win; a score is the better
 arbiter). Classes outside the 15 label nothing, as in SemExp.
 
-Imports onnxruntime (through :func:`lrognav.onnx_model.open_session`) and OpenCV, never torch.
+Imports onnxruntime (through :func:`lrognav.inference.onnx_model.open_session`) and OpenCV, never torch.
 """
 
 from __future__ import annotations
@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 
 from lrognav.categories import COCO_CATEGORY_ID_TO_GIBSON, LABEL_NONE, LABEL_OFFSET
-from lrognav.onnx_model import MODEL_CARD_KEY, ModelLoadError, ModelRunError, open_session
+from lrognav.inference.onnx_model import MODEL_CARD_KEY, ModelLoadError, ModelRunError, open_session
 from lrognav.stages import Frame, MaskRcnnSettings
 
 CARD_KEY = MODEL_CARD_KEY

@@ -8,7 +8,7 @@ Steps: resize the frame to the model's input (the card's ``input_width`` x ``inp
 area-averaged RGB, nearest depth so that no depth is invented across an edge), run the graph
 (normalisation is inside it), softmax only when ``min_score`` asks for it, argmax, the card's
 channel -> label table (a published model's MP3D classes map to ours there), nearest resize
-back to the frame. The session comes from :func:`lrognav.onnx_model.open_session`, the one
+back to the frame. The session comes from :func:`lrognav.inference.onnx_model.open_session`, the one
 onnxruntime loader, so a missing or wrong file is one :class:`ModelLoadError` at start-up.
 """
 
@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from lrognav.categories import GIBSON_OBJECTS, LABEL_OFFSET
-from lrognav.onnx_model import ModelLoadError, ModelRunError, open_session
+from lrognav.inference.onnx_model import ModelLoadError, ModelRunError, open_session
 from lrognav.stages import Frame, RednetSegmenterSettings
 
 SHIPPED_MODEL = "rednet-small.onnx"

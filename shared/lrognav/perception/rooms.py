@@ -1,13 +1,12 @@
-"""Room beliefs: the ``gt`` rooms backend, and the conversions between beliefs and model tokens.
+"""The ``gt`` rooms backend: the simulator's true room through the simulated room classifier.
 
-Consumes a :class:`~lrognav.stages.Frame` (``truth_room``: the simulator's room under the agent)
-or a :class:`~lrognav.messages.RoomBelief`; produces a ``RoomBelief`` (most likely first) or the
-``[(room index, probability)]`` pairs that :func:`lrognav.learning.inputs.belief_arrays` reads.
+Consumes a :class:`~lrognav.stages.Frame` (``truth_room``: the simulator's room under the agent);
+produces a :class:`~lrognav.messages.RoomBelief` (most likely first).
 
-The ``gt`` backend stands in until a room classifier (CLIP, trained) exists: the true room goes
-through :class:`~lrognav.learning.inputs.RoomConfusion` with the same model the training data
-simulates (:func:`~lrognav.learning.inputs.default_confusion` at ``confusion_accuracy``), seeded
-per episode, so a policy sees at run time the belief noise it was trained on.
+It stands in until a room classifier (CLIP, trained) exists: the true room goes through
+:class:`~lrognav.inference.rooms.RoomConfusion` with the same model the training data simulates
+(:func:`~lrognav.inference.rooms.default_confusion` at ``confusion_accuracy``), seeded per
+episode, so a policy sees at run time the belief noise it was trained on.
 """
 
 from __future__ import annotations
@@ -15,33 +14,13 @@ from __future__ import annotations
 import numpy as np
 
 from lrognav import messages as m
-from lrognav.categories import GIBSON_ROOMS, room_index
-from lrognav.learning.inputs import RoomConfusion, default_confusion, load_confusion
+from lrognav.inference.rooms import (
+    RoomConfusion,
+    belief_message,
+    default_confusion,
+    load_confusion,
+)
 from lrognav.stages import Frame, GroundTruthRoomSettings
-
-
-def belief_pairs(belief: m.RoomBelief | None) -> list[tuple[int, float]]:
-    """A RoomBelief as ``[(GIBSON_ROOMS index, probability)]``, most likely first (empty for
-    None or an empty belief: the model's "unknown room" token)."""
-    if belief is None:
-        return []
-    return [(room_index(r.room), float(r.probability)) for r in belief.rooms]
-
-
-def belief_message(
-    pairs: list[tuple[int, float]], seq: int = 0, stamp_ns: int = 0, backend: str = ""
-) -> m.RoomBelief:
-    """``[(room index, probability)]`` -> a RoomBelief (sorted, probabilities clipped to [0, 1])."""
-    ordered = sorted(pairs, key=lambda p: -p[1])
-    return m.RoomBelief(
-        stamp_ns=stamp_ns,
-        seq=seq,
-        rooms=tuple(
-            m.RoomScore(room=GIBSON_ROOMS[int(r)], probability=float(np.clip(p, 0.0, 1.0)))
-            for r, p in ordered
-        ),
-        backend=backend,
-    )
 
 
 class GroundTruthRoomClassifier:

@@ -3,7 +3,7 @@ zero-shot), both exported networks in onnxruntime, with numpy preprocessing only
 open_clip, no OpenCV).
 
 Consumes a :class:`~lrognav.stages.Frame` (``rgb``) and an ONNX file whose model card
-(``metadata_props`` key :data:`lrognav.onnx_model.MODEL_CARD_KEY`) has :data:`CARD_FORMAT`;
+(``metadata_props`` key :data:`lrognav.inference.onnx_model.MODEL_CARD_KEY`) has :data:`CARD_FORMAT`;
 produces a :class:`~lrognav.messages.RoomBelief` of the ``top_k`` (3) most likely rooms.
 
 Room model card (JSON object):
@@ -46,8 +46,8 @@ import numpy as np
 
 from lrognav import messages as m
 from lrognav.categories import GIBSON_ROOMS
-from lrognav.onnx_model import ModelLoadError, ModelRunError, open_session
-from lrognav.perception.rooms import belief_message
+from lrognav.inference.onnx_model import ModelLoadError, ModelRunError, open_session
+from lrognav.inference.rooms import belief_message
 
 CARD_FORMAT = "lrognav.room_model/1"
 KINDS: tuple[str, ...] = ("trained", "clip")

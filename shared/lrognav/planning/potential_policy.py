@@ -8,10 +8,10 @@ Per decision (lrog_spec 5.2, PONI's policy, run every ``decide_every_steps`` ste
 
 1. The target mapped (channel ``4 + target`` > 0)? Go to it exactly as FBE does
    (:meth:`FrontierPolicy.target_goal`, its give-up rule included), checked every step.
-2. Inputs: :func:`~lrognav.learning.inputs.inputs_from_online_map` (the agent-centred crop, the
+2. Inputs: :func:`~lrognav.inference.inputs.inputs_from_online_map` (the agent-centred crop, the
    same builder the training samples go through), the room belief as tokens.
-3. Run the network (:class:`~lrognav.onnx_model.OnnxPotentialModel`); take the target's plane of
-   ``object`` (and ``o2r``) and the ``area`` plane.
+3. Run the network (:class:`~lrognav.inference.onnx_model.OnnxPotentialModel`); take the
+   target's plane of ``object`` (and ``o2r``) and the ``area`` plane.
 4. Fuse at model resolution:
    - ``poni``: ``0.5 * object + 0.5 * area`` (PONI's Gibson eval, ``area_weight_coef`` 0.5);
    - ``lrognav``, ``fusion="weighted"``: ``(w_o object + w_a area + w_r o2r01) / (w_o + w_a + w_r)``
@@ -20,7 +20,7 @@ Per decision (lrog_spec 5.2, PONI's policy, run every ``decide_every_steps`` ste
    - ``lrognav``, ``fusion="uncertainty"``: per pixel, weights ``w_t * exp(-log_sigma_t)``
      normalised to sum 1 (the paper's uncertainty-weighted fusion), from the model's
      ``*_log_sigma`` outputs; a model without them is fused by weight (said once in the log).
-5. Back on the map grid (:func:`~lrognav.learning.inputs.potential_to_map`, 0 beyond the crop),
+5. Back on the map grid (:func:`~lrognav.inference.inputs.potential_to_map`, 0 beyond the crop),
    zero explored cells (explored channel >= 0.5) and the ``(2 * 20 + 1)^2`` cell square (1 m)
    around the agent; the argmax is the goal cell. Nothing left above 0: the frontier goal of
    that step (:meth:`FrontierPolicy.explore`).
@@ -53,15 +53,15 @@ import numpy as np
 from lrognav import messages as m
 from lrognav import models_dir
 from lrognav.categories import ONLINE_EXPLORED, goal_index
-from lrognav.learning.inputs import HEAD_CHANNELS, inputs_from_online_map, potential_to_map
-from lrognav.mapping.snapshot import MapSnapshot
-from lrognav.onnx_model import (
+from lrognav.inference.inputs import HEAD_CHANNELS, inputs_from_online_map, potential_to_map
+from lrognav.inference.onnx_model import (
     HEADS_OF_METHOD,
     LOG_SIGMA_SUFFIX,
     ModelLoadError,
     OnnxPotentialModel,
 )
-from lrognav.perception.rooms import belief_pairs
+from lrognav.inference.rooms import belief_pairs
+from lrognav.mapping.snapshot import MapSnapshot
 from lrognav.planning.goal_backends import MapPolicyStage
 from lrognav.planning.policies import (
     DecisionOutcome,

@@ -2,7 +2,7 @@
 
 Consumes a :class:`~lrognav.learning.cache.TrainingCache` (anything with ``len()``, ``.spec``
 and ``example(i, rng)``); produces dicts of tensors keyed by the network's input names
-(:data:`~lrognav.learning.inputs.INPUT_NAMES`) and ``labels/<name>`` for the targets.
+(:data:`~lrognav.inference.inputs.INPUT_NAMES`) and ``labels/<name>`` for the targets.
 
 Determinism. Example ``i`` of epoch ``e`` draws its target and room belief from
 ``numpy.random.default_rng([seed, e, i])``, so what a step sees depends only on the seed and the
@@ -19,7 +19,7 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset, DistributedSampler
 
-from lrognav.learning.inputs import INPUT_NAMES
+from lrognav.inference.inputs import INPUT_NAMES
 
 LABEL_NAMES: tuple[str, ...] = ("object", "area", "o2r", "support", "loss_mask")
 LABEL_PREFIX = "labels/"

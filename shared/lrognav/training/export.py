@@ -4,7 +4,7 @@ Consumes a checkpoint of :mod:`lrognav.training.trainer` and (for the parity che
 cache; produces beside ``MODEL.onnx``:
 
 - ``MODEL.onnx``: opset 17, dynamic batch axis, inputs named as
-  :data:`~lrognav.learning.inputs.INPUT_NAMES` (an input the network never reads, e.g. the
+  :data:`~lrognav.inference.inputs.INPUT_NAMES` (an input the network never reads, e.g. the
   tokens of a UNet, may be dropped by the exporter: the runtime feeds only declared inputs),
   outputs named ``model.output_names``; the model card JSON in metadata key
   :data:`CARD_KEY`;
@@ -29,7 +29,7 @@ import numpy as np
 import torch
 
 from lrognav.categories import GIBSON_OBJECTS, GIBSON_ROOMS, OBJECT_MAP_CHANNELS
-from lrognav.learning.inputs import INPUT_NAMES, N_OBJECTS, N_ROOMS, InputSpec, stack_inputs
+from lrognav.inference.inputs import INPUT_NAMES, N_OBJECTS, N_ROOMS, InputSpec, stack_inputs
 from lrognav.training.trainer import TrainError, load_checkpoint, models_api, open_cache
 
 CARD_KEY = "lrognav.model_card"
@@ -48,9 +48,9 @@ class ExportError(RuntimeError):
 
 def method_of(config) -> str:  # noqa: ANN001
     """The runtime goal backend that reads exactly this model's heads
-    (:data:`lrognav.onnx_model.HEADS_OF_METHOD`): object + area is PONI's fusion, object + area +
+    (:data:`lrognav.inference.onnx_model.HEADS_OF_METHOD`): object + area is PONI's fusion, object + area +
     O2R LROGNav's. A model with other heads (the object-only ablation) has none."""
-    from lrognav.onnx_model import HEADS_OF_METHOD
+    from lrognav.inference.onnx_model import HEADS_OF_METHOD
 
     decoders = tuple(config.decoders)
     for method, heads in HEADS_OF_METHOD.items():

@@ -31,7 +31,7 @@ import torch
 from torch import nn
 
 from lrognav.categories import GIBSON_ROOMS
-from lrognav.onnx_model import MODEL_CARD_KEY
+from lrognav.inference.onnx_model import MODEL_CARD_KEY
 from lrognav.perception.rooms_onnx import CARD_FORMAT, InputSpec, image_input
 
 PROMPT_TEMPLATE = "a photo of a {room}"

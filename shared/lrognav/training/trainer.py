@@ -42,7 +42,7 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader
 
-from lrognav.learning.inputs import InputSpec
+from lrognav.inference.inputs import InputSpec
 from lrognav.training.data import (
     VAL_EPOCH,
     CacheDataset,
@@ -157,8 +157,8 @@ def write_json_atomic(path: Path, data: dict) -> None:
 
 
 def open_cache(path: Path | None, what: str, room_confusion: Path | None = None):  # noqa: ANN201 - TrainingCache
+    from lrognav.inference.rooms import RoomConfusion, load_confusion
     from lrognav.learning.cache import TrainingCache
-    from lrognav.learning.inputs import RoomConfusion, load_confusion
 
     confusion = None
     if room_confusion is not None:

@@ -10,7 +10,7 @@ import pytest
 
 from lrognav import stages
 from lrognav.categories import GIBSON_ROOMS
-from lrognav.learning.inputs import default_confusion, load_confusion, measured_confusion
+from lrognav.inference.rooms import default_confusion, load_confusion, measured_confusion
 from lrognav.stages import Frame, StageKind
 
 N = len(GIBSON_ROOMS)

@@ -3,7 +3,7 @@ this module needs neither onnxruntime nor onnx). :func:`open_session` opens any 
 predictor, segmenters) with its model card; the rest of this module is the goal predictor's.
 
 Consumes an ONNX file whose ``metadata_props`` hold the model card under
-:data:`MODEL_CARD_KEY` and :class:`~lrognav.learning.inputs.ModelInputs`; produces the
+:data:`MODEL_CARD_KEY` and :class:`~lrognav.inference.inputs.ModelInputs`; produces the
 network's potential maps as numpy arrays without the batch dimension.
 
 The model card is a JSON object with (at least) these keys:
@@ -20,7 +20,7 @@ The model card is a JSON object with (at least) these keys:
 - optional ``o2r_score``: the (15, 19) O2R score matrix its ``llm_room_*`` tokens were built from
   (the authors' Gibson matrix when absent).
 
-Graph contract. Inputs are a subset of :data:`~lrognav.learning.inputs.INPUT_NAMES` with a
+Graph contract. Inputs are a subset of :data:`~lrognav.inference.inputs.INPUT_NAMES` with a
 leading batch axis (``map`` ``(N, 17, S, S)`` float32, ``room_index`` ``(N, 3)`` int64, ...);
 the session is fed only the inputs it declares. Outputs (batch axis first):
 
@@ -46,7 +46,7 @@ from typing import Any
 import numpy as np
 
 from lrognav.categories import GIBSON_OBJECTS, GIBSON_ROOMS, OBJECT_MAP_CHANNELS
-from lrognav.learning.inputs import HEAD_CHANNELS, INPUT_NAMES, N_MAP_CHANNELS, InputSpec
+from lrognav.inference.inputs import HEAD_CHANNELS, INPUT_NAMES, N_MAP_CHANNELS, InputSpec
 
 log = logging.getLogger(__name__)
 

@@ -9,8 +9,8 @@ import sys
 import numpy as np
 import pytest
 
-from lrognav.learning.inputs import inputs_from_online_map
-from lrognav.onnx_model import ModelLoadError, ModelRunError, OnnxPotentialModel
+from lrognav.inference.inputs import inputs_from_online_map
+from lrognav.inference.onnx_model import ModelLoadError, ModelRunError, OnnxPotentialModel
 from tests.bus.helpers import ROOT
 from tests.onnx_models import SPEC, card, peak, write_model
 
@@ -127,7 +127,8 @@ def test_the_runtime_modules_import_without_torch():
         "        if name == 'torch' or name.startswith('torch.'):\n"
         "            raise ImportError('torch is blocked')\n"
         "sys.meta_path.insert(0, Block())\n"
-        "import lrognav.onnx_model, lrognav.planning.potential_policy, lrognav.perception.rooms\n"
+        "import lrognav.inference.inputs, lrognav.inference.onnx_model, lrognav.inference.rooms\n"
+        "import lrognav.planning.potential_policy, lrognav.perception.rooms\n"
         "import services.goal_predictor.service\n"
         "from lrognav import stages\n"
         "stages.build('goal', 'lrognav', {'model_path': '/nonexistent.onnx'})\n"

@@ -1,11 +1,12 @@
-"""What the goal-predictor network reads and predicts, built the same way in training and at run time.
+"""What the goal-predictor network reads, built the same way in training and at run time.
 
-Consumes a training :class:`~lrognav.learning.sample.Sample` (training) or an online
-:class:`~lrognav.mapping.snapshot.MapSnapshot` (run time), the target category and a room belief;
-produces :class:`ModelInputs` (the 17-channel partial map at the model's resolution plus the
-multimodal-token inputs of the paper's eq. for X_t) and, in training, :class:`ModelLabels` (the
-object, area and O2R potentials at the same resolution, with their masks). No torch: the runtime
-policy and the trainer both call this module, so a network never sees inputs built two ways.
+Consumes an online :class:`~lrognav.mapping.snapshot.MapSnapshot`'s channels (run time) or the
+planes and modalities of a training sample (:mod:`lrognav.learning.examples`), the target
+category and a room belief; produces :class:`ModelInputs` (the 17-channel partial map at the
+model's resolution plus the multimodal-token inputs of the paper's eq. for X_t), and maps the
+network's potentials back onto the online map (:func:`potential_to_map`). No torch and nothing
+from :mod:`lrognav.learning`: the runtime policy and the trainer both call this module, so a
+network never sees inputs built two ways.
 
 Geometry. Both paths see a ``crop_size_cells`` square (24 m at 5 cm) with the agent at cell
 ``(S/2, S/2)``, reduced to ``input_size_cells`` by a block maximum (binary maps stay binary and a
@@ -14,38 +15,39 @@ online map's own axes around the agent, which training covers.
 
 Online map -> 17 channels (PONI ``do_proc``, lrog_spec 2.2): free = obstacle < 0.5 and explored
 >= 0.5, wall = obstacle >= 0.5, objects = SemExp category channels 0..14 > 0 ("other" dropped).
+Maps are carried bit-packed, one ``uint32`` code per cell, bit k = channel k
+(:func:`pack_channels`).
 
 Tokens (names are the ONNX input names, in :data:`INPUT_NAMES`):
 
 - ``room_index`` / ``room_weight`` ``(3,)``: the top-3 room belief (index into ``GIBSON_ROOMS``,
   :data:`UNKNOWN_ROOM` when there is none) and its probabilities;
-- ``llm_room_index`` / ``llm_room_weight`` ``(k,)``: the target's k best rooms by O2R score;
+- ``llm_room_index`` / ``llm_room_weight`` ``(k,)``: the target's k best rooms by O2R score
+  (:func:`top_k_rooms`);
 - ``target_index`` ``()``: the target object (``GIBSON_OBJECTS`` order);
-- ``distance`` ``(15,)``: metres to the nearest mapped instance of each category, divided by
-  :data:`DISTANCE_NORM_M`, ``-1`` if none is mapped (from the partial map only);
+- ``distance`` ``(15,)``: metres to the nearest mapped instance of each category
+  (:func:`nearest_instances`), divided by :data:`DISTANCE_NORM_M`, ``-1`` if none is mapped
+  (from the partial map only);
 - ``direction`` ``(15, 2)``: (cos, sin) of its direction in the crop frame, ``(0, 0)`` if none.
 """
 
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import dataclass
-from pathlib import Path
 
+import cv2
 import numpy as np
 
 from lrognav.categories import (
     GIBSON_OBJECTS,
     GIBSON_ROOMS,
+    OBJECT_CHANNEL_OFFSET,
     OBJECT_MAP_CHANNELS,
     ONLINE_CATEGORY_OFFSET,
     ONLINE_EXPLORED,
     ONLINE_OBSTACLE,
 )
-from lrognav.learning.complete import NO_ROOM, pack_channels, unpack_channels
-from lrognav.learning.modalities import nearest_instances, top_k_rooms
-from lrognav.learning.sample import PF_SCALE
 
 N_OBJECTS = len(GIBSON_OBJECTS)
 N_ROOMS = len(GIBSON_ROOMS)
@@ -53,6 +55,9 @@ N_MAP_CHANNELS = len(OBJECT_MAP_CHANNELS)  # 17: floor, wall, 15 objects
 UNKNOWN_ROOM = N_ROOMS  # the embedding row of "no room belief"
 N_BELIEF_ROOMS = 3  # the paper's top-3 (Algorithm PredictRoomTypes)
 DISTANCE_NORM_M = 12.0  # half the crop side: distances of visible instances land in [0, ~1.5]
+ABSENT_DISTANCE_M = -1.0
+ABSENT_DIRECTION_BIN = 8
+N_DIRECTION_BINS = 8
 
 INPUT_NAMES: tuple[str, ...] = (
     "map",
@@ -129,22 +134,24 @@ def stack_inputs(items: list[ModelInputs]) -> dict[str, np.ndarray]:
     return {name: np.stack([getattr(i, name) for i in items]) for name in INPUT_NAMES}
 
 
-@dataclass(frozen=True, eq=False)
-class ModelLabels:
-    """Training targets at the model's resolution.
+# ---- map codes ---------------------------------------------------------------------------------
+def pack_channels(channels: np.ndarray) -> np.ndarray:
+    """``(C, H, W) bool`` with C <= 32 -> ``(H, W) uint32``, bit k = channel k."""
+    channels = np.asarray(channels, dtype=bool)
+    if channels.ndim != 3 or channels.shape[0] > 32:
+        raise ValueError(f"expected (C <= 32, H, W) channels, got shape {channels.shape}")
+    code = np.zeros(channels.shape[1:], np.uint32)
+    for k in range(channels.shape[0]):
+        code |= channels[k].astype(np.uint32) << np.uint32(k)
+    return code
 
-    ``object`` ``(15, S, S)`` in [0, 1], ``area`` ``(1, S, S)`` in [0, 1], ``o2r`` ``(15, S, S)``
-    in [-1, 1]: the mean label over the support cells of each block, 0 where a block has none
-    (PONI learns zeros away from the frontiers). ``support`` ``(S, S)``: blocks holding frontier
-    support; ``loss_mask`` ``(S, S)``: blocks holding any mapped cell of the complete map
-    (PONI's ``loss_masks``).
-    """
 
-    object: np.ndarray
-    area: np.ndarray
-    o2r: np.ndarray
-    support: np.ndarray
-    loss_mask: np.ndarray
+def unpack_channels(code: np.ndarray, n_channels: int) -> np.ndarray:
+    """Inverse of :func:`pack_channels`: ``(H, W) uint32`` -> ``(n_channels, H, W) bool``."""
+    code = np.ascontiguousarray(code, dtype="<u4")
+    # Little-endian bytes, least significant bit first: column k of ``bits`` is bit k.
+    bits = np.unpackbits(code.reshape(-1).view(np.uint8).reshape(-1, 4), axis=1, bitorder="little")
+    return bits[:, :n_channels].T.reshape(n_channels, *code.shape).astype(bool)
 
 
 # ---- reductions -------------------------------------------------------------------------------
@@ -181,6 +188,62 @@ def block_sum(planes: np.ndarray, out: int) -> np.ndarray:
 
 
 # ---- token inputs -----------------------------------------------------------------------------
+def top_k_rooms(o2r_score: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """Indices ``(M, k) int16`` and scores ``(M, k) float32`` of each object's best rooms."""
+    score = np.asarray(o2r_score, dtype=np.float64)
+    if not 0 < k <= score.shape[1]:
+        raise ValueError(f"top_k_rooms: k must be in 1..{score.shape[1]}, got {k}")
+    # Stable sort on -score keeps the lower room index first among equal scores.
+    order = np.argsort(-score, axis=1, kind="stable")[:, :k]
+    return order.astype(np.int16), np.take_along_axis(score, order, axis=1).astype(np.float32)
+
+
+def nearest_instances(
+    input_object_code: np.ndarray,
+    centre: tuple[int, int],
+    resolution_m: float,
+    connectivity: int = 8,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(present, distance_m, direction_rad, bin) per object from a partial object-map code.
+
+    Instances are the connected components of the category's channel (``connectivity``, 8 as
+    PONI's ``dirs``/``locs`` really compute) and "nearest" is by centroid from ``centre``;
+    direction = ``atan2(d_row, d_col)`` in the crop frame, in (-pi, pi], and its 8-way bin
+    ``round(direction / 45 deg) mod 8``. Absent: distance :data:`ABSENT_DISTANCE_M`, direction
+    0, bin :data:`ABSENT_DIRECTION_BIN`."""
+    n = len(GIBSON_OBJECTS)
+    present = np.zeros(n, bool)
+    distance = np.full(n, ABSENT_DISTANCE_M, np.float32)
+    direction = np.zeros(n, np.float32)
+    bins = np.full(n, ABSENT_DIRECTION_BIN, np.int8)
+    code = np.asarray(input_object_code, dtype=np.uint32)
+    bits = int(np.bitwise_or.reduce(code, axis=None))
+    cr, cc = centre
+    for m in range(n):
+        bit = OBJECT_CHANNEL_OFFSET + m
+        if not (bits >> bit) & 1:
+            continue
+        plane = ((code >> np.uint32(bit)) & np.uint32(1)).astype(np.uint8)
+        rows = np.flatnonzero(plane.any(axis=1))
+        cols = np.flatnonzero(plane.any(axis=0))
+        r0, c0 = int(rows[0]), int(cols[0])
+        sub = plane[r0 : rows[-1] + 1, c0 : cols[-1] + 1]
+        k, _, _, centroids = cv2.connectedComponentsWithStats(
+            sub, connectivity=connectivity, ltype=cv2.CV_32S
+        )
+        # OpenCV centroids are (x, y) = (col, row); label 0 is the background.
+        d_row = centroids[1:k, 1] + r0 - cr
+        d_col = centroids[1:k, 0] + c0 - cc
+        dist = np.hypot(d_row, d_col)
+        i = int(np.argmin(dist))
+        angle = float(np.arctan2(d_row[i], d_col[i]))
+        present[m] = True
+        distance[m] = dist[i] * resolution_m
+        direction[m] = angle
+        bins[m] = int(np.round(angle / (2 * np.pi / N_DIRECTION_BINS))) % N_DIRECTION_BINS
+    return present, distance, direction, bins
+
+
 def belief_arrays(
     rooms: list[tuple[int, float]] | tuple[tuple[int, float], ...],
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -243,62 +306,11 @@ def assemble_inputs(
     )
 
 
-def _check_target(target_index: int) -> int:
+def check_target(target_index: int) -> int:
     target_index = int(target_index)
     if not 0 <= target_index < N_OBJECTS:
         raise ValueError(f"target index {target_index} is not in 0..{N_OBJECTS - 1}")
     return target_index
-
-
-# ---- training -----------------------------------------------------------------------------------
-def inputs_from_sample(
-    sample,  # noqa: ANN001 - lrognav.learning.sample.Sample (imported lazily by its callers)
-    target_index: int,
-    belief: list[tuple[int, float]],
-    o2r_score: np.ndarray,
-    spec: InputSpec,
-) -> ModelInputs:
-    """The network inputs of a training sample for one target and one (simulated) room belief."""
-    target_index = _check_target(target_index)
-    if sample.crop_size_cells != spec.crop_size_cells:
-        raise ValueError(
-            f"sample crop is {sample.crop_size_cells} cells, the spec wants {spec.crop_size_cells}"
-        )
-    planes = unpack_channels(
-        block_or(sample.object_code * sample.visible, spec.input_size_cells), N_MAP_CHANNELS
-    ).astype(np.float32)
-    mod = sample.modalities
-    distance, direction = geometry_arrays(
-        mod.nearest_present, mod.nearest_distance_m, mod.nearest_direction_rad
-    )
-    return assemble_inputs(planes, target_index, belief, o2r_score, spec, distance, direction)
-
-
-def labels_from_sample(sample, spec: InputSpec) -> ModelLabels:  # noqa: ANN001
-    """The object, area and O2R targets of a sample at the model's resolution."""
-    out = spec.input_size_cells
-    size = sample.crop_size_cells
-    # Labels live at the support cells only (Sample keeps them so): reduce those, not dense maps.
-    flat = np.flatnonzero(sample.support.reshape(-1))
-    mapped = sample.object_code.reshape(-1)[flat] != 0
-    cells = flat[mapped]
-    block_of = np.searchsorted(block_edges(size, out), np.arange(size), side="right") - 1
-    block = block_of[cells // size] * out + block_of[cells % size]
-    counts = np.bincount(block, minlength=out * out).astype(np.float64)
-    has = counts > 0
-    denom = np.where(has, counts, 1.0)
-
-    def reduce(values_q: np.ndarray) -> np.ndarray:
-        values = np.asarray(values_q, np.float64)[:, mapped] / PF_SCALE
-        sums = np.stack([np.bincount(block, v, minlength=out * out) for v in values])
-        return (sums / denom).astype(np.float32).reshape(-1, out, out)
-
-    obj = reduce(sample.object_pf_q[2:])
-    area = reduce(sample.area_pf_q[None])
-    o2r = reduce(sample.o2r_q)
-    loss_mask = block_or(sample.object_code, out) != 0
-    has = has.reshape(out, out)
-    return ModelLabels(object=obj, area=area, o2r=o2r, support=has, loss_mask=loss_mask)
 
 
 # ---- run time -----------------------------------------------------------------------------------
@@ -355,7 +367,7 @@ def inputs_from_online_map(
     spec: InputSpec,
 ) -> tuple[ModelInputs, CropWindow]:
     """The network inputs of an online SemExp map around the agent, and where the crop lies."""
-    target_index = _check_target(target_index)
+    target_index = check_target(target_index)
     window = crop_window(agent_row, agent_col, spec)
     crop = crop_planes(online_to_object_planes(channels), window)
     half = spec.crop_size_cells // 2
@@ -390,95 +402,3 @@ def potential_to_map(
     cb = block[cols[col_ok]]
     out[np.ix_(row_ok, col_ok)] = potential[np.ix_(rb, cb)]
     return out
-
-
-# ---- the room belief training sees ---------------------------------------------------------------
-def default_confusion(accuracy: float = 0.7) -> np.ndarray:
-    """A ``(19, 19)`` row-stochastic P(reported room | true room): ``accuracy`` on the diagonal,
-    the rest spread evenly. Stands in until a room classifier's measured matrix replaces it."""
-    if not 0.0 <= accuracy <= 1.0:
-        raise ValueError(f"accuracy must be in [0, 1], got {accuracy}")
-    off = (1.0 - accuracy) / (N_ROOMS - 1)
-    matrix = np.full((N_ROOMS, N_ROOMS), off)
-    np.fill_diagonal(matrix, accuracy)
-    return matrix
-
-
-def measured_confusion(counts: np.ndarray, fallback_accuracy: float = 0.7) -> np.ndarray:
-    """P(reported top room | true room) from a room classifier's measured counts: ``counts[t, p]``
-    frames of true room ``t`` whose top room was ``p`` (``(19, 19)``, or ``(19, 20)`` as
-    ``lrognav eval-rooms`` writes it, whose last column, no room reported, is dropped: the
-    belief model always reports rooms). A true room with no counted frame keeps the
-    :func:`default_confusion` row at ``fallback_accuracy``."""
-    counts = np.asarray(counts, np.float64)
-    if (
-        counts.ndim != 2
-        or counts.shape[0] != N_ROOMS
-        or counts.shape[1] not in (N_ROOMS, N_ROOMS + 1)
-    ):
-        raise ValueError(
-            f"a room confusion matrix is {N_ROOMS} x {N_ROOMS} (or {N_ROOMS + 1} columns with "
-            f"'none'), got shape {counts.shape}"
-        )
-    if (counts < 0).any() or not np.isfinite(counts).all():
-        raise ValueError("room confusion counts must be finite and not negative")
-    counts = counts[:, :N_ROOMS]
-    matrix = default_confusion(fallback_accuracy)
-    seen = counts.sum(axis=1) > 0
-    matrix[seen] = counts[seen] / counts[seen].sum(axis=1, keepdims=True)
-    return matrix
-
-
-def load_confusion(path: str | Path, fallback_accuracy: float = 0.7) -> np.ndarray:
-    """:func:`measured_confusion` of a JSON file: ``lrognav eval-rooms --json`` output (key
-    ``confusion``) or a room model card (``evaluation.confusion``)."""
-    path = Path(path)
-    try:
-        data = json.loads(path.read_text())
-    except OSError as exc:
-        raise ValueError(f"room confusion file {path}: {exc.strerror or exc}") from None
-    except json.JSONDecodeError as exc:
-        raise ValueError(f"room confusion file {path} is not JSON: {exc}") from None
-    counts = data.get("confusion") if isinstance(data, dict) else None
-    if counts is None and isinstance(data, dict):
-        counts = (data.get("evaluation") or {}).get("confusion")
-    if counts is None:
-        raise ValueError(
-            f"room confusion file {path} has no 'confusion' (write one with "
-            "`lrognav eval-rooms --json FILE`)"
-        )
-    try:
-        return measured_confusion(np.asarray(counts, np.float64), fallback_accuracy)
-    except ValueError as exc:
-        raise ValueError(f"room confusion file {path}: {exc}") from None
-
-
-@dataclass(frozen=True)
-class RoomConfusion:
-    """Turns a true room into the top-3 belief a room classifier would report.
-
-    The reported distribution is a Dirichlet draw around the confusion row of the true room
-    (``concentration`` sets how peaked single reports are), so its mean is the row: a classifier
-    right ``accuracy`` of the time, unsure in proportion. ``NO_ROOM`` gives an empty belief.
-    """
-
-    matrix: np.ndarray
-    concentration: float = 4.0
-
-    def __post_init__(self) -> None:
-        matrix = np.asarray(self.matrix, np.float64)
-        if matrix.shape != (N_ROOMS, N_ROOMS):
-            raise ValueError(f"confusion matrix must be {N_ROOMS}x{N_ROOMS}, got {matrix.shape}")
-        if (matrix < 0).any() or not np.allclose(matrix.sum(axis=1), 1.0, atol=1e-6):
-            raise ValueError("confusion matrix rows must be probability distributions")
-        if not self.concentration > 0:
-            raise ValueError(f"concentration must be positive, got {self.concentration}")
-        object.__setattr__(self, "matrix", matrix)
-
-    def belief(self, true_room: int, rng: np.random.Generator) -> list[tuple[int, float]]:
-        if int(true_room) == NO_ROOM:
-            return []
-        alpha = self.concentration * self.matrix[int(true_room)] + 1e-3
-        probs = rng.dirichlet(alpha)
-        top = np.argsort(-probs, kind="stable")[:N_BELIEF_ROOMS]
-        return [(int(r), float(probs[r])) for r in top]
