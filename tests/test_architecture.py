@@ -1,0 +1,89 @@
+"""The layout's rules (DESIGN section 3), checked on the code: which packages the run time may
+import, and what loading a run-time backend pulls in."""
+
+from __future__ import annotations
+
+import ast
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+from tests.bus.helpers import ROOT
+
+LIBRARY = ROOT / "shared" / "lrognav"
+# Run-time packages: they never import the offline side (datasets, torch networks, training).
+RUNTIME_PACKAGES: tuple[str, ...] = ("inference", "perception", "planning", "mapping")
+OFFLINE_PACKAGES: tuple[str, ...] = ("lrognav.learning", "lrognav.models", "lrognav.training")
+# What building the learned goal backend must not load: the dataset builder and what it reads.
+DATASET_MODULES: tuple[str, ...] = (
+    "lrognav.learning.dataset",
+    "lrognav.learning.storage",
+    "lrognav.learning.sample",
+    "lrognav.world.house",
+)
+
+
+def module_name(path: Path) -> str:
+    parts = path.relative_to(LIBRARY.parent).with_suffix("").parts
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def imported_modules(path: Path) -> set[str]:
+    """Every module ``path`` imports, at top level or inside a function, as dotted names (for
+    ``from a import b`` both ``a`` and ``a.b``, since ``b`` may be a submodule)."""
+    tree = ast.parse(path.read_text(), str(path))
+    package = module_name(path)
+    if path.name != "__init__.py":
+        package = package.rpartition(".")[0]
+    names: set[str] = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            names.update(alias.name for alias in node.names)
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = ".".join(package.split(".")[: len(package.split(".")) - node.level + 1])
+                base = f"{base}.{node.module}" if node.module else base
+            else:
+                base = node.module or ""
+            names.add(base)
+            names.update(f"{base}.{alias.name}" for alias in node.names)
+    return names
+
+
+def _within(name: str, packages: tuple[str, ...]) -> bool:
+    return any(name == p or name.startswith(p + ".") for p in packages)
+
+
+def test_runtime_packages_never_import_the_offline_side():
+    files = [f for p in RUNTIME_PACKAGES for f in sorted((LIBRARY / p).rglob("*.py"))]
+    assert files, "no run-time modules found"
+    bad = {
+        module_name(f): sorted(n for n in imported_modules(f) if _within(n, OFFLINE_PACKAGES))
+        for f in files
+    }
+    assert {k: v for k, v in bad.items() if v} == {}
+
+
+def test_the_learned_goal_backend_loads_neither_the_dataset_builder_nor_torch():
+    """Importing and building ``lrognav`` (the shipped model) and the ``gt`` rooms backend, in a
+    fresh interpreter, leaves the dataset builder, the house and torch unloaded."""
+    code = (
+        "import json, sys\n"
+        "import lrognav.planning.potential_policy\n"
+        "from lrognav import stages\n"
+        "goal = stages.build('goal', 'lrognav')\n"
+        "stages.build('rooms', 'gt')\n"
+        "print(json.dumps({'modules': sorted(sys.modules), 'fallback': goal.fallback_reason}))\n"
+    )
+    env = {"PYTHONPATH": f"{ROOT / 'shared'}:{ROOT}"}
+    done = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, env=env, cwd=ROOT
+    )
+    assert done.returncode == 0, done.stderr
+    report = json.loads(done.stdout.strip().splitlines()[-1])
+    assert report["fallback"] is None, report["fallback"]
+    loaded = set(report["modules"])
+    assert "lrognav.planning.potential_policy" in loaded
+    assert sorted(loaded & set(DATASET_MODULES)) == []
+    assert sorted(m for m in loaded if _within(m, ("torch",))) == []
