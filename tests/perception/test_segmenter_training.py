@@ -45,7 +45,7 @@ def test_class_weights_favour_rare_classes_within_the_cap():
 
 
 def test_object_poses_stand_on_valid_cells_and_face_an_object():
-    from lrognav.world.motion import DiscFootprint
+    from lrognav.world.body import DiscFootprint
     from lrognav.world.procedural import generate_house
 
     house = generate_house(0)

@@ -13,9 +13,9 @@ import pytest
 from scipy import ndimage
 
 from lrognav.messages import DiscreteAction, Pose2D
-from lrognav.world.body import BodyFootprint, rendered_geometry
+from lrognav.world.body import AGENT_RADIUS_M, BodyFootprint, rendered_geometry
 from lrognav.world.house import House
-from lrognav.world.motion import AGENT_RADIUS_M, KinematicAgent
+from lrognav.world.motion import KinematicAgent
 from lrognav.world.procedural import generate_house
 from lrognav.world.visibility import goal_reachable_by_body, target_visibility
 

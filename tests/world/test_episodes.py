@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from lrognav.categories import GOAL_CATEGORIES
+from lrognav.world.body import DiscFootprint
 from lrognav.world.episodes import (
     Episode,
     EpisodeFormatError,
@@ -28,7 +29,6 @@ from lrognav.world.episodes import (
 )
 from lrognav.world.house import House, ObjectInstance
 from lrognav.world.metrics import UnreachableGoalError, goal_distance_field
-from lrognav.world.motion import DiscFootprint
 
 RES = 0.05
 S45 = math.sin(math.radians(45))

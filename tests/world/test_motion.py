@@ -9,14 +9,13 @@ import pytest
 from scipy import ndimage
 
 from lrognav.messages import DiscreteAction, Pose2D
+from lrognav.world.body import DiscFootprint, centre_clearance_m
 from lrognav.world.house import House
 from lrognav.world.motion import (
-    DiscFootprint,
     InvalidPoseError,
     KinematicAgent,
     MotionConfig,
     OdometryNoise,
-    centre_clearance_m,
     compose,
     relative,
     wrap_angle,

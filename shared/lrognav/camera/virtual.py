@@ -28,6 +28,7 @@ import numpy as np
 
 from lrognav import messages as m
 from lrognav.mapping.projection import PinholeIntrinsics
+from lrognav.world.body import AGENT_RADIUS_M, DiscFootprint
 from lrognav.world.episodes import Episode
 from lrognav.world.house import House
 from lrognav.world.metrics import (
@@ -39,7 +40,6 @@ from lrognav.world.metrics import (
     StepRecord,
     goal_distance_field,
 )
-from lrognav.world.motion import AGENT_RADIUS_M, DiscFootprint
 from lrognav.world.simulator import FrameSource, mujoco_renderer
 
 

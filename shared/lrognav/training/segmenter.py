@@ -109,8 +109,8 @@ def _seed_of(spec: str, seed: int) -> int:
 def sample_poses(house, n: int, rng: np.random.Generator, object_fraction: float):  # noqa: ANN001, ANN201
     """``n`` camera poses ``(x_m, y_m, yaw_rad)``: random valid cells and headings, and
     ``object_fraction`` of them facing an object instance from 0.6-3 m."""
+    from lrognav.world.body import DiscFootprint
     from lrognav.world.house import NO_INSTANCE
-    from lrognav.world.motion import DiscFootprint
 
     valid = np.argwhere(DiscFootprint.for_agent(house).valid_cells)
     if len(valid) == 0:

@@ -21,8 +21,8 @@ Goal: every cell of the goal category (``House.category_mask``); object_id is th
 ``GOAL_CATEGORIES`` (SemExp's goal id; the map channel is ``object_id + 1``).
 
 Sampler: starts at centres of cells where the agent fits
-(:attr:`~lrognav.world.motion.DiscFootprint.valid_cells` of
-:meth:`~lrognav.world.motion.DiscFootprint.for_agent`), in a 4-connected component of those
+(:attr:`~lrognav.world.body.DiscFootprint.valid_cells` of
+:meth:`~lrognav.world.body.DiscFootprint.for_agent`), in a 4-connected component of those
 cells that contains a cell within the success distance of the goal region (so the agent can
 succeed), with a geodesic start distance of at least ``min_geodesic_m``; goal categories
 round-robin over those present and reachable in the house; uniform yaw; deterministic per seed.
@@ -44,6 +44,7 @@ from scipy import ndimage
 
 from lrognav.categories import GOAL_CATEGORIES, goal_index
 from lrognav.messages import Pose2D
+from lrognav.world.body import AGENT_RADIUS_M, DiscFootprint
 from lrognav.world.house import House
 from lrognav.world.metrics import (
     GOAL_RADIUS_M,
@@ -51,7 +52,7 @@ from lrognav.world.metrics import (
     UnreachableGoalError,
     goal_distance_field,
 )
-from lrognav.world.motion import AGENT_RADIUS_M, DiscFootprint, wrap_angle
+from lrognav.world.motion import wrap_angle
 
 EPISODES_SUFFIX = "_episodes.json.gz"
 _REQUIRED = ("episode_id", "scene_id", "start_position", "start_rotation", "object_category")
@@ -352,7 +353,7 @@ class SamplerConfig:
     # Per-bin weights on the target (calibrate_bin_weights); None: the target as it is.
     bin_weights: tuple[float, ...] | None = GIBSON_TRAIN_BIN_WEIGHTS
     radius_m: float = AGENT_RADIUS_M
-    # None: lrognav.world.motion.centre_clearance_m (body radius; half a cell on Gibson floors).
+    # None: lrognav.world.body.centre_clearance_m (body radius; half a cell on Gibson floors).
     clearance_m: float | None = None
     goal_radius_m: float = GOAL_RADIUS_M
     stop_tolerance_m: float = STOP_TOLERANCE_M

@@ -45,9 +45,9 @@ from scipy import ndimage
 
 from lrognav.categories import COCO_NAME_TO_GIBSON, GIBSON_OBJECTS
 from lrognav.grid import disk as grid_disk
+from lrognav.world.body import AGENT_RADIUS_M
 from lrognav.world.furniture_stats import FurnitureStats, normalise_room_category
 from lrognav.world.house import NO_INSTANCE, House, ObjectInstance, Room
-from lrognav.world.motion import AGENT_RADIUS_M
 
 RESOLUTION_M = 0.05
 SEMEXP_DILATION_RADIUS_CELLS = 2

@@ -28,6 +28,7 @@ import numpy as np
 
 from lrognav.messages import DiscreteAction, Pose2D
 from lrognav.world.appearance import DEFAULT_APPEARANCE, check_appearance
+from lrognav.world.body import AGENT_RADIUS_M, DiscFootprint
 from lrognav.world.episodes import Episode
 from lrognav.world.house import House
 from lrognav.world.metrics import (
@@ -41,10 +42,8 @@ from lrognav.world.metrics import (
     goal_distance_field,
 )
 from lrognav.world.motion import (
-    AGENT_RADIUS_M,
     FORWARD_STEP_M,
     TURN_ANGLE_RAD,
-    DiscFootprint,
     InvalidPoseError,
     KinematicAgent,
     MotionConfig,
@@ -75,7 +74,7 @@ class SimulatorConfig:
     camera_height_m: float = 0.88
     radius_m: float = AGENT_RADIUS_M
     # None: the body radius on free-floor houses, half a cell on Gibson navmesh floors
-    # (lrognav.world.motion.centre_clearance_m).
+    # (lrognav.world.body.centre_clearance_m).
     clearance_m: float | None = None
     forward_step_m: float = FORWARD_STEP_M
     turn_angle_rad: float = TURN_ANGLE_RAD

@@ -23,9 +23,9 @@ import numpy as np
 from scipy import ndimage
 
 from lrognav.categories import LABEL_OFFSET, object_index
+from lrognav.world.body import AGENT_RADIUS_M
 from lrognav.world.house import House
 from lrognav.world.metrics import GOAL_RADIUS_M, goal_distance_field
-from lrognav.world.motion import AGENT_RADIUS_M
 
 # The part of the height band that both mapper profiles map (lrognav.mapping.mapper: ours
 # [0.25, 0.89) m, SemExp's in effect [0.225, 0.825) m): a target seen here is mappable by both.
