@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import hashlib
+import json
 import time
 from collections import Counter
 from pathlib import Path
@@ -54,6 +56,45 @@ def _same(a: House, b: House) -> bool:
 def test_same_seed_same_house() -> None:
     for seed in (0, 7, 123456):
         assert _same(generate_house(seed), generate_house(seed))
+
+
+# sha256 of the procedural houses of seeds 0-9 (and seed 3 at 110 m2), as commit 439fa2a
+# generated them, before procedural.py became a package. Episodes, datasets and shipped results
+# name procedural houses by seed alone, so the same seed must keep giving the same house (rooms,
+# walls, doors, furniture, objects, in the same order, same floats): a refactor must leave this
+# value as it is; a deliberate change to the generator changes it together with GENERATOR.
+HOUSES_439FA2A_SHA256 = "843c12efd474f9813393a73f90e4d726aa538b1fe09bd5f5c212efdc6fcd8be0"
+
+
+def _house_bytes(h: House) -> bytes:
+    header = {
+        "name": h.name,
+        "resolution_m": h.resolution_m,
+        "origin": [h.origin_x_m, h.origin_y_m],
+        "wall_height_m": h.wall_height_m,
+        "source": h.source,
+        "meta": h.meta,
+        "rooms": [[r.instance_id, r.category] for r in h.rooms],
+        "objects": [
+            [o.instance_id, o.category, float(o.z_min_m), float(o.z_max_m), o.room_id]
+            for o in h.objects
+        ],
+        "category_masks": sorted(h.category_masks),
+    }
+    parts = [json.dumps(header, sort_keys=True).encode()]
+    for grid in (h.navigable, h.obstacle, h.room_map, h.object_map):
+        parts += [f"{grid.dtype.str}{grid.shape}".encode(), np.ascontiguousarray(grid).tobytes()]
+    for name in sorted(h.category_masks):
+        parts.append(np.ascontiguousarray(h.category_masks[name]).tobytes())
+    return b"".join(parts)
+
+
+def test_seeds_give_the_houses_of_439fa2a() -> None:
+    digest = hashlib.sha256()
+    for seed in range(10):
+        digest.update(_house_bytes(generate_house(seed)))
+    digest.update(_house_bytes(generate_house(3, target_navigable_m2=110.0)))
+    assert digest.hexdigest() == HOUSES_439FA2A_SHA256
 
 
 def test_different_seeds_differ(houses: list[House]) -> None:
