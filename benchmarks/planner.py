@@ -27,11 +27,11 @@ import numpy as np
 import skfmm
 
 from lrognav.categories import ONLINE_MAP_CHANNELS
+from lrognav.mapping.snapshot import GridPose
 from lrognav.messages import DiscreteAction
 from lrognav.planning import (
     FieldSource,
     FrontierPolicy,
-    GridPose,
     LocalPlanner,
     PlannerConfig,
     PlanStatus,

@@ -40,7 +40,6 @@ from lrognav import messages as m
 
 if TYPE_CHECKING:  # the table must not pull in the planner's or a model's dependencies
     from lrognav.mapping.snapshot import MapSnapshot
-    from lrognav.planning.policies import GoalDecision
 
 
 class StageKind(StrEnum):
@@ -118,6 +117,36 @@ class Frame:
             pose=self.pose,
             intrinsics=self.intrinsics,
         )
+
+
+# ---- the goal stage's result -----------------------------------------------------------------
+
+
+class DecisionOutcome(StrEnum):
+    """Why this decision's goal is what it is."""
+
+    NEW_GOAL = "new_goal"  # chosen this step
+    KEPT = "kept"  # the previous goal, not yet due for re-planning
+    TARGET = "target"  # the target category is on the map
+    NO_FRONTIER = "no_frontier"  # nothing reachable left to explore: a random reachable cell
+
+
+@dataclass(frozen=True)
+class GoalDecision:
+    """A long-term goal for the local planner (arrays read-only): what a :class:`GoalPolicy`
+    returns for each frame."""
+
+    goal_mask: np.ndarray  # (H, W) bool
+    goal_row: int
+    goal_col: int
+    source: m.GoalSource
+    target_found: bool
+    value_map: np.ndarray | None  # (H, W) float32, for monitoring pictures
+    outcome: DecisionOutcome
+
+    def kept(self) -> GoalDecision:
+        """This goal again on a later step (the policy is not due to re-decide)."""
+        return dataclasses.replace(self, target_found=False, outcome=DecisionOutcome.KEPT)
 
 
 # ---- the stage protocols ----------------------------------------------------------------------

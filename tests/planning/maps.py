@@ -13,8 +13,9 @@ import math
 import numpy as np
 
 from lrognav.categories import ONLINE_MAP_CHANNELS
+from lrognav.mapping.snapshot import GridPose
 from lrognav.messages import DiscreteAction
-from lrognav.planning import GridPose, LocalPlanner, PlanStep
+from lrognav.planning import LocalPlanner, PlanStep
 
 RESOLUTION_M = 0.05
 FORWARD_CELLS = 0.25 / RESOLUTION_M

@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 import skimage.morphology
 
+from lrognav.mapping.snapshot import GridPose
 from lrognav.messages import DiscreteAction
 from lrognav.planning import (
     FieldSource,
-    GridPose,
     LocalPlanner,
     MotionOutcome,
     PlannerConfig,

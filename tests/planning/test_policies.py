@@ -8,7 +8,6 @@ import pytest
 from lrognav.categories import ONLINE_CATEGORY_OFFSET, object_index
 from lrognav.messages import GoalSource
 from lrognav.planning import (
-    DecisionOutcome,
     FrontierPolicy,
     FrontierPolicyConfig,
     MapPolicy,
@@ -17,6 +16,7 @@ from lrognav.planning import (
     target_cells,
     traversible_map,
 )
+from lrognav.stages import DecisionOutcome
 from tests.planning.maps import box_walls, empty, semantic_map
 
 BED = object_index("bed")

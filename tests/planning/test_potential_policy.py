@@ -19,9 +19,8 @@ from lrognav.categories import (
 )
 from lrognav.mapping.snapshot import MapSnapshot, quantize_map
 from lrognav.perception.rooms import belief_message, belief_pairs, build_ground_truth
-from lrognav.planning.policies import DecisionOutcome
 from lrognav.planning.potential_policy import default_model_path
-from lrognav.stages import Frame, GroundTruthRoomSettings
+from lrognav.stages import DecisionOutcome, Frame, GroundTruthRoomSettings
 from tests.onnx_models import SPEC, blank, peak, write_model
 
 TARGET = "bed"

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 
@@ -17,6 +18,14 @@ from lrognav import messages as m
 from lrognav.categories import ONLINE_MAP_CHANNELS
 
 MAP_SCALE = 255.0
+
+
+class GridPose(NamedTuple):
+    """A pose in map cells: float row, col (cell k spans [k, k+1)) and yaw (rad, CCW from +x)."""
+
+    row: float
+    col: float
+    yaw_rad: float
 
 
 def quantize_map(channels: np.ndarray) -> np.ndarray:
@@ -57,9 +66,8 @@ class MapSnapshot:
     def agent_col_f(self) -> float:
         return (self.pose.x_m - self.origin_x_m) / self.resolution_m
 
-    def grid_pose(self):  # noqa: ANN201 - GridPose; planning is imported only by its readers
-        from lrognav.planning.fmm_planner import GridPose
-
+    def grid_pose(self) -> GridPose:
+        """The agent's pose in map cells (fractional row, col; yaw)."""
         return GridPose(self.agent_row_f, self.agent_col_f, self.pose.yaw_rad)
 
     def to_message(self, stamp_ns: int) -> m.SemanticMap:

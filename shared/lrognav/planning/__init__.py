@@ -7,9 +7,9 @@ geodesic fields (:mod:`~lrognav.planning.frontiers`, :mod:`~lrognav.planning.geo
 long-term goals (:mod:`~lrognav.planning.policies`). Pure numpy / scikit-fmm / OpenCV.
 """
 
+from lrognav.mapping.snapshot import GridPose  # re-exported for this step; home: the snapshot
 from lrognav.planning.fmm_planner import (
     FieldSource,
-    GridPose,
     LocalPlanner,
     MotionOutcome,
     PlannerConfig,
@@ -31,10 +31,8 @@ from lrognav.planning.frontiers import (
 )
 from lrognav.planning.geodesic import DistanceField, connected_to_sources, geodesic_field
 from lrognav.planning.policies import (
-    DecisionOutcome,
     FrontierPolicy,
     FrontierPolicyConfig,
-    GoalDecision,
     MapPolicy,
     RandomPolicy,
     RandomPolicyConfig,
@@ -42,6 +40,7 @@ from lrognav.planning.policies import (
     target_cells,
 )
 from lrognav.planning.velocity import Twist, VelocityConfig, VelocityController, velocity_command
+from lrognav.stages import DecisionOutcome, GoalDecision  # re-exported for this step; home: stages
 
 __all__ = [
     "DecisionOutcome",

@@ -66,12 +66,12 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from enum import StrEnum
-from typing import NamedTuple
 
 import cv2
 import numpy as np
 
 from lrognav.grid import disk as grid_disk
+from lrognav.mapping.snapshot import GridPose
 from lrognav.messages import DiscreteAction
 from lrognav.planning.geodesic import (
     DistanceField,
@@ -181,14 +181,6 @@ class MotionOutcome(StrEnum):
     NOT_FORWARD = "not_forward"  # a turn or STOP: nothing to check
     MOVED = "moved"
     COLLIDED = "collided"  # displacement below the collision threshold: cells marked ahead
-
-
-class GridPose(NamedTuple):
-    """A pose in map cells: float row, col (cell k spans [k, k+1)) and yaw (rad, CCW from +x)."""
-
-    row: float
-    col: float
-    yaw_rad: float
 
 
 @dataclass(frozen=True)

@@ -1,7 +1,7 @@
 """The map-reading goal backends of :data:`lrognav.stages.BACKENDS` (``fbe``, ``random``).
 
 Consumes a :class:`~lrognav.mapping.snapshot.MapSnapshot` per frame; produces the
-:class:`~lrognav.planning.policies.GoalDecision` of a :class:`~lrognav.planning.policies.MapPolicy`
+:class:`~lrognav.stages.GoalDecision` of a :class:`~lrognav.planning.policies.MapPolicy`
 (frontier exploration, random goals). The adapter keeps the step count those policies re-plan by
 and says which map channels they read, so a service dequantises only those.
 """
@@ -14,12 +14,11 @@ from lrognav.mapping.snapshot import MapSnapshot
 from lrognav.planning.policies import (
     FrontierPolicy,
     FrontierPolicyConfig,
-    GoalDecision,
     MapPolicy,
     RandomPolicy,
     RandomPolicyConfig,
 )
-from lrognav.stages import FrontierSettings, RandomGoalSettings
+from lrognav.stages import FrontierSettings, GoalDecision, RandomGoalSettings
 
 
 class MapPolicyStage:

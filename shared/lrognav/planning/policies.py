@@ -2,10 +2,11 @@
 
 Consumes the online map ``(20, H, W) float32`` in ``ONLINE_MAP_CHANNELS`` order (0 obstacle,
 1 explored, 2 current location, 3 past locations, 4 + k object k), the agent's cell position
-(float row, col), yaw and the step index; produces a :class:`GoalDecision`: a goal mask
-``(H, W) bool`` for :meth:`lrognav.planning.fmm_planner.LocalPlanner.plan`, a representative goal
-cell, its :class:`~lrognav.messages.GoalSource`, whether the target is on the map, an optional
-value map for monitoring pictures, and a :class:`DecisionOutcome`.
+(float row, col), yaw and the step index; produces a :class:`~lrognav.stages.GoalDecision`
+(the goal stage's result type): a goal mask ``(H, W) bool`` for
+:meth:`lrognav.planning.fmm_planner.LocalPlanner.plan`, a representative goal cell, its
+:class:`~lrognav.messages.GoalSource`, whether the target is on the map, an optional value map
+for monitoring pictures, and a :class:`~lrognav.stages.DecisionOutcome`.
 
 Every policy does what PONI's does once the target is mapped (lrog_spec 5.2 step 5): if any cell
 of channel ``4 + target_index`` is > 0, the goal is all those cells, source TARGET, and
@@ -30,10 +31,8 @@ Returned arrays are read-only: a decision that is kept is returned again without
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from dataclasses import dataclass
-from enum import StrEnum
 from typing import Protocol, runtime_checkable
 
 import numpy as np
@@ -50,32 +49,7 @@ from lrognav.messages import GoalSource
 from lrognav.planning.fmm_planner import dilate, traversible_map
 from lrognav.planning.frontiers import frontier_clusters, frontier_mask, nearest_reachable_frontier
 from lrognav.planning.geodesic import connected_to_sources
-
-
-class DecisionOutcome(StrEnum):
-    """Why this decision's goal is what it is."""
-
-    NEW_GOAL = "new_goal"  # chosen this step
-    KEPT = "kept"  # the previous goal, not yet due for re-planning
-    TARGET = "target"  # the target category is on the map
-    NO_FRONTIER = "no_frontier"  # nothing reachable left to explore: a random reachable cell
-
-
-@dataclass(frozen=True)
-class GoalDecision:
-    """A long-term goal for the local planner (arrays read-only)."""
-
-    goal_mask: np.ndarray  # (H, W) bool
-    goal_row: int
-    goal_col: int
-    source: GoalSource
-    target_found: bool
-    value_map: np.ndarray | None  # (H, W) float32, for monitoring pictures
-    outcome: DecisionOutcome
-
-    def kept(self) -> GoalDecision:
-        """This goal again on a later step (the policy is not due to re-decide)."""
-        return dataclasses.replace(self, target_found=False, outcome=DecisionOutcome.KEPT)
+from lrognav.stages import DecisionOutcome, GoalDecision
 
 
 @runtime_checkable

@@ -63,13 +63,8 @@ from lrognav.onnx_model import (
 )
 from lrognav.perception.rooms import belief_pairs
 from lrognav.planning.goal_backends import MapPolicyStage
-from lrognav.planning.policies import (
-    DecisionOutcome,
-    FrontierPolicy,
-    FrontierPolicyConfig,
-    GoalDecision,
-)
-from lrognav.stages import LrognavSettings, PoniSettings
+from lrognav.planning.policies import FrontierPolicy, FrontierPolicyConfig
+from lrognav.stages import DecisionOutcome, GoalDecision, LrognavSettings, PoniSettings
 
 log = logging.getLogger(__name__)
 
