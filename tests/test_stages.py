@@ -145,6 +145,26 @@ def test_settings_come_from_the_services_config_and_defaults() -> None:
         stages.settings_for(stages.backend("goal", "fbe"), 3)
 
 
+@pytest.mark.parametrize(
+    "settings",
+    [
+        stages.RednetSegmenterSettings,
+        stages.MaskRcnnSettings,
+        stages.PoniSettings,
+        stages.LrognavSettings,
+        stages.OnnxRoomSettings,
+        stages.ClipRoomSettings,
+    ],
+    ids=lambda cls: cls.__name__,
+)
+def test_every_learned_backend_checks_device_and_threads_alike(settings: type) -> None:
+    with pytest.raises(ValueError, match=r"^device must be cpu or cuda, got 'tpu'$"):
+        settings(device="tpu")
+    with pytest.raises(ValueError, match=r"^threads must be >= 1, got 0$"):
+        settings(threads=0)
+    settings(device="cuda", threads=3)
+
+
 def test_a_missing_dependency_names_the_extra(monkeypatch: pytest.MonkeyPatch) -> None:
     fake = dataclasses.replace(
         stages.backend("goal", "fbe"), name="ghost", factory="lrognav_no_such_module:build"

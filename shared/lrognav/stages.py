@@ -202,6 +202,15 @@ SERVICE_OF_KIND: Mapping[StageKind, tuple[str, str]] = {
 # ---- backend settings -------------------------------------------------------------------------
 
 
+def _check_onnx_runtime(device: str, threads: int) -> None:
+    """ValueError unless ``device`` is an onnxruntime device we run on (cpu or cuda) and
+    ``threads`` (intra-op threads) is at least 1: the check of every learned backend's settings."""
+    if device not in ("cpu", "cuda"):
+        raise ValueError(f"device must be cpu or cuda, got {device!r}")
+    if threads < 1:
+        raise ValueError(f"threads must be >= 1, got {threads}")
+
+
 @dataclass(frozen=True)
 class GroundTruthSegmenterSettings:
     """``gt``: the simulator's labels through a seeded detector-error model (identity at 0)."""
@@ -245,10 +254,7 @@ class RednetSegmenterSettings:
     )
 
     def __post_init__(self) -> None:
-        if self.device not in ("cpu", "cuda"):
-            raise ValueError(f"device must be cpu or cuda, got {self.device!r}")
-        if self.threads < 1:
-            raise ValueError(f"threads must be >= 1, got {self.threads}")
+        _check_onnx_runtime(self.device, self.threads)
         if not 0.0 <= self.min_score < 1.0:
             raise ValueError(f"min_score must be in [0, 1), got {self.min_score}")
 
@@ -291,10 +297,7 @@ class MaskRcnnSettings:
                 f"need 1 <= maskrcnn_min_size <= maskrcnn_max_size, got "
                 f"{self.maskrcnn_min_size} and {self.maskrcnn_max_size}"
             )
-        if self.device not in ("cpu", "cuda"):
-            raise ValueError(f"device must be cpu or cuda, got {self.device!r}")
-        if self.threads < 1:
-            raise ValueError(f"threads must be >= 1, got {self.threads}")
+        _check_onnx_runtime(self.device, self.threads)
 
 
 @dataclass(frozen=True)
@@ -350,10 +353,7 @@ class PoniSettings:
             raise ValueError(f"switch_margin must be >= 0, got {self.switch_margin}")
         if self.give_up_steps < 0:
             raise ValueError(f"give_up_steps must be >= 0, got {self.give_up_steps}")
-        if self.device not in ("cpu", "cuda"):
-            raise ValueError(f"device must be cpu or cuda, got {self.device!r}")
-        if self.threads < 1:
-            raise ValueError(f"threads must be >= 1, got {self.threads}")
+        _check_onnx_runtime(self.device, self.threads)
         if self.decide_every_steps < 1:
             raise ValueError(f"decide_every_steps must be >= 1, got {self.decide_every_steps}")
 
@@ -428,10 +428,7 @@ class OnnxRoomSettings:
     )
 
     def __post_init__(self) -> None:
-        if self.device not in ("cpu", "cuda"):
-            raise ValueError(f"device must be cpu or cuda, got {self.device!r}")
-        if self.threads < 1:
-            raise ValueError(f"threads must be >= 1, got {self.threads}")
+        _check_onnx_runtime(self.device, self.threads)
 
 
 @dataclass(frozen=True)
