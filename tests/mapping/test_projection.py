@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
 from lrognav.mapping import DepthProjector, PinholeIntrinsics, depth_to_points, subsample
+from lrognav.mapping.projection import pinhole_from_hfov
 from tests.mapping.scenes import Panel, render
 
 INTR = PinholeIntrinsics.from_hfov(160, 120, 79.0)
@@ -17,6 +20,21 @@ def test_from_hfov_matches_the_renderer_rule() -> None:
     assert INTR.fx_px == pytest.approx(f) and INTR.fy_px == pytest.approx(f)
     assert (INTR.cx_px, INTR.cy_px) == (79.5, 59.5)
     assert INTR.shape == (120, 160)
+
+
+@pytest.mark.parametrize("size", [(160, 120), (640, 480), (128, 96), (256, 192), (6, 4)])
+def test_the_one_pinhole_rule_keeps_each_callers_bits(size: tuple[int, int]) -> None:
+    # The mapper/renderer (numpy's tan of np.deg2rad) and the ROS CameraInfo (math.tan of the
+    # frame's hfov_rad) each computed the rule themselves; the one function gives their bits.
+    w, h = size
+    angles = [79.0, 90.0, 60.0, 69.4, 42.0, 87.0, *np.random.default_rng(0).uniform(1, 179, 500)]
+    for deg in angles:
+        k = PinholeIntrinsics.from_hfov(w, h, deg)
+        f = (w / 2.0) / float(np.tan(np.deg2rad(deg) / 2.0))
+        assert (k.fx_px, k.fy_px, k.cx_px, k.cy_px) == (f, f, (w - 1) / 2.0, (h - 1) / 2.0)
+        rad = math.radians(deg)
+        ros = pinhole_from_hfov(w, h, rad, tan=math.tan)
+        assert ros == ((w / 2.0) / math.tan(rad / 2.0), (w - 1) / 2.0, (h - 1) / 2.0)
 
 
 def test_constant_depth_gives_a_plane_ahead() -> None:

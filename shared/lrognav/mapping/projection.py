@@ -8,8 +8,9 @@ pixel it came from so label images can be looked up without a second projection.
 
 Pixel rule (the renderer's :attr:`~lrognav.world.render.Renderer.intrinsics`, which is SemExp's
 ``get_camera_matrix``): pixel (row v, col u) sees the camera direction ``((u - cx) / fx,
-(v - cy) / fy, 1)`` with x right, y down, z forward; from frame size and hfov,
-``cx = (W - 1) / 2``, ``cy = (H - 1) / 2``, ``fx = fy = (W / 2) / tan(hfov / 2)``. The camera is
+(v - cy) / fy, 1)`` with x right, y down, z forward; from frame size and hfov
+(:func:`pinhole_from_hfov`), ``cx = (W - 1) / 2``, ``cy = (H - 1) / 2``,
+``fx = fy = (W / 2) / tan(hfov / 2)``. The camera is
 level (SemExp's ObjectNav camera has elevation 0) and sits ``camera_height_m`` above the floor on
 the agent's vertical axis.
 
@@ -33,9 +34,25 @@ does. Using 5.0 m rather than 4.955 m keeps the last 4.5 cm of the sensor range.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
+
+
+def pinhole_from_hfov(
+    width: int, height: int, hfov_rad: float, *, tan: Callable[[float], float] = np.tan
+) -> tuple[float, float, float]:
+    """``(f, cx, cy)`` of a level pinhole camera from its frame size and horizontal field of
+    view: square pixels, ``f = (W / 2) / tan(hfov / 2)``, principal point at the image centre
+    in pixel-index coordinates, ``cx = (W - 1) / 2``, ``cy = (H - 1) / 2`` (SemExp's
+    ``get_camera_matrix``, the renderer's and the mapper's rule, ROS's CameraInfo too).
+
+    ``tan``: numpy's by default (:meth:`PinholeIntrinsics.from_hfov`); the ROS CameraInfo
+    conversion passes :func:`math.tan`, as it always has: on a numpy built with AVX-512 the two
+    differ in the last bit for about 1 angle in 200, and each caller keeps its bits."""
+    f = (width / 2.0) / float(tan(hfov_rad / 2.0))
+    return f, (width - 1) / 2.0, (height - 1) / 2.0
 
 
 @dataclass(frozen=True)
@@ -60,8 +77,8 @@ class PinholeIntrinsics:
         """Square pixels, principal point at the image centre, horizontal field of view."""
         if not 0.0 < hfov_deg < 180.0:
             raise ValueError(f"hfov_deg must be in (0, 180), got {hfov_deg}")
-        f = (width / 2.0) / float(np.tan(np.deg2rad(hfov_deg) / 2.0))
-        return cls(int(width), int(height), f, f, (width - 1) / 2.0, (height - 1) / 2.0)
+        f, cx, cy = pinhole_from_hfov(width, height, np.deg2rad(hfov_deg))
+        return cls(int(width), int(height), f, f, cx, cy)
 
     @property
     def shape(self) -> tuple[int, int]:

@@ -28,6 +28,7 @@ from rosbags.typesys import Stores, get_typestore
 
 from lrognav import messages as m
 from lrognav.categories import GIBSON_OBJECTS
+from lrognav.mapping.projection import pinhole_from_hfov
 from lrognav.ros2.wire import Distro
 
 TWIST = "geometry_msgs/msg/Twist"
@@ -211,8 +212,8 @@ class RosCodec:
             k = frame.intrinsics
             fx, fy, cx, cy = k.fx_px, k.fy_px, k.cx_px, k.cy_px
         else:
-            fx = fy = (w / 2.0) / math.tan(frame.hfov_rad / 2.0)
-            cx, cy = (w - 1) / 2.0, (h - 1) / 2.0
+            fx, cx, cy = pinhole_from_hfov(w, h, frame.hfov_rad, tan=math.tan)
+            fy = fx
         t = self.t
         return t[CAMERA_INFO](
             header=self.header(frame.stamp_ns, frames.camera),

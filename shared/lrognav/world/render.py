@@ -337,8 +337,8 @@ class Renderer:
     @property
     def intrinsics(self) -> PinholeIntrinsics:
         """The camera's pinhole model: pixel ``(row v, col u)`` sees the camera-frame direction
-        ``((u - cx_px) / fx_px, (v - cy_px) / fy_px, 1)``, x right, y down, z forward, with
-        ``cx_px = (W - 1) / 2`` and ``fx_px = (W / 2) / tan(hfov / 2)`` (SemExp's
+        ``((u - cx_px) / fx_px, (v - cy_px) / fy_px, 1)``, x right, y down, z forward, from the
+        frame size and hfov by :func:`lrognav.mapping.projection.pinhole_from_hfov` (SemExp's
         ``get_camera_matrix`` rule), the mapper's projection rule too."""
         return PinholeIntrinsics.from_hfov(self.width, self.height, self.hfov_deg)
 
