@@ -105,6 +105,35 @@ MP3D_OBJECTS: tuple[str, ...] = (
     "clothes",  # PONI spells it "clothes " with a trailing space; we do not copy that.
 )
 
+# Matterport3D (mpcat40) objects -> Gibson objects, only where the class is the same thing, for
+# every reader (the O2R statistics, the derived furniture statistics). "appliances" mixes ovens and
+# fridges, so it is left out; book, clock, vase, cup and bottle have no mpcat40 class. mpcat40
+# "table" is every table: Gibson's dining-table is the closest class but not the same thing, and
+# the readers differ on it, each on purpose: the derived furniture statistics
+# (:mod:`lrognav.world.furniture_stats`) count it as dining-table (this table, as is), the O2R
+# statistics (:mod:`lrognav.knowledge.stats`) leave it out (:func:`mp3d_objects_to_gibson`).
+MP3D_OBJECT_TO_GIBSON: dict[str, str] = {
+    "chair": "chair",
+    "sofa": "couch",
+    "plant": "potted plant",
+    "bed": "bed",
+    "toilet": "toilet",
+    "tv_monitor": "tv",
+    "table": "dining-table",
+    "sink": "sink",
+}
+
+
+def mp3d_objects_to_gibson(*, tables_as_dining_tables: bool) -> dict[str, str]:
+    """:data:`MP3D_OBJECT_TO_GIBSON`, with mpcat40 "table" (every table) counted as Gibson's
+    dining-table or left out."""
+    return {
+        mp3d: gibson
+        for mp3d, gibson in MP3D_OBJECT_TO_GIBSON.items()
+        if tables_as_dining_tables or mp3d != "table"
+    }
+
+
 MP3D_ROOMS: tuple[str, ...] = (
     "bathroom",
     "bedroom",

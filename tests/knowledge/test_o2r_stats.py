@@ -13,7 +13,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from lrognav.categories import GIBSON_OBJECTS, GIBSON_ROOMS, MP3D_OBJECTS, MP3D_ROOMS
+from lrognav.categories import (
+    GIBSON_OBJECTS,
+    GIBSON_ROOMS,
+    MP3D_OBJECT_TO_GIBSON,
+    MP3D_OBJECTS,
+    MP3D_ROOMS,
+)
 from lrognav.cli import CliError
 from lrognav.cli import o2r as o2r_cli
 from lrognav.knowledge.o2r import O2RMatrix, load_authors_gibson
@@ -175,6 +181,9 @@ def test_mp3d_counts_in_both_vocabularies(tiny_data: Path) -> None:
     gibson = load_mp3d(tiny_data, "gibson")
     assert gibson.vocabulary == "gibson"
     assert gibson.objects == ("chair", "couch", "potted plant", "bed", "toilet", "tv", "sink")
+    # mpcat40 "table" (every table) is no dining table here; the furniture statistics count it
+    assert "table" in gibson.provenance["data_objects_left_out"]
+    assert MP3D_OBJECT_TO_GIBSON["table"] == "dining-table"
     assert "porch" not in gibson.rooms and "childs_room" not in gibson.rooms
     # Family room and living room are both the Gibson living room.
     assert cell(gibson, "couch", "living_room") == 7

@@ -40,6 +40,7 @@ from lrognav.categories import (
     MP3D_ROOM_TO_GIBSON,
     MP3D_ROOMS,
     VOCABULARIES,
+    mp3d_objects_to_gibson,
 )
 from lrognav.knowledge.o2r import Kind, O2RMatrix, normalize_name
 
@@ -80,18 +81,9 @@ MP3D_DATA_ROOMS_TO_MP3D: dict[str, str] = {
 
 MP3D_DATA_OBJECTS_TO_MP3D: dict[str, str] = {name: name for name in MP3D_OBJECTS}
 
-# mpcat40 -> Gibson objects where the class is the same thing. mpcat40 "table" (every table) is
-# not a dining table and "appliances" is not an oven or a fridge; book, clock, vase, cup and
-# bottle have no mpcat40 class.
-MP3D_DATA_OBJECTS_TO_GIBSON: dict[str, str] = {
-    "chair": "chair",
-    "sofa": "couch",
-    "plant": "potted plant",
-    "bed": "bed",
-    "toilet": "toilet",
-    "tv_monitor": "tv",
-    "sink": "sink",
-}
+# mpcat40 -> Gibson objects: lrognav.categories.MP3D_OBJECT_TO_GIBSON without "table" (every
+# table, not a dining table: the O2R statistics compare only objects that are the same thing).
+MP3D_DATA_OBJECTS_TO_GIBSON: dict[str, str] = mp3d_objects_to_gibson(tables_as_dining_tables=False)
 
 STATISTICS: dict[str, str] = {
     "instances_per_room": "object instances per room of the category",

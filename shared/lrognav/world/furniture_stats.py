@@ -36,6 +36,7 @@ from lrognav.categories import (
     COCO_NAME_TO_GIBSON,
     GIBSON_OBJECTS,
     GIBSON_ROOMS,
+    MP3D_OBJECT_TO_GIBSON,
     MP3D_ROOM_TO_GIBSON,
 )
 
@@ -65,20 +66,6 @@ ROOM_ALIASES: dict[str, str] = {
     "shower": "bathroom",
     "toolshed": "storage_room",
     "reception": "lobby",
-}
-
-# Matterport3D object labels -> ours, only where the meaning is the same (mpcat40 "table" is every
-# table, the closest to Gibson's dining-table; "appliances" mixes ovens and fridges, so it is left
-# out). Rooms: lrognav.categories.MP3D_ROOM_TO_GIBSON.
-MP3D_OBJECT_TO_GIBSON: dict[str, str] = {
-    "chair": "chair",
-    "sofa": "couch",
-    "plant": "potted plant",
-    "bed": "bed",
-    "toilet": "toilet",
-    "tv_monitor": "tv",
-    "table": "dining-table",
-    "sink": "sink",
 }
 
 
