@@ -165,6 +165,22 @@ def test_every_learned_backend_checks_device_and_threads_alike(settings: type) -
     settings(device="cuda", threads=3)
 
 
+def test_fbe_settings_reach_every_frontier_policy_knob_with_its_default() -> None:
+    from lrognav.planning.policies import FrontierPolicyConfig
+
+    def defaults(cls: type) -> dict:
+        return {f.name: f.default for f in dataclasses.fields(cls)}
+
+    assert defaults(stages.FrontierSettings) == defaults(FrontierPolicyConfig)
+    assert stages.build("goal", "fbe").policy.config == FrontierPolicyConfig()
+    # as `lrognav eval --policy-set min_cluster_cells=3` and the goal predictor's config pass them
+    stage = stages.build("goal", "fbe", {"seed": 2, "min_cluster_cells": 3, "free_visited": False})
+    assert stage.policy.config == FrontierPolicyConfig(
+        seed=2, min_cluster_cells=3, free_visited=False
+    )
+    EvalConfig(method="fbe", policy_settings=(("value_cutoff_m", 5.0),))
+
+
 def test_a_missing_dependency_names_the_extra(monkeypatch: pytest.MonkeyPatch) -> None:
     fake = dataclasses.replace(
         stages.backend("goal", "fbe"), name="ghost", factory="lrognav_no_such_module:build"

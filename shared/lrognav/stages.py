@@ -300,10 +300,34 @@ class MaskRcnnSettings:
         _check_onnx_runtime(self.device, self.threads)
 
 
+def _fbe(default: Any, help_text: str) -> Any:
+    return dataclasses.field(default=default, metadata={"help": f"fbe: {help_text}"})
+
+
 @dataclass(frozen=True)
 class FrontierSettings:
+    """``fbe``: every knob of :class:`lrognav.planning.policies.FrontierPolicyConfig`, with its
+    defaults (a test keeps the two equal; the table imports no planner); distances in metres at
+    ``resolution_m`` per cell."""
+
     seed: int = 0
     replan_every_steps: int = 10
+    resolution_m: float = _fbe(0.05, "map cell size the metres below are counted in, m")
+    exclude_radius_m: float = _fbe(1.0, "ignore frontiers in this square around the agent, m")
+    reached_distance_m: float = _fbe(0.75, "a frontier this near the agent is reached, m")
+    gone_radius_cells: int = _fbe(2, "the goal is gone when no frontier is this near it, cells")
+    min_cluster_cells: int = _fbe(5, "ignore frontier clusters smaller than this, cells")
+    reach_cells: int = _fbe(10, "a frontier counts as reached within this (goal dilation), cells")
+    obstacle_dilation_cells: int = _fbe(3, "obstacle growth of the traversible map, cells")
+    dilate_free_cells: int = _fbe(0, "grow free space before the frontier test (PONI: 3), cells")
+    value_cutoff_m: float = _fbe(10.0, "value map distance d_max (PONI: 10 m), m")
+    blacklist_radius_m: float = _fbe(0.5, "never choose again around a reached frontier, m")
+    target_give_up_steps: int = _fbe(
+        100, "ignore a mapped target the agent gets no nearer to in N steps (0: never)"
+    )
+    target_progress_m: float = _fbe(0.25, "progress towards the target that counts, m")
+    target_ignore_radius_m: float = _fbe(0.5, "grow a given-up target by this, m")
+    free_visited: bool = _fbe(True, "cells the agent stood on are free for reachability")
 
 
 @dataclass(frozen=True)

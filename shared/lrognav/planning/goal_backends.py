@@ -8,6 +8,8 @@ and says which map channels they read, so a service dequantises only those.
 
 from __future__ import annotations
 
+import dataclasses
+
 from lrognav import messages as m
 from lrognav.categories import ONLINE_CATEGORY_OFFSET, ONLINE_EXPLORED, ONLINE_OBSTACLE, goal_index
 from lrognav.mapping.snapshot import MapSnapshot
@@ -53,10 +55,8 @@ class MapPolicyStage:
 
 
 def build_frontier(settings: FrontierSettings) -> MapPolicyStage:
-    policy = FrontierPolicy(
-        FrontierPolicyConfig(replan_every_steps=settings.replan_every_steps, seed=settings.seed)
-    )
-    return MapPolicyStage(policy, settings.seed)
+    knobs = {f.name: getattr(settings, f.name) for f in dataclasses.fields(settings)}
+    return MapPolicyStage(FrontierPolicy(FrontierPolicyConfig(**knobs)), settings.seed)
 
 
 def build_random(settings: RandomGoalSettings) -> MapPolicyStage:
