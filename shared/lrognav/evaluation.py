@@ -316,8 +316,8 @@ def failure_reason(row: EpisodeRow) -> str:
 
 
 def _failure_picture(house, path, row: EpisodeRow, out_dir: Path, hits=()) -> None:  # noqa: ANN001
+    from lrognav.viz import failure_picture
     from lrognav.world.draw import save_picture
-    from lrognav.world.failure_picture import failure_picture
 
     folder = out_dir / "failures"
     folder.mkdir(parents=True, exist_ok=True)

@@ -1,8 +1,9 @@
 """Pictures of episodes: the agent's map with its path and goal, video frames, trajectory plots.
 
 Consumes semantic maps (SemExp layout, float or uint8), camera frames, poses and houses;
-produces RGB uint8 images, an episode video (MP4 through imageio-ffmpeg, GIF otherwise) and a
-trajectory PNG on the house's top-down picture. No Zenoh here.
+produces RGB uint8 images, an episode video (MP4 through imageio-ffmpeg, GIF otherwise) and the
+one trajectory plot on the house's top-down picture (the demo's trajectory picture, and eval's
+picture of a failed episode). No Zenoh here.
 """
 
 from __future__ import annotations
@@ -117,37 +118,123 @@ def trajectory_picture(
     path_xy: Sequence[tuple[float, float]],
     target: str,
     title: str,
+    collision_indices: Sequence[int] = (),
+    *,
+    failure: bool = False,
 ) -> np.ndarray:
-    """The house from above with the goal category's cells and the path taken."""
+    """The house from above with the goal category and the path taken (start, end) as an RGB
+    picture; the path indices in ``collision_indices`` (where the body collided) as crosses.
+
+    ``failure=False`` (``lrognav demo``'s trajectory.png): the target's cells filled in red.
+    ``failure=True`` (:func:`failure_picture`, ``lrognav eval``'s pictures of failed episodes, a
+    reviewer can read at a glance): the goal region (the target's cells dilated by SemExp's 1 m
+    on the navigable map) shaded, every instance of the target outlined and named in the legend
+    with its height range, and a larger figure with smaller type.
+    """
     import matplotlib
 
     matplotlib.use("Agg", force=False)
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
+    from matplotlib.lines import Line2D
 
     from lrognav.world.draw import house_raster
 
     raster = house_raster(house)
     w_m, h_m = house.size_m
     extent = (house.origin_x_m, house.origin_x_m + w_m, house.origin_y_m, house.origin_y_m + h_m)
-    fig = Figure(figsize=(7, 7 * h_m / max(w_m, 1e-6) + 0.5), dpi=100)
+    width_in, pad_in = (8, 0.6) if failure else (7, 0.5)
+    fig = Figure(figsize=(width_in, width_in * h_m / max(w_m, 1e-6) + pad_in), dpi=100)
     FigureCanvasAgg(fig)
     ax = fig.add_subplot(1, 1, 1)
     ax.imshow(raster, origin="lower", extent=extent, interpolation="nearest")
+    handles: list = []
     goal = house.category_mask(target)
-    if goal.any():
+    if goal.any() and failure:
+        handles += _goal_region_and_instances(ax, house, target, goal, extent)
+    elif goal.any():
         overlay = np.zeros((*goal.shape, 4), np.float32)
         overlay[goal] = (0.86, 0.16, 0.16, 0.9)
         ax.imshow(overlay, origin="lower", extent=extent, interpolation="nearest")
     if path_xy:
-        xs, ys = zip(*path_xy, strict=True)
-        ax.plot(xs, ys, "-", color="#1e5adc", lw=2, label="path")
-        ax.plot(xs[0], ys[0], "o", color="#1e5adc", ms=8, label="start")
-        ax.plot(xs[-1], ys[-1], "s", color="#111111", ms=7, label="end")
-        ax.legend(loc="upper right", fontsize=8)
-    ax.set_title(title, fontsize=10)
+        px, py = (np.asarray(v) for v in zip(*path_xy, strict=True))
+        (line,) = ax.plot(px, py, "-", color=_PATH_COLOUR, lw=1.6 if failure else 2)
+        (start,) = ax.plot(px[0], py[0], "o", color=_PATH_COLOUR, ms=8)
+        (end,) = ax.plot(px[-1], py[-1], "s", color=_END_COLOUR, ms=7)
+        if failure:  # legend keys at the legend's own sizes
+            line = Line2D([], [], color=_PATH_COLOUR, lw=2)
+            start = Line2D([], [], marker="o", ls="", color=_PATH_COLOUR)
+            end = Line2D([], [], marker="s", ls="", color=_END_COLOUR)
+        for artist, label in ((line, "path"), (start, "start"), (end, "end")):
+            artist.set_label(label)
+            handles.append(artist)
+        idx = [i for i in collision_indices if 0 <= i < len(px)]
+        if idx:
+            ax.plot(px[idx], py[idx], "x", color=_COLLISION_COLOUR, ms=5, mew=1.2)
+            handles.append(
+                Line2D(
+                    [],
+                    [],
+                    marker="x",
+                    ls="",
+                    color=_COLLISION_COLOUR,
+                    label=f"collision ({len(idx)})",
+                )
+            )
+    if failure:
+        ax.legend(handles=handles, loc="upper right", fontsize=7, framealpha=0.85)
+    elif handles:
+        ax.legend(handles=handles, loc="upper right", fontsize=8)
+    ax.set_title(title, fontsize=9 if failure else 10)
     ax.set_xlabel("x (m, east)")
     ax.set_ylabel("y (m, north)")
     fig.tight_layout()
     fig.canvas.draw()
     return np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()
+
+
+def failure_picture(
+    house,  # noqa: ANN001 - lrognav.world.house.House
+    path_xy: Sequence[tuple[float, float]],
+    target: str,
+    title: str,
+    collision_indices: Sequence[int] = (),
+) -> np.ndarray:
+    """A failed episode a reviewer can read at a glance: :func:`trajectory_picture` with
+    ``failure=True``."""
+    return trajectory_picture(house, path_xy, target, title, collision_indices, failure=True)
+
+
+_PATH_COLOUR = "#1e5adc"
+_END_COLOUR = "#111111"
+_COLLISION_COLOUR = "#e31a1c"
+_INSTANCE_COLOURS = ("#d62728", "#ff7f0e", "#9467bd", "#8c564b", "#e377c2", "#17becf")
+
+
+def _goal_region_and_instances(ax, house, target: str, goal: np.ndarray, extent) -> list:  # noqa: ANN001
+    """Shade the goal region (SemExp's 1 m on the navigable map) and outline each instance of
+    the target; the legend keys, one per instance with its height range."""
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
+    from scipy import ndimage
+
+    from lrognav.world.metrics import GOAL_RADIUS_M, goal_distance_field
+
+    region = goal_distance_field(house, target, GOAL_RADIUS_M).distance_m <= 1e-6
+    shade = np.zeros((*goal.shape, 4), np.float32)
+    shade[region & ~goal] = (0.1, 0.75, 0.2, 0.35)
+    ax.imshow(shade, origin="lower", extent=extent, interpolation="nearest")
+    handles: list = [Patch(color=(0.1, 0.75, 0.2, 0.5), label="goal region (1 m)")]
+    xs = house.origin_x_m + (np.arange(goal.shape[1]) + 0.5) * house.resolution_m
+    ys = house.origin_y_m + (np.arange(goal.shape[0]) + 0.5) * house.resolution_m
+    labels, n = ndimage.label(goal, np.ones((3, 3), bool))
+    heights = {o.instance_id: (o.z_min_m, o.z_max_m) for o in house.objects if o.category == target}
+    for i in range(1, n + 1):
+        colour = _INSTANCE_COLOURS[(i - 1) % len(_INSTANCE_COLOURS)]
+        mask = labels == i
+        ax.contour(xs, ys, mask.astype(float), levels=[0.5], colors=[colour], linewidths=1.8)
+        ids = np.unique(house.object_map[mask])
+        z = [heights[j] for j in ids.tolist() if j in heights]
+        span = f", {min(a for a, _ in z):.2f}-{max(b for _, b in z):.2f} m high" if z else ""
+        handles.append(Line2D([], [], color=colour, lw=2, label=f"{target} {i}{span}"))
+    return handles
