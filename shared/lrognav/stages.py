@@ -40,7 +40,6 @@ from lrognav import messages as m
 
 if TYPE_CHECKING:  # the table must not pull in the planner's or a model's dependencies
     from lrognav.mapping.snapshot import MapSnapshot
-    from lrognav.planning.policies import GoalDecision
 
 
 class StageKind(StrEnum):
@@ -120,6 +119,36 @@ class Frame:
         )
 
 
+# ---- the goal stage's result -----------------------------------------------------------------
+
+
+class DecisionOutcome(StrEnum):
+    """Why this decision's goal is what it is."""
+
+    NEW_GOAL = "new_goal"  # chosen this step
+    KEPT = "kept"  # the previous goal, not yet due for re-planning
+    TARGET = "target"  # the target category is on the map
+    NO_FRONTIER = "no_frontier"  # nothing reachable left to explore: a random reachable cell
+
+
+@dataclass(frozen=True)
+class GoalDecision:
+    """A long-term goal for the local planner (arrays read-only): what a :class:`GoalPolicy`
+    returns for each frame."""
+
+    goal_mask: np.ndarray  # (H, W) bool
+    goal_row: int
+    goal_col: int
+    source: m.GoalSource
+    target_found: bool
+    value_map: np.ndarray | None  # (H, W) float32, for monitoring pictures
+    outcome: DecisionOutcome
+
+    def kept(self) -> GoalDecision:
+        """This goal again on a later step (the policy is not due to re-decide)."""
+        return dataclasses.replace(self, target_found=False, outcome=DecisionOutcome.KEPT)
+
+
 # ---- the stage protocols ----------------------------------------------------------------------
 
 
@@ -173,6 +202,15 @@ SERVICE_OF_KIND: Mapping[StageKind, tuple[str, str]] = {
 # ---- backend settings -------------------------------------------------------------------------
 
 
+def _check_onnx_runtime(device: str, threads: int) -> None:
+    """ValueError unless ``device`` is an onnxruntime device we run on (cpu or cuda) and
+    ``threads`` (intra-op threads) is at least 1: the check of every learned backend's settings."""
+    if device not in ("cpu", "cuda"):
+        raise ValueError(f"device must be cpu or cuda, got {device!r}")
+    if threads < 1:
+        raise ValueError(f"threads must be >= 1, got {threads}")
+
+
 @dataclass(frozen=True)
 class GroundTruthSegmenterSettings:
     """``gt``: the simulator's labels through a seeded detector-error model (identity at 0)."""
@@ -216,10 +254,7 @@ class RednetSegmenterSettings:
     )
 
     def __post_init__(self) -> None:
-        if self.device not in ("cpu", "cuda"):
-            raise ValueError(f"device must be cpu or cuda, got {self.device!r}")
-        if self.threads < 1:
-            raise ValueError(f"threads must be >= 1, got {self.threads}")
+        _check_onnx_runtime(self.device, self.threads)
         if not 0.0 <= self.min_score < 1.0:
             raise ValueError(f"min_score must be in [0, 1), got {self.min_score}")
 
@@ -262,16 +297,37 @@ class MaskRcnnSettings:
                 f"need 1 <= maskrcnn_min_size <= maskrcnn_max_size, got "
                 f"{self.maskrcnn_min_size} and {self.maskrcnn_max_size}"
             )
-        if self.device not in ("cpu", "cuda"):
-            raise ValueError(f"device must be cpu or cuda, got {self.device!r}")
-        if self.threads < 1:
-            raise ValueError(f"threads must be >= 1, got {self.threads}")
+        _check_onnx_runtime(self.device, self.threads)
+
+
+def _fbe(default: Any, help_text: str) -> Any:
+    return dataclasses.field(default=default, metadata={"help": f"fbe: {help_text}"})
 
 
 @dataclass(frozen=True)
 class FrontierSettings:
+    """``fbe``: every knob of :class:`lrognav.planning.policies.FrontierPolicyConfig`, with its
+    defaults (a test keeps the two equal; the table imports no planner); distances in metres at
+    ``resolution_m`` per cell."""
+
     seed: int = 0
     replan_every_steps: int = 10
+    resolution_m: float = _fbe(0.05, "map cell size the metres below are counted in, m")
+    exclude_radius_m: float = _fbe(1.0, "ignore frontiers in this square around the agent, m")
+    reached_distance_m: float = _fbe(0.75, "a frontier this near the agent is reached, m")
+    gone_radius_cells: int = _fbe(2, "the goal is gone when no frontier is this near it, cells")
+    min_cluster_cells: int = _fbe(5, "ignore frontier clusters smaller than this, cells")
+    reach_cells: int = _fbe(10, "a frontier counts as reached within this (goal dilation), cells")
+    obstacle_dilation_cells: int = _fbe(3, "obstacle growth of the traversible map, cells")
+    dilate_free_cells: int = _fbe(0, "grow free space before the frontier test (PONI: 3), cells")
+    value_cutoff_m: float = _fbe(10.0, "value map distance d_max (PONI: 10 m), m")
+    blacklist_radius_m: float = _fbe(0.5, "never choose again around a reached frontier, m")
+    target_give_up_steps: int = _fbe(
+        100, "ignore a mapped target the agent gets no nearer to in N steps (0: never)"
+    )
+    target_progress_m: float = _fbe(0.25, "progress towards the target that counts, m")
+    target_ignore_radius_m: float = _fbe(0.5, "grow a given-up target by this, m")
+    free_visited: bool = _fbe(True, "cells the agent stood on are free for reachability")
 
 
 @dataclass(frozen=True)
@@ -321,10 +377,7 @@ class PoniSettings:
             raise ValueError(f"switch_margin must be >= 0, got {self.switch_margin}")
         if self.give_up_steps < 0:
             raise ValueError(f"give_up_steps must be >= 0, got {self.give_up_steps}")
-        if self.device not in ("cpu", "cuda"):
-            raise ValueError(f"device must be cpu or cuda, got {self.device!r}")
-        if self.threads < 1:
-            raise ValueError(f"threads must be >= 1, got {self.threads}")
+        _check_onnx_runtime(self.device, self.threads)
         if self.decide_every_steps < 1:
             raise ValueError(f"decide_every_steps must be >= 1, got {self.decide_every_steps}")
 
@@ -399,10 +452,7 @@ class OnnxRoomSettings:
     )
 
     def __post_init__(self) -> None:
-        if self.device not in ("cpu", "cuda"):
-            raise ValueError(f"device must be cpu or cuda, got {self.device!r}")
-        if self.threads < 1:
-            raise ValueError(f"threads must be >= 1, got {self.threads}")
+        _check_onnx_runtime(self.device, self.threads)
 
 
 @dataclass(frozen=True)

@@ -1,12 +1,14 @@
 """The map-reading goal backends of :data:`lrognav.stages.BACKENDS` (``fbe``, ``random``).
 
 Consumes a :class:`~lrognav.mapping.snapshot.MapSnapshot` per frame; produces the
-:class:`~lrognav.planning.policies.GoalDecision` of a :class:`~lrognav.planning.policies.MapPolicy`
+:class:`~lrognav.stages.GoalDecision` of a :class:`~lrognav.planning.policies.MapPolicy`
 (frontier exploration, random goals). The adapter keeps the step count those policies re-plan by
 and says which map channels they read, so a service dequantises only those.
 """
 
 from __future__ import annotations
+
+import dataclasses
 
 from lrognav import messages as m
 from lrognav.categories import ONLINE_CATEGORY_OFFSET, ONLINE_EXPLORED, ONLINE_OBSTACLE, goal_index
@@ -14,12 +16,11 @@ from lrognav.mapping.snapshot import MapSnapshot
 from lrognav.planning.policies import (
     FrontierPolicy,
     FrontierPolicyConfig,
-    GoalDecision,
     MapPolicy,
     RandomPolicy,
     RandomPolicyConfig,
 )
-from lrognav.stages import FrontierSettings, RandomGoalSettings
+from lrognav.stages import FrontierSettings, GoalDecision, RandomGoalSettings
 
 
 class MapPolicyStage:
@@ -54,10 +55,8 @@ class MapPolicyStage:
 
 
 def build_frontier(settings: FrontierSettings) -> MapPolicyStage:
-    policy = FrontierPolicy(
-        FrontierPolicyConfig(replan_every_steps=settings.replan_every_steps, seed=settings.seed)
-    )
-    return MapPolicyStage(policy, settings.seed)
+    knobs = {f.name: getattr(settings, f.name) for f in dataclasses.fields(settings)}
+    return MapPolicyStage(FrontierPolicy(FrontierPolicyConfig(**knobs)), settings.seed)
 
 
 def build_random(settings: RandomGoalSettings) -> MapPolicyStage:
