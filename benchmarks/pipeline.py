@@ -28,14 +28,10 @@ import numpy as np
 
 
 def in_process(jobs, cfg) -> dict:  # noqa: ANN001
-    from lrognav.agent import (
-        AgentConfig,
-        MappingStage,
-        ObjectNavAgent,
-        goal_message,
-        mapper_config_for_frame,
-    )
+    from lrognav.agent import AgentConfig, ObjectNavAgent
     from lrognav.evaluation import job_episodes
+    from lrognav.mapping.stage import MappingStage, mapper_config_for_frame
+    from lrognav.planning.stage import goal_message
     from lrognav.world.simulator import Simulator, SimulatorConfig
 
     t = {k: [] for k in ("sim", "perception", "map", "goal", "plan", "agent")}

@@ -10,17 +10,12 @@ import pytest
 
 from lrognav import codec
 from lrognav import messages as m
-from lrognav.agent import (
-    AgentConfig,
-    MapSnapshot,
-    ObjectNavAgent,
-    dequantize_map,
-    goal_mask_for,
-    mapper_config_for,
-    quantize_map,
-)
+from lrognav.agent import AgentConfig, ObjectNavAgent
 from lrognav.categories import GIBSON_ROOMS, ONLINE_CATEGORY_OFFSET, goal_index
 from lrognav.lockstep import JoinEvent, SeqJoiner
+from lrognav.mapping.snapshot import MapSnapshot, dequantize_map, quantize_map
+from lrognav.mapping.stage import mapper_config_for
+from lrognav.planning.stage import goal_mask_for
 from lrognav.stages import Frame
 
 
@@ -129,7 +124,7 @@ def test_agent_refuses_to_act_before_reset_and_unknown_targets():
 def test_the_incremental_wire_map_equals_quantising_the_whole_map():
     import math as _math
 
-    from lrognav.agent import MappingStage
+    from lrognav.mapping.stage import MappingStage
     from lrognav.world.episodes import sample_episodes
     from lrognav.world.procedural import generate_house
     from lrognav.world.simulator import Simulator, SimulatorConfig

@@ -24,9 +24,11 @@ import numpy as np
 
 from lrognav import messages as m
 from lrognav import stages
-from lrognav.agent import MapSnapshot, goal_message
+from lrognav.lockstep import SideInputJoiner
 from lrognav.mapping.delta import Applied, MapReceiver
+from lrognav.mapping.snapshot import MapSnapshot
 from lrognav.planning import DecisionOutcome
+from lrognav.planning.stage import goal_message
 from lrognav.stages import StageKind
 from lrognav.topics import topic
 from lrognav.transport.map_feed import KeyframeFetcher
@@ -80,7 +82,6 @@ class GoalPredictorService:
         self.cfg = cfg
         self.svc = svc
         self.policy = stages.build(StageKind.GOAL, cfg.method, cfg)
-        self.room_belief: m.RoomBelief | None = None
         self.target: str | None = None
         self.task_stamp_ns: int | None = None  # = the stamp of its episode's frame 0
         self.policy_episode: int | None = None  # the task stamp the policy was last reset for
@@ -91,8 +92,7 @@ class GoalPredictorService:
         entry = stages.backend(StageKind.GOAL, cfg.method)
         # Lock-step with a room-reading method: a map waits for the belief of its own frame.
         self.join_rooms = cfg.lockstep and "perception/room" in entry.inputs
-        self.beliefs: dict[tuple[int, int], m.RoomBelief] = {}  # by frame, the newest few
-        self.waiting: tuple[MapMessage, float] | None = None  # a map, since when
+        self.rooms = SideInputJoiner(self.join_rooms, cfg.room_wait_s)
         self.warned_no_room = False
         self.pub_goal = svc.publisher(topic("goal/long_term"))
         self.pub_potentials = svc.publisher(topic("goal/potentials"))
@@ -113,22 +113,15 @@ class GoalPredictorService:
             svc.subscribe(topic("perception/room"), self.on_room, latest=True)
 
     def on_room(self, msg: m.RoomBelief) -> None:
-        self.room_belief = msg  # the latest belief
-        if not self.join_rooms:
-            return
-        frame = (msg.seq, msg.stamp_ns)
-        self.beliefs[frame] = msg
-        while len(self.beliefs) > 8:
-            del self.beliefs[min(self.beliefs, key=lambda f: f[1])]
-        if self.waiting is not None and _frame_of(self.waiting[0]) == frame:
-            waiting, self.waiting = self.waiting[0], None
+        waiting = self.rooms.add(msg)
+        if waiting is not None:
             self.on_map(waiting)
 
     def check_waiting(self) -> None:
         """A map whose belief did not come within ``room_wait_s``: decide with the latest."""
-        if self.waiting is None or time.monotonic() - self.waiting[1] < self.cfg.room_wait_s:
+        waiting = self.rooms.expired()
+        if waiting is None:
             return
-        waiting, self.waiting = self.waiting[0], None
         if not self.warned_no_room:
             self.svc.log.warning(
                 "no room belief for frame %d within %.1f s (is room_clip running?): "
@@ -168,15 +161,9 @@ class GoalPredictorService:
             return
         if self.last_frame is not None and msg.seq > 0 and msg.stamp_ns < self.last_frame[1]:
             return  # a late copy of an older frame
-        room_belief = self.room_belief
-        if self.join_rooms:
-            belief = self.beliefs.get(frame)
-            if belief is not None:
-                room_belief = belief
-            elif wait_for_room:
-                if self.waiting is None or _frame_of(self.waiting[0]) != frame:
-                    self.waiting = (msg, time.monotonic())  # a newer map replaces an older one
-                return
+        ready, room_belief = self.rooms.side_input(msg, wait=wait_for_room)
+        if not ready:
+            return  # it waits for the belief of its own frame
         if isinstance(msg, m.SemanticMapDelta) and not self.maps.holds(msg):
             return  # it waited, and a newer map has been applied since (that one is decided)
         # A new episode starts at frame 0; a (re)started process joins one in its middle, so the
@@ -227,10 +214,6 @@ class GoalPredictorService:
                 origin_y_m=msg.origin_y_m,
             )
         )
-
-
-def _frame_of(msg: m.Message) -> tuple[int, int]:
-    return (msg.seq, msg.stamp_ns)
 
 
 def main(argv: list[str] | None = None) -> int:

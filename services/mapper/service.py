@@ -21,10 +21,11 @@ from dataclasses import dataclass, field
 
 from lrognav import codec
 from lrognav import messages as m
-from lrognav.agent import MappingStage, MapSnapshot, mapper_config_for_frame
-from lrognav.lockstep import JoinEvent, SeqJoiner
+from lrognav.lockstep import FreeRunningJoiner, JoinEvent, SeqJoiner
 from lrognav.mapping.delta import DEFAULT_KEYFRAME_EVERY, KEYFRAME_CODECS, MapDeltaEncoder
 from lrognav.mapping.mapper import HEIGHT_BAND_DEFAULT, HEIGHT_BANDS_M
+from lrognav.mapping.snapshot import MapSnapshot
+from lrognav.mapping.stage import MappingStage, mapper_config_for_frame
 from lrognav.stages import Frame
 from lrognav.topics import MAP_KEYFRAME, query_key, topic
 from lrognav.transport.service import Service, service_main
@@ -64,14 +65,9 @@ class MapperService:
         self.svc = svc
         self.stage: MappingStage | None = None
         self.last: tuple[MapSnapshot, int] | None = None  # the last map and its frame's stamp
-        self.latest_labels: m.SemanticFrame | None = None
-        # Free-running state: the frame waiting for its labels, the episode's first capture.
-        self.waiting: m.RgbdFrame | None = None
-        self.last_seq: int | None = None
-        self.episode_start_ns = 0
-        self.episode_mapped = False
         parts = {"rgbd": topic("sensor/rgbd"), "labels": topic("perception/semantic")}
         self.joiner = SeqJoiner(tuple(parts), on_drop=lambda name: svc.note_dropped(parts[name]))
+        self.free = FreeRunningJoiner(self._map, fits=_labels_fit)
         self.encoder = MapDeltaEncoder(cfg.keyframe_every)
         self.last_delta: m.SemanticMapDelta | None = None
         self.pub = svc.publisher(topic("map/semantic"))
@@ -83,40 +79,14 @@ class MapperService:
     def on_frame(self, msg: m.RgbdFrame) -> None:
         if self.cfg.lockstep:
             self._joined(self.joiner.add("rgbd", msg))
-            return
-        if self.waiting is not None:  # its own labels did not come before this frame
-            waiting, self.waiting = self.waiting, None
-            self._map_free(waiting, self.latest_labels)
-        if msg.seq == 0 or (self.last_seq is not None and msg.seq < self.last_seq):
-            self.episode_start_ns = msg.stamp_ns
-            self.episode_mapped = False
-        self.last_seq = msg.seq
-        labels = self.latest_labels
-        if labels is not None and (labels.seq, labels.stamp_ns) == (msg.seq, msg.stamp_ns):
-            self._map_free(msg, labels)  # its labels overtook it (a large frame travels slower)
         else:
-            self.waiting = msg
+            self.free.add_frame(msg)
 
     def on_labels(self, msg: m.SemanticFrame) -> None:
         if self.cfg.lockstep:
             self._joined(self.joiner.add("labels", msg))
-            return
-        self.latest_labels = msg
-        w = self.waiting
-        if w is not None and (w.seq, w.stamp_ns) == (msg.seq, msg.stamp_ns):
-            self.waiting = None
-            self._map_free(w, msg)
-
-    def _map_free(self, frame: m.RgbdFrame, labels: m.SemanticFrame | None) -> None:
-        if (
-            labels is None
-            or labels.stamp_ns < self.episode_start_ns  # another episode's view
-            or labels.labels.shape != frame.depth_m.shape
-        ):
-            return
-        event = JoinEvent.NEW if self.episode_mapped else JoinEvent.NEW_EPISODE
-        self.episode_mapped = True
-        self._map(event, frame, labels)
+        else:
+            self.free.add_side(msg)
 
     def _joined(self, joined) -> None:
         if joined is not None:
@@ -162,6 +132,10 @@ class MapperService:
         if keyframe is None:
             raise LookupError("no map yet")
         return codec.encode(keyframe, KEYFRAME_CODECS), codec.encoding_of(m.SemanticMapDelta)
+
+
+def _labels_fit(frame: m.RgbdFrame, labels: m.SemanticFrame) -> bool:
+    return labels.labels.shape == frame.depth_m.shape
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -8,10 +8,11 @@ discrete action for that frame, same seq) or, in velocity mode, ``cmd/vel`` for 
 Planning ahead: when a frame's map comes before its goal (always, in lock-step: the goal
 predictor decides on that map), the planner plans it at once with the previous frame's goal,
 on the second core while the goal predictor decides. A goal that asks for the same plan
-(:func:`lrognav.agent.plan_key`: FBE keeps its frontier for several steps, a found target stays
+(:func:`lrognav.planning.stage.plan_key`: FBE keeps its frontier for several steps, a found target stays
 the goal) is answered with that step at once; any other goal undoes the guess (planner state
 restored) and plans from scratch, so every action is the one planning after the goal would
-give (``tests/services/test_equivalence*.py``).
+give (``tests/services/test_equivalence*.py``); :class:`lrognav.planning.stage.PlanAhead` keeps
+the guess.
 """
 
 from __future__ import annotations
@@ -22,10 +23,11 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 from lrognav import messages as m
-from lrognav.agent import MapSnapshot, PlanningStage, goal_channels, plan_key
 from lrognav.lockstep import JoinEvent, SeqJoiner
 from lrognav.mapping.delta import Applied, MapReceiver
-from lrognav.planning import PlanStep, VelocityConfig, VelocityController
+from lrognav.mapping.snapshot import MapSnapshot
+from lrognav.planning import VelocityConfig, VelocityController
+from lrognav.planning.stage import Guess, PlanAhead, PlanningStage, goal_channels
 from lrognav.topics import topic
 from lrognav.transport.map_feed import KeyframeFetcher
 from lrognav.transport.service import Service, service_main
@@ -34,17 +36,6 @@ MapMessage = m.SemanticMap | m.SemanticMapDelta
 # Deltas received and not yet applied (a map waits for its goal); beyond this many the oldest
 # go, and the gap they leave is filled from the mapper's keyframe.
 DELTA_BUFFER = 64
-
-
-@dataclass
-class _Guess:
-    """A frame planned ahead with the previous frame's goal, and the state to undo it."""
-
-    frame: tuple[int, int]
-    key: tuple
-    step: PlanStep
-    before: tuple  # PlanningStage.checkpoint() before the guess
-    snapshot: MapSnapshot
 
 
 @dataclass(frozen=True)
@@ -72,6 +63,7 @@ class PlannerService:
         self.cfg = cfg
         self.svc = svc
         self.stage = PlanningStage()
+        self.ahead = PlanAhead(self.stage, reset_motion=cfg.command_mode == "velocity")
         self.velocity = VelocityController(
             VelocityConfig(
                 max_linear_mps=cfg.max_linear_mps, max_angular_radps=cfg.max_angular_radps
@@ -86,10 +78,6 @@ class PlannerService:
         self.deltas: collections.deque[m.SemanticMapDelta] = collections.deque()
         self.last_action: m.ActionCommand | None = None
         self.last_command_s: float | None = None
-        # The last frame planned (seq, stamp), its map and goal: the guess for the next frame.
-        self.last_planned: tuple[tuple[int, int], int, m.LongTermGoal] | None = None
-        self.guess: _Guess | None = None
-        self.guesses = {"hit": 0, "miss": 0}
         self.pub_action = svc.publisher(topic("cmd/action"))
         self.pub_vel = svc.publisher(topic("cmd/vel"))
         if cfg.map_input == "delta":
@@ -110,32 +98,25 @@ class PlannerService:
         else:
             self._plan_ahead(msg)
 
+    @property
+    def guess(self) -> Guess | None:
+        """The frame planned ahead and not yet answered by its goal, if any."""
+        return self.ahead.guess
+
+    @property
+    def guesses(self) -> dict[str, int]:
+        """How many guesses the goal confirmed (``hit``) and undid (``miss``)."""
+        return self.ahead.guesses
+
     def _plan_ahead(self, msg: m.SemanticMapDelta) -> None:
         """Plan ``msg``'s frame with the last goal while its own goal is being decided."""
-        last = self.last_planned
         frame = (msg.seq, msg.stamp_ns)
-        if (
-            last is None
-            or self.guess is not None
-            or msg.seq != last[0][0] + 1  # only the next frame of the same map (episode)
-            or msg.stamp_ns <= last[0][1]
-            or msg.map_stamp_ns != last[1]
-            or self.joiner.open_frames() != [frame]  # an older frame still waits for its goal
-        ):
-            return
-        snapshot = self._snapshot(msg, last[2].target)
-        if snapshot is None:
-            return
-        before = self.stage.checkpoint()
-        if self.cfg.command_mode == "velocity":
-            self.stage.reset_motion()  # as _joined does
-        try:
-            step = self.stage.run(snapshot, last[2])
-        except ValueError:
-            # The old goal does not fit this map (the real goal is planned when it comes).
-            self.stage.restore(before)
-            return
-        self.guess = _Guess(frame, plan_key(last[2]), step, before, snapshot)
+        goal = self.ahead.goal_ahead(frame, msg.map_stamp_ns)
+        if goal is None or self.joiner.open_frames() != [frame]:
+            return  # nothing to guess with, or an older frame still waits for its goal
+        snapshot = self._snapshot(msg, goal.target)
+        if snapshot is not None:
+            self.ahead.plan_ahead(frame, snapshot, goal)
 
     def _snapshot(self, msg: MapMessage, target: str) -> MapSnapshot | None:
         """The map of ``msg``'s frame: every buffered delta up to it applied in order."""
@@ -158,31 +139,22 @@ class PlannerService:
             return
         map_msg: MapMessage = parts["map"]
         goal: m.LongTermGoal = parts["goal"]
-        guess, self.guess = self.guess, None
-        frame = (map_msg.seq, map_msg.stamp_ns)
-        if guess is not None and (guess.frame != frame or plan_key(goal) != guess.key):
-            self.stage.restore(guess.before)  # a wrong guess: as if it never ran
-            self.guesses["miss"] += 1
-            guess = None
-        if event == JoinEvent.NEW_EPISODE:
-            self.stage.reset()
+        new_episode = event == JoinEvent.NEW_EPISODE
+        if new_episode:
             self.velocity.reset()
-        if guess is not None:
-            self.guesses["hit"] += 1
-            snapshot, step = guess.snapshot, guess.step
-        else:
-            snapshot = self._snapshot(map_msg, goal.target)
-            if snapshot is None:
-                self.svc.note_dropped(self.map_topic)
-                return
-            if self.cfg.command_mode == "velocity":
-                # SemExp's collision rule reads a forward step that moved under 0.2 m as a bump;
-                # a base under velocity control moves a few cm per frame, which that rule would
-                # take for a wall ahead on every frame. A real base has bumpers.
-                self.stage.reset_motion()
-            step = self.stage.run(snapshot, goal)
-        if isinstance(map_msg, m.SemanticMapDelta):
-            self.last_planned = (frame, map_msg.map_stamp_ns, goal)
+        # Only a map built from deltas lets the next frame be planned ahead (see on_delta).
+        delta = isinstance(map_msg, m.SemanticMapDelta)
+        planned = self.ahead.plan(
+            (map_msg.seq, map_msg.stamp_ns),
+            goal,
+            lambda: self._snapshot(map_msg, goal.target),
+            new_episode=new_episode,
+            map_stamp_ns=map_msg.map_stamp_ns if delta else None,
+        )
+        if planned is None:
+            self.svc.note_dropped(self.map_topic)
+            return
+        snapshot, step = planned
         if self.cfg.command_mode == "discrete":
             self.last_action = m.ActionCommand(
                 stamp_ns=map_msg.stamp_ns, seq=map_msg.seq, action=step.action

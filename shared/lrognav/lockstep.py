@@ -1,4 +1,4 @@
-"""Pairing messages of one frame across topics, for lock-step services.
+"""Pairing messages of one frame across topics: lock-step, free-running, and side inputs.
 
 Consumes messages from several topics, each carrying the ``seq`` and ``stamp_ns`` of the frame
 it came from (derived messages copy both from their frame); produces, once per frame, one
@@ -12,10 +12,17 @@ Nothing vanishes uncounted: a part whose frame never completes (evicted beyond `
 frames, when a burst outruns the service or a frame's other part was dropped upstream) and a
 late copy of an older frame are reported to ``on_drop(name)``, which the services turn into the
 ``dropped`` counter of that part's topic.
+
+Free-running (a real robot), :class:`FreeRunningJoiner` pairs a frame with its own side message
+(the mapper: depth with its labels) while they come together, and with the newest of its episode
+when the next frame comes first. :class:`SideInputJoiner` gives each main message (a map) the
+side input of its own frame (a room belief) in lock-step, waiting for it a bounded time, and the
+latest one otherwise. No Zenoh here: the services feed these and publish what they give back.
 """
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from enum import StrEnum
@@ -72,3 +79,117 @@ class SeqJoiner:
             event = JoinEvent.NEW
         self.last = frame
         return event, parts
+
+
+def _frame(message: Any) -> tuple[int, int]:
+    return (message.seq, message.stamp_ns)
+
+
+@dataclass
+class FreeRunningJoiner:
+    """Free-running pairing of frames with side messages (the mapper's depth and labels).
+
+    A frame is paired with its own side message (whichever of the two comes first waits for the
+    other) unless the next frame comes before it; then it is paired with the newest side message
+    of its episode, whatever frame that came from. A new episode shows as frame 0 or as a frame
+    number going back; side messages captured before its first frame are never used in it, nor
+    any that ``fits(frame, side)`` refuses. Each pair goes to ``on_pair(event, frame, side)``,
+    with :attr:`JoinEvent.NEW_EPISODE` for the first pair of an episode.
+    """
+
+    on_pair: Callable[[JoinEvent, Any, Any], None]
+    fits: Callable[[Any, Any], bool] = lambda _frame, _side: True
+    latest: Any = None  # the newest side message
+    waiting: Any = None  # the frame waiting for its side message
+    last_seq: int | None = None
+    episode_start_ns: int = 0  # the capture stamp of the episode's first frame
+    episode_paired: bool = False
+
+    def add_frame(self, msg: Any) -> None:
+        if self.waiting is not None:  # its own side message did not come before this frame
+            waiting, self.waiting = self.waiting, None
+            self._pair(waiting, self.latest)
+        if msg.seq == 0 or (self.last_seq is not None and msg.seq < self.last_seq):
+            self.episode_start_ns = msg.stamp_ns
+            self.episode_paired = False
+        self.last_seq = msg.seq
+        side = self.latest
+        if side is not None and _frame(side) == _frame(msg):
+            self._pair(msg, side)  # its side message overtook it (a large frame travels slower)
+        else:
+            self.waiting = msg
+
+    def add_side(self, msg: Any) -> None:
+        self.latest = msg
+        w = self.waiting
+        if w is not None and _frame(w) == _frame(msg):
+            self.waiting = None
+            self._pair(w, msg)
+
+    def _pair(self, frame: Any, side: Any) -> None:
+        if (
+            side is None
+            or side.stamp_ns < self.episode_start_ns  # another episode's view
+            or not self.fits(frame, side)
+        ):
+            return
+        event = JoinEvent.NEW if self.episode_paired else JoinEvent.NEW_EPISODE
+        self.episode_paired = True
+        self.on_pair(event, frame, side)
+
+
+@dataclass
+class SideInputJoiner:
+    """The side input (a room belief) each main message (a map) is decided with.
+
+    ``join`` (lock-step): the side input of the main message's own frame, matched by (seq,
+    stamp); a main message whose side input has not come waits for it, at most ``wait_s`` (a
+    newer main message replaces a waiting older one). Otherwise, and for a main message whose
+    wait ran out, the latest side input (None before the first). The newest ``window`` side
+    inputs are kept by frame.
+    """
+
+    join: bool
+    wait_s: float
+    window: int = 8
+    clock: Callable[[], float] = time.monotonic
+    latest: Any = None
+    by_frame: dict[tuple[int, int], Any] = field(default_factory=dict)
+    waiting: tuple[Any, float] | None = None  # a main message, since when
+
+    def add(self, side: Any) -> Any:
+        """Take a side input; returns the waiting main message it releases, if any."""
+        self.latest = side
+        if not self.join:
+            return None
+        frame = _frame(side)
+        self.by_frame[frame] = side
+        while len(self.by_frame) > self.window:
+            del self.by_frame[min(self.by_frame, key=lambda f: f[1])]
+        if self.waiting is not None and _frame(self.waiting[0]) == frame:
+            waiting, self.waiting = self.waiting[0], None
+            return waiting
+        return None
+
+    def side_input(self, msg: Any, *, wait: bool = True) -> tuple[bool, Any]:
+        """(ready, side input) for main message ``msg``; not ready: ``msg`` now waits for its
+        own (:meth:`add` or :meth:`expired` hands it back)."""
+        if not self.join:
+            return True, self.latest
+        frame = _frame(msg)
+        side = self.by_frame.get(frame)
+        if side is not None:
+            return True, side
+        if wait:
+            if self.waiting is None or _frame(self.waiting[0]) != frame:
+                self.waiting = (msg, self.clock())  # a newer main message replaces an older one
+            return False, None
+        return True, self.latest
+
+    def expired(self) -> Any:
+        """The waiting main message, once it has waited ``wait_s`` (decide it with the latest
+        side input: :meth:`side_input` with ``wait=False``); else None."""
+        if self.waiting is None or self.clock() - self.waiting[1] < self.wait_s:
+            return None
+        waiting, self.waiting = self.waiting[0], None
+        return waiting

@@ -11,8 +11,8 @@ import pytest
 
 from lrognav import codec
 from lrognav import messages as m
-from lrognav.agent import MappingStage, mapper_config_for
 from lrognav.mapping.delta import Applied, MapDeltaEncoder, MapReceiver
+from lrognav.mapping.stage import MappingStage, mapper_config_for
 from lrognav.world.episodes import sample_episodes
 from lrognav.world.procedural import generate_house
 from lrognav.world.simulator import Simulator, SimulatorConfig

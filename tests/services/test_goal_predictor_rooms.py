@@ -11,7 +11,7 @@ import numpy as np
 
 from lrognav import messages as m
 from lrognav import stages
-from lrognav.agent import MapSnapshot
+from lrognav.mapping.snapshot import MapSnapshot
 from lrognav.perception.rooms import belief_message
 from lrognav.stages import StageKind
 from lrognav.topics import topic

@@ -7,8 +7,8 @@ import threading
 import numpy as np
 
 from lrognav import messages as m
-from lrognav.agent import MapSnapshot
 from lrognav.categories import ONLINE_EXPLORED, ONLINE_OBSTACLE
+from lrognav.mapping.snapshot import MapSnapshot
 from lrognav.topics import topic
 from lrognav.transport.bus import Bus
 from lrognav.transport.service import Service

@@ -7,7 +7,8 @@ from __future__ import annotations
 import threading
 
 from lrognav import messages as m
-from lrognav.agent import MapSnapshot, PlanningStage
+from lrognav.mapping.snapshot import MapSnapshot
+from lrognav.planning.stage import PlanningStage
 from lrognav.topics import topic
 from lrognav.transport.bus import Bus
 from lrognav.transport.service import Service

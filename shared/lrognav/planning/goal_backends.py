@@ -9,7 +9,7 @@ and says which map channels they read, so a service dequantises only those.
 from __future__ import annotations
 
 from lrognav import messages as m
-from lrognav.categories import ONLINE_CATEGORY_OFFSET, ONLINE_EXPLORED, ONLINE_OBSTACLE, goal_index
+from lrognav.categories import goal_index
 from lrognav.mapping.snapshot import MapSnapshot
 from lrognav.planning.policies import (
     FrontierPolicy,
@@ -19,6 +19,7 @@ from lrognav.planning.policies import (
     RandomPolicy,
     RandomPolicyConfig,
 )
+from lrognav.planning.stage import goal_channels
 from lrognav.stages import FrontierSettings, RandomGoalSettings
 
 
@@ -36,7 +37,7 @@ class MapPolicyStage:
 
     def map_channels(self, target: str) -> tuple[int, ...]:
         """Obstacle, explored and the target's channel: all these policies read."""
-        return (ONLINE_OBSTACLE, ONLINE_EXPLORED, ONLINE_CATEGORY_OFFSET + goal_index(target))
+        return goal_channels(target)
 
     def select(
         self, snapshot: MapSnapshot, target: str, room_belief: m.RoomBelief | None = None
