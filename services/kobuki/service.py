@@ -16,14 +16,13 @@ from __future__ import annotations
 import contextlib
 import logging
 import math
-import sys
 import threading
 import time
 from dataclasses import dataclass, field
 from typing import Literal
 
 from lrognav import messages as m
-from lrognav.config import BusConfig, load_config
+from lrognav.config import BusConfig
 from lrognav.kobuki import (
     BridgeConfig,
     BridgeOutput,
@@ -39,8 +38,7 @@ from lrognav.kobuki.owner import OwnerConfig, SerialOwner
 from lrognav.kobuki.protocol import BumperFlag, ChargerState, CliffFlag, WheelDropFlag
 from lrognav.kobuki.virtual import VirtualKobuki, VirtualKobukiConfig
 from lrognav.topics import topic
-from lrognav.transport.bus import BusError
-from lrognav.transport.service import Service, configure_logging
+from lrognav.transport.service import Service, service_main
 
 VIRTUAL = "virtual"
 ODOMETRY_WAIT_S = 3.0
@@ -227,10 +225,4 @@ def run(cfg: KobukiConfig, bus_cfg: BusConfig, *, signals: bool = True) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    configure_logging()
-    try:
-        cfg, bus_cfg = load_config(KobukiConfig, "kobuki", sys.argv[1:] if argv is None else argv)
-        return run(cfg, bus_cfg)
-    except (BusError, ValueError) as exc:
-        print(f"kobuki: {exc}", file=sys.stderr)
-        return 1
+    return service_main("kobuki", KobukiConfig, argv=argv, run=run)

@@ -396,26 +396,35 @@ class Service:
 def service_main(
     name: str,
     config_cls: type,
-    build: Callable[[Any, Service], Any],
+    build: Callable[[Any, Service], Any] | None = None,
     argv: list[str] | None = None,
+    *,
+    run: Callable[[Any, BusConfig], int] | None = None,
+    errors: tuple[type[BaseException], ...] = (),
 ) -> int:
-    """The whole life of a simple service process: config from env and flags, the bus, the
-    handlers ``build(cfg, svc)`` declares, the spin loop until SIGTERM/SIGINT; one line and
-    status 1 for a bad config or an unreachable router."""
+    """The whole life of a service process: config from env and flags, then either the bus, the
+    handlers ``build(cfg, svc)`` declares and the spin loop until SIGTERM/SIGINT (status 0), or,
+    for a service that owns its loop, ``run(cfg, bus_cfg)`` (its status). A bad config, an
+    unreachable router or one of ``errors`` (what else the service reports as a setup fault)
+    ends it with one line ``<name>: <error>`` on stderr and status 1."""
     import sys
 
     from lrognav.config import load_config
     from lrognav.transport.bus import BusError
 
+    if (build is None) == (run is None):
+        raise TypeError("service_main takes one of build and run")
     configure_logging()
     try:
         cfg, bus_cfg = load_config(config_cls, name, sys.argv[1:] if argv is None else argv)
+        if run is not None:
+            return run(cfg, bus_cfg)
         with Service(name, bus_cfg, cfg) as svc:
             svc.install_signal_handlers()
             build(cfg, svc)
             svc.spin()
         return 0
-    except (BusError, ValueError) as exc:
+    except (BusError, ValueError, *errors) as exc:
         print(f"{name}: {exc}", file=sys.stderr)
         return 1
 
