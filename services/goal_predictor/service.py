@@ -22,8 +22,8 @@ from typing import Literal
 
 import numpy as np
 
+from lrognav import DEFAULT_GOAL_METHOD, stages
 from lrognav import messages as m
-from lrognav import stages
 from lrognav.lockstep import SideInputJoiner
 from lrognav.mapping.delta import Applied, MapReceiver
 from lrognav.mapping.snapshot import MapSnapshot
@@ -44,7 +44,7 @@ class _GoalPredictorBase:
     """Choose the long-term goal."""
 
     method: str = field(
-        default="fbe",
+        default=DEFAULT_GOAL_METHOD,
         metadata={"help": "goal policy: " + ", ".join(stages.backend_names(StageKind.GOAL))},
     )
     seed: int = field(default=0, metadata={"help": "policy seed"})

@@ -22,9 +22,15 @@ def models_dir():  # noqa: ANN201 - pathlib.Path, imported here to keep `import 
 # model is, on the same 200 development-floor episodes (lrognav-tiny.md, 2026-12-18).
 SHIPPED_LROGNAV_BEATS_FBE = True
 
+# The goal backend of every default in code: AgentConfig, EvalConfig, the goal predictor service's
+# `method` and `lrognav eval --method` (frontier exploration, the baseline). What a user gets
+# without asking (`lrognav demo`) is default_goal_method(); docker-compose names `lrognav` itself.
+DEFAULT_GOAL_METHOD = "fbe"
+
 
 def default_goal_method() -> str:
     """The goal backend a user gets without asking: ``lrognav`` when its trained model is
-    installed and measured better than FBE (:data:`SHIPPED_LROGNAV_BEATS_FBE`), else ``fbe``."""
+    installed and measured better than FBE (:data:`SHIPPED_LROGNAV_BEATS_FBE`), else ``fbe``
+    (:data:`DEFAULT_GOAL_METHOD`)."""
     installed = (models_dir() / "lrognav-tiny.onnx").is_file()
-    return "lrognav" if installed and SHIPPED_LROGNAV_BEATS_FBE else "fbe"
+    return "lrognav" if installed and SHIPPED_LROGNAV_BEATS_FBE else DEFAULT_GOAL_METHOD

@@ -27,8 +27,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any
 
+from lrognav import DEFAULT_GOAL_METHOD, stages
 from lrognav import messages as m
-from lrognav import stages
 from lrognav.categories import GOAL_CATEGORIES
 from lrognav.mapping.mapper import HEIGHT_BAND_DEFAULT
 from lrognav.mapping.snapshot import MapSnapshot
@@ -53,7 +53,7 @@ class AgentConfig:
     (:mod:`lrognav.stages`); ``seed`` fills each one's ``seed`` unless given there.
     """
 
-    method: str = "fbe"
+    method: str = DEFAULT_GOAL_METHOD
     segmenter: str = "gt"
     rooms: str = "gt"  # the room classifier, run only for a method that reads room beliefs
     seed: int = 0

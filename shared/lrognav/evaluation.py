@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from lrognav import DEFAULT_GOAL_METHOD
 from lrognav.categories import GOAL_CATEGORIES
 from lrognav.mapping.mapper import HEIGHT_BAND_DEFAULT
 from lrognav.world.appearance import DEFAULT_APPEARANCE, check_appearance
@@ -49,7 +50,7 @@ class EvalConfig:
     """``method``: a goal backend, ``perception``: a segmenter backend (:mod:`lrognav.stages`);
     ``data_dir``: the research-data root for ``gibson:`` houses named without a maps file."""
 
-    method: str = "fbe"
+    method: str = DEFAULT_GOAL_METHOD
     perception: str = "gt"
     seed: int = 0
     width: int = 160

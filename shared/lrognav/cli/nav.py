@@ -6,7 +6,7 @@ import argparse
 import os
 from pathlib import Path
 
-from lrognav import default_goal_method, stages
+from lrognav import DEFAULT_GOAL_METHOD, default_goal_method, stages
 from lrognav.cli import CliError, frame_size, key_values
 from lrognav.config import DEFAULT_ROUTER_ENDPOINT
 from lrognav.mapping.mapper import HEIGHT_BANDS_M
@@ -18,7 +18,9 @@ def _backend_help(kind: StageKind) -> str:
     return "; ".join(f"{b.name}: {b.help}" for b in stages.backends(kind))
 
 
-def add_backend_arguments(p: argparse.ArgumentParser, default_method: str = "fbe") -> None:
+def add_backend_arguments(
+    p: argparse.ArgumentParser, default_method: str = DEFAULT_GOAL_METHOD
+) -> None:
     """``--method`` (goal backend) and ``--perception`` (segmenter backend), from the table."""
     p.add_argument(
         "--method",
