@@ -192,3 +192,22 @@ def test_a_method_that_reads_rooms_gets_the_gt_rooms_belief_of_each_frame(tmp_pa
         else:
             assert belief.rooms == ()
     assert seen[-1] is given
+
+
+def test_services_do_not_import_the_in_process_agent():
+    import ast
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1] / "services"
+    offenders = []
+    for path in sorted(root.rglob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ImportFrom):
+                names = [node.module or ""] + [f"{node.module}.{a.name}" for a in node.names]
+            elif isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            else:
+                continue
+            if any(n == "lrognav.agent" or n.startswith("lrognav.agent.") for n in names):
+                offenders.append(str(path.relative_to(root)))
+    assert offenders == []
