@@ -10,17 +10,12 @@ import pytest
 
 from lrognav import codec
 from lrognav import messages as m
-from lrognav.agent import (
-    AgentConfig,
-    MapSnapshot,
-    ObjectNavAgent,
-    dequantize_map,
-    goal_mask_for,
-    mapper_config_for,
-    quantize_map,
-)
+from lrognav.agent import AgentConfig, ObjectNavAgent
 from lrognav.categories import GIBSON_ROOMS, ONLINE_CATEGORY_OFFSET, goal_index
 from lrognav.lockstep import JoinEvent, SeqJoiner
+from lrognav.mapping.snapshot import MapSnapshot, dequantize_map, quantize_map
+from lrognav.mapping.stage import mapper_config_for
+from lrognav.planning.stage import goal_mask_for
 from lrognav.stages import Frame
 
 
@@ -129,7 +124,7 @@ def test_agent_refuses_to_act_before_reset_and_unknown_targets():
 def test_the_incremental_wire_map_equals_quantising_the_whole_map():
     import math as _math
 
-    from lrognav.agent import MappingStage
+    from lrognav.mapping.stage import MappingStage
     from lrognav.world.episodes import sample_episodes
     from lrognav.world.procedural import generate_house
     from lrognav.world.simulator import Simulator, SimulatorConfig
@@ -197,3 +192,22 @@ def test_a_method_that_reads_rooms_gets_the_gt_rooms_belief_of_each_frame(tmp_pa
         else:
             assert belief.rooms == ()
     assert seen[-1] is given
+
+
+def test_services_do_not_import_the_in_process_agent():
+    import ast
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1] / "services"
+    offenders = []
+    for path in sorted(root.rglob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ImportFrom):
+                names = [node.module or ""] + [f"{node.module}.{a.name}" for a in node.names]
+            elif isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            else:
+                continue
+            if any(n == "lrognav.agent" or n.startswith("lrognav.agent.") for n in names):
+                offenders.append(str(path.relative_to(root)))
+    assert offenders == []

@@ -11,8 +11,8 @@ import numpy as np
 
 from lrognav import messages as m
 from lrognav import stages
-from lrognav.agent import MapSnapshot
 from lrognav.inference.rooms import belief_message
+from lrognav.mapping.snapshot import MapSnapshot
 from lrognav.stages import StageKind
 from lrognav.topics import topic
 from lrognav.transport.bus import Bus

@@ -7,7 +7,6 @@ geodesic fields (:mod:`~lrognav.planning.frontiers`, :mod:`~lrognav.planning.geo
 long-term goals (:mod:`~lrognav.planning.policies`). Pure numpy / scikit-fmm / OpenCV.
 """
 
-from lrognav.mapping.snapshot import GridPose  # re-exported for this step; home: the snapshot
 from lrognav.planning.fmm_planner import (
     FieldSource,
     LocalPlanner,
@@ -40,19 +39,15 @@ from lrognav.planning.policies import (
     target_cells,
 )
 from lrognav.planning.velocity import Twist, VelocityConfig, VelocityController, velocity_command
-from lrognav.stages import DecisionOutcome, GoalDecision  # re-exported for this step; home: stages
 
 __all__ = [
-    "DecisionOutcome",
     "DistanceField",
     "FieldSource",
     "FrontierChoice",
     "FrontierClusters",
     "FrontierPolicy",
     "FrontierPolicyConfig",
-    "GoalDecision",
     "MapPolicy",
-    "GridPose",
     "LocalPlanner",
     "MotionOutcome",
     "PlanStatus",
