@@ -38,7 +38,7 @@ def _service_config(kind: StageKind):  # noqa: ANN202
         from services.room_clip.service import RoomClipConfig
 
         return RoomClipConfig
-    pytest.skip(f"no service runs {kind.value} backends yet")
+    raise AssertionError(f"no service runs {kind.value} backends")
 
 
 def _subparser(command: str) -> argparse.ArgumentParser:

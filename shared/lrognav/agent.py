@@ -39,7 +39,7 @@ from lrognav.stages import Frame, GoalDecision, StageKind
 
 ROOM_TOPIC = "perception/room"
 
-__all__ = ["AgentConfig", "ObjectNavAgent", "StepRecord"]
+__all__ = ["AgentConfig", "ObjectNavAgent", "AgentStep"]
 
 
 # ---- the whole agent in one process ---------------------------------------------------------
@@ -75,7 +75,7 @@ class AgentConfig:
 
 
 @dataclass
-class StepRecord:
+class AgentStep:
     action: m.DiscreteAction
     snapshot: MapSnapshot
     decision: GoalDecision
@@ -117,7 +117,7 @@ class ObjectNavAgent:
         self.planning.reset()
         self.mapping = None
 
-    def act(self, frame: Frame, room_belief: m.RoomBelief | None = None) -> StepRecord:
+    def act(self, frame: Frame, room_belief: m.RoomBelief | None = None) -> AgentStep:
         """The action for ``frame``; ``room_belief`` is the latest room estimate, if any (for a
         method that reads rooms and none given: the ``rooms`` backend's belief of this frame)."""
         if self.target is None:
@@ -141,4 +141,4 @@ class ObjectNavAgent:
             getattr(self.policy, "fallback_reason", None),
         )
         plan = self.planning.run(snapshot, goal)
-        return StepRecord(plan.action, snapshot, decision, goal, plan)
+        return AgentStep(plan.action, snapshot, decision, goal, plan)

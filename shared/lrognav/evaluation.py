@@ -25,6 +25,7 @@ import numpy as np
 from lrognav import DEFAULT_GOAL_METHOD
 from lrognav.categories import GOAL_CATEGORIES
 from lrognav.mapping.mapper import HEIGHT_BAND_DEFAULT
+from lrognav.messages import EpisodeOutcome
 from lrognav.world.appearance import DEFAULT_APPEARANCE, check_appearance
 from lrognav.world.metrics import bootstrap_ci
 
@@ -109,13 +110,20 @@ class EpisodeRow:
     steps: int
     path_length_m: float
     start_distance_m: float
-    outcome: str
+    # None only in a distributed row whose final status named no outcome.
+    outcome: EpisodeOutcome | None
     wall_s: float
     actions: list[int] = field(default_factory=list)
     # Steps whose motion was blocked (the body touched geometry); -1 in rows from before.
     collisions: int = -1
     # A learned method that could not run its model explored with FBE; why (None: it ran).
     fallback_reason: str | None = None
+
+    def __post_init__(self) -> None:
+        # Rows read back from episodes.jsonl carry the outcome as its string ("" before it
+        # could be None).
+        if isinstance(self.outcome, str) and not isinstance(self.outcome, EpisodeOutcome):
+            self.outcome = EpisodeOutcome(self.outcome) if self.outcome else None
 
     @property
     def key(self) -> tuple[str, str]:
@@ -284,7 +292,7 @@ class _EpisodeRunner:
             steps=r.steps,
             path_length_m=r.path_length_m,
             start_distance_m=r.start_distance_m,
-            outcome=r.outcome.value,
+            outcome=r.outcome,
             wall_s=time.perf_counter() - t0,
             actions=actions,
             collisions=len(hits),
@@ -309,7 +317,7 @@ def run_job(
 
 def failure_reason(row: EpisodeRow) -> str:
     """Why an episode failed, in a reviewer's words: false stop, stuck, or step limit."""
-    if row.outcome == "stopped_outside":
+    if row.outcome == EpisodeOutcome.STOPPED_OUTSIDE:
         return "false stop"
     if row.collisions >= STUCK_COLLISIONS:
         return f"stuck ({row.collisions} collisions)"

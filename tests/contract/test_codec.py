@@ -61,8 +61,13 @@ def test_raw_arrays_decode_as_read_only_views_without_copying():
     frame = SAMPLES["RgbdFrame/v1"]
     decoded = codec.decode(codec.encode(frame))
     assert not decoded.rgb.flags.writeable
-    assert not decoded.rgb.flags.owndata  # a view of the received bytes
-    assert isinstance(decoded.rgb.base, memoryview | bytes) or decoded.rgb.base is not None
+    assert not decoded.rgb.flags.owndata
+    # A view of the bytes msgpack read out of the payload, not a numpy copy of them: the base
+    # chain ends at a bytes-like buffer, not at an array that owns its data.
+    root = decoded.rgb
+    while isinstance(root, np.ndarray) and root.base is not None:
+        root = root.base
+    assert isinstance(root, bytes | bytearray | memoryview), type(root)
 
 
 @pytest.mark.parametrize(

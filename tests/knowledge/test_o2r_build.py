@@ -19,7 +19,7 @@ import pytest
 from lrognav.categories import GIBSON_OBJECTS, GIBSON_ROOMS, MP3D_ROOMS
 from lrognav.cli import CliError
 from lrognav.cli import o2r as o2r_cli
-from lrognav.knowledge.build import BuildError, build_matrix
+from lrognav.knowledge.build import O2RBuildError, build_matrix
 from lrognav.knowledge.llm import (
     CachedChat,
     ChatClient,
@@ -139,7 +139,7 @@ def test_missing_rooms_are_retried() -> None:
 def test_always_malformed_fails_clearly_after_the_retry_budget() -> None:
     with (
         ScriptedServer(lambda body: (200, completion("I cannot decide."))) as server,
-        pytest.raises(BuildError) as failure,
+        pytest.raises(O2RBuildError) as failure,
     ):
         build_matrix(chat_for(server), "gibson", ChatParams(), max_retries=2)
     assert len(server.requests) == 3

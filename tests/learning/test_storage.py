@@ -12,7 +12,7 @@ from lrognav.cli import main
 from lrognav.knowledge.o2r import load_authors_gibson
 from lrognav.learning.complete import house_maps
 from lrognav.learning.config import DatasetConfig
-from lrognav.learning.dataset import BuildError, build_dataset, expand_house_specs
+from lrognav.learning.dataset import DatasetBuildError, build_dataset, expand_house_specs
 from lrognav.learning.sample import generate_sample
 from lrognav.learning.storage import (
     INDEX_NAME,
@@ -99,7 +99,7 @@ def test_resume_rebuilds_only_missing_shards(built, tmp_path):
     assert (result.n_generated, result.n_resumed) == (3, 7)
     assert shard_bytes(copy) == reference and not stale.exists()
     assert len(DatasetReader(copy)) == 10
-    with pytest.raises(BuildError, match="another plan"):
+    with pytest.raises(DatasetBuildError, match="another plan"):
         build_dataset(copy, HOUSES, 10, seed=4, samples_per_shard=2, progress=False)
 
 
@@ -121,11 +121,11 @@ def test_house_specs():
         "procedural:9",
         "procedural:1",
     ]
-    with pytest.raises(BuildError, match="listed twice"):
+    with pytest.raises(DatasetBuildError, match="listed twice"):
         expand_house_specs(["procedural:1-2", "procedural:2"])
-    with pytest.raises(BuildError, match="procedural:A-B"):
+    with pytest.raises(DatasetBuildError, match="procedural:A-B"):
         expand_house_specs(["kitchen:1"])
-    with pytest.raises(BuildError, match="SemExp maps"):
+    with pytest.raises(DatasetBuildError, match="SemExp maps"):
         expand_house_specs(["gibson-train"])
 
 

@@ -22,6 +22,7 @@ import pytest
 from scipy import ndimage
 
 from lrognav.categories import LABEL_NONE, LABEL_OFFSET, object_index
+from lrognav.world import procedural
 from lrognav.world.house import NO_INSTANCE, House, ObjectInstance, Room
 from lrognav.world.render import (
     DepthNoise,
@@ -508,7 +509,6 @@ def test_merged_scene_is_a_few_geoms() -> None:
 
 def test_procedural_house_renders() -> None:
     """Smoke test on a generated house (rooms, fixtures, objects on supports)."""
-    procedural = pytest.importorskip("lrognav.world.procedural")
     house = procedural.generate_house(1)
     # The middle of the most open room, looking all round.
     clearance = ndimage.distance_transform_edt(np.pad(house.navigable, 1))[1:-1, 1:-1]
@@ -585,7 +585,6 @@ def test_bad_gl_backend_is_a_clear_error() -> None:
 
 
 def test_cli_render_writes_the_mosaic(tmp_path: Path) -> None:
-    pytest.importorskip("lrognav.world.procedural")
     from matplotlib.image import imread
 
     from lrognav.cli import main

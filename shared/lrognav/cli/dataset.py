@@ -172,7 +172,7 @@ def _build(args: argparse.Namespace) -> int:
     from lrognav.cli.house_args import data_dir_from_args
     from lrognav.learning.complete import HouseMapsError
     from lrognav.learning.config import DatasetConfig
-    from lrognav.learning.dataset import BuildError, HousePaths, build_dataset, expand_house_specs
+    from lrognav.learning.dataset import DatasetBuildError, HousePaths, build_dataset, expand_house_specs
     from lrognav.learning.storage import DatasetError
 
     for flag, value in (
@@ -221,7 +221,7 @@ def _build(args: argparse.Namespace) -> int:
             progress=not args.no_progress,
             log=lambda msg: print(msg, file=sys.stderr, flush=True),
         )
-    except (BuildError, DatasetError, HouseMapsError) as exc:
+    except (DatasetBuildError, DatasetError, HouseMapsError) as exc:
         raise CliError(str(exc)) from None
     rate = result.samples_per_second
     print(

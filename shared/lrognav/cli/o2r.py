@@ -187,7 +187,7 @@ def _safe(name: str) -> str:
 
 def _build(args: argparse.Namespace) -> int:
     from lrognav.categories import vocabulary
-    from lrognav.knowledge.build import BuildError, Progress, build_matrix, questions
+    from lrognav.knowledge.build import O2RBuildError, Progress, build_matrix, questions
     from lrognav.knowledge.llm import CachedChat, ChatClient, ChatParams, LLMError, ResponseCache
 
     objects, rooms = vocabulary(args.vocab)
@@ -264,7 +264,7 @@ def _build(args: argparse.Namespace) -> int:
             progress=report,
             objects=None if not args.objects else objects,
         )
-    except (LLMError, BuildError) as exc:
+    except (LLMError, O2RBuildError) as exc:
         raise CliError(f"{exc} (answers so far are cached in {cache_path})") from None
     matrix.save(out)
     print(

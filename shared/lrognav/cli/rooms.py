@@ -115,7 +115,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def cmd_room_frames(args: argparse.Namespace) -> int:
-    from lrognav.learning.dataset import BuildError, HousePaths, expand_house_specs
+    from lrognav.learning.dataset import DatasetBuildError, HousePaths, expand_house_specs
     from lrognav.perception.rooms_frames import FrameSettings, render_frames
     from lrognav.world.procedural import GenerationError
     from lrognav.world.sources import HouseSpecError, load_house
@@ -129,7 +129,7 @@ def cmd_room_frames(args: argparse.Namespace) -> int:
     data_dir = data_dir_from_args(args)
     try:
         specs = expand_house_specs(args.houses, HousePaths(data_dir=data_dir))
-    except BuildError as exc:
+    except DatasetBuildError as exc:
         raise CliError(str(exc)) from None
 
     def houses():  # noqa: ANN202 - one house in memory at a time

@@ -90,7 +90,7 @@ def _train_segmenter(args: argparse.Namespace) -> int:
 
     os.environ.setdefault("MUJOCO_GL", "egl")
     from lrognav.cli.house_args import data_dir_from_args
-    from lrognav.learning.dataset import BuildError, HousePaths, expand_house_specs
+    from lrognav.learning.dataset import DatasetBuildError, HousePaths, expand_house_specs
     from lrognav.models.rednet import RedNetCheckpointError, rednet_config
     from lrognav.training.segmenter import (
         FrameSettings,
@@ -133,7 +133,7 @@ def _train_segmenter(args: argparse.Namespace) -> int:
             export_path=args.export,
             paths=paths,
         )
-    except (BuildError, ValueError) as exc:
+    except (DatasetBuildError, ValueError) as exc:
         raise CliError(str(exc)) from None
     print(
         f"train-segmenter: config {args.config}, {len(train)} training houses, "

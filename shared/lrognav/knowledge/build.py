@@ -6,7 +6,7 @@ questions of :mod:`lrognav.knowledge.prompts`, parses the score block, and on a 
 sends the parse error back in the same conversation, at most ``max_retries`` times. Produces an
 :class:`~lrognav.knowledge.o2r.O2RMatrix` (positive, negative, score = positive - negative) whose
 provenance records the prompts, model, base URL, date, sampling parameters and how many
-attempts and requests each question took; or raises :class:`BuildError` naming the question that
+attempts and requests each question took; or raises :class:`O2RBuildError` naming the question that
 could not be answered.
 
 Conversations are deterministic (same question, same error feedback), so every attempt is cached
@@ -42,7 +42,7 @@ from lrognav.knowledge.prompts import (
 )
 
 
-class BuildError(RuntimeError):
+class O2RBuildError(RuntimeError):
     """A question got no readable answer within the retry budget."""
 
 
@@ -114,7 +114,7 @@ def ask(
             ]
             continue
         return Answer(question.obj, question.kind, scores, attempt, cached_attempts, errors)
-    raise BuildError(
+    raise O2RBuildError(
         f"{question.kind} question about {question.obj!r}: no readable scores after "
         f"{max_retries + 1} attempts; last problem: {errors[-1]}"
     )

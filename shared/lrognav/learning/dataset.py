@@ -21,7 +21,6 @@ How a build runs:
 
 from __future__ import annotations
 
-import hashlib
 import multiprocessing as mp
 import re
 import time
@@ -58,7 +57,7 @@ DEFAULT_SAMPLES_PER_SHARD = 100
 _RANGE = re.compile(r"^procedural:(\d+)-(\d+)$")
 
 
-class BuildError(RuntimeError):
+class DatasetBuildError(RuntimeError):
     """A build that cannot start or go on: bad house specs, a folder holding another plan."""
 
 
@@ -85,7 +84,7 @@ def expand_house_specs(tokens: Sequence[str], paths: HousePaths = HousePaths()) 
             if match:
                 lo, hi = int(match.group(1)), int(match.group(2))
                 if hi < lo:
-                    raise BuildError(f"house range {part!r}: end {hi} is before start {lo}")
+                    raise DatasetBuildError(f"house range {part!r}: end {hi} is before start {lo}")
                 specs.extend(f"procedural:{s}" for s in range(lo, hi + 1))
             elif part in _GIBSON_SPLITS:
                 from lrognav.world.gibson import DEVELOPMENT_FLOORS, TRAINING_FLOORS
@@ -98,32 +97,32 @@ def expand_house_specs(tokens: Sequence[str], paths: HousePaths = HousePaths()) 
                 maps = paths.maps
                 if maps is None:
                     if paths.data_dir is None:
-                        raise BuildError(
+                        raise DatasetBuildError(
                             f"{GIBSON_TRAIN} needs the SemExp maps: pass --maps FILE or --data-dir "
                             f"DIR (or set LROGNAV_DATA_DIR) holding {MAPS_RELATIVE}"
                         )
                     maps = Path(paths.data_dir) / MAPS_RELATIVE
                 if not Path(maps).is_file():
-                    raise BuildError(f"SemExp maps file not found: {maps}")
+                    raise DatasetBuildError(f"SemExp maps file not found: {maps}")
                 try:
                     specs.extend(f"gibson:{name}" for name in gibson_scene_names(Path(maps)))
                 except GibsonError as exc:
-                    raise BuildError(str(exc)) from None
+                    raise DatasetBuildError(str(exc)) from None
             else:
                 try:
                     parse_house_spec(part)
                 except ValueError as exc:
-                    raise BuildError(
+                    raise DatasetBuildError(
                         f"{exc}; or procedural:A-B for a range, {GIBSON_TRAIN}, {GIBSON_TRAINING} or "
                         f"{GIBSON_DEVELOPMENT}"
                     ) from None
                 specs.append(part)
     if not specs:
-        raise BuildError("no houses given")
+        raise DatasetBuildError("no houses given")
     seen: set[str] = set()
     for spec in specs:
         if spec in seen:
-            raise BuildError(f"house {spec} is listed twice")
+            raise DatasetBuildError(f"house {spec} is listed twice")
         seen.add(spec)
     return specs
 
@@ -140,7 +139,7 @@ def load_spec_maps(
             spec, maps=paths.maps, rooms_dir=paths.rooms_dir, data_dir=paths.data_dir
         )
     except (HouseSpecError, GenerationError) as exc:
-        raise BuildError(str(exc)) from None
+        raise DatasetBuildError(str(exc)) from None
     return house_maps(house, config, cache_dir)
 
 
@@ -285,11 +284,11 @@ def build_dataset(
     """Build (or finish) the dataset in ``out_dir``; see the module doc for the steps."""
     config = config or DatasetConfig()
     if n_samples <= 0:
-        raise BuildError(f"n_samples must be positive, got {n_samples}")
+        raise DatasetBuildError(f"n_samples must be positive, got {n_samples}")
     if workers <= 0:
-        raise BuildError(f"workers must be positive, got {workers}")
+        raise DatasetBuildError(f"workers must be positive, got {workers}")
     if samples_per_shard <= 0:
-        raise BuildError(f"samples_per_shard must be positive, got {samples_per_shard}")
+        raise DatasetBuildError(f"samples_per_shard must be positive, got {samples_per_shard}")
     if o2r_score is None:
         from lrognav.knowledge.o2r import load_authors_gibson
 
@@ -297,7 +296,7 @@ def build_dataset(
         o2r_score, o2r_provenance = matrix.score, dict(matrix.provenance)
     score = np.asarray(o2r_score, dtype=np.float32)
     if score.shape != (len(GIBSON_OBJECTS), len(GIBSON_ROOMS)):
-        raise BuildError(
+        raise DatasetBuildError(
             f"the O2R scores must be ({len(GIBSON_OBJECTS)} objects, {len(GIBSON_ROOMS)} rooms) "
             f"in the Gibson order, got shape {score.shape}"
         )
@@ -326,10 +325,10 @@ def build_dataset(
         for r in skipped:
             say(f"skipping {r['spec']}: {r['error']}")
         if not houses:
-            raise BuildError("no usable house: " + "; ".join(r["error"] for r in skipped))
+            raise DatasetBuildError("no usable house: " + "; ".join(r["error"] for r in skipped))
         names = [h["name"] for h in houses]
         if len(set(names)) != len(names):
-            raise BuildError(f"two house specs give houses of the same name: {names}")
+            raise DatasetBuildError(f"two house specs give houses of the same name: {names}")
 
         # 2. plan
         counts = _samples_per_house(n_samples, len(houses))
@@ -382,7 +381,7 @@ def build_dataset(
         if (out / MANIFEST_NAME).is_file():
             old = read_manifest(out)
             if _plan_key(old) != _plan_key(manifest):
-                raise BuildError(
+                raise DatasetBuildError(
                     f"{out} holds a dataset of another plan (config hash {old.get('config_hash')}, "
                     f"seed {old.get('seed')}, {old.get('n_samples')} samples, "
                     f"{len(old.get('houses', []))} houses); use a new --out folder or the "
@@ -472,12 +471,3 @@ def build_dataset(
         sample_seconds=sample_s,
         bytes=total_bytes,
     )
-
-
-def file_digest(path: str | Path) -> str:
-    """sha256 of a file, for reports that want to show two builds are byte-identical."""
-    h = hashlib.sha256()
-    with open(path, "rb") as fp:
-        for block in iter(lambda: fp.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()

@@ -155,11 +155,6 @@ def decode_sample(payload: bytes) -> Sample:
     )
 
 
-def samples_equal(a: Sample, b: Sample) -> bool:
-    """Field-by-field equality of two samples (arrays compared exactly)."""
-    return encode_sample(a) == encode_sample(b)
-
-
 # ---- shards ---------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class IndexEntry:

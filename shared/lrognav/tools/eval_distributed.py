@@ -176,7 +176,7 @@ def _run_one(
         steps=s.step,
         path_length_m=s.path_length_m,
         start_distance_m=start,
-        outcome=s.outcome.value if s.outcome else "",
+        outcome=s.outcome,
         wall_s=time.perf_counter() - t0,
         actions=actions,
         fallback_reason=fallback_reason,
