@@ -14,6 +14,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from lrognav.geometry import wrap_angle
 from lrognav.kobuki.bridge import (
     ActionOutcome,
     ActionResult,
@@ -32,7 +33,7 @@ from lrognav.kobuki.kinematics import (
     base_control_to_velocity,
     wheel_speeds_mps,
 )
-from lrognav.kobuki.odometry import HeadingSource, wrap_angle
+from lrognav.kobuki.odometry import HeadingSource
 from lrognav.kobuki.protocol import (
     BaseControl,
     BumperFlag,

@@ -12,6 +12,7 @@ from pathlib import Path
 
 import pytest
 
+from lrognav.geometry import wrap_angle
 from lrognav.kobuki import (
     ActionOutcome,
     BridgeEvent,
@@ -29,7 +30,6 @@ from lrognav.kobuki import (
     VirtualKobuki,
     VirtualKobukiConfig,
 )
-from lrognav.kobuki.odometry import wrap_angle
 from lrognav.kobuki.protocol import BumperFlag, Version
 from lrognav.messages import DiscreteAction
 

@@ -9,6 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from lrognav.geometry import wrap_angle
 from lrognav.kobuki.battery import BatteryLevel, BatteryMonitor
 from lrognav.kobuki.kinematics import (
     METRES_PER_TICK,
@@ -23,7 +24,6 @@ from lrognav.kobuki.odometry import (
     HeadingSource,
     OdometryConfig,
     OdometryIntegrator,
-    wrap_angle,
     wrap_int16_delta,
 )
 from lrognav.kobuki.protocol import BaseControl, ChargerState, CoreSensors, Inertia

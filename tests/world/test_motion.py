@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from scipy import ndimage
 
+from lrognav.geometry import wrap_angle
 from lrognav.messages import DiscreteAction, Pose2D
 from lrognav.world.house import House
 from lrognav.world.motion import (
@@ -19,7 +20,6 @@ from lrognav.world.motion import (
     centre_clearance_m,
     compose,
     relative,
-    wrap_angle,
 )
 
 RES = 0.05

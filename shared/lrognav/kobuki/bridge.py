@@ -30,6 +30,7 @@ import math
 from dataclasses import dataclass, field
 from enum import Enum, IntEnum
 
+from lrognav.geometry import wrap_angle
 from lrognav.kobuki.battery import BatteryLevel, BatteryMonitor, BatteryThresholds
 from lrognav.kobuki.kinematics import (
     AccelerationLimiter,
@@ -42,7 +43,6 @@ from lrognav.kobuki.odometry import (
     OdometryConfig,
     OdometryIntegrator,
     OdometryState,
-    wrap_angle,
 )
 from lrognav.kobuki.protocol import (
     GP_OUTPUT_DEFAULT,

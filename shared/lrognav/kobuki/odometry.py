@@ -14,6 +14,7 @@ import math
 from dataclasses import dataclass
 from enum import Enum
 
+from lrognav.geometry import wrap_angle
 from lrognav.kobuki.kinematics import TICK_TO_RAD, WHEEL_RADIUS_M, WHEELBASE_M
 from lrognav.kobuki.protocol import CoreSensors, Inertia
 
@@ -24,11 +25,6 @@ DEFAULT_DT_S = 0.02
 class HeadingSource(Enum):
     GYRO = "gyro"  # the official default (use_imu_heading = true)
     ENCODERS = "encoders"
-
-
-def wrap_angle(angle_rad: float) -> float:
-    """Into [-pi, pi)."""
-    return (angle_rad + math.pi) % (2.0 * math.pi) - math.pi
 
 
 def wrap_int16_delta(current: int, previous: int) -> int:

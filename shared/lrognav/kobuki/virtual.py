@@ -32,13 +32,13 @@ from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 
+from lrognav.geometry import wrap_angle
 from lrognav.kobuki.kinematics import (
     METRES_PER_TICK,
     WHEELBASE_M,
     base_control_to_velocity,
     wheel_speeds_mps,
 )
-from lrognav.kobuki.odometry import wrap_angle
 from lrognav.kobuki.protocol import (
     GP_OUTPUT_DEFAULT,
     GYRO_DEGPS_PER_DIGIT,

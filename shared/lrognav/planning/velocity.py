@@ -22,6 +22,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from lrognav.geometry import wrap_angle
 from lrognav.messages import DiscreteAction
 from lrognav.planning.fmm_planner import PlanStep
 
@@ -62,11 +63,6 @@ class Twist:
 
     linear_mps: float = 0.0
     angular_radps: float = 0.0
-
-
-def wrap_angle(angle_rad: float) -> float:
-    """Angle wrapped to [-pi, pi)."""
-    return (angle_rad + math.pi) % (2.0 * math.pi) - math.pi
 
 
 def _toward(previous: float, target: float, max_change: float) -> float:

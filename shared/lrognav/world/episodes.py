@@ -43,6 +43,7 @@ import numpy as np
 from scipy import ndimage
 
 from lrognav.categories import GOAL_CATEGORIES, goal_index
+from lrognav.geometry import wrap_angle
 from lrognav.messages import Pose2D
 from lrognav.world.house import House
 from lrognav.world.metrics import (
@@ -51,7 +52,7 @@ from lrognav.world.metrics import (
     UnreachableGoalError,
     goal_distance_field,
 )
-from lrognav.world.motion import AGENT_RADIUS_M, DiscFootprint, wrap_angle
+from lrognav.world.motion import AGENT_RADIUS_M, DiscFootprint
 
 EPISODES_SUFFIX = "_episodes.json.gz"
 _REQUIRED = ("episode_id", "scene_id", "start_position", "start_rotation", "object_category")

@@ -48,6 +48,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import ndimage
 
+from lrognav.geometry import wrap_angle
 from lrognav.messages import DiscreteAction, Pose2D
 from lrognav.world.house import House
 
@@ -66,11 +67,6 @@ _MAX_SLIDES = 4
 
 class InvalidPoseError(ValueError):
     """A pose where the agent's disc does not fit on the navigable grid."""
-
-
-def wrap_angle(angle_rad: float) -> float:
-    """The same angle in [-pi, pi)."""
-    return (angle_rad + math.pi) % (2.0 * math.pi) - math.pi
 
 
 def compose(pose: Pose2D, forward_m: float, left_m: float, dyaw_rad: float) -> Pose2D:
