@@ -15,6 +15,9 @@ footprint outside the navigable floor is flagged ``off_floor`` (and counted), no
 Steps: frame 0 comes with the reset; every later :meth:`VirtualCamera.capture` is one step (its
 path increment is the planar distance from the previous frame's pose), and :meth:`stop` is one
 more, scored where the base stands. The episode ends at STOP or after ``max_steps`` steps.
+Loading houses and renderers, starting and scoring episodes is the
+:class:`~lrognav.world.episode_host.EpisodeHost`'s (the simulator's too); this module maps the
+odometry into the house and flags frames off the floor.
 """
 
 from __future__ import annotations
@@ -22,25 +25,18 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
-from types import TracebackType
 
 import numpy as np
 
 from lrognav import messages as m
+from lrognav.geometry import wrap_angle
 from lrognav.mapping.projection import PinholeIntrinsics
+from lrognav.world.episode_host import EpisodeHost, FrameSource
 from lrognav.world.episodes import Episode
 from lrognav.world.house import House
-from lrognav.world.metrics import (
-    GOAL_RADIUS_M,
-    MAX_STEPS,
-    STOP_TOLERANCE_M,
-    EpisodeResult,
-    EpisodeScorer,
-    StepRecord,
-    goal_distance_field,
-)
+from lrognav.world.metrics import GOAL_RADIUS_M, MAX_STEPS, STOP_TOLERANCE_M, EpisodeResult
 from lrognav.world.motion import AGENT_RADIUS_M, DiscFootprint
-from lrognav.world.simulator import FrameSource, mujoco_renderer
+from lrognav.world.simulator import mujoco_renderer
 
 
 @dataclass(frozen=True)
@@ -76,10 +72,6 @@ CameraRendererFactory = Callable[[House, VirtualCameraConfig], FrameSource]
 mujoco_camera: CameraRendererFactory = mujoco_renderer
 
 
-def _wrap(angle_rad: float) -> float:
-    return (angle_rad + math.pi) % (2.0 * math.pi) - math.pi
-
-
 @dataclass(frozen=True)
 class OdometryAnchor:
     """The rigid transform from the odometry frame to the house frame, fixed at a reset."""
@@ -94,7 +86,7 @@ class OdometryAnchor:
         return m.Pose2D(
             x_m=self.start.x_m + c * dx - s * dy,
             y_m=self.start.y_m + s * dx + c * dy,
-            yaw_rad=_wrap(odom.yaw_rad + turn),
+            yaw_rad=wrap_angle(odom.yaw_rad + turn),
         )
 
 
@@ -112,29 +104,21 @@ class CameraFrame:
     off_floor: bool
 
 
-class VirtualCamera:
+class VirtualCamera(EpisodeHost[VirtualCameraConfig]):
     """Renders one house at odometry poses and judges its episodes; reuse it across episodes.
 
     One instance per thread: the renderer's OpenGL context is bound to the thread that made it.
     """
+
+    _LOAD_HINT = "load() or reset()"
 
     def __init__(
         self,
         config: VirtualCameraConfig | None = None,
         renderer_factory: CameraRendererFactory = mujoco_camera,
     ) -> None:
-        self.config = config or VirtualCameraConfig()
-        self._factory = renderer_factory
-        self._renderer: FrameSource | None = None
-        self._house: House | None = None
+        super().__init__(config or VirtualCameraConfig(), renderer_factory)
         self._footprint: DiscFootprint | None = None
-        self._scorer = EpisodeScorer(
-            self.config.max_steps,
-            self.config.stop_tolerance_m,
-            object_boundary_m=self.config.goal_radius_m,
-        )
-        self._field = None
-        self._episode: Episode | None = None
         self._anchor: OdometryAnchor | None = None
         self._pose: m.Pose2D | None = None
         self.off_floor_frames = 0
@@ -142,55 +126,20 @@ class VirtualCamera:
     # ---- houses and episodes ------------------------------------------------------------------
     def load(self, house: House) -> None:
         """Build the renderer for ``house`` (raises RenderError when rendering is impossible)."""
-        if house is self._house:
-            return
-        self.close()
-        self._renderer = self._factory(house, self.config)
+        self._load_house(house)
+
+    def _fit(self, house: House) -> None:
         self._footprint = DiscFootprint.for_agent(house, self.config.radius_m)
-        self._house = house
 
-    @property
-    def house(self) -> House:
-        if self._house is None:
-            raise RuntimeError("no house loaded; call load() or reset() first")
-        return self._house
-
-    @property
-    def episode(self) -> Episode:
-        if self._episode is None:
-            raise RuntimeError("no episode; call reset() first")
-        return self._episode
-
-    @property
-    def running(self) -> bool:
-        return self._episode is not None and not self._scorer.done
-
-    @property
-    def done(self) -> bool:
-        return self._episode is not None and self._scorer.done
-
-    @property
-    def steps(self) -> int:
-        return self._scorer.steps
-
-    @property
-    def path_length_m(self) -> float:
-        return float(self._scorer.path_length.get()) if self._episode is not None else 0.0
+    def _position(self) -> m.Pose2D | None:
+        return self._pose
 
     def reset(self, house: House, episode: Episode, odom: m.Pose2D) -> CameraFrame:
         """Start ``episode``: the base, wherever its odometry says it is, is at the start pose."""
-        if episode.house_name != house.name:
-            raise ValueError(
-                f"episode {episode.episode_id} is for house {episode.house_name!r}, "
-                f"not {house.name!r}"
-            )
-        self._episode = None
-        self.load(house)
-        self._field = goal_distance_field(house, episode.goal_category, self.config.goal_radius_m)
+        field = self._prepare(house, episode)
         start = episode.start
-        self._scorer.reset(self._field, start.x_m, start.y_m)
+        self._begin(episode, field, start.x_m, start.y_m)
         self._anchor = OdometryAnchor(start=start, odom_at_start=odom)
-        self._episode = episode
         self._pose = start
         self.off_floor_frames = 0
         return self._render(start)
@@ -213,28 +162,10 @@ class VirtualCamera:
         self._record(self.house_pose(odom), stopped=True)
         return self._scorer.result()
 
-    def result(self) -> EpisodeResult | None:
-        return self._scorer.result() if self.done else None
-
-    def distance_to_goal_m(self) -> float:
-        if self._field is None or self._pose is None:
-            return math.inf
-        return float(self._field.at(self._pose.x_m, self._pose.y_m))
-
-    def _check_running(self) -> None:
-        if self._episode is None:
-            raise RuntimeError("no episode; call reset() first")
-        if self._scorer.done:
-            raise RuntimeError(
-                f"episode {self._episode.episode_id} is over; call reset() for the next one"
-            )
-
     def _record(self, pose: m.Pose2D, stopped: bool) -> None:
         assert self._pose is not None
         step = math.hypot(pose.x_m - self._pose.x_m, pose.y_m - self._pose.y_m)
-        self._scorer.update(
-            StepRecord(x_m=pose.x_m, y_m=pose.y_m, path_increment_m=step, stopped=stopped)
-        )
+        self._score(pose.x_m, pose.y_m, step, stopped)
         self._pose = pose
 
     def _render(self, pose: m.Pose2D) -> CameraFrame:
@@ -247,26 +178,12 @@ class VirtualCamera:
             depth_m=frame.depth_m,
             labels=frame.labels,
             pose=pose,
-            step=self._scorer.steps,
+            step=self.steps,
             distance_to_goal_m=self.distance_to_goal_m(),
             off_floor=off_floor,
         )
 
     # ---- lifetime -----------------------------------------------------------------------------
     def close(self) -> None:
-        if self._renderer is not None:
-            self._renderer.close()
-            self._renderer = None
-        self._house = None
+        super().close()
         self._footprint = None
-
-    def __enter__(self) -> VirtualCamera:
-        return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.close()

@@ -14,6 +14,9 @@ Rendering is delegated: ``renderer_factory(house, config)`` returns anything wit
 ``render(x_m, y_m, yaw_rad) -> RenderedFrame`` and ``close()``; the default builds
 :class:`lrognav.world.render.Renderer` (MuJoCo, imported only then). ``renderer_factory=None``
 runs without images (the image fields are ``None``), for metric-only or map-only runs.
+Loading houses and renderers, starting and scoring episodes is the
+:class:`~lrognav.world.episode_host.EpisodeHost`'s (the virtual camera's too); this module places
+and moves the agent.
 """
 
 from __future__ import annotations
@@ -21,25 +24,16 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
-from types import TracebackType
 from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
 from lrognav.messages import DiscreteAction, Pose2D
 from lrognav.world.appearance import DEFAULT_APPEARANCE, check_appearance
+from lrognav.world.episode_host import EpisodeHost, FrameSource
 from lrognav.world.episodes import Episode
 from lrognav.world.house import House
-from lrognav.world.metrics import (
-    GOAL_RADIUS_M,
-    MAX_STEPS,
-    STOP_TOLERANCE_M,
-    EpisodeResult,
-    EpisodeScorer,
-    GoalDistanceField,
-    StepRecord,
-    goal_distance_field,
-)
+from lrognav.world.metrics import GOAL_RADIUS_M, MAX_STEPS, STOP_TOLERANCE_M, EpisodeResult
 from lrognav.world.motion import (
     AGENT_RADIUS_M,
     FORWARD_STEP_M,
@@ -54,15 +48,6 @@ from lrognav.world.motion import (
 
 if TYPE_CHECKING:
     from lrognav.stages import Frame
-    from lrognav.world.render import RenderedFrame
-
-
-class FrameSource(Protocol):
-    """What the simulator needs from a renderer (``lrognav.world.render.Renderer`` fits)."""
-
-    def render(self, x_m: float, y_m: float, yaw_rad: float) -> RenderedFrame: ...
-
-    def close(self) -> None: ...
 
 
 @dataclass(frozen=True)
@@ -164,7 +149,7 @@ def _episode_seed(seed: int, episode_id: int | str) -> int:
     return int(np.random.SeedSequence([seed, *key]).generate_state(1)[0])
 
 
-class Simulator:
+class Simulator(EpisodeHost[SimulatorConfig]):
     """One agent in one house at a time; reuse it across episodes (the renderer is kept)."""
 
     def __init__(
@@ -172,50 +157,10 @@ class Simulator:
         config: SimulatorConfig | None = None,
         renderer_factory: RendererFactory | None = mujoco_renderer,
     ) -> None:
-        self.config = config or SimulatorConfig()
-        self._factory = renderer_factory
-        self._renderer: FrameSource | None = None
-        self._house: House | None = None
+        super().__init__(config or SimulatorConfig(), renderer_factory)
         self._agent: KinematicAgent | None = None
-        self._scorer = EpisodeScorer(
-            self.config.max_steps,
-            self.config.stop_tolerance_m,
-            object_boundary_m=self.config.goal_radius_m,
-        )
-        self._episode: Episode | None = None
-        self._field: GoalDistanceField | None = None
-
-    # ---- lifetime -----------------------------------------------------------------------------
-    def close(self) -> None:
-        if self._renderer is not None:
-            self._renderer.close()
-            self._renderer = None
-        self._house = None
-
-    def __enter__(self) -> Simulator:
-        return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.close()
 
     # ---- episodes -----------------------------------------------------------------------------
-    @property
-    def house(self) -> House:
-        if self._house is None:
-            raise RuntimeError("no house loaded; call reset() first")
-        return self._house
-
-    @property
-    def episode(self) -> Episode:
-        if self._episode is None:
-            raise RuntimeError("no episode; call reset() first")
-        return self._episode
-
     @property
     def agent(self) -> KinematicAgent:
         if self._agent is None:
@@ -224,35 +169,22 @@ class Simulator:
 
     @property
     def done(self) -> bool:
+        # The scorer's flag even between episodes (the virtual camera's is False without one).
         return self._scorer.done
 
-    def _load_house(self, house: House) -> None:
-        if house is self._house:
-            return
-        if self._renderer is not None:
-            self._renderer.close()
-            self._renderer = None
-        # Cleared first so that a failing renderer factory leaves no half-loaded house behind.
-        self._house = None
+    def _fit(self, house: House) -> None:
         motion = self.config.motion()
         footprint = DiscFootprint.for_agent(house, motion.radius_m, motion.clearance_m)
         self._agent = KinematicAgent(footprint, motion)
-        if self._factory is not None:
-            self._renderer = self._factory(house, self.config)
-        self._house = house
+
+    def _position(self) -> Pose2D | None:
+        return self._agent.pose if self._agent is not None else None
 
     def reset(self, house: House, episode: Episode) -> Observation:
         """Start ``episode`` in ``house``; raises when the start or goal is unusable."""
-        self._episode = None
-        self._field = None
-        if episode.house_name != house.name:
-            raise ValueError(
-                f"episode {episode.episode_id} is for house {episode.house_name!r}, "
-                f"not {house.name!r}"
-            )
-        self._load_house(house)
+        self._episode = None  # even a reset refused for the wrong house ends the episode
+        field = self._prepare(house, episode)
         agent = self.agent
-        field = goal_distance_field(house, episode.goal_category, self.config.goal_radius_m)
         start = episode.start
         if not agent.footprint.is_valid(start.x_m, start.y_m) and self.config.start_snap_m > 0:
             snapped = agent.footprint.nearest_valid(start.x_m, start.y_m, self.config.start_snap_m)
@@ -264,9 +196,7 @@ class Simulator:
             raise InvalidPoseError(
                 f"episode {episode.episode_id} in house {house.name}: {exc}"
             ) from None
-        self._scorer.reset(field, agent.pose.x_m, agent.pose.y_m)
-        self._episode = episode
-        self._field = field
+        self._begin(episode, field, agent.pose.x_m, agent.pose.y_m)
         return self._observe(None)
 
     def step(self, action: DiscreteAction | int) -> Observation:
@@ -284,28 +214,8 @@ class Simulator:
         motion = self.agent.step_velocity(linear_mps, angular_radps, duration_s)
         return self._advance(motion, stopped=False)
 
-    @property
-    def path_length_m(self) -> float:
-        """Distance actually travelled in the current episode so far."""
-        return float(self._scorer.path_length.get()) if self._episode is not None else 0.0
-
-    def _check_running(self) -> None:
-        if self._episode is None:
-            raise RuntimeError("no episode; call reset() first")
-        if self._scorer.done:
-            raise RuntimeError(
-                f"episode {self._episode.episode_id} is over; call reset() for the next one"
-            )
-
     def _advance(self, motion: MotionResult, stopped: bool) -> Observation:
-        self._scorer.update(
-            StepRecord(
-                x_m=motion.pose.x_m,
-                y_m=motion.pose.y_m,
-                path_increment_m=motion.path_length_m,
-                stopped=stopped,
-            )
-        )
+        self._score(motion.pose.x_m, motion.pose.y_m, motion.path_length_m, stopped)
         return self._observe(motion)
 
     def _observe(self, motion: MotionResult | None) -> Observation:
@@ -315,21 +225,19 @@ class Simulator:
         if self._renderer is not None:
             frame = self._renderer.render(pose.x_m, pose.y_m, pose.yaw_rad)
             rgb, depth, labels = frame.rgb, frame.depth_m, frame.labels
-        done = self._scorer.done
-        dist = self._field.at(pose.x_m, pose.y_m) if self._field is not None else math.inf
         return Observation(
             rgb=rgb,
             depth_m=depth,
             labels=labels,
             pose=pose,
             odometry=agent.odometry_pose,
-            step=self._scorer.steps,
+            step=self.steps,
             collided=bool(motion.collided) if motion else False,
             displacement_m=motion.displacement_m if motion else 0.0,
-            done=done,
+            done=self.done,
             goal_category=self.episode.goal_category if self._episode else "",
-            distance_to_goal_m=dist,
-            result=self._scorer.result() if done else None,
+            distance_to_goal_m=self.distance_to_goal_m(),
+            result=self.result(),
         )
 
     # ---- what a robot would see ---------------------------------------------------------------
