@@ -5,7 +5,8 @@ requests on ``sim/reset``; produces ``sensor/rgbd`` at ``rate_hz``, ``sim/semant
 labels for perception ``gt``), ``task/goal`` and ``episode/status``. The camera itself is
 :class:`lrognav.camera.virtual.VirtualCamera`: the embedded world rendered where the odometry
 says the base is, mapped into the house frame from the episode's start pose; ``source=opencv``
-replaces its RGB with OpenCV video (:class:`lrognav.camera.video.VideoRgbSource`).
+replaces its RGB with OpenCV video (:class:`lrognav.camera.video.VideoRgbSource`). The reset
+and the episode's messages are :class:`lrognav.world.episode_service.EpisodeBook`'s, as the sim's.
 
 This is the robot profile's stand-in for the sim: it answers the same reset query and judges
 the episode the same way, but never moves anything; the base moves (and stops) itself.
@@ -21,16 +22,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Literal
 
-from lrognav import codec
 from lrognav import messages as m
 from lrognav.camera.virtual import CameraFrame, VirtualCamera, VirtualCameraConfig
 from lrognav.config import BusConfig, load_config
 from lrognav.topics import SIM_RESET, query_key, topic
 from lrognav.transport.bus import BusError
 from lrognav.transport.service import Service, configure_logging
-from lrognav.world.episode_source import EpisodeSourceConfig, load_house_episodes, pick_episode
-from lrognav.world.episodes import Episode
-from lrognav.world.house import House
+from lrognav.world.episode_service import EpisodeBook, reset_queryable
+from lrognav.world.episode_source import EpisodeSourceConfig, load_house_episodes
 
 if TYPE_CHECKING:
     from lrognav.camera.video import VideoRgbSource
@@ -88,9 +87,7 @@ class CameraService:
         self.camera = VirtualCamera(cfg.camera())
         self.video = video  # a VideoRgbSource in opencv mode
         self.intrinsics = cfg.camera().intrinsics()
-        self.house: House | None = None
-        self.episodes: list[Episode] = []
-        self.episode: Episode | None = None
+        self.book = EpisodeBook(cfg, cfg.max_steps)
         self.odom: m.Odometry | None = None
         self.odom_at_s = 0.0
         self.frame_seq = 0
@@ -103,7 +100,10 @@ class CameraService:
         self._pub_status = svc.publisher(topic("episode/status"))
         svc.subscribe(topic("sensor/odom"), self.on_odom, latest=True)
         svc.subscribe(topic("cmd/action"), self.on_action)
-        svc.queryable(query_key(svc.bus_config.robot, SIM_RESET), self.on_reset_query)
+        svc.queryable(
+            query_key(svc.bus_config.robot, SIM_RESET),
+            reset_queryable(self.reset, svc.call_on_spin),
+        )
         svc.every(1.0 / cfg.rate_hz, self.tick)
         svc.every(1.0, self.publish_status)
         svc.every(1.0, self.publish_task)
@@ -119,7 +119,8 @@ class CameraService:
         env = os.environ.get("LROGNAV_DATA_DIR")
         house, episodes = load_house_episodes(self.cfg, spec, Path(env) if env else None)
         self.camera.load(house)  # a renderer that cannot start fails here, at boot
-        self.house, self.episodes = house, episodes
+        # The spec is not kept: a reset that names the house by it, not by its name, reloads it.
+        self.book.loaded(house, episodes)
         self.svc.log.info(
             "house %s: %.1f m2 navigable, %d episodes, %dx%d camera at %.1f Hz (%s)",
             house.name,
@@ -143,26 +144,16 @@ class CameraService:
                 "no fresh odometry on sensor/odom: the camera places the episode start at the "
                 "base's current pose, so the base bridge (kobuki) must be running"
             )
-        if request.house and (self.house is None or request.house != self.house.name):
-            self.load(request.house)
-        elif self.house is None:
-            self.load(self.cfg.house)
-        assert self.house is not None
-        episode = pick_episode(
-            self.cfg, self.house, self.episodes, request.target, request.episode_index
-        )
-        frame = self.camera.reset(self.house, episode, odom.pose)
-        self.episode = episode
+        spec = self.book.house_to_load(request)
+        if spec is not None:
+            self.load(spec)
+        episode = self.book.pick(request)
+        assert self.book.house is not None
+        frame = self.camera.reset(self.book.house, episode, odom.pose)
+        self.book.episode = episode
         self.frame_seq = 0
         self.episode_stamp_ns = time.time_ns()
-        reply = m.SimResetReply(
-            episode_id=self.episode_id,
-            house=self.house.name,
-            target=episode.goal_category,
-            start_pose=episode.start,
-            geodesic_distance_m=frame.distance_to_goal_m,
-            max_steps=self.cfg.max_steps,
-        )
+        reply = self.book.reply(episode.start, frame.distance_to_goal_m)
         self.svc.log.info(
             "episode %s: find a %s, %.2f m away; odometry (%.2f, %.2f, %.0f deg) is the start",
             reply.episode_id,
@@ -177,16 +168,6 @@ class CameraService:
         self.publish_status()
         self.publish_frame(frame, self.episode_stamp_ns)
         return reply
-
-    @property
-    def episode_id(self) -> str:
-        assert self.house is not None and self.episode is not None
-        return f"{self.house.name}/{self.episode.episode_id}"
-
-    def on_reset_query(self, payload: bytes, _params: str) -> tuple[bytes, str]:
-        request = codec.decode(payload, m.SimReset) if payload else m.SimReset()
-        reply = self.svc.call_on_spin(lambda: self.reset(request), timeout_s=120.0)  # type: ignore[arg-type]
-        return codec.encode(reply), codec.encoding_of(m.SimResetReply)
 
     # ---- inputs -----------------------------------------------------------------------------
     def on_odom(self, msg: m.Odometry) -> None:
@@ -204,7 +185,7 @@ class CameraService:
         self.publish_status()
         self.svc.log.info(
             "episode %s ended after %d steps: %s (SPL %.3f, DTS %.2f m, path %.2f m%s)",
-            self.episode_id,
+            self.book.episode_id,
             r.steps,
             r.outcome.value,
             r.spl,
@@ -239,7 +220,7 @@ class CameraService:
             r = self.camera.result()
             assert r is not None
             self.svc.log.info(
-                "episode %s ended at the step limit (%d steps)", self.episode_id, r.steps
+                "episode %s ended at the step limit (%d steps)", self.book.episode_id, r.steps
             )
 
     def publish_frame(self, frame: CameraFrame, stamp_ns: int) -> None:
@@ -265,38 +246,12 @@ class CameraService:
         )
 
     def publish_task(self) -> None:
-        if self.episode is not None:
-            self._pub_goal.put(
-                m.TaskGoal(
-                    stamp_ns=self.episode_stamp_ns,
-                    target=self.episode.goal_category,
-                    episode_id=self.episode_id,
-                )
-            )
+        if self.book.episode is not None:
+            self._pub_goal.put(self.book.task(self.episode_stamp_ns))
 
     def publish_status(self) -> None:
-        if self.episode is None:
-            return
-        cam = self.camera
-        result = cam.result()
-        dist = cam.distance_to_goal_m()
-        self._pub_status.put(
-            m.EpisodeStatus(
-                seq=self.frame_seq,
-                episode_id=self.episode_id,
-                house=self.house.name if self.house else "",
-                target=self.episode.goal_category,
-                phase=m.EpisodePhase.ENDED if cam.done else m.EpisodePhase.RUNNING,
-                step=cam.steps,
-                max_steps=self.cfg.max_steps,
-                path_length_m=result.path_length_m if result else cam.path_length_m,
-                distance_to_goal_m=dist if math.isfinite(dist) else None,
-                outcome=m.EpisodeOutcome(result.outcome.value) if result else None,
-                success=result.success if result else None,
-                spl=result.spl if result else None,
-                dts_m=result.dts_m if result else None,
-            )
-        )
+        if self.book.episode is not None:
+            self._pub_status.put(self.book.status(self.frame_seq, self.camera.progress()))
 
 
 def run(cfg: CameraConfig, bus_cfg: BusConfig, *, signals: bool = True) -> int:

@@ -3,7 +3,8 @@
 Consumes ``cmd/action`` and ``cmd/vel`` and reset requests on ``sim/reset``; produces
 ``sensor/rgbd``, ``sensor/odom``, ``sim/semantic`` (ground-truth labels for perception ``gt``
 and the agent's true room for room_clip ``gt``),
-``task/goal`` and ``episode/status``. The world itself is :class:`lrognav.world.simulator.Simulator`.
+``task/goal`` and ``episode/status``. The world itself is :class:`lrognav.world.simulator.Simulator`;
+the reset and the episode's messages are :class:`lrognav.world.episode_service.EpisodeBook`'s.
 
 Lock-step mode (evaluation): frame n is published, and only an action carrying ``seq`` n moves
 the agent; the next frame is n + 1. An action for any other frame is counted and ignored, and a
@@ -23,23 +24,21 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import math
 import os
 import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from lrognav import codec
 from lrognav import messages as m
 from lrognav.config import BusConfig, load_config
 from lrognav.topics import SIM_RESET, query_key, topic
 from lrognav.transport.bus import BusError
 from lrognav.transport.service import Service, configure_logging, release_freed_memory
 from lrognav.world.appearance import APPEARANCES, DEFAULT_APPEARANCE, check_appearance
-from lrognav.world.episode_source import EpisodeSourceConfig, load_house_episodes, pick_episode
-from lrognav.world.episodes import Episode
-from lrognav.world.house import House
+from lrognav.world.episode_host import EpisodeProgress
+from lrognav.world.episode_service import EpisodeBook, reset_queryable
+from lrognav.world.episode_source import EpisodeSourceConfig, load_house_episodes
 from lrognav.world.simulator import Observation, Simulator, SimulatorConfig
 
 
@@ -98,9 +97,7 @@ class SimService:
                 appearance=cfg.appearance,
             )
         )
-        self.house: House | None = None
-        self.episodes: list[Episode] = []
-        self.episode: Episode | None = None
+        self.book = EpisodeBook(cfg, cfg.max_steps)
         self.obs: Observation | None = None
         self.frame_seq = 0
         self.frame_stamp: tuple[int, int] | None = None
@@ -111,7 +108,6 @@ class SimService:
         self.pending_action: m.DiscreteAction | None = None
         # What the state file holds: the episode's reset, and every motion since ("a", action)
         # or ("v", linear, angular, dt), replayed by a restarted sim.
-        self.house_spec: str | None = None  # what load() was given (house.name differs)
         self.reset_request: dict | None = None
         self.motions: list[list] = []
         self._state_episode: int | None = None  # the episode whose header the state file holds
@@ -123,7 +119,10 @@ class SimService:
         self._pub_status = svc.publisher(topic("episode/status"))
         svc.subscribe(topic("cmd/action"), self.on_action)
         svc.subscribe(topic("cmd/vel"), self.on_velocity, latest=True)
-        svc.queryable(query_key(svc.bus_config.robot, SIM_RESET), self.on_reset_query)
+        svc.queryable(
+            query_key(svc.bus_config.robot, SIM_RESET),
+            reset_queryable(self.reset, svc.call_on_spin),
+        )
         if cfg.lockstep:
             svc.every(min(0.25, cfg.resend_after_s / 2), self.resend_if_stale)
         else:
@@ -140,8 +139,8 @@ class SimService:
 
     def load(self, spec: str) -> None:
         house, episodes = load_house_episodes(self.cfg, spec, self._data_dir())
-        self.house, self.episodes = house, episodes
-        self.house_spec = spec
+        # The spec is kept: a reset naming the house by it keeps the house, the state file has it.
+        self.book.loaded(house, episodes, spec)
         release_freed_memory()
         self.svc.log.info(
             "house %s: %.1f m2 navigable, %d episodes",
@@ -151,38 +150,24 @@ class SimService:
         )
 
     def reset(self, request: m.SimReset) -> m.SimResetReply:
-        # A reset names the house by its spec (procedural:1), the house calls itself by its
-        # name (procedural-1): either means "this house", which stays loaded.
-        if request.house and (
-            self.house is None or request.house not in (self.house_spec, self.house.name)
-        ):
-            self.load(request.house)
-        elif self.house is None:
-            self.load(self.cfg.house)
-        assert self.house is not None
-        episode = pick_episode(
-            self.cfg, self.house, self.episodes, request.target, request.episode_index
-        )
-        self.obs = self.sim.reset(self.house, episode)
-        self.episode = episode
+        spec = self.book.house_to_load(request)
+        if spec is not None:
+            self.load(spec)
+        episode = self.book.pick(request)
+        assert self.book.house is not None
+        self.obs = self.sim.reset(self.book.house, episode)
+        self.book.episode = episode
         self.frame_seq = 0
         self.frame_stamp = None
         self.velocity = None
         self.pending_action = None
         self.reset_request = {
-            "house": self.house_spec,
+            "house": self.book.spec,
             "target": request.target,
             "episode_index": request.episode_index,
         }
         self.motions = []
-        reply = m.SimResetReply(
-            episode_id=self.episode_id,
-            house=self.house.name,
-            target=episode.goal_category,
-            start_pose=self.obs.pose,
-            geodesic_distance_m=self.obs.distance_to_goal_m,
-            max_steps=self.cfg.max_steps,
-        )
+        reply = self.book.reply(self.obs.pose, self.obs.distance_to_goal_m)
         self.svc.log.info(
             "episode %s: find a %s, %.2f m away",
             reply.episode_id,
@@ -199,24 +184,9 @@ class SimService:
         return reply
 
     def publish_task(self) -> None:
-        if self.episode is not None and self.frame_stamp is not None:
+        if self.book.episode is not None and self.frame_stamp is not None:
             stamp = self.frame_stamp[1] if self.frame_stamp[0] == 0 else self.episode_stamp
-            self._pub_goal.put(
-                m.TaskGoal(
-                    stamp_ns=stamp, target=self.episode.goal_category, episode_id=self.episode_id
-                )
-            )
-
-    @property
-    def episode_id(self) -> str:
-        assert self.house is not None and self.episode is not None
-        return f"{self.house.name}/{self.episode.episode_id}"
-
-    def on_reset_query(self, payload: bytes, _params: str) -> tuple[bytes, str]:
-        request = codec.decode(payload, m.SimReset) if payload else m.SimReset()
-        # A Gibson house loads in seconds (its maps file is large); give the reset time.
-        reply = self.svc.call_on_spin(lambda: self.reset(request), timeout_s=120.0)  # type: ignore[arg-type]
-        return codec.encode(reply), codec.encoding_of(m.SimResetReply)
+            self._pub_goal.put(self.book.task(stamp))
 
     # ---- publishing -------------------------------------------------------------------------
     def publish_frame(self) -> None:
@@ -243,28 +213,18 @@ class SimService:
         self.last_frame_s = time.monotonic()
 
     def publish_status(self) -> None:
-        if self.obs is None or self.episode is None:
+        obs = self.obs
+        if obs is None or self.book.episode is None:
             return
-        obs, result = self.obs, self.obs.result
-        self._pub_status.put(
-            m.EpisodeStatus(
-                seq=self.frame_seq,
-                episode_id=self.episode_id,
-                house=self.house.name if self.house else "",
-                target=self.episode.goal_category,
-                phase=m.EpisodePhase.ENDED if obs.done else m.EpisodePhase.RUNNING,
-                step=obs.step,
-                max_steps=self.cfg.max_steps,
-                path_length_m=result.path_length_m if result else self.sim.path_length_m,
-                distance_to_goal_m=obs.distance_to_goal_m
-                if math.isfinite(obs.distance_to_goal_m)
-                else None,
-                outcome=m.EpisodeOutcome(result.outcome.value) if result else None,
-                success=result.success if result else None,
-                spl=result.spl if result else None,
-                dts_m=result.dts_m if result else None,
-            )
+        # The frame shown, not the simulator: after a refused reset it still shows the last one.
+        progress = EpisodeProgress(
+            done=obs.done,
+            step=obs.step,
+            path_length_m=self.sim.path_length_m,
+            distance_to_goal_m=obs.distance_to_goal_m,
+            result=obs.result,
         )
+        self._pub_status.put(self.book.status(self.frame_seq, progress))
 
     # ---- acting -----------------------------------------------------------------------------
     def on_action(self, msg: m.ActionCommand) -> None:
@@ -300,7 +260,7 @@ class SimService:
             assert r is not None
             self.svc.log.info(
                 "episode %s ended after %d steps: %s (SPL %.3f, DTS %.2f m)",
-                self.episode_id,
+                self.book.episode_id,
                 r.steps,
                 r.outcome.value,
                 r.spl,
@@ -342,7 +302,7 @@ class SimService:
             header = {
                 "version": STATE_VERSION,
                 "reset": self.reset_request,
-                "episode_id": self.episode_id,
+                "episode_id": self.book.episode_id,
                 "episode_stamp_ns": self.episode_stamp,
             }
             entries = [{"motion": mo, "frame": None} for mo in self.motions] or [{"motion": None}]
@@ -404,16 +364,14 @@ class SimService:
             return False
         t0 = time.monotonic()
         try:
-            if self.house is None or request.house != self.house_spec:
+            if self.book.house is None or request.house != self.book.spec:
                 self.load(request.house)
         except (ValueError, FileNotFoundError) as exc:
             self.svc.log.warning("cannot resume from %s (%s): starting afresh", path, exc)
             return False
-        assert self.house is not None
-        episode = pick_episode(
-            self.cfg, self.house, self.episodes, request.target, request.episode_index
-        )
-        obs = self.sim.reset(self.house, episode)
+        episode = self.book.pick(request)
+        assert self.book.house is not None
+        obs = self.sim.reset(self.book.house, episode)
         for motion in motions:
             if obs.done:
                 break
@@ -421,26 +379,26 @@ class SimService:
                 obs = self.sim.step(m.DiscreteAction(motion[1]))
             else:
                 obs = self.sim.step_velocity(float(motion[1]), float(motion[2]), float(motion[3]))
-        self.obs, self.episode = obs, episode
+        self.obs, self.book.episode = obs, episode
         self.reset_request = state["reset"]
         self.motions = motions
         self._state_episode, self._state_motions = episode_stamp, len(motions)
         self.frame_seq = seq
         self.frame_stamp = (seq, stamp)
         self.episode_stamp = episode_stamp
-        if self.episode_id != state.get("episode_id"):
+        if self.book.episode_id != state.get("episode_id"):
             self.svc.log.warning(
                 "state file %s names episode %s, the house gives %s: starting afresh",
                 path,
                 state.get("episode_id"),
-                self.episode_id,
+                self.book.episode_id,
             )
-            self.obs = self.episode = None
+            self.obs = self.book.episode = None
             self.reset_request = None
             return False
         self.svc.log.warning(
             "resumed episode %s at step %d (%d motions replayed in %.1f s)",
-            self.episode_id,
+            self.book.episode_id,
             obs.step,
             len(motions),
             time.monotonic() - t0,

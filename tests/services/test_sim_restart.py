@@ -92,7 +92,7 @@ def test_a_new_sim_process_state_is_the_old_ones_after_resume(router, port, tmp_
         for action in (1, 2, 1, 1, 3, 1):
             first._apply(m.DiscreteAction(action))
         before = (first.obs.odometry, first.obs.pose, first.obs.step, first.frame_stamp)
-        episode_id, task_stamp = first.episode_id, first.episode_stamp
+        episode_id, task_stamp = first.book.episode_id, first.episode_stamp
         first.sim.close()
     # Appended, not rewritten: the episode's header, frame 0, then one line per step.
     assert len(state.read_text().splitlines()) == 1 + 1 + 6
@@ -113,6 +113,6 @@ def test_a_new_sim_process_state_is_the_old_ones_after_resume(router, port, tmp_
         after = (second.obs.odometry, second.obs.pose, second.obs.step, second.frame_stamp)
         second.sim.close()
     assert after == before
-    assert second.episode_id == episode_id and second.frame_seq == 6
+    assert second.book.episode_id == episode_id and second.frame_seq == 6
     assert (frames[-1].seq, frames[-1].stamp_ns) == before[3]  # the same frame, as a resend
     assert goals[-1].stamp_ns == task_stamp  # the same episode to every service
