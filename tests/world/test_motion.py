@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from scipy import ndimage
 
+from lrognav.geometry import wrap_angle
 from lrognav.messages import DiscreteAction, Pose2D
 from lrognav.world.body import DiscFootprint, centre_clearance_m
 from lrognav.world.house import House
@@ -18,7 +19,6 @@ from lrognav.world.motion import (
     OdometryNoise,
     compose,
     relative,
-    wrap_angle,
 )
 
 RES = 0.05

@@ -172,7 +172,12 @@ def _build(args: argparse.Namespace) -> int:
     from lrognav.cli.house_args import data_dir_from_args
     from lrognav.learning.complete import HouseMapsError
     from lrognav.learning.config import DatasetConfig
-    from lrognav.learning.dataset import DatasetBuildError, HousePaths, build_dataset, expand_house_specs
+    from lrognav.learning.dataset import (
+        DatasetBuildError,
+        HousePaths,
+        build_dataset,
+        expand_house_specs,
+    )
     from lrognav.learning.storage import DatasetError
 
     for flag, value in (

@@ -43,6 +43,7 @@ import numpy as np
 from scipy import ndimage
 
 from lrognav.categories import GOAL_CATEGORIES, goal_index
+from lrognav.geometry import wrap_angle
 from lrognav.messages import Pose2D
 from lrognav.world.body import AGENT_RADIUS_M, DiscFootprint
 from lrognav.world.house import House
@@ -52,7 +53,6 @@ from lrognav.world.metrics import (
     UnreachableGoalError,
     goal_distance_field,
 )
-from lrognav.world.motion import wrap_angle
 
 EPISODES_SUFFIX = "_episodes.json.gz"
 _REQUIRED = ("episode_id", "scene_id", "start_position", "start_rotation", "object_category")

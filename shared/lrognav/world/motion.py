@@ -26,6 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from lrognav.geometry import wrap_angle
 from lrognav.messages import DiscreteAction, Pose2D
 from lrognav.world.body import AGENT_RADIUS_M, DiscFootprint
 from lrognav.world.house import House
@@ -36,11 +37,6 @@ TURN_ANGLE_RAD = math.radians(30.0)
 
 class InvalidPoseError(ValueError):
     """A pose where the agent's disc does not fit on the navigable grid."""
-
-
-def wrap_angle(angle_rad: float) -> float:
-    """The same angle in [-pi, pi)."""
-    return (angle_rad + math.pi) % (2.0 * math.pi) - math.pi
 
 
 def compose(pose: Pose2D, forward_m: float, left_m: float, dyaw_rad: float) -> Pose2D:
