@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import math
 import os
-import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -24,10 +23,9 @@ from typing import TYPE_CHECKING, Literal
 
 from lrognav import messages as m
 from lrognav.camera.virtual import CameraFrame, VirtualCamera, VirtualCameraConfig
-from lrognav.config import BusConfig, load_config
+from lrognav.config import BusConfig
 from lrognav.topics import SIM_RESET, query_key, topic
-from lrognav.transport.bus import BusError
-from lrognav.transport.service import Service, configure_logging
+from lrognav.transport.service import Service, service_main
 from lrognav.world.episode_service import EpisodeBook, reset_queryable
 from lrognav.world.episode_source import EpisodeSourceConfig, load_house_episodes
 
@@ -278,13 +276,8 @@ def run(cfg: CameraConfig, bus_cfg: BusConfig, *, signals: bool = True) -> int:
 def main(argv: list[str] | None = None) -> int:
     # Headless by default: MuJoCo picks its GL backend at import, and a robot has no display.
     os.environ.setdefault("MUJOCO_GL", "egl")
-    configure_logging()
     from lrognav.camera.video import VideoSourceError
     from lrognav.world.render import RenderError
 
-    try:
-        cfg, bus_cfg = load_config(CameraConfig, "camera", sys.argv[1:] if argv is None else argv)
-        return run(cfg, bus_cfg)
-    except (BusError, ValueError, FileNotFoundError, RenderError, VideoSourceError) as exc:
-        print(f"camera: {exc}", file=sys.stderr)
-        return 1
+    errors = (FileNotFoundError, RenderError, VideoSourceError)
+    return service_main("camera", CameraConfig, argv=argv, run=run, errors=errors)

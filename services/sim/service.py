@@ -25,16 +25,14 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
-import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from lrognav import messages as m
-from lrognav.config import BusConfig, load_config
+from lrognav.config import BusConfig
 from lrognav.topics import SIM_RESET, query_key, topic
-from lrognav.transport.bus import BusError
-from lrognav.transport.service import Service, configure_logging, release_freed_memory
+from lrognav.transport.service import Service, release_freed_memory, service_main
 from lrognav.world.appearance import APPEARANCES, DEFAULT_APPEARANCE, check_appearance
 from lrognav.world.episode_host import EpisodeProgress
 from lrognav.world.episode_service import EpisodeBook, reset_queryable
@@ -435,14 +433,10 @@ def run(cfg: SimConfig, bus_cfg: BusConfig, *, signals: bool = True) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    configure_logging()
     # MuJoCo picks its GL backend at import: on a headless host only EGL (or OSMesa) works.
     os.environ.setdefault("MUJOCO_GL", "egl")
     from lrognav.world.render import RenderError
 
-    try:
-        cfg, bus_cfg = load_config(SimConfig, "sim", sys.argv[1:] if argv is None else argv)
-        return run(cfg, bus_cfg)
-    except (BusError, ValueError, FileNotFoundError, RenderError) as exc:
-        print(f"sim: {exc}", file=sys.stderr)
-        return 1
+    return service_main(
+        "sim", SimConfig, argv=argv, run=run, errors=(FileNotFoundError, RenderError)
+    )
