@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from lrognav.categories import GIBSON_ROOMS
-from lrognav.perception.rooms_frames import RoomFrames
+from lrognav.learning.rooms_frames import RoomFrames
 
 
 def colour_frames(n: int = 64, seed: int = 0, height: int = 48, width: int = 64) -> RoomFrames:

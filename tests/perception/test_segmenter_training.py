@@ -9,14 +9,8 @@ import math
 import numpy as np
 import pytest
 
-from lrognav.training.segmenter import (
-    FrameSettings,
-    class_weights,
-    confusion,
-    iou_report,
-    load_frames,
-    sample_poses,
-)
+from lrognav.learning.segmenter_frames import SegmenterFrameSettings, load_frames, sample_poses
+from lrognav.training.segmenter import class_weights, confusion, iou_report
 
 
 def test_iou_is_tp_over_tp_fp_fn_and_miou_skips_absent_classes():
@@ -67,7 +61,7 @@ def test_object_poses_stand_on_valid_cells_and_face_an_object():
 
 
 def test_frames_are_rendered_once_then_read_from_the_cache(tmp_path):
-    settings = FrameSettings(frames_per_house=3, input_width=64, input_height=32)
+    settings = SegmenterFrameSettings(frames_per_house=3, input_width=64, input_height=32)
     lines: list[str] = []
     first = load_frames(["procedural:0"], settings, tmp_path, log=lines.append, progress=False)
     (path,) = tmp_path.glob("*.npz")
@@ -79,7 +73,7 @@ def test_frames_are_rendered_once_then_read_from_the_cache(tmp_path):
     assert np.array_equal(first.rgb, again.rgb) and np.array_equal(first.labels, again.labels)
     assert np.allclose(first.depth_m, again.depth_m, atol=5e-3)  # float16 on disk
     assert first.labels.max() < 16 and (first.labels > 0).any()
-    other = FrameSettings(frames_per_house=3, input_width=64, input_height=32, seed=1)
+    other = SegmenterFrameSettings(frames_per_house=3, input_width=64, input_height=32, seed=1)
     load_frames(["procedural:0"], other, tmp_path, log=lines.append, progress=False)
     assert len(list(tmp_path.glob("*.npz"))) == 2  # other settings, another file
 
@@ -94,7 +88,7 @@ def test_a_tiny_run_resumes_exports_and_evaluates(tmp_path):
             out_dir=tmp_path / "run",
             train_houses=("procedural:0",),
             eval_houses=("procedural:1",),
-            frames=FrameSettings(frames_per_house=6),
+            frames=SegmenterFrameSettings(frames_per_house=6),
             eval_frames_per_house=3,
             steps=steps,
             batch_size=2,

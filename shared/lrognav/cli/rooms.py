@@ -2,7 +2,7 @@
 ``export-clip-rooms``.
 
 - ``room-frames``: render labelled frames (the room under the view centre) of houses to one
-  ``.npz`` (:mod:`lrognav.perception.rooms_frames`);
+  ``.npz`` (:mod:`lrognav.learning.rooms_frames`);
 - ``train-rooms``: train the ``trained`` classifier on such frames, export it to ONNX with its
   card, score it on development frames (:mod:`lrognav.training.rooms`; torch);
 - ``eval-rooms``: top-1 / top-3 and the confusion matrix of any rooms backend on frames;
@@ -116,7 +116,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def cmd_room_frames(args: argparse.Namespace) -> int:
     from lrognav.learning.dataset import BuildError, HousePaths, expand_house_specs
-    from lrognav.perception.rooms_frames import FrameSettings, render_frames
+    from lrognav.learning.rooms_frames import RoomFrameSettings, render_frames
     from lrognav.world.procedural import GenerationError
     from lrognav.world.sources import HouseSpecError, load_house
 
@@ -139,7 +139,7 @@ def cmd_room_frames(args: argparse.Namespace) -> int:
             except (HouseSpecError, GenerationError) as exc:
                 raise CliError(str(exc)) from None
 
-    settings = FrameSettings(
+    settings = RoomFrameSettings(
         width=width,
         height=height,
         renderer_options=tuple(key_values(args.render_option, "--render-option")),
@@ -182,7 +182,7 @@ def _houses_summary(names: list[str]) -> list[str]:
 def cmd_train_rooms(args: argparse.Namespace) -> int:
     import torch
 
-    from lrognav.perception.rooms_frames import RoomFrames, RoomFramesError
+    from lrognav.learning.rooms_frames import RoomFrames, RoomFramesError
     from lrognav.training import rooms as tr
 
     torch.set_num_threads(max(1, args.threads))
@@ -234,9 +234,9 @@ def cmd_train_rooms(args: argparse.Namespace) -> int:
 
 
 def cmd_eval_rooms(args: argparse.Namespace) -> int:
+    from lrognav.learning.rooms_eval import score_backend
+    from lrognav.learning.rooms_frames import RoomFrames, RoomFramesError
     from lrognav.onnx_model import ModelLoadError
-    from lrognav.perception.rooms_eval import score_backend
-    from lrognav.perception.rooms_frames import RoomFrames, RoomFramesError
 
     try:
         frames = RoomFrames.load(args.frames)

@@ -91,9 +91,9 @@ def _train_segmenter(args: argparse.Namespace) -> int:
     os.environ.setdefault("MUJOCO_GL", "egl")
     from lrognav.cli.house_args import data_dir_from_args
     from lrognav.learning.dataset import BuildError, HousePaths, expand_house_specs
+    from lrognav.learning.segmenter_frames import SegmenterFramesError, SegmenterFrameSettings
     from lrognav.models.rednet import RedNetCheckpointError, rednet_config
     from lrognav.training.segmenter import (
-        FrameSettings,
         SegmenterTrainError,
         SegmenterTrainOptions,
         train_segmenter,
@@ -109,7 +109,7 @@ def _train_segmenter(args: argparse.Namespace) -> int:
             out_dir=args.out,
             train_houses=tuple(train),
             eval_houses=tuple(evaluation),
-            frames=FrameSettings(
+            frames=SegmenterFrameSettings(
                 frames_per_house=args.frames_per_house,
                 seed=args.seed,
                 camera_width=width,
@@ -143,7 +143,7 @@ def _train_segmenter(args: argparse.Namespace) -> int:
     )
     try:
         report = train_segmenter(opts, log=lambda msg: print(msg, file=sys.stderr, flush=True))
-    except (SegmenterTrainError, RedNetCheckpointError) as exc:
+    except (SegmenterFramesError, SegmenterTrainError, RedNetCheckpointError) as exc:
         raise CliError(str(exc)) from None
     except TypeError as exc:
         if "Renderer" in str(exc) or "unexpected keyword" in str(exc):

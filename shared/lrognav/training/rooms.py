@@ -1,6 +1,6 @@
 """Train the ``trained`` room classifier on labelled frames and export it to ONNX (torch only).
 
-Consumes :class:`~lrognav.perception.rooms_frames.RoomFrames` (rendered training houses, and
+Consumes :class:`~lrognav.learning.rooms_frames.RoomFrames` (rendered training houses, and
 optionally development frames for the report); produces ``MODEL.onnx`` (the room model card of
 :mod:`lrognav.perception.rooms_onnx` in its metadata, the training record included) and
 ``MODEL.md`` (the card for people: data, steps, losses, evaluation, sha256 of the ``.onnx``).
@@ -33,7 +33,7 @@ from torch import nn
 
 from lrognav.categories import GIBSON_ROOMS
 from lrognav.onnx_model import MODEL_CARD_KEY
-from lrognav.perception.rooms_frames import RoomFrames
+from lrognav.learning.rooms_frames import RoomFrames
 from lrognav.perception.rooms_onnx import CARD_FORMAT, InputSpec, image_input
 
 N_ROOMS = len(GIBSON_ROOMS)
@@ -277,7 +277,7 @@ def finish_card(
     for reference), store the card with its evaluation in the model, write ``MODEL.md``;
     returns that path and the evaluation's Markdown."""
     from lrognav import stages
-    from lrognav.perception.rooms_eval import score_backend
+    from lrognav.learning.rooms_eval import score_backend
     from lrognav.perception.rooms_onnx import OnnxRoomClassifier, OnnxRoomModel
     from lrognav.stages import StageKind
 
@@ -339,7 +339,7 @@ publishes its top 3. Trained here on CPU by `lrognav train-rooms` ({card["comman
 
 - **File**: `{onnx_path.name}`, {onnx_path.stat().st_size / 1e6:.2f} MB, sha256 `{_sha256(onnx_path)}`
 - **Input**: RGB resized (PIL-style bilinear) to {cfg["width"]}x{cfg["height"]}, in [0, 1]; output 19 logits
-- **Labels**: the room under the camera's view centre (`lrognav.perception.rooms_frames`)
+- **Labels**: the room under the camera's view centre (`lrognav.learning.rooms_frames`)
 - **Training data**: {card["train_frames"]} frames from {len(card["train_houses"])} houses
   ({", ".join(card["train_houses_summary"])}), made by `{card["frames_meta"].get("command", "?")}`;
   renderer options: {card["renderer_options"] or "none (the default look)"}

@@ -4,7 +4,7 @@ Consumes houses (:class:`~lrognav.world.house.House`, any source) and a renderer
 by default, with whatever options it takes, e.g. an appearance setting); produces
 :class:`RoomFrames`: RGB images, the room (``GIBSON_ROOMS`` index) the camera looks at, and where
 each frame came from, savable as one ``.npz``. The room classifiers train on these frames
-(:mod:`lrognav.training.rooms`) and are scored on them (:func:`lrognav.perception.rooms_eval`).
+(:mod:`lrognav.training.rooms`) and are scored on them (:func:`lrognav.learning.rooms_eval`).
 
 Label rule (the room "the camera sees"): the central ray of the camera is horizontal at camera
 height and hits a surface at the depth ``d`` of the image centre (the median of the central 3x3
@@ -155,7 +155,7 @@ class RoomFrames:
 
 
 @dataclass(frozen=True)
-class FrameSettings:
+class RoomFrameSettings:
     """Camera of the rendered frames (the evaluation's default camera) and renderer options
     passed through to the renderer as keyword arguments (e.g. an appearance setting)."""
 
@@ -166,10 +166,10 @@ class FrameSettings:
     renderer_options: tuple[tuple[str, Any], ...] = ()
 
 
-RendererFactory = Callable[[House, FrameSettings], Any]
+RendererFactory = Callable[[House, RoomFrameSettings], Any]
 
 
-def mujoco_factory(house: House, settings: FrameSettings) -> Any:
+def mujoco_factory(house: House, settings: RoomFrameSettings) -> Any:
     from lrognav.world.render import Renderer
 
     return Renderer(
@@ -186,7 +186,7 @@ def sample_house_frames(
     house: House,
     n_frames: int,
     seed: int,
-    settings: FrameSettings = FrameSettings(),
+    settings: RoomFrameSettings = RoomFrameSettings(),
     renderer_factory: RendererFactory = mujoco_factory,
     max_tries_per_frame: int = 20,
 ) -> RoomFrames:
@@ -238,7 +238,7 @@ def render_frames(
     houses: Iterable[House],
     frames_per_house: int,
     seed: int,
-    settings: FrameSettings = FrameSettings(),
+    settings: RoomFrameSettings = RoomFrameSettings(),
     renderer_factory: RendererFactory = mujoco_factory,
     progress: Callable[[str, int], None] | None = None,
 ) -> RoomFrames:
@@ -262,6 +262,6 @@ def render_frames(
         "hfov_deg": settings.hfov_deg,
         "camera_height_m": settings.camera_height_m,
         "renderer_options": {k: str(v) for k, v in settings.renderer_options},
-        "label": "room under the view centre (lrognav.perception.rooms_frames)",
+        "label": "room under the view centre (lrognav.learning.rooms_frames)",
     }
     return RoomFrames.concatenate(parts, meta)

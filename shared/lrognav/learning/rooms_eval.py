@@ -1,7 +1,7 @@
 """Scoring a rooms backend on labelled frames: top-1 / top-3 accuracy and the confusion matrix.
 
 Consumes a built rooms backend (:data:`lrognav.stages.BACKENDS`, kind ``rooms``) and
-:class:`~lrognav.perception.rooms_frames.RoomFrames`; produces a :class:`RoomScores` (JSON-able,
+:class:`~lrognav.learning.rooms_frames.RoomFrames`; produces a :class:`RoomScores` (JSON-able,
 and a Markdown table). The truth is each frame's label, the room under the view centre. The
 ``gt`` backend reads a frame's ``truth_room``: ``truth="view"`` feeds it that label (so it
 scores the confusion model itself), ``truth="agent"`` feeds it the room of the camera's own cell,
@@ -17,7 +17,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from lrognav.categories import GIBSON_ROOMS, room_index
-from lrognav.perception.rooms_frames import RoomFrames
+from lrognav.learning.rooms_frames import RoomFrames
 from lrognav.stages import Frame
 
 N_ROOMS = len(GIBSON_ROOMS)

@@ -11,11 +11,11 @@ import pytest
 
 from lrognav import stages
 from lrognav.categories import GIBSON_ROOMS, room_index
-from lrognav.perception.rooms_eval import UNKNOWN, score_backend, score_pairs
-from lrognav.perception.rooms_frames import (
-    FrameSettings,
+from lrognav.learning.rooms_eval import UNKNOWN, score_backend, score_pairs
+from lrognav.learning.rooms_frames import (
     RoomFrames,
     RoomFramesError,
+    RoomFrameSettings,
     centre_depth_m,
     render_frames,
     sample_house_frames,
@@ -73,7 +73,7 @@ def procedural_frames():
     from lrognav.world.procedural import generate_house
 
     house = generate_house(3)
-    settings = FrameSettings(width=64, height=48)
+    settings = RoomFrameSettings(width=64, height=48)
     return house, sample_house_frames(house, 24, seed=5, settings=settings)
 
 
@@ -93,7 +93,7 @@ def test_rendered_frames_carry_the_label_their_pose_and_depth_give(procedural_fr
             assert house.room_category_at(x, y) == agent
     # looking across rooms happens: the view-centre room is not always the agent's own room
     assert np.any(frames.room != frames.agent_room)
-    again = sample_house_frames(house, 24, seed=5, settings=FrameSettings(width=64, height=48))
+    again = sample_house_frames(house, 24, seed=5, settings=RoomFrameSettings(width=64, height=48))
     assert np.array_equal(again.rgb, frames.rgb) and np.array_equal(again.room, frames.room)
 
 
@@ -115,7 +115,7 @@ def test_renderer_options_reach_the_renderer():
     from lrognav.world.procedural import generate_house
 
     house = generate_house(3)
-    settings = FrameSettings(width=32, height=24, renderer_options=(("no_such_option", 1),))
+    settings = RoomFrameSettings(width=32, height=24, renderer_options=(("no_such_option", 1),))
     with pytest.raises(TypeError, match="no_such_option"):
         render_frames([house], 2, 0, settings)
 
