@@ -79,7 +79,8 @@ def maskrcnn_model(args: argparse.Namespace, tmp: Path) -> tuple[Path | None, Pa
         return None, None
     import torch
 
-    from lrognav.models.maskrcnn import export_maskrcnn, write_random_checkpoint
+    from lrognav.models.maskrcnn import write_random_checkpoint
+    from lrognav.training.export import export_maskrcnn
 
     torch.set_num_threads(args.threads)
     if checkpoint is None:

@@ -64,8 +64,9 @@ def eager_vs_onnxruntime(configs: list[str], reps: int, threads: int) -> None:
     import torch
 
     from lrognav.learning.inputs import InputSpec
-    from lrognav.models import build_model, export_onnx
+    from lrognav.models import build_model
     from lrognav.models.config import model_config
+    from lrognav.training.export import export_goal_predictor
 
     torch.set_num_threads(threads)
     rng = np.random.default_rng(0)
@@ -86,7 +87,7 @@ def eager_vs_onnxruntime(configs: list[str], reps: int, threads: int) -> None:
 
         with tempfile.TemporaryDirectory() as tmp:
             path = Path(tmp) / f"{name}.onnx"
-            export_onnx(model, path, tensors)
+            export_goal_predictor(model, path, tensors)
             options = ort.SessionOptions()
             options.intra_op_num_threads = threads
             options.inter_op_num_threads = 1

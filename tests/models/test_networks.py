@@ -8,8 +8,9 @@ import pytest
 torch = pytest.importorskip("torch")
 
 from lrognav.learning.inputs import HEAD_CHANNELS, INPUT_NAMES, N_MAP_CHANNELS  # noqa: E402
-from lrognav.models import ABLATIONS, CONFIGS, build_model, export_onnx, model_config  # noqa: E402
+from lrognav.models import ABLATIONS, CONFIGS, build_model, model_config  # noqa: E402
 from lrognav.models.config import TOKENS  # noqa: E402
+from lrognav.training.export import export_goal_predictor  # noqa: E402
 
 from .helpers import random_inputs  # noqa: E402
 
@@ -202,7 +203,7 @@ def test_ablation_switches_reach_the_network():
 def export_and_compare(model, tmp_path, batch: int = 2) -> list[str]:
     ort = pytest.importorskip("onnxruntime")
     inputs = random_inputs(model.config, batch, seed=5)
-    path = export_onnx(model, tmp_path / f"{model.config.name}.onnx", inputs)
+    path = export_goal_predictor(model, tmp_path / f"{model.config.name}.onnx", inputs)
     outputs = list(model.output_names)
     session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
     assert not model.training  # exported in eval mode, left as it was
@@ -256,8 +257,8 @@ def test_onnx_without_tokens_reads_only_the_map(tmp_path):
     onnx = pytest.importorskip("onnx")
     model = build_model(model_config("tiny", "tokens-none", input_size_cells=48))
     model.train()
-    path = export_onnx(model, tmp_path / "m.onnx", random_inputs(model.config, 1))
-    assert model.training  # export_onnx puts the mode back
+    path = export_goal_predictor(model, tmp_path / "m.onnx", random_inputs(model.config, 1))
+    assert model.training  # export_goal_predictor puts the mode back
     graph = onnx.load(str(path)).graph
     assert [i.name for i in graph.input] == ["map"]
     assert [o.name for o in graph.output] == list(model.output_names)
@@ -268,7 +269,7 @@ def test_export_needs_every_input(tmp_path):
     inputs = random_inputs(model.config, 1)
     del inputs["distance"]
     with pytest.raises(ValueError, match="distance"):
-        export_onnx(model, tmp_path / "m.onnx", inputs)
+        export_goal_predictor(model, tmp_path / "m.onnx", inputs)
 
 
 def test_unet_file_fits_15_mb():

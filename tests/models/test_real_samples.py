@@ -15,7 +15,8 @@ from lrognav.learning.inputs import (  # noqa: E402
     labels_from_sample,
     stack_inputs,
 )
-from lrognav.models import CONFIGS, build_model, export_onnx, loss_for  # noqa: E402
+from lrognav.models import CONFIGS, build_model, loss_for  # noqa: E402
+from lrognav.training.export import export_goal_predictor  # noqa: E402
 from lrognav.world.procedural import generate_house  # noqa: E402
 
 torch.set_num_threads(1)
@@ -61,7 +62,7 @@ def test_the_runtime_feed_runs_the_exported_model(batch, name, tmp_path):
     x, _, items = batch
     torch.manual_seed(0)
     model = build_model(CONFIGS[name]).eval()
-    path = export_onnx(model, tmp_path / f"{name}.onnx", x)
+    path = export_goal_predictor(model, tmp_path / f"{name}.onnx", x)
     session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
     names = tuple(i.name for i in session.get_inputs())
     got = session.run(None, items[0].feed(names))

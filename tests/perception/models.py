@@ -28,8 +28,8 @@ def small_rednet(seed: int = 4):  # noqa: ANN201 - lrognav.models.rednet.RedNet 
 
 
 def export_small_rednet(path: Path, seed: int = 4):  # noqa: ANN201 - (path, card, net)
-    from lrognav.models.rednet import export_onnx
+    from lrognav.training.export import export_rednet
 
     net = small_rednet(seed)
-    card = export_onnx(net, path, {"note": "random weights"})
+    card = export_rednet(net, path, {"note": "random weights"})
     return path, card, net

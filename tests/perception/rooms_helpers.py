@@ -41,6 +41,7 @@ def trained_model(path: Path, frames: RoomFrames | None = None, steps: int = 5):
     import torch
 
     from lrognav.training import rooms as tr
+    from lrognav.training.export import export_room_net
 
     torch.set_num_threads(1)
     frames = frames if frames is not None else colour_frames()
@@ -48,6 +49,6 @@ def trained_model(path: Path, frames: RoomFrames | None = None, steps: int = 5):
         height=24, width=32, channels=(8, 16, 16), steps=steps, batch_size=16, log_every_steps=5
     )
     result = tr.train(frames, config, log=lambda _s: None)
-    card = tr.export(result, path, frames, {"note": "test model"})
+    card = export_room_net(result, path, frames, {"note": "test model"})
     assert card["parity_max_abs"] <= 1e-4
     return path, result

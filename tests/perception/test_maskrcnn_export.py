@@ -30,11 +30,9 @@ from lrognav.categories import (  # noqa: E402
 from lrognav.cli import CliError  # noqa: E402
 from lrognav.cli import export_segmenter as segmenter_cli  # noqa: E402
 from lrognav.models.maskrcnn import (  # noqa: E402
-    GATED,
     DetectorLimits,
     MaskRcnnExportError,
     build_network,
-    export_maskrcnn,
     load_checkpoint,
     write_random_checkpoint,
 )
@@ -44,6 +42,7 @@ from lrognav.perception.maskrcnn import (  # noqa: E402
     network_size,
     paste_mask,
 )
+from lrognav.training.export import MASKRCNN_GATED, export_maskrcnn  # noqa: E402
 
 torch.set_num_threads(1)
 LIMITS = DetectorLimits(score_floor=0.0, proposals=100)  # random weights score ~1/91 at best
@@ -62,7 +61,7 @@ def test_onnxruntime_agrees_with_torch_to_1e4(exported):
     parity = card["parity"]
     print("parity", parity)
     assert parity["detections"] > 10 and parity["labels_equal"]
-    for key in GATED:
+    for key in MASKRCNN_GATED:
         assert parity[key] <= 1e-4, key
     assert parity["boxes_max_abs_px"] <= 1e-4 * 160
 

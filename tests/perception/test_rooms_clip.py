@@ -31,16 +31,16 @@ except ImportError as exc:  # the default venv: torch 2.13 CPU without torchvisi
 
 from lrognav import stages
 from lrognav.categories import GIBSON_ROOMS
-from lrognav.onnx_model import ModelLoadError
-from lrognav.perception.rooms_onnx import OnnxRoomModel, image_input, softmax
-from lrognav.stages import Frame, StageKind
-from lrognav.training.rooms_clip import (
+from lrognav.models.clip import (
     ClipExportError,
-    export_clip,
     load_open_clip,
     prompts,
     torch_predict_room_types,
 )
+from lrognav.onnx_model import ModelLoadError
+from lrognav.perception.rooms_onnx import OnnxRoomModel, image_input, softmax
+from lrognav.stages import Frame, StageKind
+from lrognav.training.export import export_clip
 
 # A ViT small enough to build in milliseconds; the same code paths as ViT-B-32.
 TINY = {

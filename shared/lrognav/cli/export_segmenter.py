@@ -61,7 +61,8 @@ def _export_maskrcnn(args: argparse.Namespace) -> int:
             f"export needs torch and torchvision ({exc.name} is missing): "
             "pip install 'lrognav[export]'"
         ) from None
-    from lrognav.models.maskrcnn import DetectorLimits, MaskRcnnExportError, export_maskrcnn
+    from lrognav.models.maskrcnn import DetectorLimits, MaskRcnnExportError
+    from lrognav.training.export import export_maskrcnn
 
     try:
         limits = DetectorLimits(

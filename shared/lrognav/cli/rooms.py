@@ -184,6 +184,7 @@ def cmd_train_rooms(args: argparse.Namespace) -> int:
 
     from lrognav.learning.rooms_frames import RoomFrames, RoomFramesError
     from lrognav.training import rooms as tr
+    from lrognav.training.export import export_room_net
 
     torch.set_num_threads(max(1, args.threads))
     w, h = frame_size(args.input_size, "--input-size")
@@ -224,7 +225,7 @@ def cmd_train_rooms(args: argparse.Namespace) -> int:
     }
     parity_source = dev_frames if dev_frames is not None and len(dev_frames) else train_frames
     try:
-        card = tr.export(result, args.out, parity_source, record)
+        card = export_room_net(result, args.out, parity_source, record)
     except tr.TrainRoomsError as exc:
         raise CliError(str(exc)) from None
     md, evaluation_md = tr.finish_card(args.out, card, dev_frames, result.losses)
@@ -265,7 +266,8 @@ def cmd_export_clip(args: argparse.Namespace) -> int:
         import open_clip  # noqa: F401 - fail here, with the extra to install, not mid-export
         import torchvision  # noqa: F401
 
-        from lrognav.training.rooms_clip import ClipExportError, export_clip
+        from lrognav.models.clip import ClipExportError
+        from lrognav.training.export import export_clip
     except ImportError as exc:
         raise CliError(
             f"export-clip-rooms needs torch, torchvision and open_clip_torch ({exc}); "

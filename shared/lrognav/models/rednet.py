@@ -1,8 +1,9 @@
-"""RedNet (Jiang et al. 2018): the RGB-D encoder-decoder segmenter, its checkpoints, its export.
+"""RedNet (Jiang et al. 2018): the RGB-D encoder-decoder segmenter and its checkpoints.
 
 Consumes RGB (N, 3, H, W) float in [0, 255] and metric depth (N, 1, H, W) in metres (0 = no
 reading); produces per-class logits (N, C, H, W). Torch only: training and export use it, the
-runtime runs the exported graph (:mod:`lrognav.perception.rednet`).
+runtime runs the graph :func:`lrognav.training.export.export_rednet` writes
+(:mod:`lrognav.perception.rednet`).
 
 Architecture, as RedNet publishes it: two ResNet encoders, one for RGB and one for depth; after
 the stem and after each of the four stages the depth features are added into the RGB stream
@@ -631,107 +632,6 @@ def save_checkpoint(path: str | Path, net: RedNet, **extra: Any) -> Path:
     return path
 
 
-# ---- export -----------------------------------------------------------------------------------
-
-ONNX_OPSET = 17  # lrognav.models.ONNX_OPSET
-SEGMENTER_CARD_FORMAT = "lrognav.segmenter_card/1"
-INPUTS = ("rgb", "depth_m")
-OUTPUTS = ("logits",)
-
-
-class ExportParityError(RuntimeError):
-    """onnxruntime and torch disagree on the exported logits beyond the tolerance."""
-
-
-def export_onnx(
-    net: RedNet,
-    path: str | Path,
-    card: Mapping[str, Any] | None = None,
-    *,
-    parity_inputs: tuple[torch.Tensor, torch.Tensor] | None = None,
-    tolerance: float = 1e-4,
-) -> dict[str, Any]:
-    """Write ``net`` (wrapped in :class:`RedNetSegmenter`) to ONNX with the model card in its
-    metadata (:data:`lrognav.onnx_model.MODEL_CARD_KEY`), after checking that onnxruntime's
-    logits match torch's to ``tolerance`` on ``parity_inputs`` (default: two random frames,
-    batch 2, so the dynamic batch axis is exercised). Returns the card as written."""
-    import warnings
-
-    import onnx
-    import onnxruntime as ort
-
-    from lrognav.onnx_model import MODEL_CARD_KEY, model_card_json
-
-    path = Path(path)
-    cfg = net.config
-    model = RedNetSegmenter(net).eval()
-    if parity_inputs is None:
-        g = torch.Generator().manual_seed(0)
-        h, w = cfg.input_height, cfg.input_width
-        rgb = torch.rand(2, 3, h, w, generator=g) * 255
-        depth = torch.rand(2, 1, h, w, generator=g) * cfg.depth_max_m
-        depth[:, :, : h // 8] = 0.0  # some "no reading" pixels
-        parity_inputs = (rgb, depth)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    was_training = net.training
-    try:
-        with warnings.catch_warnings(), torch.no_grad():
-            warnings.simplefilter("ignore", DeprecationWarning)
-            torch.onnx.export(
-                model,
-                parity_inputs,
-                str(tmp),
-                input_names=list(INPUTS),
-                output_names=list(OUTPUTS),
-                dynamic_axes={n: {0: "batch"} for n in (*INPUTS, *OUTPUTS)},
-                dynamo=False,
-                opset_version=ONNX_OPSET,
-            )
-        with torch.no_grad():
-            ref = model(*parity_inputs).numpy()
-        session = ort.InferenceSession(str(tmp), providers=["CPUExecutionProvider"])
-        got = session.run(
-            list(OUTPUTS), {n: t.numpy() for n, t in zip(INPUTS, parity_inputs, strict=True)}
-        )[0]
-        diff = float(abs(ref - got).max())
-        if not diff <= tolerance:  # also NaN
-            raise ExportParityError(
-                f"onnxruntime and torch logits differ by {diff:.3g} (tolerance {tolerance:g})"
-            )
-        full = {
-            "format": SEGMENTER_CARD_FORMAT,
-            "task": "segmentation",
-            "architecture": "rednet",
-            "config_name": cfg.name,
-            "config": cfg.to_dict(),
-            "config_hash": cfg.config_hash(),
-            "inputs": list(INPUTS),
-            "outputs": list(OUTPUTS),
-            "input_width": cfg.input_width,
-            "input_height": cfg.input_height,
-            "labels": cfg.labels(),
-            "label_names": list(LABEL_NAMES),
-            "opset": ONNX_OPSET,
-            "parity": {
-                "max_abs_diff": diff,
-                "examples": int(parity_inputs[0].shape[0]),
-                "tolerance": tolerance,
-            },
-            **dict(card or {}),
-        }
-        proto = onnx.load(str(tmp))
-        del proto.metadata_props[:]
-        entry = proto.metadata_props.add()
-        entry.key, entry.value = MODEL_CARD_KEY, model_card_json(full)
-        onnx.save(proto, str(tmp))
-        tmp.replace(path)
-    finally:
-        tmp.unlink(missing_ok=True)
-        net.train(was_training)
-    return full
-
-
 def parameter_count(net: nn.Module) -> int:
     return sum(p.numel() for p in net.parameters())
 
@@ -751,7 +651,6 @@ __all__ = [
     "RedNetSegmenter",
     "build_rednet",
     "deep_supervision_loss",
-    "export_onnx",
     "load_rednet",
     "read_checkpoint",
     "rednet_config",

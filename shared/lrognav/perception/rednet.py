@@ -1,7 +1,7 @@
 """The ``rednet`` segmenter backend: an exported RedNet in onnxruntime (no torch).
 
 Consumes a :class:`~lrognav.stages.Frame` (``rgb`` (H, W, 3) uint8, ``depth_m`` (H, W) metres,
-0 = no reading) and an ONNX file written by :func:`lrognav.models.rednet.export_onnx`; produces
+0 = no reading) and an ONNX file written by :func:`lrognav.training.export.export_rednet`; produces
 labels (H, W) uint8 in the :mod:`lrognav.categories` convention at the frame's size.
 
 Steps: resize the frame to the model's input (the card's ``input_width`` x ``input_height``;

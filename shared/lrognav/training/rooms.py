@@ -1,29 +1,26 @@
-"""Train the ``trained`` room classifier on labelled frames and export it to ONNX (torch only).
+"""Train the ``trained`` room classifier on labelled frames and finish its model card (torch only).
 
 Consumes :class:`~lrognav.learning.rooms_frames.RoomFrames` (rendered training houses, and
-optionally development frames for the report); produces ``MODEL.onnx`` (the room model card of
-:mod:`lrognav.perception.rooms_onnx` in its metadata, the training record included) and
-``MODEL.md`` (the card for people: data, steps, losses, evaluation, sha256 of the ``.onnx``).
+optionally development frames for the report); produces a trained
+:class:`~lrognav.models.rooms.RoomNet` (:func:`train`), exported by
+:func:`lrognav.training.export.export_room_net` to ``MODEL.onnx`` (the room model card of
+:mod:`lrognav.perception.rooms_onnx` in its metadata, the training record included), and
+``MODEL.md`` (:func:`finish_card`: the card for people: data, steps, losses, evaluation,
+sha256 of the ``.onnx``).
 
-The network (:class:`RoomNet`): RGB in [0, 1] at ``height`` x ``width`` (the frames resized as
-the runtime resizes them, :func:`lrognav.perception.rooms_onnx.image_input`), normalised inside
-the graph, five 3x3 stride-2 conv + batch-norm + ReLU blocks, global average
-pooling, dropout, a linear layer to 19 logits. Cross-entropy with weights 1 / sqrt(frequency)
-per room (the rooms are far from balanced: corridors and bedrooms dominate), AdamW, cosine
-learning rate, horizontal flips and brightness jitter. The steps are fixed in advance; the
-development frames never choose anything, they are only scored at the end.
-
-The export fails unless onnxruntime and torch agree to ``tolerance`` (1e-4) on the logits of
-real frames.
+The network reads RGB in [0, 1] at ``height`` x ``width`` (the frames resized as the runtime
+resizes them, :func:`lrognav.perception.rooms_onnx.image_input`). Cross-entropy with weights
+1 / sqrt(frequency) per room (the rooms are far from balanced: corridors and bedrooms
+dominate), AdamW, cosine learning rate, horizontal flips and brightness jitter. The steps are
+fixed in advance; the development frames never choose anything, they are only scored at the
+end.
 """
 
 from __future__ import annotations
 
-import hashlib
-import json
 import math
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -31,17 +28,9 @@ import numpy as np
 import torch
 from torch import nn
 
-from lrognav.categories import GIBSON_ROOMS
-from lrognav.onnx_model import MODEL_CARD_KEY
 from lrognav.learning.rooms_frames import RoomFrames
-from lrognav.perception.rooms_onnx import CARD_FORMAT, InputSpec, image_input
-
-N_ROOMS = len(GIBSON_ROOMS)
-OPSET = 17
-# ImageNet statistics: the frames are rendered, so any fixed normalisation serves; these are
-# the ones every torchvision backbone expects.
-MEAN = (0.485, 0.456, 0.406)
-STD = (0.229, 0.224, 0.225)
+from lrognav.models.rooms import N_ROOMS, RoomNet
+from lrognav.perception.rooms_onnx import InputSpec, image_input
 
 
 class TrainRoomsError(RuntimeError):
@@ -66,29 +55,6 @@ class RoomTrainConfig:
             raise ValueError("steps and batch_size must be >= 1")
         if self.height < 16 or self.width < 16:
             raise ValueError("the input must be at least 16x16")
-
-
-class RoomNet(nn.Module):
-    def __init__(self, config: RoomTrainConfig) -> None:
-        super().__init__()
-        self.register_buffer("mean", torch.tensor(MEAN).view(1, 3, 1, 1))
-        self.register_buffer("std", torch.tensor(STD).view(1, 3, 1, 1))
-        layers: list[nn.Module] = []
-        c_in = 3
-        for c in config.channels:
-            layers += [
-                nn.Conv2d(c_in, c, 3, stride=2, padding=1, bias=False),
-                nn.BatchNorm2d(c),
-                nn.ReLU(inplace=True),
-            ]
-            c_in = c
-        self.features = nn.Sequential(*layers)
-        self.head = nn.Sequential(nn.Dropout(config.dropout), nn.Linear(c_in, N_ROOMS))
-
-    def forward(self, rgb: torch.Tensor) -> torch.Tensor:
-        x = (rgb - self.mean) / self.std
-        x = self.features(x).mean(dim=(2, 3))
-        return self.head(x)
 
 
 def input_spec(config: RoomTrainConfig) -> InputSpec:
@@ -138,7 +104,7 @@ def train(frames: RoomFrames, config: RoomTrainConfig, log: Any = print) -> Trai
     t0 = time.time()
     x_all = torch.from_numpy(prepare(frames, config))
     y_all = torch.from_numpy(frames.room.astype(np.int64))
-    model = RoomNet(config)
+    model = RoomNet(config.channels, config.dropout)
     loss_fn = nn.CrossEntropyLoss(weight=torch.from_numpy(class_weights(frames.room)))
     opt = torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
     sched = torch.optim.lr_scheduler.LambdaLR(
@@ -170,68 +136,6 @@ def train(frames: RoomFrames, config: RoomTrainConfig, log: Any = print) -> Trai
     return TrainResult(model, config, losses, correct / len(x_all), time.time() - t0)
 
 
-def _sha256(path: Path) -> str:
-    return hashlib.sha256(path.read_bytes()).hexdigest()
-
-
-def export(
-    result: TrainResult,
-    path: str | Path,
-    parity_frames: RoomFrames,
-    record: dict[str, Any],
-    tolerance: float = 1e-4,
-    n_parity: int = 32,
-) -> dict[str, Any]:
-    """Write ``path`` (.onnx with the card) and check it against torch on up to ``n_parity``
-    real frames; returns the card. :class:`TrainRoomsError` when they differ by more than
-    ``tolerance`` on any logit."""
-    import warnings
-
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    config = result.config
-    model = result.model.eval()
-    example = torch.zeros(1, 3, config.height, config.width)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", DeprecationWarning)
-        torch.onnx.export(
-            model,
-            (example,),
-            str(path),
-            input_names=["rgb"],
-            output_names=["logits"],
-            dynamic_axes={"rgb": {0: "batch"}, "logits": {0: "batch"}},
-            dynamo=False,
-            opset_version=OPSET,
-        )
-    spec = input_spec(config)
-    card: dict[str, Any] = {
-        "format": CARD_FORMAT,
-        "kind": "trained",
-        "rooms": list(GIBSON_ROOMS),
-        "input": asdict(spec),
-        "output": "logits",
-        "network": "RoomNet (lrognav.training.rooms)",
-        "config": {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(config).items()},
-        "parameters": int(sum(p.numel() for p in model.parameters())),
-        **record,
-    }
-    store_card(path, card)
-    card["parity_max_abs"] = parity(model, path, parity_frames, n_parity, tolerance)
-    return card
-
-
-def store_card(path: str | Path, card: dict[str, Any]) -> None:
-    """Write ``card`` into the model's metadata (replacing any card there)."""
-    import onnx
-
-    proto = onnx.load(str(path))
-    del proto.metadata_props[:]
-    entry = proto.metadata_props.add()
-    entry.key, entry.value = MODEL_CARD_KEY, json.dumps(card, sort_keys=True)
-    onnx.save(proto, str(path))
-
-
 def caveat(card: dict[str, Any]) -> str:
     """What the numbers mean given how the frames looked."""
     if card.get("renderer_options"):
@@ -249,24 +153,6 @@ def caveat(card: dict[str, Any]) -> str:
     )
 
 
-def parity(model: nn.Module, path: Path, frames: RoomFrames, n: int, tolerance: float) -> float:
-    """Largest |onnxruntime - torch| over the logits of the first ``n`` frames, each through the
-    runtime's own preprocessing; :class:`TrainRoomsError` above ``tolerance``."""
-    from lrognav.perception.rooms_onnx import OnnxRoomModel
-
-    runtime = OnnxRoomModel.load(path, "trained", threads=1)
-    worst = 0.0
-    for rgb in frames.rgb[:n]:
-        x = image_input(rgb, runtime.spec)
-        with torch.no_grad():
-            want = model(torch.from_numpy(x)).numpy()[0]
-        got = runtime.raw_output(rgb)
-        worst = max(worst, float(np.abs(got - want).max()))
-    if not worst <= tolerance:
-        raise TrainRoomsError(f"{path}: onnxruntime and torch differ by {worst:.3g} > {tolerance}")
-    return worst
-
-
 def finish_card(
     path: str | Path,
     card: dict[str, Any],
@@ -280,6 +166,7 @@ def finish_card(
     from lrognav.learning.rooms_eval import score_backend
     from lrognav.perception.rooms_onnx import OnnxRoomClassifier, OnnxRoomModel
     from lrognav.stages import StageKind
+    from lrognav.training.export import write_card
 
     path = Path(path)
     evaluation_md = "_No development frames given._"
@@ -319,7 +206,7 @@ def finish_card(
             )
         )
     card["caveat"] = caveat(card)
-    store_card(path, card)
+    write_card(path, card)
     return write_card_markdown(path, card, evaluation_md, loss_rows), evaluation_md
 
 
@@ -327,6 +214,8 @@ def write_card_markdown(
     path: Path, card: dict[str, Any], evaluation_md: str, loss_rows: list[tuple[int, float]]
 ) -> Path:
     """``MODEL.md`` beside ``MODEL.onnx``."""
+    from lrognav.training.export import sha256_file
+
     onnx_path = Path(path)
     md = onnx_path.with_suffix(".md")
     cfg = card["config"]
@@ -337,7 +226,7 @@ A small CNN (`RoomNet`, {card["parameters"]:,} parameters) that reads one RGB fr
 19 Gibson room types; the `trained` backend of the `rooms` stage (`lrognav.perception.rooms_onnx`)
 publishes its top 3. Trained here on CPU by `lrognav train-rooms` ({card["command"]}).
 
-- **File**: `{onnx_path.name}`, {onnx_path.stat().st_size / 1e6:.2f} MB, sha256 `{_sha256(onnx_path)}`
+- **File**: `{onnx_path.name}`, {onnx_path.stat().st_size / 1e6:.2f} MB, sha256 `{sha256_file(onnx_path)}`
 - **Input**: RGB resized (PIL-style bilinear) to {cfg["width"]}x{cfg["height"]}, in [0, 1]; output 19 logits
 - **Labels**: the room under the camera's view centre (`lrognav.learning.rooms_frames`)
 - **Training data**: {card["train_frames"]} frames from {len(card["train_houses"])} houses

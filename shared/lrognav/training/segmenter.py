@@ -188,11 +188,11 @@ def train_segmenter(opts: SegmenterTrainOptions, log: Callable[[str], None] = pr
         RedNet,
         RedNetSegmenter,
         deep_supervision_loss,
-        export_onnx,
         load_rednet,
         rednet_config,
         save_checkpoint,
     )
+    from lrognav.training.export import export_rednet
 
     if opts.threads:
         torch.set_num_threads(int(opts.threads))
@@ -350,7 +350,7 @@ def train_segmenter(opts: SegmenterTrainOptions, log: Callable[[str], None] = pr
             "iou": torch_report["iou"],
         },
     }
-    card = export_onnx(net, onnx_path, card_extra)
+    card = export_rednet(net, onnx_path, card_extra)
     # The artefact itself, through the runtime backend: the numbers are the shipped file's.
     from lrognav.perception.rednet import OnnxSegmenter
 

@@ -67,10 +67,11 @@ class TrainError(RuntimeError):
 
 def models_api() -> SimpleNamespace:
     """The model package's entry points (one place, so tests can stand a small model in)."""
-    from lrognav.models import build_model, export_onnx
+    from lrognav.models import build_model
     from lrognav.models.config import ABLATIONS, CONFIGS, ModelConfig, model_config
     from lrognav.models.losses import head_errors
     from lrognav.models.losses import loss_for as loss_fn_for
+    from lrognav.training.export import export_goal_predictor
 
     def loss_for(outputs: dict, labels: dict, config: ModelConfig):  # noqa: ANN202
         """``(total, terms)`` of the config's loss (the paper's for Swin, PONI's for UNets)."""
@@ -84,7 +85,7 @@ def models_api() -> SimpleNamespace:
         model_config=model_config,
         loss_for=loss_for,
         head_errors=head_errors,
-        export_onnx=export_onnx,
+        export_goal_predictor=export_goal_predictor,
     )
 
 
