@@ -21,11 +21,14 @@ epochs): the learning rate is ``lr * 0.1 ** (number of milestones passed)`` with
 1/3 and 2/3 of the total steps. ``torchrun`` (``WORLD_SIZE`` > 1) trains with DDP, one slice of
 each epoch per rank; only rank 0 validates and writes. AMP (bf16 where the GPU has it, else fp16
 with a gradient scaler) only on CUDA.
+
+Parts: :class:`TrainOptions` (the settings and their checks), :func:`train` and its
+``_Trainer`` (the set-up, in the order the rng stream depends on, and the loop),
+:mod:`lrognav.training.run_log` (``train_log.csv``, the curves, the loss window).
 """
 
 from __future__ import annotations
 
-import csv
 import json
 import math
 import os
@@ -50,6 +53,7 @@ from lrognav.training.data import (
     split_batch,
     val_indices,
 )
+from lrognav.training.run_log import LossWindow, RunLog
 
 LAST = "last.pt"
 BEST = "best.pt"
@@ -116,6 +120,34 @@ class TrainOptions:
     room_confusion: Path | None = None
     progress: bool = True
     overrides: dict = field(default_factory=dict)
+
+    def check(self) -> None:
+        """One-line errors for settings no run can start with."""
+        for flag, value in (
+            ("--batch-size", self.batch_size),
+            ("--val-every", self.val_every),
+            ("--ckpt-every", self.ckpt_every),
+            ("--log-every", self.log_every),
+        ):
+            if value <= 0:
+                raise TrainError(f"{flag} must be positive, got {value}")
+        if self.steps is not None and self.epochs is not None:
+            raise TrainError("give --steps or --epochs, not both")
+        if (
+            self.steps is not None
+            and self.steps <= 0
+            or self.epochs is not None
+            and self.epochs <= 0
+        ):
+            raise TrainError("--steps / --epochs must be positive")
+        if not self.lr > 0:
+            raise TrainError(f"--lr must be positive, got {self.lr}")
+
+    def total_steps(self, steps_per_epoch: int) -> int:
+        """``steps``, else ``epochs`` (default 30) epochs of ``steps_per_epoch``."""
+        if self.steps is not None:
+            return int(self.steps)
+        return int(self.epochs if self.epochs is not None else 30) * steps_per_epoch
 
 
 # ---- small helpers ------------------------------------------------------------------------------
@@ -253,113 +285,6 @@ def threading_main() -> bool:
     return threading.current_thread() is threading.main_thread()
 
 
-# ---- logs ---------------------------------------------------------------------------------------
-class RunLog:
-    """``train_log.csv`` rows (kept in memory too, for the curves), resumable at a step."""
-
-    def __init__(self, path: Path, resume_step: int | None) -> None:
-        self.path = path
-        self.rows: list[dict] = []
-        self.fields: list[str] | None = None
-        if resume_step is not None and path.is_file():
-            with path.open(newline="") as f:
-                reader = csv.DictReader(f)
-                self.fields = list(reader.fieldnames or []) or None
-                for row in reader:
-                    try:
-                        if int(row["step"]) <= resume_step:
-                            self.rows.append(row)
-                    except (KeyError, ValueError):
-                        continue
-            self._rewrite()
-        elif path.exists():
-            path.unlink()
-
-    @staticmethod
-    def fields_for(terms: list[str]) -> list[str]:
-        head = ["step", "epoch", "lr", "train_total", *(f"train_{t}" for t in terms)]
-        return [*head, "val_total", *(f"val_{t}" for t in terms), "samples_per_s", "wall_s"]
-
-    def _rewrite(self) -> None:
-        if self.fields is None:
-            return
-        tmp = self.path.with_name(self.path.name + ".tmp")
-        with tmp.open("w", newline="") as f:
-            writer = csv.DictWriter(f, self.fields, extrasaction="ignore")
-            writer.writeheader()
-            writer.writerows(self.rows)
-        os.replace(tmp, self.path)
-
-    def append(self, row: dict, terms: list[str]) -> None:
-        fields = self.fields_for(terms)
-        # Validation metrics beyond the loss terms (head errors) get columns the first time
-        # they appear; rows without them leave those cells empty.
-        known = set(fields) | set(self.fields or ())
-        extra = [k for k in row if k.startswith("val_") and k not in known]
-        previous = [k for k in (self.fields or ()) if k not in fields]
-        fields = [*fields[:-2], *previous, *extra, *fields[-2:]]
-        row = {k: _fmt(v) for k, v in row.items()}
-        self.rows.append(row)
-        if self.fields != fields:
-            self.fields = fields
-            self._rewrite()
-            return
-        with self.path.open("a", newline="") as f:
-            csv.DictWriter(f, self.fields, extrasaction="ignore").writerow(row)
-
-    def plot(self, path: Path) -> None:
-        plot_curves(self.rows, path)
-
-
-def _fmt(value: object) -> object:
-    if isinstance(value, float):
-        return f"{value:.6g}"
-    return value
-
-
-def plot_curves(rows: list[dict], path: Path) -> None:
-    """Train (lines) and validation (dots) losses against the step: the total in one panel,
-    then one panel per head holding its terms (``object_pho`` and ``object_ssim`` together)."""
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    if not rows:
-        return
-    names = [k[len("train_") :] for k in rows[0] if k.startswith("train_")]
-    if not names:
-        return
-    panels: dict[str, list[str]] = {}
-    for name in names:
-        panels.setdefault("total" if name == "total" else name.split("_")[0], []).append(name)
-    fig = Figure(figsize=(4.0 * len(panels), 3.2))
-    FigureCanvasAgg(fig)
-    axes = fig.subplots(1, len(panels), squeeze=False)[0]
-    for ax, (panel, terms) in zip(axes, panels.items(), strict=True):
-        values: list[float] = []
-        for i, term in enumerate(terms):
-            color = f"C{i}"
-            for split, style in (("train", "-"), ("val", "o--")):
-                pts = [
-                    (float(r["step"]), float(r[f"{split}_{term}"]))
-                    for r in rows
-                    if r.get(f"{split}_{term}") not in (None, "")
-                ]
-                if pts:
-                    xs, ys = zip(*pts, strict=True)
-                    values += ys
-                    ax.plot(xs, ys, style, color=color, markersize=3, label=f"{split} {term}")
-        ax.set_title(panel)
-        ax.set_xlabel("step")
-        ax.grid(alpha=0.3)
-        if values and min(values) > 0:
-            ax.set_yscale("log")
-        ax.legend(fontsize=7)
-    fig.subplots_adjust(left=0.07, right=0.98, bottom=0.16, top=0.9, wspace=0.35)
-    tmp = path.with_name(path.stem + ".tmp.png")
-    fig.savefig(tmp, dpi=80)
-    os.replace(tmp, path)
-
-
 # ---- the loop -----------------------------------------------------------------------------------
 @dataclass
 class _Dist:
@@ -429,390 +354,444 @@ def evaluate(
     return {k: v / max(count, 1) for k, v in sums.items()}
 
 
-def train(opts: TrainOptions, log=print, dist: _Dist | None = None) -> dict:  # noqa: ANN001, C901, PLR0912, PLR0915
+def train(opts: TrainOptions, log=print, dist: _Dist | None = None) -> dict:  # noqa: ANN001
     """Train (or resume) the run in ``opts.out``; returns a summary dict (also in run.json).
     ``dist``: this process's ranks under torchrun (:func:`dist_from_env`); one process if None."""
     t_start = time.perf_counter()
-    for flag, value in (
-        ("--batch-size", opts.batch_size),
-        ("--val-every", opts.val_every),
-        ("--ckpt-every", opts.ckpt_every),
-        ("--log-every", opts.log_every),
-    ):
-        if value <= 0:
-            raise TrainError(f"{flag} must be positive, got {value}")
-    if opts.steps is not None and opts.epochs is not None:
-        raise TrainError("give --steps or --epochs, not both")
-    if opts.steps is not None and opts.steps <= 0 or opts.epochs is not None and opts.epochs <= 0:
-        raise TrainError("--steps / --epochs must be positive")
-    if not opts.lr > 0:
-        raise TrainError(f"--lr must be positive, got {opts.lr}")
+    opts.check()
+    return _Trainer(opts, log, dist if dist is not None else _Dist(), t_start).run()
 
-    api = models_api()
-    config = resolve_config(opts.config, opts.ablation, opts.overrides)
-    cache = open_cache(opts.data, "training cache", opts.room_confusion)
-    check_spec(config, cache.spec, f"training cache {opts.data}")
-    val_cache = (
-        open_cache(opts.val_data, "validation cache", opts.room_confusion)
-        if opts.val_data
-        else None
-    )
-    if val_cache is not None:
-        check_spec(config, val_cache.spec, f"validation cache {opts.val_data}")
 
-    dist = dist if dist is not None else _Dist()
-    device = _device(opts, dist)
-    if opts.threads:
-        torch.set_num_threads(int(opts.threads))
-    if dist.active and not torch.distributed.is_initialized():
-        torch.distributed.init_process_group("nccl" if device.type == "cuda" else "gloo")
+class _Trainer:
+    """One run. The constructor sets it up in the order the rng stream and the logs depend on
+    (caches, device, the checkpoint to resume, model and optimiser, data order, AMP, resumed
+    state, DDP, validation loader, ``run.json``); :meth:`run` is the loop."""
 
-    out = Path(opts.out)
-    if dist.main:
-        out.mkdir(parents=True, exist_ok=True)
-    config_dict = config.to_dict()
-    config_hash = config.config_hash()
+    def __init__(self, opts: TrainOptions, log, dist: _Dist, t_start: float) -> None:  # noqa: ANN001
+        self.opts, self.log, self.dist, self.t_start = opts, log, dist, t_start
+        self.api = models_api()
+        self.config = resolve_config(opts.config, opts.ablation, opts.overrides)
+        self.cache = open_cache(opts.data, "training cache", opts.room_confusion)
+        check_spec(self.config, self.cache.spec, f"training cache {opts.data}")
+        self.val_cache = (
+            open_cache(opts.val_data, "validation cache", opts.room_confusion)
+            if opts.val_data
+            else None
+        )
+        if self.val_cache is not None:
+            check_spec(self.config, self.val_cache.spec, f"validation cache {opts.val_data}")
 
-    # Resume?
-    ckpt = None
-    last_path = out / LAST
-    if last_path.is_file():
-        ckpt = load_checkpoint(last_path)
-        if ckpt.get("config") != config_dict:
+        self.device = _device(opts, dist)
+        if opts.threads:
+            torch.set_num_threads(int(opts.threads))
+        if dist.active and not torch.distributed.is_initialized():
+            torch.distributed.init_process_group("nccl" if self.device.type == "cuda" else "gloo")
+
+        self.out = Path(opts.out)
+        if dist.main:
+            self.out.mkdir(parents=True, exist_ok=True)
+        self.config_dict = self.config.to_dict()
+        self.config_hash = self.config.config_hash()
+        self.last_path = self.out / LAST
+        self.ckpt = self._checkpoint_to_resume()
+        self._build_model()
+        self._build_data()
+        self._setup_amp()
+        self.step = 0
+        self.best_val = math.inf
+        self.last_val: dict[str, float] | None = None
+        if self.ckpt is not None:
+            self._restore()
+        self.train_model = self._wrap_ddp()
+        self.loader_kw = {
+            "batch_size": opts.batch_size,
+            "num_workers": int(opts.num_workers),
+            "pin_memory": self.device.type == "cuda",
+            "drop_last": True,
+        }
+        self.val_loader = self._val_loader()
+        self.run_info = self._run_info()
+        if dist.main:
+            write_json_atomic(self.out / RUN_JSON, self.run_info)
+        self.run_log = (
+            RunLog(self.out / LOG_CSV, self.step if self.ckpt is not None else None)
+            if dist.main
+            else None
+        )
+
+    # ---- set-up -------------------------------------------------------------------------------
+    def _checkpoint_to_resume(self) -> dict | None:
+        """``last.pt`` of this run folder, if any; :class:`TrainError` if it is another run's."""
+        if not self.last_path.is_file():
+            return None
+        ckpt = load_checkpoint(self.last_path)
+        if ckpt.get("config") != self.config_dict:
             other = ckpt.get("config_name", "?")
             raise TrainError(
-                f"{last_path} is a checkpoint of config {other!r} "
-                f"(hash {ckpt.get('config_hash', '?')}), this run is {opts.config!r} "
-                f"(hash {config_hash}): use another --out or remove it"
+                f"{self.last_path} is a checkpoint of config {other!r} "
+                f"(hash {ckpt.get('config_hash', '?')}), this run is {self.opts.config!r} "
+                f"(hash {self.config_hash}): use another --out or remove it"
             )
-        if ckpt.get("input_spec") != cache.spec.to_dict():
+        if ckpt.get("input_spec") != self.cache.spec.to_dict():
             raise TrainError(
-                f"{last_path} was trained on inputs {ckpt.get('input_spec')}, the cache holds "
-                f"{cache.spec.to_dict()}"
+                f"{self.last_path} was trained on inputs {ckpt.get('input_spec')}, the cache "
+                f"holds {self.cache.spec.to_dict()}"
             )
+        return ckpt
 
-    torch.manual_seed(opts.seed)
-    model = api.build_model(config)
-    text_info = _fill_text_embeddings(
-        model, config, opts.text_embeddings, resuming=ckpt is not None
-    )
-    init_info = None
-    if opts.init is not None and ckpt is None:
-        init_info = _init_weights(model, config, Path(opts.init))
-        if dist.main:
-            log(f"initialised from {opts.init} (step {init_info['step']})")
-    model = model.to(device)
-    torch.manual_seed(opts.seed + dist.rank)
-    optimizer = torch.optim.Adam(model.parameters(), lr=opts.lr)
-
-    dataset = CacheDataset(cache, opts.seed)
-    sampler = ResumableSampler(
-        dataset, opts.batch_size, opts.seed, num_replicas=dist.world, rank=dist.rank
-    )
-    steps_per_epoch = sampler.batches_per_epoch
-    if steps_per_epoch == 0:
-        raise TrainError(
-            f"the training cache holds {len(cache)} examples, fewer than one batch of "
-            f"{opts.batch_size} per process: lower --batch-size"
+    def _build_model(self) -> None:
+        opts, dist = self.opts, self.dist
+        torch.manual_seed(opts.seed)
+        model = self.api.build_model(self.config)
+        self.text_info = _fill_text_embeddings(
+            model, self.config, opts.text_embeddings, resuming=self.ckpt is not None
         )
-    if opts.steps is not None:
-        total_steps = int(opts.steps)
-    else:
-        total_steps = int(opts.epochs if opts.epochs is not None else 30) * steps_per_epoch
+        self.init_info = None
+        if opts.init is not None and self.ckpt is None:
+            self.init_info = _init_weights(model, self.config, Path(opts.init))
+            if dist.main:
+                self.log(f"initialised from {opts.init} (step {self.init_info['step']})")
+        self.model = model.to(self.device)
+        torch.manual_seed(opts.seed + dist.rank)
+        self.optimizer = torch.optim.Adam(self.model.parameters(), lr=opts.lr)
 
-    use_amp = bool(opts.amp) and device.type == "cuda"
-    if opts.amp and not use_amp and dist.main:
-        log("--amp is for CUDA; training in float32 on the CPU")
-    amp_dtype = torch.bfloat16 if use_amp and torch.cuda.is_bf16_supported() else torch.float16
-    scaler = torch.amp.GradScaler("cuda", enabled=use_amp and amp_dtype == torch.float16)
+    def _build_data(self) -> None:
+        opts, dist = self.opts, self.dist
+        self.dataset = CacheDataset(self.cache, opts.seed)
+        self.sampler = ResumableSampler(
+            self.dataset, opts.batch_size, opts.seed, num_replicas=dist.world, rank=dist.rank
+        )
+        self.steps_per_epoch = self.sampler.batches_per_epoch
+        if self.steps_per_epoch == 0:
+            raise TrainError(
+                f"the training cache holds {len(self.cache)} examples, fewer than one batch of "
+                f"{opts.batch_size} per process: lower --batch-size"
+            )
+        self.total_steps = opts.total_steps(self.steps_per_epoch)
 
-    def autocast():  # noqa: ANN202
-        return torch.autocast("cuda", dtype=amp_dtype) if use_amp else nullcontext()
+    def _setup_amp(self) -> None:
+        self.use_amp = bool(self.opts.amp) and self.device.type == "cuda"
+        if self.opts.amp and not self.use_amp and self.dist.main:
+            self.log("--amp is for CUDA; training in float32 on the CPU")
+        self.amp_dtype = (
+            torch.bfloat16 if self.use_amp and torch.cuda.is_bf16_supported() else torch.float16
+        )
+        self.scaler = torch.amp.GradScaler(
+            "cuda", enabled=self.use_amp and self.amp_dtype == torch.float16
+        )
 
-    step = 0
-    best_val = math.inf
-    last_val: dict[str, float] | None = None
-    if ckpt is not None:
-        _unwrap(model).load_state_dict(ckpt["model"])
-        optimizer.load_state_dict(ckpt["optimizer"])
-        if ckpt.get("scaler") and scaler.is_enabled():
-            scaler.load_state_dict(ckpt["scaler"])
-        step = int(ckpt["step"])
-        best_val = float(ckpt.get("best_val", math.inf))
+    def autocast(self):  # noqa: ANN201
+        return torch.autocast("cuda", dtype=self.amp_dtype) if self.use_amp else nullcontext()
+
+    def _restore(self) -> None:
+        """Model, optimiser, scaler, step, best and latest validation, rng from ``last.pt``."""
+        ckpt, opts, dist = self.ckpt, self.opts, self.dist
+        _unwrap(self.model).load_state_dict(ckpt["model"])
+        self.optimizer.load_state_dict(ckpt["optimizer"])
+        if ckpt.get("scaler") and self.scaler.is_enabled():
+            self.scaler.load_state_dict(ckpt["scaler"])
+        self.step = int(ckpt["step"])
+        self.best_val = float(ckpt.get("best_val", math.inf))
         changed = [
             f"{what} {before} -> {now}"
             for what, before, now in (
                 ("seed", ckpt.get("seed"), opts.seed),
                 ("batch size", ckpt.get("batch_size"), opts.batch_size),
                 ("world size", ckpt.get("world_size"), dist.world),
-                ("examples", (ckpt.get("dataset_meta") or {}).get("examples"), len(cache)),
+                ("examples", (ckpt.get("dataset_meta") or {}).get("examples"), len(self.cache)),
             )
             if before is not None and before != now
         ]
         if changed and dist.main:
-            log(
+            self.log(
                 f"warning: resuming with {', '.join(changed)}: the data order is not the one "
                 "an uninterrupted run would have seen"
             )
-        last_val = ckpt.get("val_losses")
+        self.last_val = ckpt.get("val_losses")
         _set_rng(ckpt.get("rng"), dist.rank)
         if dist.main:
-            log(f"resuming {last_path} at step {step}/{total_steps}")
+            self.log(f"resuming {self.last_path} at step {self.step}/{self.total_steps}")
 
-    train_model: torch.nn.Module = model
-    if dist.active:
+    def _wrap_ddp(self) -> torch.nn.Module:
+        if not self.dist.active:
+            return self.model
         from torch.nn.parallel import DistributedDataParallel
 
-        train_model = DistributedDataParallel(
-            model,
-            device_ids=[device.index] if device.type == "cuda" else None,
+        return DistributedDataParallel(
+            self.model,
+            device_ids=[self.device.index] if self.device.type == "cuda" else None,
             find_unused_parameters=_has_unused_parameters(
-                model, dataset, opts.batch_size, device, api.loss_for, config
+                self.model,
+                self.dataset,
+                self.opts.batch_size,
+                self.device,
+                self.api.loss_for,
+                self.config,
             ),
         )
 
-    loader_kw = {
-        "batch_size": opts.batch_size,
-        "num_workers": int(opts.num_workers),
-        "pin_memory": device.type == "cuda",
-        "drop_last": True,
-    }
-    val_loader = None
-    if val_cache is not None and dist.main:
-        val_set = CacheDataset(val_cache, opts.seed, val_indices(len(val_cache), opts.val_samples))
+    def _val_loader(self) -> DataLoader | None:
+        opts = self.opts
+        if self.val_cache is None or not self.dist.main:
+            return None
+        val_set = CacheDataset(
+            self.val_cache, opts.seed, val_indices(len(self.val_cache), opts.val_samples)
+        )
         val_set.set_epoch(VAL_EPOCH)
-        val_loader = DataLoader(
+        return DataLoader(
             val_set,
             shuffle=False,
             generator=torch.Generator().manual_seed(opts.seed),
-            **{**loader_kw, "drop_last": False},
+            **{**self.loader_kw, "drop_last": False},
         )
 
-    meta = dataset_meta(cache, opts.data)
-    val_meta = dataset_meta(val_cache, opts.val_data) if val_cache is not None else None
-    commit = git_commit()
-    run_info = {
-        "config_name": opts.config,
-        "ablation": opts.ablation,
-        "config": config_dict,
-        "config_hash": config_hash,
-        "input_spec": cache.spec.to_dict(),
-        "dataset_meta": meta,
-        "val_dataset_meta": val_meta,
-        "training_commit": commit,
-        "seed": opts.seed,
-        "steps": total_steps,
-        "steps_per_epoch": steps_per_epoch,
-        "epochs": total_steps / steps_per_epoch,
-        "batch_size": opts.batch_size,
-        "world_size": dist.world,
-        "lr": opts.lr,
-        "lr_milestones": milestones(total_steps),
-        "lr_gamma": GAMMA,
-        "device": str(device),
-        "amp": str(amp_dtype).replace("torch.", "") if use_amp else None,
-        "threads": torch.get_num_threads(),
-        "num_workers": opts.num_workers,
-        "text_embeddings": text_info,
-        "init_from": init_info if ckpt is None else (ckpt.get("init_from")),
-        "torch": torch.__version__,
-        "argv": sys.argv,
-        "options": {k: str(v) if isinstance(v, Path) else v for k, v in asdict(opts).items()},
-        "status": "running",
-        "resumed_from_step": step if ckpt is not None else None,
-    }
-    if dist.main:
-        write_json_atomic(out / RUN_JSON, run_info)
-    run_log = RunLog(out / LOG_CSV, step if ckpt is not None else None) if dist.main else None
-
-    def checkpoint(path: Path, val_losses: dict | None) -> None:
-        if not dist.main:
-            return
-        state = {
-            "format": CHECKPOINT_FORMAT,
-            "model": _unwrap(model).state_dict(),
-            "config": config_dict,
+    def _run_info(self) -> dict:
+        opts, dist, ckpt = self.opts, self.dist, self.ckpt
+        self.meta = dataset_meta(self.cache, opts.data)
+        self.val_meta = (
+            dataset_meta(self.val_cache, opts.val_data) if self.val_cache is not None else None
+        )
+        self.commit = git_commit()
+        total_steps = self.total_steps
+        return {
             "config_name": opts.config,
             "ablation": opts.ablation,
-            "config_hash": config_hash,
-            "input_spec": cache.spec.to_dict(),
-            "optimizer": optimizer.state_dict(),
+            "config": self.config_dict,
+            "config_hash": self.config_hash,
+            "input_spec": self.cache.spec.to_dict(),
+            "dataset_meta": self.meta,
+            "val_dataset_meta": self.val_meta,
+            "training_commit": self.commit,
+            "seed": opts.seed,
+            "steps": total_steps,
+            "steps_per_epoch": self.steps_per_epoch,
+            "epochs": total_steps / self.steps_per_epoch,
+            "batch_size": opts.batch_size,
+            "world_size": dist.world,
+            "lr": opts.lr,
+            "lr_milestones": milestones(total_steps),
+            "lr_gamma": GAMMA,
+            "device": str(self.device),
+            "amp": str(self.amp_dtype).replace("torch.", "") if self.use_amp else None,
+            "threads": torch.get_num_threads(),
+            "num_workers": opts.num_workers,
+            "text_embeddings": self.text_info,
+            "init_from": self.init_info if ckpt is None else (ckpt.get("init_from")),
+            "torch": torch.__version__,
+            "argv": sys.argv,
+            "options": {k: str(v) if isinstance(v, Path) else v for k, v in asdict(opts).items()},
+            "status": "running",
+            "resumed_from_step": self.step if ckpt is not None else None,
+        }
+
+    # ---- checkpoints and logs -----------------------------------------------------------------
+    def checkpoint(self, path: Path, val_losses: dict | None) -> None:
+        if not self.dist.main:
+            return
+        opts = self.opts
+        state = {
+            "format": CHECKPOINT_FORMAT,
+            "model": _unwrap(self.model).state_dict(),
+            "config": self.config_dict,
+            "config_name": opts.config,
+            "ablation": opts.ablation,
+            "config_hash": self.config_hash,
+            "input_spec": self.cache.spec.to_dict(),
+            "optimizer": self.optimizer.state_dict(),
             "scheduler": {
                 "kind": "step_decay",
                 "base_lr": opts.lr,
                 "gamma": GAMMA,
-                "milestones": milestones(total_steps),
-                "total_steps": total_steps,
+                "milestones": milestones(self.total_steps),
+                "total_steps": self.total_steps,
             },
-            "scaler": scaler.state_dict() if scaler.is_enabled() else None,
-            "step": step,
-            "epoch": step / steps_per_epoch,
-            "best_val": best_val,
+            "scaler": self.scaler.state_dict() if self.scaler.is_enabled() else None,
+            "step": self.step,
+            "epoch": self.step / self.steps_per_epoch,
+            "best_val": self.best_val,
             "val_losses": val_losses,
-            "dataset_meta": meta,
-            "val_dataset_meta": val_meta,
-            "training_commit": commit,
+            "dataset_meta": self.meta,
+            "val_dataset_meta": self.val_meta,
+            "training_commit": self.commit,
             "seed": opts.seed,
             "batch_size": opts.batch_size,
-            "world_size": dist.world,
+            "world_size": self.dist.world,
             "rng": _get_rng(),
-            "init_from": run_info["init_from"],
+            "init_from": self.run_info["init_from"],
         }
         save_atomic(state, path)
 
-    stop = _StopFlag()
-    stop.install()
-    deadline = t_start + opts.max_minutes * 60 if opts.max_minutes else None
-    bar = None
-    if opts.progress and dist.main:
-        from tqdm import tqdm
-
-        bar = tqdm(total=total_steps, initial=step, unit="step", dynamic_ncols=True, desc="train")
-
-    status = "finished"
-    window: dict[str, float] = {}
-    window_steps = 0
-    window_t = time.perf_counter()
-    last_ckpt_step = step
-    terms_names: list[str] | None = None
-    samples_per_s = 0.0
-    updating = False
-    train_model.train()
-
-    def validate_and_log(epoch_f: float, lr: float) -> None:
-        nonlocal best_val, last_val, window, window_steps, window_t, samples_per_s
+    def _validate_and_log(self, epoch_f: float, lr: float) -> None:
+        """A ``train_log.csv`` row for the window since the last one; at validation steps (and
+        the last) also the validation losses, ``best.pt`` if they are the best, the curves."""
+        opts, step = self.opts, self.step
         now = time.perf_counter()
-        if window_steps:
-            samples_per_s = window_steps * opts.batch_size * dist.world / max(now - window_t, 1e-9)
-        row = {"step": step, "epoch": epoch_f, "lr": lr, "samples_per_s": samples_per_s}
-        for k, v in window.items():
-            row[f"train_{k}"] = v / max(window_steps, 1)
-        val_now = val_loader is not None and (step % opts.val_every == 0 or step == total_steps)
-        if val_now:
-            last_val = evaluate(
-                _unwrap(model),
-                val_loader,
-                api.loss_for,
-                config,
-                device,
-                autocast,
-                getattr(api, "head_errors", None),
-            )
-            for k, v in last_val.items():
-                row[f"val_{k}"] = v
-            if last_val["total"] < best_val:
-                best_val = last_val["total"]
-                checkpoint(out / BEST, last_val)
-            log_line = ", ".join(f"{k} {v:.4g}" for k, v in last_val.items())
-            (bar.write if bar else log)(f"step {step} val: {log_line}")
-        row["wall_s"] = time.perf_counter() - t_start
-        assert run_log is not None and terms_names is not None
-        run_log.append(row, terms_names)
-        if val_now or step == total_steps:
-            run_log.plot(out / CURVES_PNG)
-        window, window_steps = {}, 0
-        window_t = time.perf_counter()
-
-    try:
-        while step < total_steps and stop.reason is None:
-            epoch = step // steps_per_epoch
-            dataset.set_epoch(epoch)
-            sampler.set_epoch(epoch)
-            sampler.start_batch = step % steps_per_epoch
-            # Its own generator: iterating a DataLoader draws a worker base seed, which must not
-            # come from the global rng (a resumed run would see another dropout stream).
-            generator = torch.Generator().manual_seed(opts.seed * 1_000_003 + epoch)
-            loader = DataLoader(dataset, sampler=sampler, generator=generator, **loader_kw)
-            for batch in loader:
-                lr = learning_rate(opts.lr, step, total_steps)
-                for group in optimizer.param_groups:
-                    group["lr"] = lr
-                inputs, labels = split_batch(batch, device)
-                with autocast():
-                    outputs = train_model(**inputs)
-                outputs = {k: v.float() for k, v in outputs.items()}
-                total, terms = api.loss_for(outputs, labels, config)
-                if not torch.isfinite(total):
-                    raise TrainError(f"the loss is {total.item()} at step {step}; stopping")
-                optimizer.zero_grad(set_to_none=True)
-                scaler.scale(total).backward()
-                updating = True  # weights and step disagree until step += 1
-                scaler.step(optimizer)
-                scaler.update()
-                step += 1
-                updating = False
-                values = {"total": float(total.detach().item()), **terms_to_floats(terms)}
-                if terms_names is None:
-                    terms_names = [k for k in values if k != "total"]
-                for k, v in values.items():
-                    window[k] = window.get(k, 0.0) + v
-                window_steps += 1
-
-                if deadline is not None and time.perf_counter() > deadline:
-                    stop.reason = stop.reason or f"--max-minutes {opts.max_minutes}"
-                if dist.active:
-                    flag = torch.tensor([1.0 if stop.reason else 0.0], device=device)
-                    torch.distributed.all_reduce(flag, op=torch.distributed.ReduceOp.MAX)
-                    if flag.item() and not stop.reason:
-                        stop.reason = "another rank stopped"
-
-                if bar is not None:
-                    rate = (
-                        window_steps
-                        * opts.batch_size
-                        * dist.world
-                        / max(time.perf_counter() - window_t, 1e-9)
-                    )
-                    bar.update(1)
-                    bar.set_postfix(loss=f"{values['total']:.4f}", sps=f"{rate:.1f}", refresh=False)
-                boundary = (
-                    step % opts.log_every == 0
-                    or step % opts.val_every == 0
-                    or step == total_steps
-                    or stop.reason is not None
-                )
-                if boundary:
-                    if dist.main:
-                        validate_and_log(step / steps_per_epoch, lr)
-                    if dist.active and step % opts.val_every == 0:
-                        torch.distributed.barrier()
-                if step % opts.ckpt_every == 0:
-                    checkpoint(out / LAST, last_val)
-                    last_ckpt_step = step
-                if step >= total_steps or stop.reason is not None:
-                    break
-        if stop.reason is not None:
-            status = f"stopped ({stop.reason})"
-            if stop.signum is not None:
-                run_info["signal"] = stop.signum
-    except KeyboardInterrupt:
-        status = "interrupted (KeyboardInterrupt)"
-        raise
-    finally:
-        stop.restore()
-        if bar is not None:
-            bar.close()
-        if dist.main and step > last_ckpt_step and not updating:
-            checkpoint(out / LAST, last_val)
-        if status == "finished" and step < total_steps:
-            status = "failed"
-        run_info.update(
-            status=status,
-            steps_done=step,
-            best_val=None if math.isinf(best_val) else best_val,
-            val_losses=last_val,
-            samples_per_s=samples_per_s,
-            wall_s=time.perf_counter() - t_start,
+        if self.window.steps:
+            self.samples_per_s = self.window.samples_per_s(opts.batch_size, self.dist.world, now)
+        row = {"step": step, "epoch": epoch_f, "lr": lr, "samples_per_s": self.samples_per_s}
+        row.update(self.window.means())
+        val_now = self.val_loader is not None and (
+            step % opts.val_every == 0 or step == self.total_steps
         )
+        if val_now:
+            self.last_val = evaluate(
+                _unwrap(self.model),
+                self.val_loader,
+                self.api.loss_for,
+                self.config,
+                self.device,
+                self.autocast,
+                getattr(self.api, "head_errors", None),
+            )
+            for k, v in self.last_val.items():
+                row[f"val_{k}"] = v
+            if self.last_val["total"] < self.best_val:
+                self.best_val = self.last_val["total"]
+                self.checkpoint(self.out / BEST, self.last_val)
+            log_line = ", ".join(f"{k} {v:.4g}" for k, v in self.last_val.items())
+            (self.bar.write if self.bar else self.log)(f"step {step} val: {log_line}")
+        row["wall_s"] = time.perf_counter() - self.t_start
+        assert self.run_log is not None and self.terms_names is not None
+        self.run_log.append(row, self.terms_names)
+        if val_now or step == self.total_steps:
+            self.run_log.plot(self.out / CURVES_PNG)
+        self.window.reset()
+
+    # ---- the loop -----------------------------------------------------------------------------
+    def _epoch_loader(self) -> DataLoader:
+        """The rest of the current epoch's batches, from the batch the step is at."""
+        epoch = self.step // self.steps_per_epoch
+        self.dataset.set_epoch(epoch)
+        self.sampler.set_epoch(epoch)
+        self.sampler.start_batch = self.step % self.steps_per_epoch
+        # Its own generator: iterating a DataLoader draws a worker base seed, which must not
+        # come from the global rng (a resumed run would see another dropout stream).
+        generator = torch.Generator().manual_seed(self.opts.seed * 1_000_003 + epoch)
+        return DataLoader(self.dataset, sampler=self.sampler, generator=generator, **self.loader_kw)
+
+    def _train_step(self, batch: dict) -> tuple[float, dict[str, float]]:
+        """One optimiser step on ``batch``; ``(lr, loss terms)``."""
+        lr = learning_rate(self.opts.lr, self.step, self.total_steps)
+        for group in self.optimizer.param_groups:
+            group["lr"] = lr
+        inputs, labels = split_batch(batch, self.device)
+        with self.autocast():
+            outputs = self.train_model(**inputs)
+        outputs = {k: v.float() for k, v in outputs.items()}
+        total, terms = self.api.loss_for(outputs, labels, self.config)
+        if not torch.isfinite(total):
+            raise TrainError(f"the loss is {total.item()} at step {self.step}; stopping")
+        self.optimizer.zero_grad(set_to_none=True)
+        self.scaler.scale(total).backward()
+        self.updating = True  # weights and step disagree until step += 1
+        self.scaler.step(self.optimizer)
+        self.scaler.update()
+        self.step += 1
+        self.updating = False
+        values = {"total": float(total.detach().item()), **terms_to_floats(terms)}
+        if self.terms_names is None:
+            self.terms_names = [k for k in values if k != "total"]
+        self.window.add(values)
+        return lr, values
+
+    def _check_stop(self, stop: _StopFlag, deadline: float | None) -> None:
+        """The time limit, and under DDP any rank's stop, become this rank's stop reason."""
+        if deadline is not None and time.perf_counter() > deadline:
+            stop.reason = stop.reason or f"--max-minutes {self.opts.max_minutes}"
+        if self.dist.active:
+            flag = torch.tensor([1.0 if stop.reason else 0.0], device=self.device)
+            torch.distributed.all_reduce(flag, op=torch.distributed.ReduceOp.MAX)
+            if flag.item() and not stop.reason:
+                stop.reason = "another rank stopped"
+
+    def _show_progress(self, values: dict[str, float]) -> None:
+        if self.bar is None:
+            return
+        rate = self.window.samples_per_s(self.opts.batch_size, self.dist.world, time.perf_counter())
+        self.bar.update(1)
+        self.bar.set_postfix(loss=f"{values['total']:.4f}", sps=f"{rate:.1f}", refresh=False)
+
+    def run(self) -> dict:
+        opts, dist, out, run_info = self.opts, self.dist, self.out, self.run_info
+        stop = _StopFlag()
+        stop.install()
+        deadline = self.t_start + opts.max_minutes * 60 if opts.max_minutes else None
+        self.bar = None
+        if opts.progress and dist.main:
+            from tqdm import tqdm
+
+            self.bar = tqdm(
+                total=self.total_steps,
+                initial=self.step,
+                unit="step",
+                dynamic_ncols=True,
+                desc="train",
+            )
+
+        status = "finished"
+        self.window = LossWindow()
+        last_ckpt_step = self.step
+        self.terms_names: list[str] | None = None
+        self.samples_per_s = 0.0
+        self.updating = False
+        self.train_model.train()
+        try:
+            while self.step < self.total_steps and stop.reason is None:
+                for batch in self._epoch_loader():
+                    lr, values = self._train_step(batch)
+                    self._check_stop(stop, deadline)
+                    self._show_progress(values)
+                    step = self.step
+                    boundary = (
+                        step % opts.log_every == 0
+                        or step % opts.val_every == 0
+                        or step == self.total_steps
+                        or stop.reason is not None
+                    )
+                    if boundary:
+                        if dist.main:
+                            self._validate_and_log(step / self.steps_per_epoch, lr)
+                        if dist.active and step % opts.val_every == 0:
+                            torch.distributed.barrier()
+                    if step % opts.ckpt_every == 0:
+                        self.checkpoint(out / LAST, self.last_val)
+                        last_ckpt_step = step
+                    if step >= self.total_steps or stop.reason is not None:
+                        break
+            if stop.reason is not None:
+                status = f"stopped ({stop.reason})"
+                if stop.signum is not None:
+                    run_info["signal"] = stop.signum
+        except KeyboardInterrupt:
+            status = "interrupted (KeyboardInterrupt)"
+            raise
+        finally:
+            stop.restore()
+            if self.bar is not None:
+                self.bar.close()
+            if dist.main and self.step > last_ckpt_step and not self.updating:
+                self.checkpoint(out / LAST, self.last_val)
+            if status == "finished" and self.step < self.total_steps:
+                status = "failed"
+            run_info.update(
+                status=status,
+                steps_done=self.step,
+                best_val=None if math.isinf(self.best_val) else self.best_val,
+                val_losses=self.last_val,
+                samples_per_s=self.samples_per_s,
+                wall_s=time.perf_counter() - self.t_start,
+            )
+            if dist.main:
+                write_json_atomic(out / RUN_JSON, run_info)
+                if self.run_log is not None and self.run_log.rows:
+                    self.run_log.plot(out / CURVES_PNG)
+            if dist.active and torch.distributed.is_initialized():
+                torch.distributed.destroy_process_group()
         if dist.main:
-            write_json_atomic(out / RUN_JSON, run_info)
-            if run_log is not None and run_log.rows:
-                run_log.plot(out / CURVES_PNG)
-        if dist.active and torch.distributed.is_initialized():
-            torch.distributed.destroy_process_group()
-    if dist.main:
-        log(f"{status} at step {step}/{total_steps}; checkpoint {last_path}")
-    return run_info
+            self.log(
+                f"{status} at step {self.step}/{self.total_steps}; checkpoint {self.last_path}"
+            )
+        return run_info
 
 
 def _fill_text_embeddings(model, config, path: Path | None, resuming: bool) -> dict | None:  # noqa: ANN001
