@@ -178,21 +178,11 @@ def predict(model, frames: SegmenterFrames, batch_size: int = 16) -> np.ndarray:
     return out
 
 
-def train_segmenter(opts: SegmenterTrainOptions, log: Callable[[str], None] = print) -> dict:  # noqa: C901, PLR0912, PLR0915
+def train_segmenter(opts: SegmenterTrainOptions, log: Callable[[str], None] = print) -> dict:
     """Frames, training (resumable), evaluation, export; returns the evaluation report."""
     import torch
 
-    from lrognav.models.rednet import (
-        LABEL_NAMES,
-        N_LABELS,
-        RedNet,
-        RedNetSegmenter,
-        deep_supervision_loss,
-        load_rednet,
-        rednet_config,
-        save_checkpoint,
-    )
-    from lrognav.training.export import export_rednet
+    from lrognav.models.rednet import N_LABELS, RedNetSegmenter, rednet_config
 
     if opts.threads:
         torch.set_num_threads(int(opts.threads))
@@ -207,6 +197,27 @@ def train_segmenter(opts: SegmenterTrainOptions, log: Callable[[str], None] = pr
             f"frames are {opts.frames.input_width}x{opts.frames.input_height}, config "
             f"{cfg.name!r} reads {cfg.input_width}x{cfg.input_height}"
         )
+    train, evaluation = _train_and_eval_frames(opts, out, log)
+    net, optimiser, step, wall_before = _network(opts, cfg, out / LAST, log)
+    model = RedNetSegmenter(net)
+    weights = torch.from_numpy(class_weights(train.labels, N_LABELS))
+    csv_log = _Log(out / LOG_CSV, step)
+    step, stopped, wall_s = _train_steps(
+        opts, model, optimiser, train, weights, csv_log, step, wall_before, out / LAST
+    )
+    log(
+        f"trained to step {step} of {opts.steps} ({stopped or 'done'}), {wall_s / 60:.1f} min "
+        f"in all"
+    )
+    return _evaluate_and_export(
+        opts, out, model, train, evaluation, csv_log, step, stopped, wall_s, log
+    )
+
+
+def _train_and_eval_frames(
+    opts: SegmenterTrainOptions, out: Path, log: Callable[[str], None]
+) -> tuple[SegmenterFrames, SegmenterFrames]:
+    """The training houses' frames and the evaluation houses' (their own count, seed + 1)."""
     cache = Path(opts.cache_dir) if opts.cache_dir else out / "frames"
     train = load_frames(opts.train_houses, opts.frames, cache, opts.paths, log, opts.progress)
     eval_settings = dataclasses.replace(
@@ -216,12 +227,21 @@ def train_segmenter(opts: SegmenterTrainOptions, log: Callable[[str], None] = pr
     overlap = sorted(set(opts.train_houses) & set(opts.eval_houses))
     if overlap:
         raise SegmenterTrainError(f"houses {overlap} are in both the training and evaluation sets")
+    return train, evaluation
+
+
+def _network(
+    opts: SegmenterTrainOptions, cfg: Any, last: Path, log: Callable[[str], None]
+) -> tuple[Any, Any, int, float]:
+    """``(net, optimiser, step, wall s before)``: fresh (seeded), or resumed from ``last``."""
+    import torch
+
+    from lrognav.models.rednet import RedNet, load_rednet
 
     torch.manual_seed(opts.seed)
     net = RedNet(cfg)
     optimiser = torch.optim.Adam(net.parameters(), lr=opts.lr)
     step, wall_before = 0, 0.0
-    last = out / LAST
     if last.is_file():
         resumed, info = load_rednet(last)
         meta = info["meta"]
@@ -235,19 +255,41 @@ def train_segmenter(opts: SegmenterTrainOptions, log: Callable[[str], None] = pr
         optimiser.load_state_dict(meta["optimizer"])
         step, wall_before = int(meta["step"]), float(meta.get("wall_s", 0.0))
         log(f"resuming {last} at step {step}")
-    model = RedNetSegmenter(net)
-    weights = torch.from_numpy(class_weights(train.labels, N_LABELS))
-    csv_log = _Log(out / LOG_CSV, step)
+    return net, optimiser, step, wall_before
 
-    def save(at_step: int, wall_s: float) -> None:
-        save_checkpoint(
-            last,
-            net,
-            step=at_step,
-            wall_s=wall_s,
-            optimizer=optimiser.state_dict(),
-            options=opts.resumable(),
-        )
+
+def _save(
+    last: Path, model, optimiser, opts: SegmenterTrainOptions, step: int, wall_s: float
+) -> None:
+    from lrognav.models.rednet import save_checkpoint
+
+    save_checkpoint(
+        last,
+        model.net,
+        step=step,
+        wall_s=wall_s,
+        optimizer=optimiser.state_dict(),
+        options=opts.resumable(),
+    )
+
+
+def _train_steps(
+    opts: SegmenterTrainOptions,
+    model,  # RedNetSegmenter
+    optimiser,
+    train: SegmenterFrames,
+    weights,  # class weights, a tensor
+    csv_log: _Log,
+    step: int,
+    wall_before: float,
+    last: Path,
+) -> tuple[int, str | None, float]:
+    """Train from ``step`` to ``opts.steps`` (or the time limit), logging and checkpointing
+    every ``log_every`` steps and at the end; ``(step reached, why it stopped early or None,
+    wall s in all)``."""
+    import torch
+
+    from lrognav.models.rednet import deep_supervision_loss
 
     n = len(train)
     per_epoch = max(1, n // opts.batch_size)
@@ -308,15 +350,32 @@ def train_segmenter(opts: SegmenterTrainOptions, log: Callable[[str], None] = pr
                 }
             )
             window_loss, window_frames, window_t = [], 0, now
-            save(step, wall_before + now - t0)
+            _save(last, model, optimiser, opts, step, wall_before + now - t0)
     if bar is not None:
         bar.close()
     wall_s = wall_before + time.perf_counter() - t0
-    save(step, wall_s)
-    log(
-        f"trained to step {step} of {opts.steps} ({stopped or 'done'}), {wall_s / 60:.1f} min "
-        f"in all"
-    )
+    _save(last, model, optimiser, opts, step, wall_s)
+    return step, stopped, wall_s
+
+
+def _evaluate_and_export(
+    opts: SegmenterTrainOptions,
+    out: Path,
+    model,  # RedNetSegmenter
+    train: SegmenterFrames,
+    evaluation: SegmenterFrames,
+    csv_log: _Log,
+    step: int,
+    stopped: str | None,
+    wall_s: float,
+    log: Callable[[str], None],
+) -> dict:
+    """IoUs of torch on the evaluation frames, the export (card, ``.md``), the exported file's
+    IoUs through the runtime backend, ``eval.json``; returns the report."""
+    import torch
+
+    from lrognav.models.rednet import LABEL_NAMES, N_LABELS
+    from lrognav.training.export import export_rednet
 
     model.eval()
     matrix = confusion(predict(model, evaluation), evaluation.labels, N_LABELS)
@@ -350,7 +409,7 @@ def train_segmenter(opts: SegmenterTrainOptions, log: Callable[[str], None] = pr
             "iou": torch_report["iou"],
         },
     }
-    card = export_rednet(net, onnx_path, card_extra)
+    card = export_rednet(model.net, onnx_path, card_extra)
     # The artefact itself, through the runtime backend: the numbers are the shipped file's.
     from lrognav.perception.rednet import OnnxSegmenter
 

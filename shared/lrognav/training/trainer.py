@@ -354,7 +354,7 @@ def evaluate(
     return {k: v / max(count, 1) for k, v in sums.items()}
 
 
-def train(opts: TrainOptions, log=print, dist: _Dist | None = None) -> dict:  # noqa: ANN001
+def train(opts: TrainOptions, log=print, dist: _Dist | None = None) -> dict:
     """Train (or resume) the run in ``opts.out``; returns a summary dict (also in run.json).
     ``dist``: this process's ranks under torchrun (:func:`dist_from_env`); one process if None."""
     t_start = time.perf_counter()
@@ -367,7 +367,7 @@ class _Trainer:
     (caches, device, the checkpoint to resume, model and optimiser, data order, AMP, resumed
     state, DDP, validation loader, ``run.json``); :meth:`run` is the loop."""
 
-    def __init__(self, opts: TrainOptions, log, dist: _Dist, t_start: float) -> None:  # noqa: ANN001
+    def __init__(self, opts: TrainOptions, log, dist: _Dist, t_start: float) -> None:
         self.opts, self.log, self.dist, self.t_start = opts, log, dist, t_start
         self.api = models_api()
         self.config = resolve_config(opts.config, opts.ablation, opts.overrides)
@@ -480,7 +480,7 @@ class _Trainer:
             "cuda", enabled=self.use_amp and self.amp_dtype == torch.float16
         )
 
-    def autocast(self):  # noqa: ANN201
+    def autocast(self):
         return torch.autocast("cuda", dtype=self.amp_dtype) if self.use_amp else nullcontext()
 
     def _restore(self) -> None:
