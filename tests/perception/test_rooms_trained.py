@@ -14,8 +14,8 @@ import pytest
 from lrognav import messages as m
 from lrognav import stages
 from lrognav.categories import GIBSON_ROOMS
-from lrognav.onnx_model import MODEL_CARD_KEY, ModelLoadError
 from lrognav.learning.rooms_eval import score_backend
+from lrognav.onnx_model import MODEL_CARD_KEY, ModelLoadError
 from lrognav.perception.rooms_onnx import OnnxRoomModel, image_input, softmax
 from lrognav.stages import Frame, StageKind
 from tests.perception.rooms_helpers import colour_frames, trained_model
