@@ -548,7 +548,9 @@ def maskrcnn_example_image(height: int = 240, width: int = 320, seed: int = 0) -
     return torch.from_numpy(image)[None]
 
 
-def maskrcnn_eager_outputs(module: ExportableMaskRcnn, image: torch.Tensor) -> dict[str, np.ndarray]:
+def maskrcnn_eager_outputs(
+    module: ExportableMaskRcnn, image: torch.Tensor
+) -> dict[str, np.ndarray]:
     with torch.inference_mode():
         values = module(image)
     return {name: v.numpy() for name, v in zip(MASKRCNN_OUTPUTS, values, strict=True)}
