@@ -2,7 +2,7 @@
 ``export-clip-rooms``.
 
 - ``room-frames``: render labelled frames (the room under the view centre) of houses to one
-  ``.npz`` (:mod:`lrognav.perception.rooms_frames`);
+  ``.npz`` (:mod:`lrognav.learning.rooms_frames`);
 - ``train-rooms``: train the ``trained`` classifier on such frames, export it to ONNX with its
   card, score it on development frames (:mod:`lrognav.training.rooms`; torch);
 - ``eval-rooms``: top-1 / top-3 and the confusion matrix of any rooms backend on frames;
@@ -116,7 +116,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def cmd_room_frames(args: argparse.Namespace) -> int:
     from lrognav.learning.dataset import DatasetBuildError, HousePaths, expand_house_specs
-    from lrognav.perception.rooms_frames import FrameSettings, render_frames
+    from lrognav.learning.rooms_frames import RoomFrameSettings, render_frames
     from lrognav.world.procedural import GenerationError
     from lrognav.world.sources import HouseSpecError, load_house
 
@@ -139,7 +139,7 @@ def cmd_room_frames(args: argparse.Namespace) -> int:
             except (HouseSpecError, GenerationError) as exc:
                 raise CliError(str(exc)) from None
 
-    settings = FrameSettings(
+    settings = RoomFrameSettings(
         width=width,
         height=height,
         renderer_options=tuple(key_values(args.render_option, "--render-option")),
@@ -182,8 +182,9 @@ def _houses_summary(names: list[str]) -> list[str]:
 def cmd_train_rooms(args: argparse.Namespace) -> int:
     import torch
 
-    from lrognav.perception.rooms_frames import RoomFrames, RoomFramesError
+    from lrognav.learning.rooms_frames import RoomFrames, RoomFramesError
     from lrognav.training import rooms as tr
+    from lrognav.training.export import export_room_net
 
     torch.set_num_threads(max(1, args.threads))
     w, h = frame_size(args.input_size, "--input-size")
@@ -224,7 +225,7 @@ def cmd_train_rooms(args: argparse.Namespace) -> int:
     }
     parity_source = dev_frames if dev_frames is not None and len(dev_frames) else train_frames
     try:
-        card = tr.export(result, args.out, parity_source, record)
+        card = export_room_net(result, args.out, parity_source, record)
     except tr.TrainRoomsError as exc:
         raise CliError(str(exc)) from None
     md, evaluation_md = tr.finish_card(args.out, card, dev_frames, result.losses)
@@ -235,8 +236,8 @@ def cmd_train_rooms(args: argparse.Namespace) -> int:
 
 def cmd_eval_rooms(args: argparse.Namespace) -> int:
     from lrognav.inference.onnx_model import ModelLoadError
-    from lrognav.perception.rooms_eval import score_backend
-    from lrognav.perception.rooms_frames import RoomFrames, RoomFramesError
+    from lrognav.learning.rooms_eval import score_backend
+    from lrognav.learning.rooms_frames import RoomFrames, RoomFramesError
 
     try:
         frames = RoomFrames.load(args.frames)
@@ -265,7 +266,8 @@ def cmd_export_clip(args: argparse.Namespace) -> int:
         import open_clip  # noqa: F401 - fail here, with the extra to install, not mid-export
         import torchvision  # noqa: F401
 
-        from lrognav.training.rooms_clip import ClipExportError, export_clip
+        from lrognav.models.clip import ClipExportError
+        from lrognav.training.export import export_clip
     except ImportError as exc:
         raise CliError(
             f"export-clip-rooms needs torch, torchvision and open_clip_torch ({exc}); "
