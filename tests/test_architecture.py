@@ -87,3 +87,37 @@ def test_the_learned_goal_backend_loads_neither_the_dataset_builder_nor_torch():
     assert "lrognav.planning.potential_policy" in loaded
     assert sorted(loaded & set(DATASET_MODULES)) == []
     assert sorted(m for m in loaded if _within(m, ("torch",))) == []
+
+
+def test_every_lrognav_error_has_the_one_root():
+    """Each exception class the library or a service defines derives from LrognavError (and
+    keeps its builtin base), so one ``except LrognavError`` catches every error we raise."""
+    import importlib
+    import pkgutil
+
+    import lrognav
+    import services
+    from lrognav.errors import LrognavError
+
+    skip = {"lrognav.cli.__main__"}  # runs the CLI on import
+    found = []
+    for package in (lrognav, services):
+        for info in pkgutil.walk_packages(package.__path__, package.__name__ + "."):
+            if info.name in skip or info.name.endswith(".__main__"):
+                continue
+            try:
+                module = importlib.import_module(info.name)
+            except ImportError:  # optional extras (torch backends) not installed here
+                continue
+            for value in vars(module).values():
+                if (
+                    isinstance(value, type)
+                    and issubclass(value, Exception)
+                    and value.__module__ == module.__name__
+                ):
+                    found.append(value)
+    assert len(found) >= 40
+    rootless = sorted(
+        f"{c.__module__}.{c.__qualname__}" for c in found if not issubclass(c, LrognavError)
+    )
+    assert rootless == []

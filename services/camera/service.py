@@ -276,8 +276,4 @@ def run(cfg: CameraConfig, bus_cfg: BusConfig, *, signals: bool = True) -> int:
 def main(argv: list[str] | None = None) -> int:
     # Headless by default: MuJoCo picks its GL backend at import, and a robot has no display.
     os.environ.setdefault("MUJOCO_GL", "egl")
-    from lrognav.camera.video import VideoSourceError
-    from lrognav.world.render import RenderError
-
-    errors = (FileNotFoundError, RenderError, VideoSourceError)
-    return service_main("camera", CameraConfig, argv=argv, run=run, errors=errors)
+    return service_main("camera", CameraConfig, argv=argv, run=run, errors=(FileNotFoundError,))

@@ -4,15 +4,12 @@ from __future__ import annotations
 
 import sys
 
-from lrognav.recording import RecordingError
 from lrognav.tools.record import RecorderConfig, run_recorder
 from lrognav.transport.service import service_main
 
 
 def main(argv: list[str] | None = None) -> int:
-    return service_main(
-        "recorder", RecorderConfig, argv=argv, run=run_recorder, errors=(RecordingError,)
-    )
+    return service_main("recorder", RecorderConfig, argv=argv, run=run_recorder)
 
 
 if __name__ == "__main__":

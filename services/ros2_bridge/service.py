@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 from typing import Literal, NoReturn
 
 from lrognav import messages as m
+from lrognav.errors import LrognavError
 from lrognav.ros2 import bridge as b
 from lrognav.ros2.convert import CdrError, Frames, RosCodec
 from lrognav.ros2.wire import (
@@ -89,7 +90,7 @@ class Ros2BridgeConfig:
             raise ValueError(f"ROS_DOMAIN_ID={text!r} is not a domain id in 0..232") from None
 
 
-class RejectedSample(ValueError):
+class RejectedSample(LrognavError, ValueError):
     """A ROS sample the bridge dropped (the details are in the message)."""
 
     reason = "rejected"

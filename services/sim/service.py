@@ -435,8 +435,4 @@ def run(cfg: SimConfig, bus_cfg: BusConfig, *, signals: bool = True) -> int:
 def main(argv: list[str] | None = None) -> int:
     # MuJoCo picks its GL backend at import: on a headless host only EGL (or OSMesa) works.
     os.environ.setdefault("MUJOCO_GL", "egl")
-    from lrognav.world.render import RenderError
-
-    return service_main(
-        "sim", SimConfig, argv=argv, run=run, errors=(FileNotFoundError, RenderError)
-    )
+    return service_main("sim", SimConfig, argv=argv, run=run, errors=(FileNotFoundError,))

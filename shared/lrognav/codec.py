@@ -29,6 +29,7 @@ import msgpack
 import numpy as np
 from pydantic import BaseModel, ValidationError
 
+from lrognav.errors import LrognavError
 from lrognav.messages import MESSAGE_TYPES, Message
 
 ENCODING_PREFIX = "application/msgpack"
@@ -47,7 +48,7 @@ class DecodeFailure(enum.StrEnum):
     INVALID = "invalid"  # the right schema with fields that fail validation
 
 
-class DecodeError(Exception):
+class DecodeError(LrognavError):
     """A payload that cannot become a message; ``reason`` says why, in one closed enum."""
 
     def __init__(self, reason: DecodeFailure, detail: str, schema: str | None = None) -> None:
@@ -57,7 +58,7 @@ class DecodeError(Exception):
         self.schema = schema
 
 
-class EncodeError(ValueError):
+class EncodeError(LrognavError, ValueError):
     """A message field that the wire format cannot carry (e.g. an object array)."""
 
 

@@ -21,6 +21,7 @@ from typing import IO
 
 from lrognav import codec
 from lrognav.codec import DecodeError
+from lrognav.errors import LrognavError
 
 MESSAGE_ENCODING = "msgpack"
 SCHEMA_ENCODING = "jsonschema"
@@ -39,7 +40,7 @@ def _mcap():
     return Writer, CompressionType, make_reader
 
 
-class RecordingError(OSError):
+class RecordingError(LrognavError, OSError):
     """A recording cannot be written where asked (missing folder, no permission, a directory)."""
 
 

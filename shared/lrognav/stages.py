@@ -37,6 +37,7 @@ from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 import numpy as np
 
 from lrognav import messages as m
+from lrognav.errors import LrognavError
 
 if TYPE_CHECKING:  # the table must not pull in the planner's or a model's dependencies
     from lrognav.mapping.snapshot import MapSnapshot
@@ -581,7 +582,7 @@ BACKENDS: tuple[Backend, ...] = (
 )
 
 
-class UnknownBackendError(ValueError):
+class UnknownBackendError(LrognavError, ValueError):
     """A backend name that the table does not hold; the message lists the known ones."""
 
 

@@ -40,12 +40,21 @@ def test_a_setup_fault_is_one_line_and_status_1(capsys):
 
     assert service_main("looper", _Config, argv=["--steps", "-1"], run=run) == 1
     assert capsys.readouterr().err == "looper: steps must not be negative, got -1\n"
-    status = service_main("looper", _Config, argv=[], run=run, errors=(RecordingError,))
-    assert status == 1
+    # Every lrognav error is one line: RecordingError has the common root.
+    assert service_main("looper", _Config, argv=[], run=run) == 1
     assert capsys.readouterr().err == (
         "looper: cannot record to /nowhere/x.mcap: Permission denied\n"
     )
-    with pytest.raises(RecordingError):  # not one of its errors: a traceback, as before
+
+
+def test_errors_names_what_else_is_a_setup_fault(capsys):
+    def run(_cfg: _Config, _bus_cfg: BusConfig) -> int:
+        raise FileNotFoundError("no house file /nowhere/house.npz")
+
+    status = service_main("looper", _Config, argv=[], run=run, errors=(FileNotFoundError,))
+    assert status == 1
+    assert capsys.readouterr().err == "looper: no house file /nowhere/house.npz\n"
+    with pytest.raises(FileNotFoundError):  # not one of its errors: a traceback, as before
         service_main("looper", _Config, argv=[], run=run)
 
 

@@ -13,8 +13,10 @@ from types import TracebackType
 
 import numpy as np
 
+from lrognav.errors import LrognavError
 
-class VideoSourceError(RuntimeError):
+
+class VideoSourceError(LrognavError, RuntimeError):
     """The video source could not be opened or gave no frame."""
 
 

@@ -11,6 +11,8 @@ import argparse
 import importlib
 import sys
 
+from lrognav.errors import LrognavError
+
 _COMMAND_MODULES: tuple[str, ...] = (
     "lrognav.cli.bus_tools",
     "lrognav.cli.nav",
@@ -82,7 +84,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
 
 
-class CliError(Exception):
+class CliError(LrognavError):
     """A user-facing error: printed as one line, exit status 2, no traceback."""
 
 

@@ -22,6 +22,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from lrognav.cli import CliError
+from lrognav.errors import LrognavError
 
 # The identities the access-control list knows (deploy/README.md, lrognav.access).
 DEFAULT_IDENTITIES = (
@@ -43,7 +44,7 @@ CA_DAYS = 3650
 CERT_DAYS = 825  # the longest validity current TLS clients accept for a leaf certificate
 
 
-class CertError(RuntimeError):
+class CertError(LrognavError, RuntimeError):
     """openssl is missing or refused; the message carries its output."""
 
 

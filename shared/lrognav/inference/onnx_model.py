@@ -46,6 +46,7 @@ from typing import Any
 import numpy as np
 
 from lrognav.categories import GIBSON_OBJECTS, GIBSON_ROOMS, OBJECT_MAP_CHANNELS
+from lrognav.errors import LrognavError
 from lrognav.inference.inputs import HEAD_CHANNELS, INPUT_NAMES, N_MAP_CHANNELS, InputSpec
 
 log = logging.getLogger(__name__)
@@ -84,11 +85,11 @@ _INT_INPUTS = frozenset({"room_index", "llm_room_index", "target_index"})
 DEVICES: tuple[str, ...] = ("cpu", "cuda")
 
 
-class ModelLoadError(RuntimeError):
+class ModelLoadError(LrognavError, RuntimeError):
     """A goal-predictor model that cannot be used; the message names the file and why."""
 
 
-class ModelRunError(RuntimeError):
+class ModelRunError(LrognavError, RuntimeError):
     """A run of a loaded model that failed or returned outputs of the wrong shape."""
 
 

@@ -23,6 +23,7 @@ import numpy as np
 
 from lrognav import __version__
 from lrognav.categories import vocabulary as _vocabulary
+from lrognav.errors import LrognavError
 from lrognav.knowledge.llm import CachedChat, ChatParams
 from lrognav.knowledge.o2r import O2RMatrix
 from lrognav.knowledge.prompts import (
@@ -42,7 +43,7 @@ from lrognav.knowledge.prompts import (
 )
 
 
-class O2RBuildError(RuntimeError):
+class O2RBuildError(LrognavError, RuntimeError):
     """A question got no readable answer within the retry budget."""
 
 

@@ -27,13 +27,15 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from lrognav.errors import LrognavError
+
 Message = Mapping[str, str]
 
 # An error body is shown to the user; a whole HTML error page would drown the message.
 _ERROR_BODY_CHARS = 300
 
 
-class LLMError(RuntimeError):
+class LLMError(LrognavError, RuntimeError):
     """The model server could not give an answer; the message says why."""
 
 

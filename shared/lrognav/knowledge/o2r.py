@@ -29,6 +29,7 @@ from typing import Any, Literal
 import numpy as np
 
 from lrognav.categories import vocabulary as _vocabulary
+from lrognav.errors import LrognavError
 
 FILE_FORMAT = "lrognav-o2r"
 FILE_VERSION = 1
@@ -43,7 +44,7 @@ Kind = Literal["positive", "negative", "score"]
 KINDS: tuple[Kind, ...] = ("positive", "negative", "score")
 
 
-class O2RFormatError(ValueError):
+class O2RFormatError(LrognavError, ValueError):
     """An O2R matrix or file that breaks the format: shapes, ranges, names or JSON structure."""
 
 

@@ -22,6 +22,7 @@ import re
 from collections.abc import Sequence
 from typing import Any, Literal
 
+from lrognav.errors import LrognavError
 from lrognav.knowledge.o2r import normalize_name
 
 QuestionKind = Literal["positive", "negative"]
@@ -77,7 +78,7 @@ RETRY_TEMPLATE = (
 )
 
 
-class AnswerFormatError(ValueError):
+class AnswerFormatError(LrognavError, ValueError):
     """The answer has no readable score block; the message says what to fix."""
 
 

@@ -42,6 +42,7 @@ from lrognav.categories import (
     VOCABULARIES,
     mp3d_objects_to_gibson,
 )
+from lrognav.errors import LrognavError
 from lrognav.knowledge.o2r import Kind, O2RMatrix, normalize_name
 
 GIBSON_3DSG_SPLITS: tuple[str, ...] = ("tiny_verified", "tiny_automated", "medium_automated")
@@ -101,7 +102,7 @@ DEFAULT_MIN_ROOM_COUNT = 10
 MIN_ROOMS_TO_CORRELATE = 4
 
 
-class DataNotFoundError(FileNotFoundError):
+class DataNotFoundError(LrognavError, FileNotFoundError):
     """A research-data file the statistics need is missing or unreadable."""
 
 

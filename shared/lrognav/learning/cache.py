@@ -30,6 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from lrognav.categories import GOAL_CATEGORIES
+from lrognav.errors import LrognavError
 from lrognav.inference.inputs import (
     N_MAP_CHANNELS,
     N_OBJECTS,
@@ -47,7 +48,7 @@ N_LABEL_CHANNELS = 2 * N_OBJECTS + 1
 _CHUNK = 64
 
 
-class CacheError(ValueError):
+class CacheError(LrognavError, ValueError):
     """A cache folder that is missing, incomplete or of another version."""
 
 

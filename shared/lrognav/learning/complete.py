@@ -40,6 +40,7 @@ from lrognav.categories import (
     ROOM_CHANNEL_OFFSET,
     ROOM_MAP_CHANNELS,
 )
+from lrognav.errors import LrognavError
 from lrognav.grid import disk as grid_disk
 from lrognav.inference.inputs import pack_channels, unpack_channels
 from lrognav.inference.rooms import NO_ROOM
@@ -49,7 +50,7 @@ from lrognav.world.house import House
 _CACHE_FORMAT = "lrognav.learning.distances/1"
 
 
-class HouseMapsError(ValueError):
+class HouseMapsError(LrognavError, ValueError):
     """A house that cannot give training samples (too few objects, no floor)."""
 
 

@@ -31,6 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from lrognav.categories import GIBSON_OBJECTS, GIBSON_ROOMS
+from lrognav.errors import LrognavError
 from lrognav.learning.complete import HouseMaps, HouseMapsError, house_maps
 from lrognav.learning.config import DatasetConfig
 from lrognav.learning.sample import PF_SCALE, dataset_hash, generate_sample
@@ -57,7 +58,7 @@ DEFAULT_SAMPLES_PER_SHARD = 100
 _RANGE = re.compile(r"^procedural:(\d+)-(\d+)$")
 
 
-class DatasetBuildError(RuntimeError):
+class DatasetBuildError(LrognavError, RuntimeError):
     """A build that cannot start or go on: bad house specs, a folder holding another plan."""
 
 

@@ -26,11 +26,12 @@ from __future__ import annotations
 
 import numpy as np
 
+from lrognav.errors import LrognavError
 from lrognav.learning.complete import HouseMaps, multi_goal_fmm
 from lrognav.learning.config import DatasetConfig
 
 
-class PathError(RuntimeError):
+class PathError(LrognavError, RuntimeError):
     """No start with enough reachable floor was found."""
 
 

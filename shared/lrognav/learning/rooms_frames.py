@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from lrognav.categories import GIBSON_ROOMS
+from lrognav.errors import LrognavError
 from lrognav.world.house import NO_INSTANCE, House
 
 FORMAT = "lrognav.room_frames/1"
@@ -34,7 +35,7 @@ FORMAT = "lrognav.room_frames/1"
 RAY_STEP_M = 0.025
 
 
-class RoomFramesError(ValueError):
+class RoomFramesError(LrognavError, ValueError):
     """A frames file that is missing, malformed or of another format."""
 
 

@@ -31,6 +31,7 @@ from typing import Any
 import numpy as np
 
 from lrognav.categories import LABEL_NONE
+from lrognav.errors import LrognavError
 from lrognav.learning.dataset import HousePaths
 
 FRAMES_VERSION = "lrognav.segmenter_frames/1"
@@ -39,7 +40,7 @@ MAX_OBJECT_DISTANCE_M = 3.0
 HEADING_NOISE_RAD = 0.3
 
 
-class SegmenterFramesError(RuntimeError):
+class SegmenterFramesError(LrognavError, RuntimeError):
     """Frames that cannot be made: a house that does not load or has no cell to stand on."""
 
 

@@ -33,6 +33,7 @@ from pathlib import Path
 import msgpack
 import numpy as np
 
+from lrognav.errors import LrognavError
 from lrognav.learning.complete import publish_file
 from lrognav.learning.modalities import Modalities
 from lrognav.learning.sample import Sample
@@ -69,7 +70,7 @@ INDEX_FIELDS = (
 )
 
 
-class DatasetError(ValueError):
+class DatasetError(LrognavError, ValueError):
     """A dataset folder, shard or record that is missing, damaged or of another format."""
 
 

@@ -21,12 +21,13 @@ import torch
 from torch import nn
 
 from lrognav.categories import GIBSON_ROOMS
+from lrognav.errors import LrognavError
 
 PROMPT_TEMPLATE = "a photo of a {room}"
 DEFAULT_MODEL = "ViT-B-32"
 
 
-class ClipExportError(RuntimeError):
+class ClipExportError(LrognavError, RuntimeError):
     """A checkpoint that cannot be loaded or exported, or an export that disagrees with torch."""
 
 

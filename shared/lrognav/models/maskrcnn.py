@@ -28,6 +28,7 @@ from pathlib import Path
 import torch
 from torch import nn
 
+from lrognav.errors import LrognavError
 from lrognav.perception.maskrcnn import NUM_CLASSES
 
 ARCHITECTURE = "maskrcnn_resnet50_fpn"
@@ -43,7 +44,7 @@ _PROBE_KEYS: tuple[str, ...] = (
 )
 
 
-class MaskRcnnExportError(RuntimeError):
+class MaskRcnnExportError(LrognavError, RuntimeError):
     """A checkpoint that cannot be exported, or an export that disagrees with torch."""
 
 

@@ -41,6 +41,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from lrognav.categories import GIBSON_OBJECTS, LABEL_NONE, LABEL_OFFSET, object_index
+from lrognav.errors import LrognavError
 
 N_LABELS = LABEL_OFFSET + len(GIBSON_OBJECTS)  # 16: "none" + the 15 Gibson objects
 LABEL_NAMES: tuple[str, ...] = ("none", *GIBSON_OBJECTS)
@@ -95,7 +96,7 @@ CLASS_MAPS: dict[str, dict[int, int]] = {
 CLASS_MAP_CHANNELS = {"lrognav16": N_LABELS, "thda29": 29, "sunrgbd37": 37, "mpcat40": 40}
 
 
-class RedNetCheckpointError(ValueError):
+class RedNetCheckpointError(LrognavError, ValueError):
     """A file that is not a RedNet checkpoint this code reads; the message says what it lacks."""
 
 

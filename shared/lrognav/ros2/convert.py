@@ -28,6 +28,7 @@ from rosbags.typesys import Stores, get_typestore
 
 from lrognav import messages as m
 from lrognav.categories import GIBSON_OBJECTS
+from lrognav.errors import LrognavError
 from lrognav.mapping.projection import pinhole_from_hfov
 from lrognav.ros2.wire import Distro
 
@@ -53,7 +54,7 @@ OPTICAL_ROTATION_XYZW = (-0.5, 0.5, -0.5, 0.5)
 _STORES = {Distro.HUMBLE: Stores.ROS2_HUMBLE, Distro.JAZZY: Stores.ROS2_JAZZY}
 
 
-class CdrError(ValueError):
+class CdrError(LrognavError, ValueError):
     """A payload that is not a valid CDR serialisation of the expected type."""
 
 

@@ -28,6 +28,8 @@ from enum import IntEnum, StrEnum
 
 import xxhash
 
+from lrognav.errors import LrognavError
+
 ADMIN_SPACE = "@ros2_lv"
 HUMBLE_TYPE_HASH = "TypeHashNotSupported"
 NODE_KIND = "NN"
@@ -277,7 +279,7 @@ def gid_of(token: str) -> bytes:
 # ---- attachments --------------------------------------------------------------------------
 
 
-class AttachmentError(ValueError):
+class AttachmentError(LrognavError, ValueError):
     """A sample's attachment is missing or not rmw_zenoh's 33 bytes."""
 
 

@@ -51,6 +51,7 @@ import torch
 from torch import nn
 
 from lrognav.categories import GIBSON_OBJECTS, GIBSON_ROOMS, OBJECT_MAP_CHANNELS
+from lrognav.errors import LrognavError
 from lrognav.inference.inputs import INPUT_NAMES, N_OBJECTS, N_ROOMS, InputSpec, stack_inputs
 from lrognav.learning.rooms_frames import RoomFrames
 from lrognav.models.clip import (
@@ -149,7 +150,7 @@ def export_goal_predictor(
     return path
 
 
-class ExportError(RuntimeError):
+class ExportError(LrognavError, RuntimeError):
     """A checkpoint that cannot be exported, or an export that disagrees with torch."""
 
 
@@ -431,7 +432,7 @@ REDNET_INPUTS = ("rgb", "depth_m")
 REDNET_OUTPUTS = ("logits",)
 
 
-class ExportParityError(RuntimeError):
+class ExportParityError(LrognavError, RuntimeError):
     """onnxruntime and torch disagree on the exported RedNet logits beyond the tolerance."""
 
 

@@ -28,12 +28,13 @@ import numpy as np
 import torch
 from torch import nn
 
+from lrognav.errors import LrognavError
 from lrognav.learning.rooms_frames import RoomFrames
 from lrognav.models.rooms import N_ROOMS, RoomNet
 from lrognav.perception.rooms_onnx import InputSpec, image_input
 
 
-class TrainRoomsError(RuntimeError):
+class TrainRoomsError(LrognavError, RuntimeError):
     """Frames or settings that cannot train, or an export that disagrees with torch."""
 
 

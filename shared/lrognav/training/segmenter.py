@@ -35,6 +35,7 @@ from typing import Any
 import numpy as np
 
 from lrognav.categories import LABEL_NONE
+from lrognav.errors import LrognavError
 from lrognav.learning.dataset import HousePaths
 from lrognav.learning.segmenter_frames import (
     SegmenterFrames,
@@ -49,7 +50,7 @@ DEFAULT_MODEL_NAME = "rednet-small.onnx"
 MAX_CLASS_WEIGHT = 10.0
 
 
-class SegmenterTrainError(RuntimeError):
+class SegmenterTrainError(LrognavError, RuntimeError):
     """Training that cannot start or go on; the message says why."""
 
 

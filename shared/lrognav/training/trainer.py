@@ -45,6 +45,7 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader
 
+from lrognav.errors import LrognavError
 from lrognav.inference.inputs import InputSpec
 from lrognav.training.data import (
     VAL_EPOCH,
@@ -65,7 +66,7 @@ MILESTONE_FRACTIONS = (1 / 3, 2 / 3)
 CHECKPOINT_FORMAT = "lrognav.checkpoint/1"
 
 
-class TrainError(RuntimeError):
+class TrainError(LrognavError, RuntimeError):
     """A run that cannot start or go on: bad data, unknown config, another run's checkpoint."""
 
 

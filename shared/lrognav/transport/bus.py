@@ -25,6 +25,7 @@ import zenoh
 
 from lrognav.codec import ArrayCodec, DecodeError, decode, encode, encoding_of
 from lrognav.config import BusConfig
+from lrognav.errors import LrognavError
 from lrognav.messages import Message
 from lrognav.topics import Topic
 
@@ -34,7 +35,7 @@ SHM_POOL_BYTES = 64 * 1024 * 1024
 SHM_THRESHOLD_BYTES = 64 * 1024
 
 
-class BusError(RuntimeError):
+class BusError(LrognavError, RuntimeError):
     """The bus could not be opened or used; the message says what to check."""
 
 

@@ -405,12 +405,13 @@ def service_main(
     """The whole life of a service process: config from env and flags, then either the bus, the
     handlers ``build(cfg, svc)`` declares and the spin loop until SIGTERM/SIGINT (status 0), or,
     for a service that owns its loop, ``run(cfg, bus_cfg)`` (its status). A bad config, an
-    unreachable router or one of ``errors`` (what else the service reports as a setup fault)
-    ends it with one line ``<name>: <error>`` on stderr and status 1."""
+    unreachable router, any :class:`~lrognav.errors.LrognavError` or one of ``errors`` (what
+    else the service reports as a setup fault) ends it with one line ``<name>: <error>`` on
+    stderr and status 1."""
     import sys
 
     from lrognav.config import load_config
-    from lrognav.transport.bus import BusError
+    from lrognav.errors import LrognavError
 
     if (build is None) == (run is None):
         raise TypeError("service_main takes one of build and run")
@@ -424,7 +425,7 @@ def service_main(
             build(cfg, svc)
             svc.spin()
         return 0
-    except (BusError, ValueError, *errors) as exc:
+    except (LrognavError, ValueError, *errors) as exc:
         print(f"{name}: {exc}", file=sys.stderr)
         return 1
 

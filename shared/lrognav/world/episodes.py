@@ -43,6 +43,7 @@ import numpy as np
 from scipy import ndimage
 
 from lrognav.categories import GOAL_CATEGORIES, goal_index
+from lrognav.errors import LrognavError
 from lrognav.geometry import wrap_angle
 from lrognav.messages import Pose2D
 from lrognav.world.body import AGENT_RADIUS_M, DiscFootprint
@@ -58,7 +59,7 @@ EPISODES_SUFFIX = "_episodes.json.gz"
 _REQUIRED = ("episode_id", "scene_id", "start_position", "start_rotation", "object_category")
 
 
-class EpisodeFormatError(ValueError):
+class EpisodeFormatError(LrognavError, ValueError):
     """An episode file or record that is not in the SemExp format."""
 
 

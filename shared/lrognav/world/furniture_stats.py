@@ -39,6 +39,7 @@ from lrognav.categories import (
     MP3D_OBJECT_TO_GIBSON,
     MP3D_ROOM_TO_GIBSON,
 )
+from lrognav.errors import LrognavError
 
 FORMAT = "lrognav.furniture_stats/1"
 DEFAULT_STATS_PATH = Path(__file__).resolve().parent.parent / "data" / "furniture_stats.json"
@@ -69,7 +70,7 @@ ROOM_ALIASES: dict[str, str] = {
 }
 
 
-class StatsError(Exception):
+class StatsError(LrognavError):
     """The data directory or a statistics table is missing or malformed."""
 
 

@@ -44,6 +44,7 @@ import numpy as np
 from scipy import ndimage
 
 from lrognav.categories import COCO_NAME_TO_GIBSON, GIBSON_OBJECTS
+from lrognav.errors import LrognavError
 from lrognav.grid import disk as grid_disk
 from lrognav.world.body import AGENT_RADIUS_M
 from lrognav.world.furniture_stats import FurnitureStats, normalise_room_category
@@ -92,7 +93,7 @@ DEVELOPMENT_FLOORS = ("Cosmos", "Merom", "Mifflinburg", "Pinesdale", "Tolstoy")
 TRAINING_FLOORS = tuple(s for s in GIBSON_TRAIN_SCENES if s not in DEVELOPMENT_FLOORS)
 
 
-class GibsonError(Exception):
+class GibsonError(LrognavError):
     """A maps file, scene, floor or ``.scn`` file is missing or malformed."""
 
 

@@ -36,6 +36,7 @@ import numpy as np
 import skfmm
 from scipy import ndimage
 
+from lrognav.errors import LrognavError
 from lrognav.grid import disk as grid_disk
 from lrognav.messages import EpisodeOutcome
 from lrognav.world.house import House
@@ -53,7 +54,7 @@ PATH_LENGTH_START_M = 1e-5
 _DIST_TOL_M = 1e-6
 
 
-class UnreachableGoalError(ValueError):
+class UnreachableGoalError(LrognavError, ValueError):
     """The goal region cannot be reached from a position (or does not exist)."""
 
 

@@ -26,6 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from lrognav.errors import LrognavError
 from lrognav.geometry import wrap_angle
 from lrognav.messages import DiscreteAction, Pose2D
 from lrognav.world.body import AGENT_RADIUS_M, DiscFootprint
@@ -35,7 +36,7 @@ FORWARD_STEP_M = 0.25
 TURN_ANGLE_RAD = math.radians(30.0)
 
 
-class InvalidPoseError(ValueError):
+class InvalidPoseError(LrognavError, ValueError):
     """A pose where the agent's disc does not fit on the navigable grid."""
 
 

@@ -48,6 +48,7 @@ from types import TracebackType
 import numpy as np
 
 from lrognav.categories import GIBSON_OBJECTS, LABEL_NONE, LABEL_OFFSET, LABEL_OTHER
+from lrognav.errors import LrognavError
 from lrognav.mapping.projection import PinholeIntrinsics
 from lrognav.world.appearance import DEFAULT_APPEARANCE
 from lrognav.world.house import House
@@ -61,7 +62,7 @@ from lrognav.world.scene import (
 from lrognav.world.shapes import DEFAULT_OBJECT_SHAPES
 
 
-class RenderError(RuntimeError):
+class RenderError(LrognavError, RuntimeError):
     """The renderer could not be set up (no GL backend, image larger than allowed, ...)."""
 
 

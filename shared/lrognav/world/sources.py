@@ -14,6 +14,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from lrognav.errors import LrognavError
 from lrognav.world.house import House
 
 DEFAULT_HOUSE = "procedural:0"
@@ -22,7 +23,7 @@ ROOMS_RELATIVE = Path("gibson_3dsg/tiny_verified")
 SPEC_KINDS = ("procedural", "gibson")
 
 
-class HouseSpecError(ValueError):
+class HouseSpecError(LrognavError, ValueError):
     """A house spec, or a path it needs, is wrong; the message says what was expected."""
 
 

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from lrognav.errors import LrognavError
+
 AGENT_RADIUS_M = 0.18
 
 
@@ -43,5 +45,5 @@ class ProceduralConfig:
             )
 
 
-class GenerationError(RuntimeError):
+class GenerationError(LrognavError, RuntimeError):
     """No valid house came out of ``max_attempts`` sub-seeds (a config that cannot be met)."""
