@@ -88,7 +88,7 @@ def _fmt_s(value: float | None) -> str:
     return f"{value:.2f} s" if value >= 1 else f"{value * 1e3:.0f} ms"
 
 
-def print_table(rows: list[FaultRow], out=sys.stdout) -> None:  # noqa: ANN001
+def print_table(rows: list[FaultRow], out=sys.stdout) -> None:
     head = ("service", "fault", "base stop", "recovery", "episode outcome")
     body = [
         (
@@ -132,7 +132,7 @@ class _Episode:
             self.status = None
             self.ended.clear()
 
-    def _on_status(self, s: m.EpisodeStatus, _raw) -> None:  # noqa: ANN001
+    def _on_status(self, s: m.EpisodeStatus, _raw) -> None:
         with self.lock:
             if s.episode_id != self.episode_id:
                 return
@@ -395,7 +395,7 @@ def run_kobuki_faults(
     return rows, samples
 
 
-def _kobuki_case(vk, cmd: _Commander, child, bus: Bus, service: str, fault: str):  # noqa: ANN001
+def _kobuki_case(vk, cmd: _Commander, child, bus: Bus, service: str, fault: str):
     # Steady driving under a running bridge first.
     cmd.on.set()
     end = time.monotonic() + 60

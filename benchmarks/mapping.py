@@ -21,9 +21,9 @@ import numpy as np
 # The renderer picks its GL backend at the first mujoco import; headless machines need EGL.
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-from lrognav.mapping import MapperConfig, SemanticMapper, model_input  # noqa: E402
-from lrognav.world.procedural import generate_house  # noqa: E402
-from lrognav.world.render import Renderer  # noqa: E402
+from lrognav.mapping import MapperConfig, SemanticMapper, model_input
+from lrognav.world.procedural import generate_house
+from lrognav.world.render import Renderer
 
 RESOLUTIONS = [(160, 120), (640, 480)]
 MAP_SIZES = [480, 960]

@@ -36,7 +36,7 @@ import numpy as np
 SIZES: tuple[tuple[int, int], ...] = ((160, 120), (640, 480))  # width, height
 
 
-def _median_ms(fn, frames: int) -> float:  # noqa: ANN001
+def _median_ms(fn, frames: int) -> float:
     fn()  # warm-up: onnxruntime's first run allocates and picks kernels
     times = []
     for _ in range(frames):
@@ -66,7 +66,7 @@ def shipped_rednet() -> Path:
     return default_model_path()
 
 
-def model_fields(entry) -> list[str]:  # noqa: ANN001
+def model_fields(entry) -> list[str]:
     return [f.name for f in dataclasses.fields(entry.settings) if f.name.endswith("model_path")]
 
 
@@ -94,7 +94,7 @@ def maskrcnn_model(args: argparse.Namespace, tmp: Path) -> tuple[Path | None, Pa
     return out, Path(checkpoint)
 
 
-def maskrcnn_rows(onnx_path: Path, checkpoint: Path | None, frames, args) -> list[str]:  # noqa: ANN001
+def maskrcnn_rows(onnx_path: Path, checkpoint: Path | None, frames, args) -> list[str]:
     from lrognav import stages
     from lrognav.perception.maskrcnn import INPUT_NAME, network_size
 
@@ -134,7 +134,7 @@ def maskrcnn_rows(onnx_path: Path, checkpoint: Path | None, frames, args) -> lis
 
             tensor = torch.from_numpy(image)
 
-            def run_eager(tensor=tensor) -> None:  # noqa: ANN001
+            def run_eager(tensor=tensor) -> None:
                 with torch.inference_mode():
                     eager(tensor)
 
@@ -150,7 +150,7 @@ def maskrcnn_rows(onnx_path: Path, checkpoint: Path | None, frames, args) -> lis
     return rows
 
 
-def rednet_rows(settings: dict, frames, args) -> list[str]:  # noqa: ANN001
+def rednet_rows(settings: dict, frames, args) -> list[str]:
     """The rednet backend, and its network alone in onnxruntime and in torch eager (the
     ``--rednet-config`` network with random weights: its time does not depend on them)."""
     from lrognav import stages
@@ -182,7 +182,7 @@ def rednet_rows(settings: dict, frames, args) -> list[str]:  # noqa: ANN001
 
             tensors = [torch.from_numpy(feed[k]) for k in ("rgb", "depth_m")]
 
-            def run_eager(tensors=tensors) -> None:  # noqa: ANN001
+            def run_eager(tensors=tensors) -> None:
                 with torch.inference_mode():
                     eager(*tensors)
 
@@ -196,7 +196,7 @@ def rednet_rows(settings: dict, frames, args) -> list[str]:  # noqa: ANN001
     return rows
 
 
-def generic_rows(entry, settings: dict, frames, args) -> list[str]:  # noqa: ANN001
+def generic_rows(entry, settings: dict, frames, args) -> list[str]:
     from lrognav import stages
 
     rows = []

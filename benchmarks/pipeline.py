@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 
 
-def in_process(jobs, cfg) -> dict:  # noqa: ANN001
+def in_process(jobs, cfg) -> dict:
     from lrognav.agent import AgentConfig, ObjectNavAgent
     from lrognav.evaluation import job_episodes
     from lrognav.mapping.stage import MappingStage, mapper_config_for_frame
@@ -89,7 +89,7 @@ def _cpu_s(pid: int) -> float | None:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
-def distributed(jobs, cfg) -> dict:  # noqa: ANN001
+def distributed(jobs, cfg) -> dict:
     from lrognav.tools.eval_distributed import evaluate_distributed
     from lrognav.topics import topic
     from lrognav.transport.service import fetch_stats
@@ -102,7 +102,7 @@ def distributed(jobs, cfg) -> dict:  # noqa: ANN001
     stats_box: dict = {}
     arrivals: list[tuple[float, int]] = []  # (perf_counter, seq) of each first cmd/action
 
-    def take(new):  # noqa: ANN001, ANN202
+    def take(new):
         rows.extend(new)
 
     # Read the services' counters just before the stack stops: wrap the last job's reporting.
@@ -110,11 +110,11 @@ def distributed(jobs, cfg) -> dict:  # noqa: ANN001
 
     original = ed._run_one
 
-    def run_one(bus, watch, job, index, robot, done, timeout_s):  # noqa: ANN001, ANN202
+    def run_one(bus, watch, job, index, robot, done, timeout_s):
         if "sub" not in stats_box:
             seen: set[tuple[int, int]] = set()
 
-            def on_action(a, _raw):  # noqa: ANN001, ANN202
+            def on_action(a, _raw):
                 if (a.seq, a.stamp_ns) not in seen:  # a resent frame's action counts once
                     seen.add((a.seq, a.stamp_ns))
                     arrivals.append((time.perf_counter(), a.seq))

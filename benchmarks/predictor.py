@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 
 
-def _example_feed(spec, rng):  # noqa: ANN001, ANN202
+def _example_feed(spec, rng):
     from lrognav.inference.inputs import INPUT_NAMES, ModelInputs
 
     s = spec.input_size_cells
@@ -44,7 +44,7 @@ def _example_feed(spec, rng):  # noqa: ANN001, ANN202
     return inputs.feed(INPUT_NAMES)
 
 
-def _paired_median_ms(fns: list, reps: int) -> list[float]:  # noqa: ANN001
+def _paired_median_ms(fns: list, reps: int) -> list[float]:
     """Median ms of each of ``fns``, timed in turn within every rep: on a shared machine the
     load drifts over seconds, and timing one after the other would put the drift in the ratio."""
     for _ in range(2):
@@ -81,7 +81,7 @@ def eager_vs_onnxruntime(configs: list[str], reps: int, threads: int) -> None:
         tensors = {k: torch.from_numpy(v) for k, v in feed.items()}
         params = sum(p.numel() for p in model.parameters())
 
-        def eager(model=model, tensors=tensors) -> None:  # noqa: ANN001
+        def eager(model=model, tensors=tensors) -> None:
             with torch.inference_mode():
                 model(**tensors)
 
@@ -129,7 +129,7 @@ def agent_steps(model_path: str | None, steps: int, seed: int, threads: int) -> 
                 agent.reset(ep.goal_category, episode_seed=0)
                 select = agent.policy.select
 
-                def timed_select(*a, _select=select, **k):  # noqa: ANN002, ANN003, ANN202
+                def timed_select(*a, _select=select, **k):
                     t0 = time.perf_counter()
                     try:
                         return _select(*a, **k)

@@ -56,7 +56,7 @@ class RenderResult:
     split_ms: dict[str, float]
 
 
-def load_houses(specs: list[str]):  # noqa: ANN201 - list[House], imported lazily
+def load_houses(specs: list[str]):
     from lrognav.cli.house_args import DATA_DIR_ENV
     from lrognav.world.sources import load_house
 
@@ -64,7 +64,7 @@ def load_houses(specs: list[str]):  # noqa: ANN201 - list[House], imported lazil
     return [load_house(spec, data_dir=Path(data_dir) if data_dir else None) for spec in specs]
 
 
-def sample_poses(house, n: int, seed: int = 0) -> list[tuple[float, float, float]]:  # noqa: ANN001
+def sample_poses(house, n: int, seed: int = 0) -> list[tuple[float, float, float]]:
     """``n`` poses in the free space of a 0.18 m agent, uniform yaw."""
     from lrognav.world.procedural import agent_free_space
 
@@ -80,7 +80,7 @@ def sample_poses(house, n: int, seed: int = 0) -> list[tuple[float, float, float
 
 
 def bench_render(
-    house,  # noqa: ANN001
+    house,
     width: int,
     height: int,
     n_frames: int,
@@ -253,7 +253,7 @@ def bench_step_service(spec: str, width: int, height: int, n_steps: int) -> dict
     }
 
 
-def _data_dir():  # noqa: ANN202
+def _data_dir():
     env = os.environ.get("LROGNAV_DATA_DIR")
     return Path(env) if env else None
 

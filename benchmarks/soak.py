@@ -62,10 +62,10 @@ def main() -> None:
     rows, samples = [], []
     t0 = time.monotonic()
 
-    def take(new) -> None:  # noqa: ANN001
+    def take(new) -> None:
         rows.extend(new)
 
-    def sample(bus, row) -> None:  # noqa: ANN001
+    def sample(bus, row) -> None:
         rss = {st.service: (st.pid, _rss_mb(st.pid)) for st in fetch_stats(bus, bus.robot)}
         samples.append(rss)
         log.write(

@@ -64,7 +64,7 @@ class Policy:
         self.age += 1
         return (*self.goal, "frontier", False)
 
-    def nearest_frontier(self, obstacle, explored, h, w, ar, ac) -> tuple[int, int]:  # noqa: ANN001
+    def nearest_frontier(self, obstacle, explored, h, w, ar, ac) -> tuple[int, int]:
         start = ar * w + ac
         dist = {start: 0}
         todo = deque([start])

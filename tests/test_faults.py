@@ -16,7 +16,7 @@ import pytest
 from benchmarks.faults import STACK, print_table, run_episode_faults, run_kobuki_faults
 
 
-def _check_episode_rows(rows) -> None:  # noqa: ANN001
+def _check_episode_rows(rows) -> None:
     baseline = rows[0]
     assert baseline.note == "baseline" and baseline.outcome.startswith("success"), baseline
     for row in rows[1:]:

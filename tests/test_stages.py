@@ -25,7 +25,7 @@ from lrognav.tools.demo import DemoConfig
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _service_config(kind: StageKind):  # noqa: ANN202
+def _service_config(kind: StageKind):
     if kind == StageKind.SEGMENTER:
         from services.perception.service import PerceptionConfig
 

@@ -42,7 +42,7 @@ def build(cfg: PerceptionConfig, svc: Service) -> None:
     entry = stages.backend(StageKind.SEGMENTER, cfg.backend)
     try:
         segmenter = stages.build(StageKind.SEGMENTER, cfg.backend, cfg)
-    except Exception as exc:  # noqa: BLE001 - a model file, a setting or a missing extra
+    except Exception as exc:
         # A perception that cannot start must not take the stack down with it: the service
         # stays up (its presence token says so) and publishes nothing, and the mapper, which
         # waits for labels, shows the gap instead of a crash loop.

@@ -8,7 +8,7 @@ thin loops that read config, open the bus and call into it.
 __version__ = "0.1.0"
 
 
-def models_dir():  # noqa: ANN201 - pathlib.Path, imported here to keep `import lrognav` light
+def models_dir():
     """Where the shipped goal-predictor models live (``lrognav/data/models``; the files are
     shipped by the training issue and may be absent in a source checkout)."""
     from pathlib import Path

@@ -176,7 +176,7 @@ def semexp_jobs(
     return jobs
 
 
-def job_episodes(job: HouseJob, data_dir: Path | None = None, indices: bool = True):  # noqa: ANN201 - (House, list[Episode])
+def job_episodes(job: HouseJob, data_dir: Path | None = None, indices: bool = True):
     """The job's house and its episodes: those of ``job.episode_indices``, or all with
     ``indices=False``."""
     from lrognav.world.episodes import load_episodes
@@ -324,7 +324,7 @@ def failure_reason(row: EpisodeRow) -> str:
     return "step limit"
 
 
-def _failure_picture(house, path, row: EpisodeRow, out_dir: Path, hits=()) -> None:  # noqa: ANN001
+def _failure_picture(house, path, row: EpisodeRow, out_dir: Path, hits=()) -> None:
     from lrognav.viz import failure_picture
     from lrognav.world.draw import save_picture
 
@@ -463,7 +463,7 @@ def evaluate(
 _WORKER_RUNNER: _EpisodeRunner | None = None
 
 
-def _run_task(args) -> EpisodeRow | None:  # noqa: ANN001
+def _run_task(args) -> EpisodeRow | None:
     global _WORKER_RUNNER
     if _WORKER_RUNNER is None:
         _WORKER_RUNNER = _EpisodeRunner()

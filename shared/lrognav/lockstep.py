@@ -46,7 +46,7 @@ class SeqJoiner:
     last: tuple[int, int] | None = None
     dropped: dict[str, int] = field(default_factory=dict)
 
-    def _drop(self, names) -> None:  # noqa: ANN001 - iterable of part names
+    def _drop(self, names) -> None:
         for name in names:
             self.dropped[name] = self.dropped.get(name, 0) + 1
             if self.on_drop is not None:

@@ -164,7 +164,7 @@ def read_recording(path: str | Path, key_filter: str | None = None) -> Iterator[
     yield from _read_unfinished(path, key_filter, first_error)
 
 
-def _sample(schema, channel, message) -> RecordedSample:  # noqa: ANN001 - mcap records
+def _sample(schema, channel, message) -> RecordedSample:
     return RecordedSample(
         key=channel.topic,
         payload=message.data,

@@ -114,7 +114,7 @@ def write_video(frames: Sequence[np.ndarray], path: Path, fps: float = 8.0) -> P
 
 
 def trajectory_picture(
-    house,  # noqa: ANN001 - lrognav.world.house.House, imported lazily by callers
+    house,
     path_xy: Sequence[tuple[float, float]],
     target: str,
     title: str,
@@ -194,7 +194,7 @@ def trajectory_picture(
 
 
 def failure_picture(
-    house,  # noqa: ANN001 - lrognav.world.house.House
+    house,
     path_xy: Sequence[tuple[float, float]],
     target: str,
     title: str,
@@ -211,7 +211,7 @@ _COLLISION_COLOUR = "#e31a1c"
 _INSTANCE_COLOURS = ("#d62728", "#ff7f0e", "#9467bd", "#8c564b", "#e377c2", "#17becf")
 
 
-def _goal_region_and_instances(ax, house, target: str, goal: np.ndarray, extent) -> list:  # noqa: ANN001
+def _goal_region_and_instances(ax, house, target: str, goal: np.ndarray, extent) -> list:
     """Shade the goal region (SemExp's 1 m on the navigable map) and outline each instance of
     the target; the legend keys, one per instance with its height range."""
     from matplotlib.lines import Line2D

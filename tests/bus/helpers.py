@@ -80,7 +80,7 @@ class LineReader:
 @contextlib.contextmanager
 def running_service(
     port: int, name: str, *args: str, env: dict[str, str] | None = None, up_timeout_s: float = 30
-):  # noqa: ANN201 - yields (Bus, LineReader)
+):
     """``python -m services.<name> ARGS`` on the test's router, up (its liveliness token seen);
     yields a client bus and the service's output, then stops it and checks it exited cleanly."""
     from lrognav.topics import alive_key, alive_pattern

@@ -11,9 +11,9 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parent))
 
-from samples import sample_messages  # noqa: E402
+from samples import sample_messages
 
-from lrognav import codec  # noqa: E402
+from lrognav import codec
 
 GOLDEN = Path(__file__).parent.parent / "data" / "golden"
 

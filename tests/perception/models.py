@@ -7,7 +7,7 @@ from __future__ import annotations
 from pathlib import Path
 
 
-def small_rednet(seed: int = 4):  # noqa: ANN201 - lrognav.models.rednet.RedNet (torch)
+def small_rednet(seed: int = 4):
     import torch
 
     from lrognav.models.rednet import RedNet, rednet_config
@@ -27,7 +27,7 @@ def small_rednet(seed: int = 4):  # noqa: ANN201 - lrognav.models.rednet.RedNet 
     return net.eval()
 
 
-def export_small_rednet(path: Path, seed: int = 4):  # noqa: ANN201 - (path, card, net)
+def export_small_rednet(path: Path, seed: int = 4):
     from lrognav.training.export import export_rednet
 
     net = small_rednet(seed)

@@ -35,7 +35,7 @@ def colour_frames(n: int = 64, seed: int = 0, height: int = 48, width: int = 64)
     )
 
 
-def trained_model(path: Path, frames: RoomFrames | None = None, steps: int = 5):  # noqa: ANN201
+def trained_model(path: Path, frames: RoomFrames | None = None, steps: int = 5):
     """A RoomNet trained ``steps`` steps and exported with its card to ``path``; returns the
     path and the training result (its ``model`` is the torch network)."""
     import torch

@@ -10,11 +10,11 @@ import pytest
 
 pytest.importorskip("torch")  # to export the test model
 
-from lrognav import evaluation as ev  # noqa: E402
-from lrognav.cli import build_parser, main  # noqa: E402
-from lrognav.cli.nav import perception_settings  # noqa: E402
-from lrognav.inference.onnx_model import ModelLoadError  # noqa: E402
-from lrognav.tools.demo import DemoConfig  # noqa: E402
+from lrognav import evaluation as ev
+from lrognav.cli import build_parser, main
+from lrognav.cli.nav import perception_settings
+from lrognav.inference.onnx_model import ModelLoadError
+from lrognav.tools.demo import DemoConfig
 
 
 @pytest.fixture(scope="module")

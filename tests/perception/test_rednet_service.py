@@ -12,11 +12,11 @@ import pytest
 
 pytest.importorskip("torch")  # to export the test model; the service itself runs without it
 
-from lrognav import codec, stages  # noqa: E402
-from lrognav import messages as m  # noqa: E402
-from lrognav.stages import Frame, StageKind  # noqa: E402
-from lrognav.topics import stats_key, topic  # noqa: E402
-from tests.bus.helpers import running_service, wait_for  # noqa: E402
+from lrognav import codec, stages
+from lrognav import messages as m
+from lrognav.stages import Frame, StageKind
+from lrognav.topics import stats_key, topic
+from tests.bus.helpers import running_service, wait_for
 
 
 @pytest.fixture(scope="module")
@@ -43,12 +43,12 @@ def _frame(seq: int, seed: int) -> m.RgbdFrame:
 
 
 class _Labels:
-    def __init__(self, bus) -> None:  # noqa: ANN001
+    def __init__(self, bus) -> None:
         self.lock = threading.Lock()
         self.got: list[m.SemanticFrame] = []
         bus.subscribe(topic("perception/semantic"), self._on)
 
-    def _on(self, msg: m.SemanticFrame, _raw) -> None:  # noqa: ANN001
+    def _on(self, msg: m.SemanticFrame, _raw) -> None:
         with self.lock:
             self.got.append(msg)
 

@@ -72,7 +72,7 @@ def test_a_frame_without_rgb_is_the_unknown_room(model_path):
     assert classifier.classify(Frame(seq=3)).rooms == ()
 
 
-def _with_card(src, dst, card) -> None:  # noqa: ANN001
+def _with_card(src, dst, card) -> None:
     import onnx
 
     proto = onnx.load(str(src))

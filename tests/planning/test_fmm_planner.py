@@ -31,7 +31,7 @@ def single(shape: tuple[int, int], row: int, col: int) -> np.ndarray:
     return goal
 
 
-def decision(step) -> tuple:  # noqa: ANN001
+def decision(step) -> tuple:
     """The fields that must not depend on how the distance field was computed."""
     return (step.action, step.stg_row, step.stg_col, step.replan, step.status, step.distance_m)
 

@@ -23,7 +23,7 @@ from tests.onnx_models import write_model
 from tests.services.test_goal_predictor_learned import TARGET, _map
 
 
-def _run(port, cfg, body) -> None:  # noqa: ANN001
+def _run(port, cfg, body) -> None:
     with (
         Service("goal_predictor", client_config(port), cfg) as svc,
         Bus(client_config(port)) as bus,

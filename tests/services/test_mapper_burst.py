@@ -28,7 +28,7 @@ def test_joiner_counts_what_it_drops():
     dropped: list[str] = []
     j = SeqJoiner(("a", "b"), window=2, on_drop=dropped.append)
 
-    def msg(seq: int, stamp: int):  # noqa: ANN202
+    def msg(seq: int, stamp: int):
         return m.ActionCommand(seq=seq, stamp_ns=stamp, action=m.DiscreteAction.STOP)
 
     for seq in range(1, 6):  # five frames whose "b" never comes

@@ -26,12 +26,12 @@ def _truth(seq: int, stamp_ns: int, room: int) -> m.SemanticFrame:
 
 
 class _Beliefs:
-    def __init__(self, bus) -> None:  # noqa: ANN001
+    def __init__(self, bus) -> None:
         self.lock = threading.Lock()
         self.got: list[m.RoomBelief] = []
         bus.subscribe(topic("perception/room"), self._on)
 
-    def _on(self, b: m.RoomBelief, _raw) -> None:  # noqa: ANN001
+    def _on(self, b: m.RoomBelief, _raw) -> None:
         with self.lock:
             self.got.append(b)
 

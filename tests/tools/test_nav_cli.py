@@ -82,7 +82,7 @@ def test_eval_with_workers_saves_each_episode_the_moment_it_ends(tmp_path):
     assert len(jobs) == 1
     seen: list[int] = []
 
-    def progress(row, rows) -> None:  # noqa: ANN001
+    def progress(row, rows) -> None:
         on_disk = (tmp_path / ev.ROWS_FILE).read_text().splitlines()
         assert json.loads(on_disk[-1])["episode_id"] == row.episode_id
         seen.append(len(on_disk))

@@ -115,7 +115,7 @@ def test_replay_fast_flag(router, port, tmp_path):
         assert time.monotonic() - t0 < 1.5  # the recording spans 2 s
 
 
-def _jsonable(value):  # noqa: ANN001, ANN202 - msgpack as decoded; bin shown as a (binary) string
+def _jsonable(value):
     if isinstance(value, dict):
         return {k: _jsonable(v) for k, v in value.items()}
     if isinstance(value, list):

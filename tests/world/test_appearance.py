@@ -33,8 +33,8 @@ RANDOM_ACCURACY_MAX = 0.40
 CATEGORY_ACCURACY_MIN = 0.90
 
 
-def goal_views(  # noqa: ANN201
-    house,  # noqa: ANN001 - lrognav.world.house.House
+def goal_views(
+    house,
     per_instance: int = 2,
     seed: int = 0,
 ):
@@ -88,13 +88,13 @@ def accuracy() -> dict[str, tuple[float, int]]:
     return {a: nearest_mean_accuracy(a) for a in APPEARANCES}
 
 
-def test_colour_alone_does_not_predict_the_category(accuracy) -> None:  # noqa: ANN001
+def test_colour_alone_does_not_predict_the_category(accuracy) -> None:
     acc, n = accuracy["random"]
     assert n >= 100, f"only {n} test segments"
     assert acc < RANDOM_ACCURACY_MAX, f"random look: colour classifier {acc:.2f} on {n} segments"
 
 
-def test_the_category_look_gives_colour_away(accuracy) -> None:  # noqa: ANN001
+def test_the_category_look_gives_colour_away(accuracy) -> None:
     acc, n = accuracy["category"]
     assert n >= 100
     assert acc > CATEGORY_ACCURACY_MIN, f"category look: colour classifier {acc:.2f}"

@@ -253,7 +253,7 @@ def test_shipped_table_matches_the_data(data_dir: Path) -> None:
     assert _close(json.loads(json.dumps(derived)), shipped, tol=5e-4)
 
 
-def _close(a, b, tol: float) -> bool:  # noqa: ANN001
+def _close(a, b, tol: float) -> bool:
     if isinstance(a, dict):
         return (
             isinstance(b, dict) and a.keys() == b.keys() and all(_close(a[k], b[k], tol) for k in a)

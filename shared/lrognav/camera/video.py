@@ -20,7 +20,7 @@ class VideoSourceError(LrognavError, RuntimeError):
     """The video source could not be opened or gave no frame."""
 
 
-def _cv2():  # noqa: ANN202 - imported lazily: only this source needs OpenCV
+def _cv2():
     try:
         import cv2
     except ImportError as exc:

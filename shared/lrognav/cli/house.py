@@ -101,7 +101,7 @@ def _show(args: argparse.Namespace) -> int:
     return 0
 
 
-def house_summary(house, agent_radius_m: float = 0.18) -> dict:  # noqa: ANN001
+def house_summary(house, agent_radius_m: float = 0.18) -> dict:
     """The numbers ``lrognav house stats`` prints, as a JSON-ready dict."""
     import numpy as np
 

@@ -169,7 +169,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
         raise CliError(str(exc)) from None
 
 
-def _demo_config(args: argparse.Namespace, width: int, height: int):  # noqa: ANN202 - DemoConfig
+def _demo_config(args: argparse.Namespace, width: int, height: int):
     from lrognav.cli.house_args import data_dir_from_args
     from lrognav.tools.demo import DemoConfig
 

@@ -162,7 +162,7 @@ def _data_dir(args: argparse.Namespace) -> Path:
     return path
 
 
-def _load_matrix(path: Path | None):  # noqa: ANN202 - O2RMatrix, imported lazily
+def _load_matrix(path: Path | None):
     from lrognav.knowledge.o2r import O2RFormatError, O2RMatrix, load_authors_gibson
 
     try:

@@ -132,7 +132,7 @@ def cmd_room_frames(args: argparse.Namespace) -> int:
     except DatasetBuildError as exc:
         raise CliError(str(exc)) from None
 
-    def houses():  # noqa: ANN202 - one house in memory at a time
+    def houses():
         for spec in specs:
             try:
                 yield load_house(spec, data_dir=data_dir)

@@ -92,7 +92,7 @@ def _parse_pose(text: str) -> tuple[float, float, float]:
     return x, y, math.radians(yaw) if degrees else yaw
 
 
-def _default_pose(house) -> tuple[float, float, float]:  # noqa: ANN001
+def _default_pose(house) -> tuple[float, float, float]:
     """The navigable cell farthest from anything else (a room's middle), facing the longest free
     line of sight among 16 headings: a view that shows a room rather than a wall."""
     import numpy as np

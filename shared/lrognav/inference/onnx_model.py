@@ -153,7 +153,7 @@ def _check_onnx(path: Path, what: str) -> None:
         return
     try:
         onnx.load(str(path), load_external_data=False)
-    except Exception as exc:  # noqa: BLE001 - any parse failure means "not an ONNX model"
+    except Exception as exc:
         raise _fail(path, f"not an ONNX model ({type(exc).__name__}: {exc})", what) from None
 
 
@@ -192,7 +192,7 @@ def open_session(
             log.warning("%s: CUDAExecutionProvider is not available; running on CPU", path)
     try:
         session = ort.InferenceSession(str(path), sess_options=options, providers=providers)
-    except Exception as exc:  # noqa: BLE001 - onnxruntime raises its own hierarchy
+    except Exception as exc:
         raise _fail(
             path, f"not a loadable ONNX model ({type(exc).__name__}: {exc})", what
         ) from None
@@ -305,7 +305,7 @@ class OnnxPotentialModel:
             feed[name] = feed[name].astype(np.float32, copy=False)
         try:
             values = self.session.run(list(self.outputs), feed)
-        except Exception as exc:  # noqa: BLE001 - onnxruntime raises its own hierarchy
+        except Exception as exc:
             raise ModelRunError(f"{self.path}: run failed ({type(exc).__name__}: {exc})") from exc
         out: dict[str, np.ndarray] = {}
         for name, value in zip(self.outputs, values, strict=True):

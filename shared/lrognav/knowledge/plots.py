@@ -20,7 +20,7 @@ from lrognav.knowledge.stats import STATISTICS, Comparison, CooccurrenceStats
 _DPI = 150
 
 
-def _figure(width_in: float, height_in: float):  # noqa: ANN202 - matplotlib types stay lazy
+def _figure(width_in: float, height_in: float):
     from matplotlib.figure import Figure
 
     return Figure(figsize=(width_in, height_in), dpi=_DPI, layout="constrained")
@@ -31,7 +31,7 @@ def _size(n_rows: int, n_cols: int) -> tuple[float, float]:
 
 
 def _draw(
-    ax,  # noqa: ANN001
+    ax,
     colours: np.ndarray,
     labels: np.ndarray,
     rows: Sequence[str],
@@ -40,7 +40,7 @@ def _draw(
     vmin: float,
     vmax: float,
     fmt: str,
-):  # noqa: ANN202
+):
     import matplotlib as mpl
 
     colormap = mpl.colormaps[cmap].with_extremes(bad="#d0d0d0")
@@ -171,7 +171,7 @@ def comparison_figure(
     return _save(fig, path)
 
 
-def _save(fig, path: str | Path) -> Path:  # noqa: ANN001
+def _save(fig, path: str | Path) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path)

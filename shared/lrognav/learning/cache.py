@@ -125,7 +125,7 @@ def build_cache(
         try:
             manifest = read_manifest(directory)
             reader = DatasetReader(directory)
-        except Exception as exc:  # noqa: BLE001 - any unreadable dataset is the same error here
+        except Exception as exc:
             raise CacheError(f"cannot read dataset {directory}: {exc}") from None
         n = len(reader)
         labels_o2r = np.asarray(manifest["o2r"]["score"], np.float32)
@@ -163,7 +163,7 @@ def build_cache(
         stale.unlink()
     (out / "meta.json").unlink(missing_ok=True)
 
-    def open_array(name: str, shape: tuple, dtype) -> np.ndarray:  # noqa: ANN001
+    def open_array(name: str, shape: tuple, dtype) -> np.ndarray:
         return np.lib.format.open_memmap(out / f"{name}.npy", mode="w+", dtype=dtype, shape=shape)
 
     maps = open_array(

@@ -27,11 +27,11 @@ import numpy as np
 from lrognav.categories import GIBSON_OBJECTS
 
 
-def _example(cache, i: int):  # noqa: ANN001, ANN202
+def _example(cache, i: int):
     return cache.example(i, np.random.default_rng([7, i]))
 
 
-def head_errors(model, cache, indices: list[int]) -> dict[str, float]:  # noqa: ANN001
+def head_errors(model, cache, indices: list[int]) -> dict[str, float]:
     """Mean per-example errors of ``model`` on ``cache`` examples ``indices`` (module doc)."""
     sums: dict[str, list[float]] = {}
     for i in indices:
@@ -61,7 +61,7 @@ def head_errors(model, cache, indices: list[int]) -> dict[str, float]:  # noqa: 
     return out
 
 
-def draw_predictions(model, cache, indices: list[int], path: str | Path, title: str = "") -> Path:  # noqa: ANN001
+def draw_predictions(model, cache, indices: list[int], path: str | Path, title: str = "") -> Path:
     """One row per example: the partial map, then label and prediction of the target's object
     potential, the area potential and the target's O2R potential (support cells only)."""
     import matplotlib

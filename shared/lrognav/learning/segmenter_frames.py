@@ -87,7 +87,7 @@ def _seed_of(spec: str, seed: int) -> int:
     return int.from_bytes(hashlib.sha256(f"{seed}:{spec}".encode()).digest()[:8], "little")
 
 
-def sample_poses(house, n: int, rng: np.random.Generator, object_fraction: float):  # noqa: ANN001, ANN201
+def sample_poses(house, n: int, rng: np.random.Generator, object_fraction: float):
     """``n`` camera poses ``(x_m, y_m, yaw_rad)``: random valid cells and headings, and
     ``object_fraction`` of them facing an object instance from 0.6-3 m."""
     from lrognav.world.body import DiscFootprint
@@ -120,7 +120,7 @@ def sample_poses(house, n: int, rng: np.random.Generator, object_fraction: float
 
 def render_house_frames(
     house, settings: SegmenterFrameSettings, rng: np.random.Generator
-) -> SegmenterFrames:  # noqa: ANN001
+) -> SegmenterFrames:
     """``settings.frames_per_house`` frames of ``house`` at the network's input size."""
     from lrognav.perception.rednet import N_LABELS, resize_frame, resize_labels
     from lrognav.world.render import Renderer

@@ -85,7 +85,7 @@ class PinholeIntrinsics:
         """(H, W) of the images these intrinsics describe."""
         return self.height, self.width
 
-    def to_message(self):  # noqa: ANN201 - messages.CameraIntrinsics, the wire form (no size)
+    def to_message(self):
         from lrognav.messages import CameraIntrinsics
 
         return CameraIntrinsics(

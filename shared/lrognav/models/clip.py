@@ -72,7 +72,7 @@ def load_open_clip(
         model, _, preprocess = open_clip.create_model_and_transforms(
             model_name, pretrained=str(checkpoint)
         )
-    except Exception as exc:  # noqa: BLE001 - open_clip/torch raise many kinds for a bad file
+    except Exception as exc:
         raise ClipExportError(
             f"open_clip checkpoint {checkpoint} is not a {model_name} checkpoint "
             f"({type(exc).__name__}: {str(exc).splitlines()[0][:300]})"

@@ -114,7 +114,7 @@ def load_checkpoint(path: str | Path, limits: DetectorLimits | None = None) -> n
         raise MaskRcnnExportError(f"{fail}: no such file")
     try:
         state = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as exc:  # noqa: BLE001 - pickle, zip and torch errors all mean "unreadable"
+    except Exception as exc:
         # torch's own message runs over many lines of advice on weights_only: keep its first
         detail = (str(exc).strip().splitlines() or [""])[0][:200]
         raise MaskRcnnExportError(

@@ -498,7 +498,7 @@ def read_checkpoint(path: str | Path) -> tuple[str, dict[str, torch.Tensor], dic
         raise _fail(path, "no such file")
     try:
         data = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as exc:  # noqa: BLE001 - pickle, zip and torch errors alike mean "not one"
+    except Exception as exc:
         first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         raise _fail(path, f"not a torch checkpoint ({type(exc).__name__}: {first[:200]})") from None
     if not isinstance(data, Mapping):

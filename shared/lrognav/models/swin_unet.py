@@ -509,7 +509,7 @@ class SwinUnet(nn.Module):
 
     def forward(
         self,
-        map: torch.Tensor,  # noqa: A002 - the ONNX input name
+        map: torch.Tensor,
         room_index: torch.Tensor,
         room_weight: torch.Tensor,
         llm_room_index: torch.Tensor,

@@ -102,7 +102,7 @@ class PoniUNet(nn.Module):
 
     def forward(
         self,
-        map: torch.Tensor,  # noqa: A002 - the ONNX input name
+        map: torch.Tensor,
         room_index: torch.Tensor | None = None,
         room_weight: torch.Tensor | None = None,
         llm_room_index: torch.Tensor | None = None,

@@ -158,7 +158,7 @@ class MaskRcnnModel:
         :class:`ModelRunError` if onnxruntime fails or the outputs do not fit together."""
         try:
             values = self.session.run(list(OUTPUT_NAMES), {INPUT_NAME: image})
-        except Exception as exc:  # noqa: BLE001 - onnxruntime raises its own hierarchy
+        except Exception as exc:
             raise ModelRunError(f"{self.path}: run failed ({type(exc).__name__}: {exc})") from exc
         out = dict(zip(OUTPUT_NAMES, (np.asarray(v) for v in values), strict=True))
         n = out["scores"].shape[0]

@@ -139,7 +139,7 @@ class OnnxSegmenter:
         }
         try:
             (out,) = self.session.run([OUTPUT], feed)
-        except Exception as exc:  # noqa: BLE001 - onnxruntime raises its own hierarchy
+        except Exception as exc:
             raise ModelRunError(f"{self.path}: run failed ({type(exc).__name__}: {exc})") from exc
         out = np.asarray(out)
         if out.shape != (1, len(self.labels), self.height, self.width):

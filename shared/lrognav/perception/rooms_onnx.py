@@ -297,7 +297,7 @@ class OnnxRoomModel:
             with np.load(file, allow_pickle=False) as data:
                 features = np.asarray(data["features"], np.float32)
                 scale = float(data["logit_scale"])
-        except Exception as exc:  # noqa: BLE001 - any unreadable file is the same error
+        except Exception as exc:
             raise fail(
                 f"text features {file} are unreadable ({type(exc).__name__}: {exc})"
             ) from None
@@ -313,7 +313,7 @@ class OnnxRoomModel:
         x = image_input(rgb, self.spec)
         try:
             (value,) = self.session.run([self.output], {self.spec.name: x})
-        except Exception as exc:  # noqa: BLE001 - onnxruntime raises its own hierarchy
+        except Exception as exc:
             raise ModelRunError(f"{self.path}: run failed ({type(exc).__name__}: {exc})") from exc
         value = np.asarray(value, np.float32)
         if value.ndim != 2 or value.shape[0] != 1:

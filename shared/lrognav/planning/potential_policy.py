@@ -279,7 +279,7 @@ class PotentialPolicyStage:
             return self._decision
         try:
             decision = self._predict(snapshot, room_belief)
-        except Exception as exc:  # noqa: BLE001 - any model failure: explore instead, say why
+        except Exception as exc:
             self._fall_back(f"{type(exc).__name__}: {exc}")
             decision = None
         if decision is None:

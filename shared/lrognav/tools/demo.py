@@ -301,7 +301,7 @@ def _check_house(cfg: DemoConfig) -> None:
         raise RuntimeError(str(exc)) from None
 
 
-def _write_pictures(cfg, reply, follower: _Follower, status, out_dir: Path) -> None:  # noqa: ANN001
+def _write_pictures(cfg, reply, follower: _Follower, status, out_dir: Path) -> None:
     from lrognav import viz
     from lrognav.world.sources import load_house
 

@@ -134,7 +134,7 @@ def evaluate_distributed(
 
 def _run_one(
     bus, watch, job: HouseJob, index: int, robot: str, done, timeout_s: float
-) -> EpisodeRow | None:  # noqa: ANN001
+) -> EpisodeRow | None:
     t0 = time.perf_counter()
     request = m.SimReset(house=job.house_spec, episode_index=index)
     deadline = time.monotonic() + 120

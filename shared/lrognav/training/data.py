@@ -31,7 +31,7 @@ class CacheDataset(Dataset):
 
     :meth:`set_epoch` picks the epoch whose rng stream the examples draw from."""
 
-    def __init__(self, cache, seed: int, indices: list[int] | None = None) -> None:  # noqa: ANN001
+    def __init__(self, cache, seed: int, indices: list[int] | None = None) -> None:
         self.cache = cache
         self.seed = int(seed)
         self.indices = list(range(len(cache))) if indices is None else [int(i) for i in indices]

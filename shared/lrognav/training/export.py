@@ -154,7 +154,7 @@ class ExportError(LrognavError, RuntimeError):
     """A checkpoint that cannot be exported, or an export that disagrees with torch."""
 
 
-def method_of(config) -> str:  # noqa: ANN001
+def method_of(config) -> str:
     """The runtime goal backend that reads exactly this model's heads
     (:data:`lrognav.inference.onnx_model.HEADS_OF_METHOD`): object + area is PONI's fusion, object + area +
     O2R LROGNav's. A model with other heads (the object-only ablation) has none."""
@@ -204,7 +204,7 @@ def embedding_tables(model: torch.nn.Module) -> dict[str, np.ndarray]:
     return out
 
 
-def _examples(cache, n: int, seed: int) -> dict[str, np.ndarray]:  # noqa: ANN001
+def _examples(cache, n: int, seed: int) -> dict[str, np.ndarray]:
     n = min(int(n), len(cache))
     idx = np.linspace(0, len(cache) - 1, n).round().astype(int) if n > 1 else np.array([0])
     items = [
@@ -213,14 +213,14 @@ def _examples(cache, n: int, seed: int) -> dict[str, np.ndarray]:  # noqa: ANN00
     return stack_inputs(items)
 
 
-def export_checkpoint(  # noqa: C901, PLR0912, PLR0915
+def export_checkpoint(
     checkpoint: Path,
     out: Path,
     *,
     val_data: Path | None = None,
     parity_samples: int = 8,
     tolerance: float = 1e-4,
-    log=print,  # noqa: ANN001
+    log=print,
 ) -> dict:
     """Export the goal-predictor ``checkpoint`` (of :mod:`lrognav.training.trainer`) to ``out``
     and beside it (see the module doc); returns the model card. Fails unless onnxruntime and
@@ -289,7 +289,7 @@ def export_checkpoint(  # noqa: C901, PLR0912, PLR0915
     tmp = out.with_name(out.name + ".tmp")
     try:
         export_goal_predictor(model, tmp, example)
-    except Exception as exc:  # noqa: BLE001 - the exporter raises many kinds
+    except Exception as exc:
         tmp.unlink(missing_ok=True)
         raise ExportError(f"ONNX export failed: {type(exc).__name__}: {exc}") from None
     model.eval()

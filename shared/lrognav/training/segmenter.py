@@ -165,7 +165,7 @@ class _Log:
             csv.DictWriter(f, self.FIELDS).writerow(row)
 
 
-def predict(model, frames: SegmenterFrames, batch_size: int = 16) -> np.ndarray:  # noqa: ANN001
+def predict(model, frames: SegmenterFrames, batch_size: int = 16) -> np.ndarray:
     """Argmax channels of a torch :class:`RedNetSegmenter` for every frame."""
     import torch
 

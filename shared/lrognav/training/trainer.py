@@ -77,7 +77,7 @@ def models_api() -> SimpleNamespace:
     from lrognav.models.losses import head_errors
     from lrognav.models.losses import loss_for as loss_fn_for
 
-    def loss_for(outputs: dict, labels: dict, config: ModelConfig):  # noqa: ANN202
+    def loss_for(outputs: dict, labels: dict, config: ModelConfig):
         """``(total, terms)`` of the config's loss (the paper's for Swin, PONI's for UNets)."""
         return loss_fn_for(config)(outputs, labels, config)
 
@@ -188,7 +188,7 @@ def write_json_atomic(path: Path, data: dict) -> None:
     os.replace(tmp, path)
 
 
-def open_cache(path: Path | None, what: str, room_confusion: Path | None = None):  # noqa: ANN201 - TrainingCache
+def open_cache(path: Path | None, what: str, room_confusion: Path | None = None):
     from lrognav.inference.rooms import RoomConfusion, load_confusion
     from lrognav.learning.cache import TrainingCache
 
@@ -210,7 +210,7 @@ def open_cache(path: Path | None, what: str, room_confusion: Path | None = None)
         raise TrainError(f"{what} {path}: {exc}") from None
 
 
-def resolve_config(name: str, ablation: str | None = None, overrides: dict | None = None):  # noqa: ANN201
+def resolve_config(name: str, ablation: str | None = None, overrides: dict | None = None):
     """``model_config`` with one-line errors for an unknown name or ablation."""
     api = models_api()
     if name not in api.CONFIGS:
@@ -225,7 +225,7 @@ def resolve_config(name: str, ablation: str | None = None, overrides: dict | Non
         raise TrainError(f"config {name!r}: {exc}") from None
 
 
-def check_spec(config, spec: InputSpec, what: str) -> None:  # noqa: ANN001
+def check_spec(config, spec: InputSpec, what: str) -> None:
     size = getattr(config, "input_size_cells", spec.input_size_cells)
     if size != spec.input_size_cells:
         raise TrainError(
@@ -237,7 +237,7 @@ def check_spec(config, spec: InputSpec, what: str) -> None:  # noqa: ANN001
         raise TrainError(f"{what} has top_k_rooms {spec.top_k_rooms}, the model wants {k}")
 
 
-def dataset_meta(cache, path: Path) -> dict:  # noqa: ANN001
+def dataset_meta(cache, path: Path) -> dict:
     """What a run records of a cache: its folder, size, spec and sources (config hashes, houses)."""
     meta = dict(cache.meta)  # o2r_score included: the llm_room tokens were built from it
     meta["path"] = str(Path(path).resolve())
@@ -328,7 +328,7 @@ def _unwrap(model: torch.nn.Module) -> torch.nn.Module:
 
 def evaluate(
     model, loader, loss_for, config, device, autocast, head_errors=None
-) -> dict[str, float]:  # noqa: ANN001
+) -> dict[str, float]:
     """The loss terms (and ``total``) averaged over every example of ``loader``, and the
     ``head_errors`` metrics (``"<d>_l1"``, ``"<d>_l1_frontier"``) when that function is given."""
     was_training = model.training
@@ -793,7 +793,7 @@ class _Trainer:
         return run_info
 
 
-def _fill_text_embeddings(model, config, path: Path | None, resuming: bool) -> dict | None:  # noqa: ANN001
+def _fill_text_embeddings(model, config, path: Path | None, resuming: bool) -> dict | None:
     """Frozen CLIP text tables (``embedding_table == "clip"``) from an npz with ``rooms``
     ``(20, D)`` and ``objects`` ``(15, D)``; a resumed run has them in its checkpoint."""
     text_tokens = {"rooms", "llm", "target"} & set(getattr(config, "tokens", ()))
@@ -828,7 +828,7 @@ def _fill_text_embeddings(model, config, path: Path | None, resuming: bool) -> d
     return {"path": str(path.resolve()), "sha256": digest, "dim": int(rooms.shape[-1])}
 
 
-def _has_unused_parameters(model, dataset, batch_size, device, loss_for, config) -> bool:  # noqa: ANN001
+def _has_unused_parameters(model, dataset, batch_size, device, loss_for, config) -> bool:
     """Whether a backward pass leaves some trainable parameter without a gradient (DDP must
     then look for them every step). The probe runs in eval mode (no running-statistics update)
     and leaves no gradient and no trace in the rng."""
@@ -849,7 +849,7 @@ def _has_unused_parameters(model, dataset, batch_size, device, loss_for, config)
     return bool(unused)
 
 
-def _init_weights(model, config, path: Path) -> dict:  # noqa: ANN001
+def _init_weights(model, config, path: Path) -> dict:
     """Load the weights (only) of checkpoint ``path`` into ``model``: a fine-tuning start. The
     checkpoint must build the same network (its config equal up to the name and the
     training-only fields that :meth:`ModelConfig.config_hash` leaves out)."""
@@ -877,7 +877,7 @@ def _init_weights(model, config, path: Path) -> dict:  # noqa: ANN001
 def load_checkpoint(path: Path) -> dict:
     try:
         ckpt = torch.load(path, map_location="cpu", weights_only=False)
-    except Exception as exc:  # noqa: BLE001 - a damaged or foreign file is one error here
+    except Exception as exc:
         raise TrainError(f"cannot read checkpoint {path}: {exc}") from None
     if not isinstance(ckpt, dict) or "model" not in ckpt or "config" not in ckpt:
         raise TrainError(f"{path} is not an lrognav training checkpoint")

@@ -137,7 +137,7 @@ WALL_STYLE = MaterialStyle((0.88, 0.86, 0.82, 1.0), specular=0.05)
 SUPPORT_STYLE = MaterialStyle((0.45, 0.33, 0.24, 1.0), specular=0.2, shininess=0.3)
 
 
-def _plain(rgb, specular=0.2, shininess=0.3) -> MaterialStyle:  # noqa: ANN001
+def _plain(rgb, specular=0.2, shininess=0.3) -> MaterialStyle:
     return MaterialStyle((*rgb, 1.0), specular=specular, shininess=shininess)
 
 

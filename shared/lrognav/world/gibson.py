@@ -155,7 +155,7 @@ def load_scn(path: Path) -> dict:
         raise GibsonError(f"3D Scene Graph file not found: {path}")
     try:
         scn = json.loads(path.read_text())
-        scn["rooms"], scn["objects"]  # noqa: B018 - presence check
+        scn["rooms"], scn["objects"]
     except (ValueError, KeyError, TypeError) as exc:
         raise GibsonError(f"{path}: not a 3D Scene Graph .scn file ({exc})") from exc
     return scn

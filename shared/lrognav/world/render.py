@@ -180,7 +180,7 @@ def _background(height: int, width: int) -> np.ndarray:
     return np.ascontiguousarray(np.broadcast_to(rows[:, None, :], (height, width, 3)))
 
 
-def _import_mujoco():  # noqa: ANN202 - the module is imported lazily on purpose
+def _import_mujoco():
     try:
         import mujoco
     except ImportError as exc:
@@ -306,7 +306,7 @@ class Renderer:
         self._scene_ngeom = -1
 
     # ---- set-up -----------------------------------------------------------------------------
-    def _make_gl_context(self, mujoco):  # noqa: ANN001, ANN202
+    def _make_gl_context(self, mujoco):
         # MuJoCo chose its backend at import time; the variable is read only to word the error.
         backend = os.environ.get("MUJOCO_GL", "<unset>")
         hint = "set MUJOCO_GL=egl (or osmesa) before the first import of mujoco"
@@ -356,7 +356,7 @@ class Renderer:
         mujoco.mj_kinematics(self.model, self.data)
         mujoco.mj_camlight(self.model, self.data)
 
-    def _update(self, scn, opt) -> None:  # noqa: ANN001
+    def _update(self, scn, opt) -> None:
         mujoco = self._mj
         mujoco.mjv_updateScene(
             self.model, self.data, opt, self._pert, self._cam, mujoco.mjtCatBit.mjCAT_ALL.value, scn

@@ -255,7 +255,7 @@ class SceneDescription:
     def n_triangles(self) -> int:
         return sum(len(m.triangles) for m in self.meshes)
 
-    def compile(self):  # noqa: ANN201 - mujoco is imported lazily, so no annotation
+    def compile(self):
         """The ``mujoco.MjModel`` (raises ``ValueError`` with MuJoCo's message on failure)."""
         return self._spec().compile()
 
@@ -265,7 +265,7 @@ class SceneDescription:
         spec.compile()
         return spec.to_xml()
 
-    def _spec(self):  # noqa: ANN202
+    def _spec(self):
         import mujoco
 
         spec = mujoco.MjSpec.from_string(self.xml)
@@ -422,7 +422,7 @@ def _f(v: float) -> str:
     return f"{v:.6g}"
 
 
-def _rgb(c) -> str:  # noqa: ANN001
+def _rgb(c) -> str:
     return " ".join(_f(x) for x in c)
 
 
@@ -484,11 +484,11 @@ class _SceneBuilder:
         self._materials[key] = (f"mat{k}", style)
         return f"mat{k}"
 
-    def surface(self, mask: np.ndarray, z0_m: float, z1_m: float, **kw) -> Mesh:  # noqa: ANN003
+    def surface(self, mask: np.ndarray, z0_m: float, z1_m: float, **kw) -> Mesh:
         h = self.house
         return mask_surface(mask, z0_m, z1_m, h.resolution_m, h.origin_x_m, h.origin_y_m, **kw)
 
-    def mesh(self, name: str, pieces: list[Mesh], key: str, style: MaterialStyle, label: int):  # noqa: ANN201
+    def mesh(self, name: str, pieces: list[Mesh], key: str, style: MaterialStyle, label: int):
         pieces = [p for p in pieces if len(p[1])]
         if not pieces:
             return

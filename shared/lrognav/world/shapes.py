@@ -163,7 +163,7 @@ def object_parts(
 
 # Each builder: (frame, height, on_support) -> [(part, mask, z0, z1)] in metres above z_min, or
 # None when the footprint is too small for the shape.
-def _chair(f: _Oriented, h: float, on_support: bool):  # noqa: ANN202, ARG001
+def _chair(f: _Oriented, h: float, on_support: bool):
     if f.nd < 4 or f.nw < 4 or h < 0.5:
         return None
     seat = min(0.47, 0.55 * h)
@@ -174,7 +174,7 @@ def _chair(f: _Oriented, h: float, on_support: bool):  # noqa: ANN202, ARG001
     ]
 
 
-def _couch(f: _Oriented, h: float, on_support: bool):  # noqa: ANN202, ARG001
+def _couch(f: _Oriented, h: float, on_support: bool):
     if f.nd < 8 or f.nw < 10 or h < 0.55:
         return None
     back_d, arm_w = f.n(0.2), f.n(0.15)
@@ -190,7 +190,7 @@ def _couch(f: _Oriented, h: float, on_support: bool):  # noqa: ANN202, ARG001
     ]
 
 
-def _bed(f: _Oriented, h: float, on_support: bool):  # noqa: ANN202, ARG001
+def _bed(f: _Oriented, h: float, on_support: bool):
     if f.nd < 10 or f.nw < 10 or h < 0.4:
         return None
     head = f.n(0.06)
@@ -222,7 +222,7 @@ def _bed(f: _Oriented, h: float, on_support: bool):  # noqa: ANN202, ARG001
     return parts
 
 
-def _toilet(f: _Oriented, h: float, on_support: bool):  # noqa: ANN202, ARG001
+def _toilet(f: _Oriented, h: float, on_support: bool):
     if f.nd < 8 or f.nw < 6 or h < 0.5:
         return None
     tank_d, inset = f.n(0.18), f.n(0.07)
@@ -235,7 +235,7 @@ def _toilet(f: _Oriented, h: float, on_support: bool):  # noqa: ANN202, ARG001
     ]
 
 
-def _tv(f: _Oriented, h: float, on_support: bool):  # noqa: ANN202
+def _tv(f: _Oriented, h: float, on_support: bool):
     if f.nw < 6 or h < 0.2:
         return None
     foot = 0.08 if on_support else 0.0
@@ -250,7 +250,7 @@ def _tv(f: _Oriented, h: float, on_support: bool):  # noqa: ANN202
     return parts
 
 
-def _plant(f: _Oriented, h: float, on_support: bool):  # noqa: ANN202, ARG001
+def _plant(f: _Oriented, h: float, on_support: bool):
     if f.nd < 3 or f.nw < 3 or h < 0.2:
         return None
     pot = float(np.clip(0.3 * h, 0.08, 0.4))

@@ -41,7 +41,7 @@ class TargetVisibility:
     best_pose: tuple[float, float, float] | None
 
 
-def _band_pixels(depth_m: np.ndarray, mask: np.ndarray, renderer, band_m) -> int:  # noqa: ANN001
+def _band_pixels(depth_m: np.ndarray, mask: np.ndarray, renderer, band_m) -> int:
     intr = renderer.intrinsics
     rows = np.nonzero(mask)[0]
     d = depth_m[mask]
@@ -52,7 +52,7 @@ def _band_pixels(depth_m: np.ndarray, mask: np.ndarray, renderer, band_m) -> int
 def target_visibility(
     house: House,
     category: str,
-    renderer,  # noqa: ANN001 - lrognav.world.render.Renderer, imported lazily
+    renderer,
     valid_cells: np.ndarray,
     band_m: tuple[float, float] = DEFAULT_BAND_M,
     n_poses: int = 24,
@@ -120,7 +120,7 @@ def visible_categories(
     return out
 
 
-def with_visible_goals(house: House, config):  # noqa: ANN001, ANN201 - SamplerConfig
+def with_visible_goals(house: House, config):
     """``config`` with only the goal categories that :func:`visible_categories` finds visible:
     Habitat's ObjectNav goals carry view points, so a goal no pose can see is no episode."""
     import dataclasses
