@@ -121,3 +121,81 @@ def test_every_lrognav_error_has_the_one_root():
         f"{c.__module__}.{c.__qualname__}" for c in found if not issubclass(c, LrognavError)
     )
     assert rootless == []
+
+
+def _library_modules() -> dict[str, Path]:
+    return {module_name(f): f for f in sorted(LIBRARY.rglob("*.py"))}
+
+
+def _import_graph() -> dict[str, set[str]]:
+    """Module -> the library modules it imports (top level or in a function). The package a
+    module lives in is not an edge of its own: importing ``a.b.c`` runs ``a.b``'s ``__init__``,
+    but that is Python's order of loading, not a dependency the module chose."""
+    modules = _library_modules()
+    return {
+        name: {m for m in imported_modules(path) if m in modules and m != name}
+        for name, path in modules.items()
+    }
+
+
+def _cycles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """Strongly connected components with more than one module (Tarjan, iterative)."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    on_stack: set[str] = set()
+    found: list[list[str]] = []
+    for start in graph:
+        if start in index:
+            continue
+        work = [(start, iter(sorted(graph[start])))]
+        index[start] = low[start] = len(index)
+        stack.append(start)
+        on_stack.add(start)
+        while work:
+            node, children = work[-1]
+            child = next(children, None)
+            if child is not None:
+                if child not in index:
+                    index[child] = low[child] = len(index)
+                    stack.append(child)
+                    on_stack.add(child)
+                    work.append((child, iter(sorted(graph[child]))))
+                elif child in on_stack:
+                    low[node] = min(low[node], index[child])
+                continue
+            work.pop()
+            if work:
+                low[work[-1][0]] = min(low[work[-1][0]], low[node])
+            if low[node] == index[node]:
+                component = []
+                while True:
+                    member = stack.pop()
+                    on_stack.discard(member)
+                    component.append(member)
+                    if member == node:
+                        break
+                if len(component) > 1:
+                    found.append(sorted(component))
+    return found
+
+
+def test_the_cycle_finder_finds_a_cycle():
+    graph = {"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}, "e": set()}
+    assert _cycles(graph) == [["a", "b", "c"]]
+
+
+def test_no_import_cycle_inside_lrognav():
+    graph = _import_graph()
+    assert len(graph) > 150
+    assert _cycles(graph) == []
+
+
+def test_no_library_file_over_1000_lines():
+    long = {
+        str(path.relative_to(ROOT)): n
+        for path in sorted(LIBRARY.rglob("*.py"))
+        if (n := len(path.read_text().splitlines())) > 1000
+    }
+    assert long == {}
+

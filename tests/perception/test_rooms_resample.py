@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from lrognav.perception.rooms_onnx import (
-    InputSpec,
+    ImageInputSpec,
     image_input,
     resample_matrix,
     resize_rgb,
@@ -48,7 +48,7 @@ def test_shorter_side_crop_is_torchvisions_resize_then_centre_crop():
     assert shorter_side_size(640, 480, 224) == (298, 224)
     rgb = np.zeros((120, 160, 3), np.uint8)
     rgb[:, :80] = 255  # left half white: the crop keeps the middle 224 of 298 columns
-    x = image_input(rgb, InputSpec("rgb", 224, 224, "shorter_side_crop", "bicubic"))
+    x = image_input(rgb, ImageInputSpec("rgb", 224, 224, "shorter_side_crop", "bicubic"))
     assert x.shape == (1, 3, 224, 224)
     white = (x[0, 0, 112] > 0.5).sum()
     assert abs(white - (149 - 37)) <= 2  # column 149 of 298 is the edge, the crop starts at 37

@@ -20,10 +20,10 @@ from lrognav.categories import (
     ROOM_MAP_CHANNELS,
     WALL_CHANNEL,
 )
+from lrognav.world.body import AGENT_RADIUS_M
 from lrognav.world.furniture_stats import FurnitureStats
 from lrognav.world.house import NO_INSTANCE, House
 from lrognav.world.procedural import (
-    AGENT_RADIUS_M,
     ProceduralConfig,
     agent_components,
     agent_free_space,

@@ -131,7 +131,7 @@ def shorter_side_size(h: int, w: int, size: int) -> tuple[int, int]:
     return int(size * h / w), size
 
 
-def image_input(rgb: np.ndarray, spec: InputSpec) -> np.ndarray:
+def image_input(rgb: np.ndarray, spec: ImageInputSpec) -> np.ndarray:
     """A frame's RGB as the graph reads it: (1, 3, height, width) float32 in [0, 1]."""
     if rgb.ndim != 3 or rgb.shape[2] != 3:
         raise ValueError(f"rgb must be (H, W, 3), got {rgb.shape}")
@@ -167,7 +167,7 @@ def top_rooms(probabilities: np.ndarray, k: int = TOP_K) -> list[tuple[int, floa
 
 
 @dataclass(frozen=True)
-class InputSpec:
+class ImageInputSpec:
     name: str
     height: int
     width: int
@@ -191,7 +191,7 @@ class OnnxRoomModel:
         path: Path,
         session: Any,
         card: dict[str, Any],
-        spec: InputSpec,
+        spec: ImageInputSpec,
         text: tuple[np.ndarray, float] | None,
         similarity: str,
     ) -> None:
@@ -256,12 +256,12 @@ class OnnxRoomModel:
         return cls(path, session, card, spec, text, similarity)
 
     @staticmethod
-    def _input_spec(card: dict[str, Any], fail: Any) -> InputSpec:
+    def _input_spec(card: dict[str, Any], fail: Any) -> ImageInputSpec:
         spec = card.get("input")
         if not isinstance(spec, dict):
             raise fail("model card input must be an object")
         try:
-            out = InputSpec(
+            out = ImageInputSpec(
                 str(spec["name"]),
                 int(spec["height"]),
                 int(spec["width"]),

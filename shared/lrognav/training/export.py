@@ -760,7 +760,7 @@ def room_net_parity(
 
 # ---- CLIP --------------------------------------------------------------------------------------
 
-# open_clip's resize modes -> the runtime's (lrognav.perception.rooms_onnx.InputSpec.resize)
+# open_clip's resize modes -> the runtime's (lrognav.perception.rooms_onnx.ImageInputSpec.resize)
 _RESIZE_OF_MODE = {"shortest": "shorter_side_crop", "squash": "stretch"}
 
 
@@ -792,7 +792,7 @@ def export_clip(
     kernel = cfg.get("interpolation", "bicubic")
     if kernel not in ("bicubic", "bilinear"):
         raise ClipExportError(f"{model_name}: interpolation {kernel!r} not supported")
-    spec = rooms_onnx.InputSpec("rgb", size, size, resize, kernel)
+    spec = rooms_onnx.ImageInputSpec("rgb", size, size, resize, kernel)
 
     with torch.no_grad():
         text = model.encode_text(tokenizer(prompts())).float().numpy()

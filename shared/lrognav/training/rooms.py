@@ -31,7 +31,7 @@ from torch import nn
 from lrognav.errors import LrognavError
 from lrognav.learning.rooms_frames import RoomFrames
 from lrognav.models.rooms import N_ROOMS, RoomNet
-from lrognav.perception.rooms_onnx import InputSpec, image_input
+from lrognav.perception.rooms_onnx import ImageInputSpec, image_input
 
 
 class TrainRoomsError(LrognavError, RuntimeError):
@@ -58,8 +58,8 @@ class RoomTrainConfig:
             raise ValueError("the input must be at least 16x16")
 
 
-def input_spec(config: RoomTrainConfig) -> InputSpec:
-    return InputSpec("rgb", config.height, config.width, "stretch", "bilinear")
+def input_spec(config: RoomTrainConfig) -> ImageInputSpec:
+    return ImageInputSpec("rgb", config.height, config.width, "stretch", "bilinear")
 
 
 def prepare(frames: RoomFrames, config: RoomTrainConfig) -> np.ndarray:

@@ -148,7 +148,6 @@ def goal_reachable_by_body(
 
 
 __all__ = [
-    "AGENT_RADIUS_M",
     "DEFAULT_BAND_M",
     "TargetVisibility",
     "goal_reachable_by_body",

@@ -44,7 +44,7 @@ rects), :mod:`.floor_plan` (3, the grid, walls and doors), :mod:`.canvas`, :mod:
 from __future__ import annotations
 
 from lrognav.world.procedural.assembly import GENERATOR, generate_house
-from lrognav.world.procedural.config import AGENT_RADIUS_M, GenerationError, ProceduralConfig
+from lrognav.world.procedural.config import GenerationError, ProceduralConfig
 from lrognav.world.procedural.free_space import (
     agent_components,
     agent_free_space,
@@ -53,7 +53,6 @@ from lrognav.world.procedural.free_space import (
 from lrognav.world.procedural.layout import PUBLIC_ROOMS
 
 __all__ = [
-    "AGENT_RADIUS_M",
     "GENERATOR",
     "PUBLIC_ROOMS",
     "GenerationError",

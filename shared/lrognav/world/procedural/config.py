@@ -5,8 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from lrognav.errors import LrognavError
-
-AGENT_RADIUS_M = 0.18
+from lrognav.world.body import AGENT_RADIUS_M
 
 
 @dataclass(frozen=True)
