@@ -213,8 +213,9 @@ class CameraService:
                 "floor", "the base is off the floor (inside a wall or object) in the virtual world"
             )
         self.publish_frame(frame, time.time_ns())
-        self.publish_status()
         if self.camera.done:
+            # Between the start and the end, the status goes once a second (the table's 1 Hz).
+            self.publish_status()
             r = self.camera.result()
             assert r is not None
             self.svc.log.info(

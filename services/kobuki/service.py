@@ -163,7 +163,11 @@ class KobukiBridgeService:
             ):
                 self._state.put(_state_message(out.base_state, self._state_seq))
                 self._state_seq += 1
-                self._last_state_s = now
+                # On the period's grid, not the packet's time: packets come every 20 ms, so
+                # "now" made it one state every 6 packets (8.3-9 Hz measured) for 0.1 s.
+                period_s = self.cfg.base_state_period_s
+                late = now - self._last_state_s > 2 * period_s
+                self._last_state_s = now if late else self._last_state_s + period_s
             for ev in out.events:
                 self._publish_event(m.BaseEventKind(ev.kind.value), ev.stopped_base, ev.detail)
 

@@ -252,7 +252,10 @@ class SimService:
         # the frame with this stamp, which downstream takes for a resend if it saw it already.
         self.frame_stamp = (self.frame_seq, time.time_ns())
         self.save_state()
-        self.publish_status()
+        # Lock-step: a status after every step (the step is the pace, and eval watches it).
+        # Free-running: once a second (the timer) and at the end, the table's 1 Hz.
+        if self.cfg.lockstep or self.obs.done:
+            self.publish_status()
         if self.obs.done:
             r = self.obs.result
             assert r is not None

@@ -60,6 +60,9 @@ class BusConfig:
     connect_timeout_s: float = 10.0
     tls_dir: Path | None = None
     tls_identity: str | None = None
+    # A router's admin space (`@/**`: sessions, subscribers, tokens), read-only; never set from
+    # the environment, so children never inherit it (lrognav.transport.router decides).
+    admin_space: bool = False
 
     def __post_init__(self) -> None:
         if self.mode not in ("client", "peer", "router"):

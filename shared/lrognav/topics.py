@@ -37,7 +37,8 @@ def check_name(value: str, what: str) -> str:
 class Topic:
     """One pub/sub topic.
 
-    ``rate_hz``: the rate a healthy publisher keeps (None for event topics, which are never
+    ``rate_hz``: the rate every healthy publisher keeps at least, measured on a short run of
+    each profile (tests/tools/test_measured_rates.py; None for event topics, which are never
     stale). ``codecs``: per array field, the encoding that pays on a typical link (measured in
     ``benchmarks/bus.py``). ``large``: payloads big enough to go through shared memory on one
     host. ``droppable``: a newer sample supersedes an older one, so under congestion the
@@ -79,7 +80,15 @@ TOPICS: tuple[Topic, ...] = (
         large=True,
         per_frame=True,
     ),
-    Topic("sensor/odom", m.Odometry, 20.0, "base odometry pose and velocities", per_frame=True),
+    # The Kobuki streams a feedback packet every 20 ms and the bridge publishes odometry for
+    # each (as kobuki_ros does); the sim, one per frame. The rate is the slower one's.
+    Topic(
+        "sensor/odom",
+        m.Odometry,
+        10.0,
+        "base odometry pose and velocities (Kobuki: 50 Hz, every feedback packet; sim: per frame)",
+        per_frame=True,
+    ),
     Topic("sensor/base", m.BaseState, 10.0, "bumpers, cliffs, wheel drops, battery"),
     Topic(
         "sensor/base_event",
@@ -135,7 +144,14 @@ TOPICS: tuple[Topic, ...] = (
         droppable=False,
         capture_stamp=False,
     ),
-    Topic("episode/status", m.EpisodeStatus, 1.0, "episode progress and metrics", droppable=False),
+    Topic(
+        "episode/status",
+        m.EpisodeStatus,
+        1.0,
+        "episode progress and metrics, each second and when the episode starts or ends "
+        "(lock-step: after every step too)",
+        droppable=False,
+    ),
     Topic(
         "sim/semantic",
         m.SemanticFrame,

@@ -172,8 +172,9 @@ def test_frames_follow_the_odometry_from_the_start_pose_and_stop_ends_the_episod
         assert math.remainder(last.pose.yaw_rad - expected[2], 2 * math.pi) == pytest.approx(
             0.0, abs=1e-9
         )
-        wait_for(lambda: any(s.step == last.seq for s in seen.status), what="its status")
-        running = next(s for s in seen.status if s.step == last.seq)
+        # The status goes once a second: the first one from this frame on (the base stands).
+        wait_for(lambda: any(s.step >= last.seq for s in seen.status), what="its status")
+        running = next(s for s in seen.status if s.step >= last.seq)
         assert running.phase == m.EpisodePhase.RUNNING
         assert running.path_length_m == pytest.approx(0.5, abs=1e-6)
 

@@ -87,6 +87,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("file", type=Path, help="MCAP file to write")
     p.add_argument("--key-expr", default="", help="keys to record (default lrognav/<robot>/**)")
     p.add_argument("--duration", type=float, default=0.0, metavar="S", help="stop after S seconds")
+    p.add_argument(
+        "--encoding",
+        choices=("msgpack", "json"),
+        default="msgpack",
+        help="msgpack: the payloads byte for byte; json: what Foxglove decodes (replay reads both)",
+    )
     add_bus_arguments(p)
     p.set_defaults(func=cmd_record)
 
@@ -351,7 +357,9 @@ def cmd_record(args: argparse.Namespace) -> int:
     configure_logging()
     from lrognav.recording import RecordingError
 
-    cfg = RecorderConfig(path=args.file, key_expr=args.key_expr, duration_s=args.duration)
+    cfg = RecorderConfig(
+        path=args.file, key_expr=args.key_expr, duration_s=args.duration, encoding=args.encoding
+    )
     try:
         return run_recorder(cfg, _bus(args), name=f"record-{os.getpid()}")
     except (BusError, RecordingError) as exc:
@@ -359,6 +367,7 @@ def cmd_record(args: argparse.Namespace) -> int:
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
+    from lrognav.recording import ReadReport, describe_report
     from lrognav.recording import summarize as summarize_recording
     from lrognav.tools.replay import replay
     from lrognav.transport.bus import BusError
@@ -367,8 +376,11 @@ def cmd_replay(args: argparse.Namespace) -> int:
     configure_logging()
     try:
         if args.list:
-            for key, row in summarize_recording(args.file).items():
+            report = ReadReport()
+            for key, row in summarize_recording(args.file, report).items():
                 print(f"{key}  {row['schema']}  {row['messages']} msgs  {row['bytes']} B")
+            for line in describe_report(report):
+                print(line, file=sys.stderr)
             return 0
         result = replay(
             str(args.file),
@@ -385,6 +397,8 @@ def cmd_replay(args: argparse.Namespace) -> int:
         f"(recorded span {result.recorded_span_s:.2f} s)",
         file=sys.stderr,
     )
+    for line in describe_report(result.report):
+        print(line, file=sys.stderr)
     return 0
 
 

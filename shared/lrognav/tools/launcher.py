@@ -249,7 +249,10 @@ class Launcher:
         try:
             if self.host_router_here:
                 router = host_router(self.listen, robot=self.robot)
-                self._note(f"router listening on {', '.join(self.listen)} (robot {self.robot})")
+                admin = "; admin space @/** readable" if router.config.admin_space else ""
+                self._note(
+                    f"router listening on {', '.join(self.listen)} (robot {self.robot}{admin})"
+                )
             for child in self.children:
                 self._start(child)
             if self.hang_timeout_s > 0:

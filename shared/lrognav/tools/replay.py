@@ -1,18 +1,19 @@
 """Publish an MCAP recording back onto the bus, with its original timing or as fast as possible.
 
-Consumes a recording (``lrognav.recording``); produces the same payloads with the same
-encodings on the same keys (optionally for another robot name). This is how one service is
-regression-tested against recorded inputs.
+Consumes a recording (``lrognav.recording``, msgpack or json); produces the same payloads with
+the same encodings on the same keys (optionally for another robot name), and what reading the file
+found (:class:`~lrognav.recording.ReadReport`: a file cut short, the recorder's drops). This is how
+one service is regression-tested against recorded inputs.
 """
 
 from __future__ import annotations
 
 import logging
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from lrognav.config import BusConfig
-from lrognav.recording import read_recording
+from lrognav.recording import ReadReport, read_recording
 from lrognav.topics import ROOT, check_name, parse_key
 from lrognav.transport.bus import Bus, Publisher
 
@@ -25,6 +26,7 @@ class ReplayResult:
     bytes: int
     duration_s: float
     recorded_span_s: float
+    report: ReadReport = field(default_factory=ReadReport)
 
 
 def remap_robot(key: str, robot: str | None) -> str:
@@ -68,7 +70,8 @@ def replay(
         n = nbytes = 0
         first_log = last_log = None
         start = time.monotonic()
-        for sample in read_recording(path, key_filter):
+        report = ReadReport()
+        for sample in read_recording(path, key_filter, report):
             if first_log is None:
                 first_log = sample.log_time_ns
                 start = time.monotonic()
@@ -85,7 +88,7 @@ def replay(
             (last_log - first_log) / 1e9 if first_log is not None and last_log is not None else 0.0
         )
         log.info("replayed %d messages on %d keys", n, len(pubs))
-        return ReplayResult(n, nbytes, time.monotonic() - start, span)
+        return ReplayResult(n, nbytes, time.monotonic() - start, span, report)
     finally:
         if own_bus:
             bus.close()

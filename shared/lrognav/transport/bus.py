@@ -80,6 +80,11 @@ def zenoh_config(cfg: BusConfig) -> zenoh.Config:
         for field_name, value in tls.items():
             zc.insert_json5(f"transport/link/tls/{field_name}", json.dumps(value))
     zc.insert_json5("transport/shared_memory/enabled", json.dumps(cfg.shared_memory))
+    if cfg.admin_space:
+        zc.insert_json5(
+            "adminspace",
+            json.dumps({"enabled": True, "permissions": {"read": True, "write": False}}),
+        )
     return zc
 
 

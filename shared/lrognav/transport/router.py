@@ -6,12 +6,20 @@ router-mode session that routes pub/sub, queries, liveliness and shared memory b
 and peers (no zenohd plugins). The file's listen endpoints stand unless endpoints are given;
 with neither, the router listens on :data:`~lrognav.config.DEFAULT_ROUTER_ENDPOINT` (loopback),
 never on Zenoh's own default of every interface.
+
+A router this module configures itself (no file) that listens on loopback only opens its admin
+space read-only, so any plain Zenoh session on the host can see the sessions, subscribers,
+publishers and liveliness tokens (``get("@/**")``) without our tools; listening beyond loopback
+it stays off (it would show the robot's whole graph to the network), and a file decides for
+itself (``deploy/zenoh/router.json5`` opens it).
 """
 
 from __future__ import annotations
 
+import ipaddress
 import os
 from collections.abc import Mapping
+from dataclasses import replace
 from pathlib import Path
 
 from lrognav.config import DEFAULT_ROUTER_ENDPOINT, BusConfig
@@ -25,13 +33,34 @@ def router_config_file(env: Mapping[str, str] | None = None) -> Path | None:
     return Path(value) if value else None
 
 
+def is_loopback(endpoint: str) -> bool:
+    """Whether a Zenoh endpoint (``tcp/127.0.0.1:7447``, ``tcp/[::1]:0``) is this host's only."""
+    proto, _, addr = endpoint.partition("/")
+    addr = addr.split("?", 1)[0].split("#", 1)[0]
+    if proto.startswith("unixsock"):
+        return True
+    host = addr.rsplit(":", 1)[0].strip("[]")
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False  # a name: it may resolve anywhere
+
+
+def _with_admin_space(cfg: BusConfig) -> BusConfig:
+    on = cfg.zenoh_config_file is None and bool(cfg.listen) and all(map(is_loopback, cfg.listen))
+    return replace(cfg, admin_space=on)
+
+
 def router_config(
     listen: tuple[str, ...] | None = None,
     connect: tuple[str, ...] = (),
     robot: str = DEFAULT_ROBOT,
     config_file: Path | None = None,
 ) -> BusConfig:
-    """The router's bus config; ``listen=None`` takes the file's endpoints, else the default."""
+    """The router's bus config; ``listen=None`` takes the file's endpoints, else the default.
+    Without a file and on loopback only, its admin space is readable (see the module's text)."""
     cfg = BusConfig(
         mode="router",
         listen=tuple(listen or ()),
@@ -47,7 +76,7 @@ def router_config(
             robot=robot,
             zenoh_config_file=config_file,
         )
-    return cfg
+    return _with_admin_space(cfg)
 
 
 def effective_listen(

@@ -49,7 +49,9 @@ class _Subscription:
     handler: Callable[[Any], None]
     maxlen: int
     raw: bool
+    max_bytes: int | None = None  # a bound on the payload bytes waiting, besides maxlen
     pending: collections.deque = field(default_factory=collections.deque)
+    pending_bytes: int = 0
     lock: threading.Lock = field(default_factory=threading.Lock)
     messages: int = 0
     bytes: int = 0
@@ -230,16 +232,30 @@ class Service:
         handler: Callable[[RawSample], None],
         *,
         queue_length: int = DEFAULT_QUEUE_LENGTH,
+        queue_bytes: int | None = None,
     ) -> None:
-        """Run ``handler(raw_sample)`` on the spin thread for every sample under ``key_expr``."""
-        self._add_sub(key_expr, None, handler, queue_length, True)
+        """Run ``handler(raw_sample)`` on the spin thread for every sample under ``key_expr``.
+
+        ``queue_bytes`` bounds the payload bytes waiting as well: beyond it the oldest samples
+        are dropped (counted), though the newest one always waits."""
+        if queue_bytes is not None and queue_bytes < 1:
+            raise ValueError("queue_bytes must be at least 1")
+        self._add_sub(key_expr, None, handler, queue_length, True, queue_bytes)
 
     def _add_sub(
-        self, key: str, topic: Topic | None, handler: Callable[[Any], None], maxlen: int, raw: bool
+        self,
+        key: str,
+        topic: Topic | None,
+        handler: Callable[[Any], None],
+        maxlen: int,
+        raw: bool,
+        max_bytes: int | None = None,
     ) -> None:
         if maxlen < 1:
             raise ValueError("queue_length must be at least 1")
-        sub = _Subscription(key=key, topic=topic, handler=handler, maxlen=maxlen, raw=raw)
+        sub = _Subscription(
+            key=key, topic=topic, handler=handler, maxlen=maxlen, raw=raw, max_bytes=max_bytes
+        )
         index = len(self._subs)
         self._subs.append(sub)
 
@@ -248,9 +264,14 @@ class Service:
                 sub.messages += 1
                 sub.bytes += len(sample.payload)
                 if len(sub.pending) >= sub.maxlen:
-                    sub.pending.popleft()
+                    sub.pending_bytes -= len(sub.pending.popleft().payload)
                     sub.dropped += 1
                 sub.pending.append(sample)
+                sub.pending_bytes += len(sample.payload)
+                if sub.max_bytes is not None:
+                    while sub.pending_bytes > sub.max_bytes and len(sub.pending) > 1:
+                        sub.pending_bytes -= len(sub.pending.popleft().payload)
+                        sub.dropped += 1
             self._inbox.put(index)
 
         sub.zenoh_sub = self._need_bus().subscribe_raw(key, on_sample)
@@ -339,6 +360,7 @@ class Service:
             if not sub.pending:
                 return  # its sample was superseded (keep-latest) and already handled
             sample = sub.pending.popleft()
+            sub.pending_bytes -= len(sample.payload)
         if sub.raw:
             self._call(sub.handler, sample, sub)
             return
