@@ -36,7 +36,10 @@ def test_monitor_state_rates_latency_and_staleness():
         ks.window[i] = (now - 5 + 0.05 * i, size, 3.0)
     ks.last_arrival_s = now
     assert ks.health(now, state.started_s) == Health.OK
-    assert ks.health(now + 0.6, state.started_s) == Health.STALE  # 10 periods of 20 Hz
+    stale_after_s = topic("sensor/odom").stale_after_s  # 10 periods of the table's rate
+    assert stale_after_s is not None
+    assert ks.health(now + 0.9 * stale_after_s, state.started_s) == Health.OK
+    assert ks.health(now + stale_after_s + 0.1, state.started_s) == Health.STALE
     text = state.render(now)
     assert key in text and "Odometry/v1" in text and "3.0" in text
     state.on_sample(
