@@ -10,15 +10,27 @@ where ENC is one of ``raw`` (the array's bytes), ``zlib`` (those bytes deflated)
 Decoding validates against the message type and raises :class:`DecodeError` (one type, with a
 :class:`DecodeFailure` reason) for anything wrong: bytes that are not msgpack, a payload that is
 not a message, an unknown schema or version, a schema other than the one expected, an encoding
-that disagrees with the payload, invalid fields. A topic that expects version N of a schema also
+that disagrees with the payload, invalid fields, and (reason ``refused``) anything beyond its
+byte cap. A topic that expects version N of a schema also
 reads an older version M when class N subclasses class M (N only adds fields with defaults):
 the payload is validated as N. Raw arrays decode as read-only views of the
 received bytes (no copy).
+
+Bounded decoding: a payload, and what its arrays would decode to (all of them together), may hold
+at most ``max_bytes`` (the topic table's cap per topic; :data:`DEFAULT_MAX_BYTES` without one).
+Each claimed shape and dtype is checked against what is left of the cap before anything is
+allocated; zlib inflates through a bounded ``decompressobj``, so data inflating beyond its claim
+is refused after at most the claimed size; PNG and JPEG headers (width, height, channels, bit
+depth) must match the claim before the image is decoded, and PNGs may carry no compressed
+ancillary chunks (text, ICC profiles: bombs of their own). msgpack containers are bounded in
+length and number, so a megabyte of empty maps cannot become 64 MB of Python objects.
 """
 
 from __future__ import annotations
 
 import enum
+import math
+import struct
 import typing
 import zlib
 from collections.abc import Mapping
@@ -46,6 +58,7 @@ class DecodeFailure(enum.StrEnum):
     WRONG_SCHEMA = "wrong_schema"  # a valid message, but not the type the topic carries
     ENCODING_MISMATCH = "encoding_mismatch"
     INVALID = "invalid"  # the right schema with fields that fail validation
+    REFUSED = "refused"  # beyond the byte cap, or an image or zlib stream bigger than it claims
 
 
 class DecodeError(LrognavError):
@@ -56,6 +69,42 @@ class DecodeError(LrognavError):
         self.reason = reason
         self.detail = detail
         self.schema = schema
+
+
+class _Refused(LrognavError, ValueError):
+    """Raised inside msgpack's hooks for a payload that would grow past its bound (decode turns
+    it into a DecodeError with reason REFUSED)."""
+
+
+# The cap for a payload whose topic declares none (queries, tools that read any key): big enough
+# for the largest map the stack sends, far below what a bomb would claim.
+DEFAULT_MAX_BYTES = 64 * 1024 * 1024
+# msgpack bounds: no message has a list or map longer than a few dozen entries, nor more than a
+# few dozen of them; a megabyte of empty containers would otherwise be ~64 MB of Python objects.
+MAX_CONTAINER_LEN = 1024
+MAX_CONTAINERS = 1024
+MAX_NDIM = 8
+
+
+class _Budget:
+    """What one payload may still allocate: bytes of arrays and msgpack containers."""
+
+    def __init__(self, max_bytes: int) -> None:
+        self.max_bytes = max_bytes
+        self.left_bytes = max_bytes
+        self.containers = 0
+
+    def take(self, nbytes: int, what: str) -> None:
+        if nbytes > self.left_bytes:
+            raise _Refused(
+                f"{what} needs {nbytes} B, beyond the {self.max_bytes} B this payload may hold"
+            )
+        self.left_bytes -= nbytes
+
+    def container(self) -> None:
+        self.containers += 1
+        if self.containers > MAX_CONTAINERS:
+            raise _Refused(f"more than {MAX_CONTAINERS} msgpack maps and lists")
 
 
 class EncodeError(LrognavError, ValueError):
@@ -218,10 +267,101 @@ def _encode_image(arr: np.ndarray, codec: ArrayCodec) -> bytes:
     return buf.tobytes()
 
 
-def _decode_array(d: dict[str, Any]) -> np.ndarray:
+_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+# Chunks a PNG may carry here: the image and uncompressed ancillaries. zTXt, iTXt and iCCP are
+# deflated too, so a small file could make the decoder inflate megabytes beside the pixels.
+_PNG_CHUNKS = {
+    *(b"IHDR", b"IDAT", b"IEND"),
+    *(b"pHYs", b"sRGB", b"gAMA", b"cHRM", b"sBIT", b"tIME", b"tEXt", b"bKGD"),
+}
+_PNG_CHANNELS = {0: 1, 2: 3}  # colour type -> channels: grey and RGB, what the encoder writes
+# JPEG frame headers: baseline, extended and progressive Huffman (what libjpeg writes).
+_JPEG_SOF = {0xC0, 0xC1, 0xC2}
+_JPEG_NO_LENGTH = {0x01, 0xD8, *range(0xD0, 0xD8)}  # TEM, SOI, RSTn: markers without a length
+
+
+def _png_header(data: bytes) -> tuple[int, int, int, int]:
+    """(height, width, channels, bits per sample) from the IHDR; every chunk is checked."""
+    if not data.startswith(_PNG_SIGNATURE):
+        raise ValueError("corrupt png image: no PNG signature")
+    pos = len(_PNG_SIGNATURE)
+    header: tuple[int, int, int, int] | None = None
+    while pos < len(data):
+        if pos + 8 > len(data):
+            raise ValueError("corrupt png image: a chunk is cut short")
+        length, kind = struct.unpack_from(">I4s", data, pos)
+        end = pos + 12 + length
+        if end > len(data):
+            raise ValueError(f"corrupt png image: chunk {kind!r} runs past the data")
+        if kind not in _PNG_CHUNKS:
+            raise _Refused(f"png chunk {kind.decode('latin-1')!r} is not allowed")
+        if header is None:
+            if kind != b"IHDR" or length != 13:
+                raise ValueError("corrupt png image: it does not start with its header")
+            width, height, depth, colour = struct.unpack_from(">IIBB", data, pos + 8)
+            if colour not in _PNG_CHANNELS:
+                raise _Refused(f"png colour type {colour}: only grey (0) and RGB (2) are allowed")
+            header = (height, width, _PNG_CHANNELS[colour], depth)
+        if kind == b"IEND":
+            break
+        pos = end
+    if header is None:
+        raise ValueError("corrupt png image: no header")
+    return header
+
+
+def _jpeg_header(data: bytes) -> tuple[int, int, int, int]:
+    """(height, width, channels, bits per sample) from the first frame header."""
+    if not data.startswith(b"\xff\xd8"):
+        raise ValueError("corrupt jpeg image: no start marker")
+    pos = 2
+    while pos + 4 <= len(data):
+        if data[pos] != 0xFF:
+            raise ValueError("corrupt jpeg image: expected a marker")
+        marker = data[pos + 1]
+        if marker == 0xFF:  # fill byte
+            pos += 1
+            continue
+        if marker in _JPEG_NO_LENGTH:
+            pos += 2
+            continue
+        (length,) = struct.unpack_from(">H", data, pos + 2)
+        if marker in _JPEG_SOF:
+            if pos + 10 > len(data):
+                raise ValueError("corrupt jpeg image: frame header cut short")
+            bits, height, width, channels = struct.unpack_from(">BHHB", data, pos + 4)
+            return height, width, channels, bits
+        if 0xC3 <= marker <= 0xCF and marker not in (0xC4, 0xC8, 0xCC):
+            raise _Refused(
+                f"jpeg frame type 0x{marker:02X}: only Huffman baseline, extended and "
+                "progressive are allowed"
+            )
+        if marker in (0xD9, 0xDA):
+            raise ValueError("corrupt jpeg image: no frame header before its data")
+        pos += 2 + length
+    raise ValueError("corrupt jpeg image: no frame header")
+
+
+def _check_image_header(enc: str, data: bytes, dtype: np.dtype, shape: tuple[int, ...]) -> None:
+    """Refuse an image whose header disagrees with the claimed array, before decoding it."""
+    height, width, channels, bits = _png_header(data) if enc == "png" else _jpeg_header(data)
+    found = (height, width) if channels == 1 else (height, width, channels)
+    claimed_bits = 8 * dtype.itemsize if dtype in (np.dtype(np.uint8), np.dtype(np.uint16)) else 0
+    if found != shape or bits != claimed_bits:
+        raise _Refused(
+            f"{enc} header says {width}x{height}, {channels} channel(s) of {bits} bit, "
+            f"the array claims {dtype} {shape}"
+        )
+
+
+def _decode_array(d: dict[str, Any], budget: _Budget | None = None) -> np.ndarray:
+    budget = budget or _Budget(DEFAULT_MAX_BYTES)
     try:
         dtype = np.dtype(d["dtype"])
-        shape = tuple(int(s) for s in d["shape"])
+        shape_field = d["shape"]
+        if not isinstance(shape_field, list | tuple) or len(shape_field) > MAX_NDIM:
+            raise ValueError(f"shape must be a list of at most {MAX_NDIM} sizes")
+        shape = tuple(int(s) for s in shape_field)
         order = d.get("order", "C")
         enc = d["enc"]
         data = d["data"]
@@ -229,19 +369,27 @@ def _decode_array(d: dict[str, Any]) -> np.ndarray:
         raise ValueError(f"bad array header: {exc}") from None
     if dtype.hasobject:
         raise ValueError("object arrays are not allowed")
+    if dtype.kind not in "biufc" or dtype.shape or dtype.names is not None:
+        raise ValueError(f"array dtype {dtype.str} is not a plain number or bool")
     if any(s < 0 for s in shape) or order not in ("C", "F"):
         raise ValueError(f"bad array shape {shape} or order {order!r}")
     if not isinstance(data, bytes):
         raise ValueError("array data must be msgpack bin")
-    count = int(np.prod(shape, dtype=np.int64))
+    count = math.prod(shape)  # Python ints: a claimed 2**40 x 2**40 must not wrap to 0
+    expected = count * dtype.itemsize
+    budget.take(expected, f"a {dtype} {list(shape)} array")
     if enc == "raw":
         flat = np.frombuffer(data, dtype=dtype)
     elif enc == "zlib":
-        expected = count * dtype.itemsize
-        # A bound on the output, so a hostile payload cannot inflate without limit.
+        # Inflate at most one byte beyond the claim: more than that is refused unallocated.
         dec = zlib.decompressobj()
-        raw = dec.decompress(data, expected + 1)
-        if len(raw) != expected or dec.unconsumed_tail:
+        try:
+            raw = dec.decompress(data, expected + 1)
+        except zlib.error as exc:
+            raise ValueError(f"corrupt zlib array: {exc}") from None
+        if len(raw) > expected or dec.unconsumed_tail:
+            raise _Refused(f"zlib array inflates beyond the {expected} B its shape claims")
+        if len(raw) != expected:
             raise ValueError(f"zlib array holds {len(raw)} bytes, expected {expected}")
         flat = np.frombuffer(raw, dtype=dtype)
     elif enc == "bits":
@@ -252,6 +400,7 @@ def _decode_array(d: dict[str, Any]) -> np.ndarray:
             raise ValueError(f"bit array has {packed.size} bytes for {count} values")
         flat = np.unpackbits(packed, count=count).view(np.bool_)
     elif enc in ("png", "jpeg"):
+        _check_image_header(enc, data, dtype, shape)
         cv2 = _cv2()
         img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
         if img is None:
@@ -270,12 +419,6 @@ def _decode_array(d: dict[str, Any]) -> np.ndarray:
     if order == "F":
         return flat.reshape(shape[::-1]).T
     return flat.reshape(shape)
-
-
-def _object_hook(d: dict[str, Any]) -> Any:
-    if ARRAY_KEY in d:
-        return _decode_array(d)
-    return d
 
 
 # ---- messages -----------------------------------------------------------------------------
@@ -318,6 +461,7 @@ def decode(
     payload: bytes | bytearray | memoryview,
     expected: type[Message] | None = None,
     encoding: str | None = None,
+    max_bytes: int | None = None,
 ) -> Message:
     """Validate and decode a payload.
 
@@ -325,9 +469,36 @@ def decode(
         payload: the bytes as received.
         expected: the message type the topic carries; another schema raises WRONG_SCHEMA.
         encoding: the Zenoh encoding string it came with; its schema must match the payload's.
+        max_bytes: the most the payload, and its arrays decoded, may hold (the topic's
+            ``max_bytes``; :data:`DEFAULT_MAX_BYTES` if None); beyond it raises REFUSED.
     """
+    cap = DEFAULT_MAX_BYTES if max_bytes is None else max_bytes
+    if len(payload) > cap:
+        raise DecodeError(
+            DecodeFailure.REFUSED, f"payload of {len(payload)} B is beyond the {cap} B cap"
+        )
+    budget = _Budget(cap)
+
+    def on_map(d: dict[str, Any]) -> Any:
+        budget.container()
+        return _decode_array(d, budget) if ARRAY_KEY in d else d
+
+    def on_list(items: list[Any]) -> list[Any]:
+        budget.container()
+        return items
+
     try:
-        body = msgpack.unpackb(payload, object_hook=_object_hook, raw=False, strict_map_key=True)
+        body = msgpack.unpackb(
+            payload,
+            object_hook=on_map,
+            list_hook=on_list,
+            raw=False,
+            strict_map_key=True,
+            max_array_len=MAX_CONTAINER_LEN,
+            max_map_len=MAX_CONTAINER_LEN,
+        )
+    except _Refused as exc:
+        raise DecodeError(DecodeFailure.REFUSED, str(exc)) from None
     except (
         ValueError,
         TypeError,

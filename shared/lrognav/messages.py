@@ -576,7 +576,9 @@ class Direction(StrEnum):
     OUT = "out"
 
 
-class TopicCounters(Model):
+class TopicCountersV1(Model):
+    """One topic's counters in ``ServiceStats/v1`` (kept so that v1 answers still decode)."""
+
     key: str
     direction: Direction
     messages: int = 0
@@ -588,8 +590,21 @@ class TopicCounters(Model):
     handler_time_max_ms: float = 0.0
 
 
-class ServiceStats(Message):
-    """Counters a service answers on its stats queryable."""
+class TopicCounters(TopicCountersV1):
+    """One topic's counters. In: ``messages`` received = ``handled`` + ``dropped`` (shed by the
+    service's queue) + ``decode_errors`` + ``refused`` (beyond the topic's byte cap) + those
+    still queued; ``dropped`` also counts handled messages a handler discarded (a frame whose
+    pair never came). ``transport_dropped``: samples published but never received (gaps in the
+    publishers' sequence numbers: Zenoh dropped them under congestion). ``ServiceStats/v2``
+    adds the last three fields."""
+
+    handled: int = 0
+    refused: int = 0
+    transport_dropped: int = 0
+
+
+class ServiceStatsV1(Message):
+    """``ServiceStats/v1`` (superseded by v2; kept so that older services still answer)."""
 
     SCHEMA: ClassVar[str] = "ServiceStats"
     VERSION: ClassVar[int] = 1
@@ -597,6 +612,18 @@ class ServiceStats(Message):
     service: str
     pid: int
     uptime_s: float
+    topics: tuple[TopicCountersV1, ...]
+
+
+class ServiceStats(ServiceStatsV1):
+    """Counters a service answers on its stats queryable.
+
+    v2's topic counters add ``handled``, ``refused`` and ``transport_dropped`` (see
+    :class:`TopicCounters`); a new version because decoders forbid unknown fields.
+    """
+
+    VERSION: ClassVar[int] = 2
+
     topics: tuple[TopicCounters, ...]
 
 
@@ -619,5 +646,6 @@ MESSAGE_TYPES: tuple[type[Message], ...] = (
     EpisodeStatus,
     SimReset,
     SimResetReply,
+    ServiceStatsV1,
     ServiceStats,
 )

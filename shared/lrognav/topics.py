@@ -33,6 +33,17 @@ def check_name(value: str, what: str) -> str:
     return value
 
 
+_MIB = 1024 * 1024
+# A message without arrays is a few hundred bytes; 64 KiB leaves room for long names and lists.
+SMALL_MAX_BYTES = 64 * 1024
+# Frames up to 1280x720 (RGB-D 6.5 MB; labels 0.9 MB); maps up to 20 x 640 x 640 cells as
+# float32 (31 MiB; the default 480 x 480 map is 18 MB as float32, 4.6 MB as uint8).
+FRAME_MAX_BYTES = 8 * _MIB
+LABELS_MAX_BYTES = 2 * _MIB
+MAP_MAX_BYTES = 32 * _MIB
+DELTA_MAX_BYTES = 16 * _MIB
+
+
 @dataclass(frozen=True)
 class Topic:
     """One pub/sub topic.
@@ -45,7 +56,10 @@ class Topic:
     ``per_frame``: one sample per camera frame, so under lock-step (the sim waits for each
     action) its rate is the stack's pace, not a health signal. ``capture_stamp``: ``stamp_ns``
     is when the data was captured, so arrival minus stamp is a latency (``task/goal`` carries
-    its episode's first stamp instead, to name the episode).
+    its episode's first stamp instead, to name the episode). ``max_bytes``: the most a payload
+    may hold, on the wire and decoded (all its arrays together); more is refused unallocated
+    and counted (``refused`` in ``lrognav stats``), so a small compressed bomb cannot grow a
+    subscriber by gigabytes.
     """
 
     name: str
@@ -57,6 +71,7 @@ class Topic:
     droppable: bool = True
     per_frame: bool = False
     capture_stamp: bool = True
+    max_bytes: int = SMALL_MAX_BYTES
 
     def key(self, robot: str = DEFAULT_ROBOT) -> str:
         return f"{ROOT}/{check_name(robot, 'robot')}/{self.name}"
@@ -78,6 +93,7 @@ TOPICS: tuple[Topic, ...] = (
         "RGB-D frame with its capture pose",
         large=True,
         per_frame=True,
+        max_bytes=FRAME_MAX_BYTES,
     ),
     Topic("sensor/odom", m.Odometry, 20.0, "base odometry pose and velocities", per_frame=True),
     Topic("sensor/base", m.BaseState, 10.0, "bumpers, cliffs, wheel drops, battery"),
@@ -95,6 +111,7 @@ TOPICS: tuple[Topic, ...] = (
         "per-pixel object labels for a frame",
         codecs={"labels": _PNG},
         per_frame=True,
+        max_bytes=LABELS_MAX_BYTES,
     ),
     Topic("perception/room", m.RoomBelief, 2.0, "top-k room categories the camera sees"),
     Topic(
@@ -105,6 +122,7 @@ TOPICS: tuple[Topic, ...] = (
         codecs={"channels": _ZLIB},
         large=True,
         per_frame=True,
+        max_bytes=MAP_MAX_BYTES,
     ),
     Topic(
         "map/delta",
@@ -115,6 +133,7 @@ TOPICS: tuple[Topic, ...] = (
         codecs={"values": _ZLIB},
         large=True,
         per_frame=True,
+        max_bytes=DELTA_MAX_BYTES,
     ),
     Topic(
         "goal/potentials",
@@ -123,6 +142,7 @@ TOPICS: tuple[Topic, ...] = (
         "potential maps behind the long-term goal",
         codecs={"values": _ZLIB},
         large=True,
+        max_bytes=MAP_MAX_BYTES,
     ),
     Topic("goal/long_term", m.LongTermGoal, None, "long-term goal cell and world position"),
     Topic("cmd/action", m.ActionCommand, None, "discrete action for a frame", droppable=False),
@@ -143,6 +163,7 @@ TOPICS: tuple[Topic, ...] = (
         "simulator ground-truth labels and true room for a frame (input of the gt backends)",
         codecs={"labels": _PNG},
         per_frame=True,
+        max_bytes=LABELS_MAX_BYTES,
     ),
 )
 
@@ -212,11 +233,19 @@ def parse_key(key: str) -> ParsedKey | None:
     return ParsedKey(robot=parts[1], name=rest, topic=_BY_NAME.get(rest))
 
 
+def format_bytes(n: int) -> str:
+    """A cap as the table shows it: ``64 KiB``, ``8 MiB``."""
+    for unit, size in (("MiB", _MIB), ("KiB", 1024)):
+        if n >= size and n % size == 0:
+            return f"{n // size} {unit}"
+    return f"{n} B"
+
+
 def markdown_table(robot: str = "<robot>") -> str:
     """The topic table as Markdown (README and ``lrognav topics --markdown``)."""
     rows = [
-        "| key | message | rate (Hz) | wire | what |",
-        "|---|---|---|---|---|",
+        "| key | message | rate (Hz) | wire | cap | what |",
+        "|---|---|---|---|---|---|",
     ]
     for t in TOPICS:
         rate = "event" if t.rate_hz is None else f"{t.rate_hz:g}"
@@ -224,12 +253,12 @@ def markdown_table(robot: str = "<robot>") -> str:
         if t.large:
             wire += ", shm"
         rows.append(
-            f"| `{ROOT}/{robot}/{t.name}` | `{t.message.schema_id()}` | {rate} | {wire} | {t.description} |"
+            f"| `{ROOT}/{robot}/{t.name}` | `{t.message.schema_id()}` | {rate} | {wire} | {format_bytes(t.max_bytes)} | {t.description} |"
         )
     rows.append(
-        f"| `{ROOT}/{robot}/{ALIVE}/<service>` | liveliness token | - | - | service is up |"
+        f"| `{ROOT}/{robot}/{ALIVE}/<service>` | liveliness token | - | - | - | service is up |"
     )
     rows.append(
-        f"| `{ROOT}/{robot}/{STATS}/<service>` | queryable -> `{m.ServiceStats.schema_id()}` | - | - | service counters |"
+        f"| `{ROOT}/{robot}/{STATS}/<service>` | queryable -> `{m.ServiceStats.schema_id()}` | - | - | - | service counters |"
     )
     return "\n".join(rows)

@@ -158,6 +158,26 @@ def sample_messages() -> dict[str, m.Message]:
             geodesic_distance_m=4.5,
             max_steps=500,
         ),
+        m.ServiceStatsV1(
+            stamp_ns=STAMP_NS,
+            seq=0,
+            service="mapper",
+            pid=1234,
+            uptime_s=12.5,
+            topics=(
+                m.TopicCountersV1(
+                    key="lrognav/robot0/sensor/rgbd",
+                    direction=m.Direction.IN,
+                    messages=10,
+                    bytes=1000,
+                    dropped=1,
+                    decode_errors=2,
+                    handler_errors=0,
+                    handler_time_mean_ms=1.5,
+                    handler_time_max_ms=3.0,
+                ),
+            ),
+        ),
         m.ServiceStats(
             stamp_ns=STAMP_NS,
             seq=0,
@@ -175,6 +195,12 @@ def sample_messages() -> dict[str, m.Message]:
                     handler_errors=0,
                     handler_time_mean_ms=1.5,
                     handler_time_max_ms=3.0,
+                    handled=4,
+                    refused=3,
+                    transport_dropped=5,
+                ),
+                m.TopicCounters(
+                    key="lrognav/robot0/map/delta", direction=m.Direction.OUT, messages=7
                 ),
             ),
         ),

@@ -238,7 +238,7 @@ def test_zlib_bomb_is_bounded():
     body = _body(SAMPLES["RgbdFrame/v1"])
     body["depth_m"]["enc"] = "zlib"
     body["depth_m"]["data"] = zlib.compress(bytes(50_000_000))
-    _fails(msgpack.packb(body, use_bin_type=True), DecodeFailure.MALFORMED)
+    _fails(msgpack.packb(body, use_bin_type=True), DecodeFailure.REFUSED)
 
 
 @settings(max_examples=300, deadline=None)

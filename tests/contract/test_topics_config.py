@@ -16,6 +16,7 @@ from lrognav.messages import (
     LongTermGoalV1,
     SemanticFrameV1,
     ServiceStats,
+    ServiceStatsV1,
     SimReset,
     SimResetReply,
 )
@@ -38,6 +39,7 @@ def test_every_published_message_type_has_a_topic():
     # stats and sim resets travel on queryables; superseded versions only decode recordings
     assert set(MESSAGE_TYPES) - carried == {
         ServiceStats,
+        ServiceStatsV1,
         SimReset,
         SimResetReply,
         LongTermGoalV1,

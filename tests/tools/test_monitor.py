@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+import re
 import time
 
 from lrognav import codec
@@ -9,6 +11,7 @@ from lrognav import messages as m
 from lrognav.tools.monitor import Health, MonitorState
 from lrognav.topics import topic
 from lrognav.transport.bus import Bus, RawSample
+from lrognav.transport.sequence import SequenceStamper
 from lrognav.transport.service import Service
 from tests.bus.helpers import LineReader, client_config, lrognav, wait_for
 
@@ -95,3 +98,20 @@ def test_lock_step_traffic_is_paced_and_reused_stamps_are_not_latencies():
     state.last_action_s.clear()
     row = next(line for line in state.render().splitlines() if line.startswith(frames))
     assert "slow" in row
+
+
+def test_monitor_counts_transport_drops_from_sequence_gaps():
+    state = MonitorState()
+    key = topic("sensor/odom").key("r1")
+    stamper = SequenceStamper()
+    for i in range(10):
+        attachment = stamper.next()
+        if i in (3, 4, 7):  # sent, never arrived
+            continue
+        raw = _raw(m.Odometry(seq=i, pose=m.Pose2D(x_m=0, y_m=0, yaw_rad=0)), key)
+        state.on_sample(dataclasses.replace(raw, attachment=attachment))
+    assert state.keys[key].total == 7 and state.keys[key].gaps.dropped == 3
+    header, _, row = state.render().splitlines()[:3]
+    assert "transport dropped" in header
+    cells = re.split(r"\s{2,}", row.strip())
+    assert cells[-4:-2] == ["7", "3"]  # msgs, transport dropped

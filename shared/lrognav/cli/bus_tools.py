@@ -389,6 +389,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
 
 def cmd_stats(args: argparse.Namespace) -> int:
+    from lrognav.messages import Direction
     from lrognav.transport.service import fetch_stats
 
     with _open_bus(args) as bus:
@@ -401,9 +402,16 @@ def cmd_stats(args: argparse.Namespace) -> int:
             continue
         print(f"{s.service} (pid {s.pid}, up {s.uptime_s:.0f} s)")
         for t in s.topics:
+            if t.direction == Direction.OUT:
+                print(f"  {t.direction.value:3} {t.key}: {t.messages} msgs, {t.bytes} B")
+                continue
+            # Received = handled + dropped + refused + bad (+ queued); transport dropped: sent
+            # by a publisher and lost on the way (gaps in its sequence numbers).
             print(
-                f"  {t.direction.value:3} {t.key}: {t.messages} msgs, {t.bytes} B, dropped {t.dropped}, "
-                f"bad {t.decode_errors}, handler errors {t.handler_errors}, "
+                f"  {t.direction.value:3} {t.key}: {t.messages} msgs, {t.bytes} B, "
+                f"handled {t.handled}, dropped {t.dropped}, refused {t.refused}, "
+                f"bad {t.decode_errors}, transport dropped {t.transport_dropped}, "
+                f"handler errors {t.handler_errors}, "
                 f"handler {t.handler_time_mean_ms:.2f}/{t.handler_time_max_ms:.2f} ms mean/max"
             )
     return 0

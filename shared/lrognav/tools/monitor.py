@@ -8,7 +8,9 @@ the one before: the sim resends an unanswered frame with its capture stamp). Sta
 the time since the last sample with the topic's expected rate (``lrognav.topics``). While
 ``cmd/action`` flows (discrete control, lock-step evaluation) the per-frame topics run at the
 stack's pace: their rate is shown, health ``paced``, never ``slow``. Payloads that do not decode
-are counted per key, never fatal.
+(or exceed their topic's byte cap) are counted per key, never fatal. ``transport dropped``:
+samples our publishers sent that never arrived here (gaps in their sequence numbers, see
+:mod:`lrognav.transport.sequence`): Zenoh's congestion drops on droppable topics.
 """
 
 from __future__ import annotations
@@ -26,6 +28,7 @@ from lrognav.codec import DecodeError
 from lrognav.config import BusConfig, add_bus_arguments, bus_from_args
 from lrognav.topics import alive_pattern, parse_key
 from lrognav.transport.bus import Bus, RawSample
+from lrognav.transport.sequence import GapCounter
 
 WINDOW_S = 5.0
 
@@ -50,6 +53,7 @@ class KeyStats:
     last_frame: tuple[int, int] | None = None  # (seq, stamp_ns) of the last sample
     total: int = 0
     decode_errors: int = 0
+    gaps: GapCounter = field(default_factory=GapCounter)
     last_arrival_s: float = 0.0
     window: collections.deque = field(default_factory=collections.deque)  # (t_s, size, latency_ms)
 
@@ -99,7 +103,8 @@ class MonitorState:
         msg = None
         schema = codec.schema_of_encoding(raw.encoding) or "?"
         try:
-            msg = codec.decode(raw.payload, expected, raw.encoding)
+            cap = topic.max_bytes if topic is not None else None
+            msg = codec.decode(raw.payload, expected, raw.encoding, cap)
             schema = msg.schema_id()
         except DecodeError:
             pass
@@ -115,6 +120,7 @@ class MonitorState:
                 )
                 self.keys[raw.key] = ks
             ks.schema = schema
+            ks.gaps.observe(raw.attachment)
             latency_ms = None
             if msg is None:
                 ks.decode_errors += 1
@@ -159,6 +165,7 @@ class MonitorState:
                         f"{max(lats):.1f}" if lats else "-",
                         f"{now_s - ks.last_arrival_s:.1f}",
                         str(ks.total),
+                        str(ks.gaps.dropped),
                         str(ks.decode_errors),
                         ks.health(now_s, self.started_s, self._paced(key, now_s)),
                     )
@@ -173,6 +180,7 @@ class MonitorState:
             "max ms",
             "age s",
             "msgs",
+            "transport dropped",
             "bad",
             "health",
         )

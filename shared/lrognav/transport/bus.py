@@ -8,7 +8,9 @@ Pitfalls handled here (measured, the reference specs/platform_probe.md): session
 (an unclosed callback subscriber hangs the process at exit); multicast scouting is off and peers
 listen on 127.0.0.1 unless told otherwise; a client with no reachable router fails at once, so
 opening retries until ``connect_timeout_s``; ``put()`` takes bytes only; large payloads go through
-shared memory when enabled (about 2x lower latency for a 2 MB frame on one host).
+shared memory when enabled (about 2x lower latency for a 2 MB frame on one host). Zenoh drops
+samples of droppable topics under congestion without a word, so every put carries a sequence
+number (:mod:`lrognav.transport.sequence`) from which subscribers count the gaps.
 """
 
 from __future__ import annotations
@@ -28,6 +30,7 @@ from lrognav.config import BusConfig
 from lrognav.errors import LrognavError
 from lrognav.messages import Message
 from lrognav.topics import Topic
+from lrognav.transport.sequence import SequenceStamper
 
 log = logging.getLogger("lrognav.bus")
 
@@ -157,7 +160,8 @@ def _raw(sample: zenoh.Sample) -> RawSample:
 
 
 class Publisher:
-    """Publishes one topic's messages (or raw payloads on any key), counting what it sends."""
+    """Publishes one topic's messages (or raw payloads on any key), counting what it sends;
+    each sample carries the next sequence number of this publisher as its attachment."""
 
     def __init__(
         self,
@@ -177,6 +181,8 @@ class Publisher:
         self.bytes = 0
         self._bus = bus
         self._use_shm = large and bus.config.shared_memory
+        self._stamper = SequenceStamper()
+        self._put_lock = threading.Lock()  # sequence numbers must leave in their order
         self._pub = bus.session.declare_publisher(
             key,
             encoding=zenoh.Encoding(encoding),
@@ -194,7 +200,9 @@ class Publisher:
 
     def put_bytes(self, payload: bytes) -> int:
         shm_buf = self._bus.shm_buffer(payload) if self._use_shm else None
-        self._pub.put(zenoh.ZBytes(shm_buf) if shm_buf is not None else payload)
+        data = zenoh.ZBytes(shm_buf) if shm_buf is not None else payload
+        with self._put_lock:
+            self._pub.put(data, attachment=self._stamper.next())
         self.messages += 1
         self.bytes += len(payload)
         return len(payload)
@@ -304,7 +312,7 @@ class Bus:
 
         def on_raw(raw: RawSample) -> None:
             try:
-                msg = decode(raw.payload, topic.message, raw.encoding)
+                msg = decode(raw.payload, topic.message, raw.encoding, topic.max_bytes)
             except DecodeError as exc:
                 if on_error is not None:
                     on_error(exc, raw)

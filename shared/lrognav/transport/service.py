@@ -6,7 +6,10 @@ counters on ``lrognav/<robot>/stats/<service>``, stops cleanly on SIGTERM and SI
 every handler on one thread (the one that calls :meth:`Service.spin`), so handlers need no locks.
 
 Zenoh callbacks only copy the sample into a bounded per-subscription queue; a full queue drops
-its oldest sample and counts it (``dropped`` in ``lrognav stats``). Subscriptions to the topic
+its oldest sample and counts it (``dropped`` in ``lrognav stats``). A sample bigger than its
+topic's ``max_bytes`` is refused before it is queued, one whose arrays would decode beyond it
+when it is decoded (``refused``); gaps in the publishers' sequence numbers are samples the
+transport dropped on the way (``transport_dropped``). Subscriptions to the topic
 table's large topics (frames, maps, potentials) keep only the newest sample by default: a slow
 consumer (a model on a CPU) then acts on the latest frame, and its memory stays at one payload
 instead of a backlog of megabytes. A payload that does not
@@ -30,11 +33,12 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from lrognav import codec
-from lrognav.codec import DecodeError
+from lrognav.codec import DecodeError, DecodeFailure
 from lrognav.config import BusConfig, describe
 from lrognav.messages import Direction, Message, ServiceStats, TopicCounters
 from lrognav.topics import Topic, alive_key, check_name, stats_key, stats_pattern
 from lrognav.transport.bus import Bus, Publisher, RawSample
+from lrognav.transport.sequence import GapCounter
 
 # Queued samples per subscription before the oldest is dropped: generous for small messages
 # (a command must not be lost to a burst); large topics keep the newest one only (latest wins).
@@ -55,10 +59,12 @@ class _Subscription:
     bytes: int = 0
     dropped: int = 0
     decode_errors: int = 0
+    refused: int = 0
     handler_errors: int = 0
     handler_time_total_s: float = 0.0
     handler_time_max_s: float = 0.0
     handled: int = 0
+    gaps: GapCounter = field(default_factory=GapCounter)
     zenoh_sub: Any = None
 
     def counters(self) -> TopicCounters:
@@ -73,6 +79,9 @@ class _Subscription:
             handler_errors=self.handler_errors,
             handler_time_mean_ms=mean_ms,
             handler_time_max_ms=1e3 * self.handler_time_max_s,
+            handled=self.handled,
+            refused=self.refused,
+            transport_dropped=self.gaps.dropped,
         )
 
 
@@ -243,14 +252,30 @@ class Service:
         index = len(self._subs)
         self._subs.append(sub)
 
+        cap = topic.max_bytes if topic is not None else None
+
         def on_sample(sample: RawSample) -> None:
+            size = len(sample.payload)
             with sub.lock:
                 sub.messages += 1
-                sub.bytes += len(sample.payload)
-                if len(sub.pending) >= sub.maxlen:
-                    sub.pending.popleft()
-                    sub.dropped += 1
-                sub.pending.append(sample)
+                sub.bytes += size
+                sub.gaps.observe(sample.attachment)
+                # Refused before it is queued: a queue of bombs is the growth the cap bounds.
+                refused = cap is not None and size > cap
+                if refused:
+                    sub.refused += 1
+                else:
+                    if len(sub.pending) >= sub.maxlen:
+                        sub.pending.popleft()
+                        sub.dropped += 1
+                    sub.pending.append(sample)
+            if refused:
+                self._rl.warning(
+                    key,
+                    DecodeFailure.REFUSED.value,
+                    f"refused a {size} B payload on {sample.key}: the topic allows {cap} B",
+                )
+                return
             self._inbox.put(index)
 
         sub.zenoh_sub = self._need_bus().subscribe_raw(key, on_sample)
@@ -344,13 +369,20 @@ class Service:
             return
         try:
             assert sub.topic is not None
-            message = codec.decode(sample.payload, sub.topic.message, sample.encoding)
+            message = codec.decode(
+                sample.payload, sub.topic.message, sample.encoding, sub.topic.max_bytes
+            )
         except DecodeError as exc:
-            sub.decode_errors += 1
+            refused = exc.reason == DecodeFailure.REFUSED
+            if refused:
+                sub.refused += 1
+            else:
+                sub.decode_errors += 1
             self._rl.warning(
                 sub.key,
                 exc.reason.value,
-                f"dropped a bad payload on {sample.key} ({len(sample.payload)} B): {exc}",
+                f"{'refused' if refused else 'dropped'} a bad payload on {sample.key} "
+                f"({len(sample.payload)} B): {exc}",
             )
             return
         self._call(sub.handler, message, sub)
