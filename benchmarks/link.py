@@ -113,6 +113,9 @@ FREE_RUNNING_ENV = {
     "LROGNAV_SIM_RATE_HZ": "10",
     "LROGNAV_SIM_CMD_TIMEOUT_S": "0.4",
     "LROGNAV_PLANNER_COMMAND_MODE": "velocity",
+    # Labels cross the link twice (frame out, labels back): 100 ms each way on "bad", so they
+    # trail the newest frame by 0.3 s or more, past the mapper's default 0.25 s.
+    "LROGNAV_MAPPER_MAX_LABEL_AGE_S": "1.0",
 }
 
 

@@ -1,5 +1,5 @@
-"""The free-running pairing and the side-input join, in process: plain messages in, a list of
-what the service would map or decide out (the list stands in for the bus)."""
+"""The lock-step and free-running pairing and the side-input join, in process: plain messages in,
+a list of what the service would map or decide out (the list stands in for the bus)."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from lrognav.lockstep import FreeRunningJoiner, JoinEvent, SideInputJoiner
+from lrognav.lockstep import FreeRunningJoiner, JoinEvent, SeqJoiner, SideInputJoiner
 
 SHAPE = (12, 16)
 
@@ -20,13 +20,72 @@ def _labels(frame: SimpleNamespace, shape: tuple[int, int] = SHAPE) -> SimpleNam
     return SimpleNamespace(seq=frame.seq, stamp_ns=frame.stamp_ns, labels=np.zeros(shape))
 
 
-def _free() -> tuple[FreeRunningJoiner, list[tuple[JoinEvent, object, object]]]:
+def _free(max_age_ns: int | None = None):
     pairs: list[tuple[JoinEvent, object, object]] = []
     joiner = FreeRunningJoiner(
         lambda event, frame, labels: pairs.append((event, frame, labels)),
         fits=lambda frame, labels: labels.labels.shape == frame.depth_m.shape,
+        max_age_ns=max_age_ns,
     )
     return joiner, pairs
+
+
+def test_a_frame_whose_stage_raised_is_run_again_when_resent_and_the_next_frame_acts():
+    j = SeqJoiner(("map", "goal"))
+    old = _frame(7, 500)  # the previous episode's last frame, handled
+    j.add("map", old)
+    assert j.add("goal", old)[0] == JoinEvent.NEW
+    f0 = _frame(0, 1000)
+    j.add("map", f0)
+    assert j.add("goal", f0)[0] == JoinEvent.NEW_EPISODE
+    j.failed((0, 1000))  # its stage raised: nothing was answered
+    j.add("map", f0)
+    assert j.add("goal", f0)[0] == JoinEvent.NEW_EPISODE  # the resend runs it again ...
+    j.add("map", f0)
+    assert j.add("goal", f0)[0] == JoinEvent.REPEAT  # ... and, handled now, repeats
+    f1 = _frame(1, 1100)
+    j.add("map", f1)
+    assert j.add("goal", f1)[0] == JoinEvent.NEW
+    j.failed((1, 1100))
+    f2 = _frame(2, 1200)  # the next frame acts, as if the failed one had not come
+    j.add("map", f2)
+    assert j.add("goal", f2)[0] == JoinEvent.NEW
+    j.failed((1, 1100))  # not the frame just joined: changes nothing
+    j.add("map", f2)
+    assert j.add("goal", f2)[0] == JoinEvent.REPEAT
+
+
+def test_a_new_episode_drops_the_parts_left_open_before_it():
+    drops: list[str] = []
+    j = SeqJoiner(("map", "goal"), on_drop=drops.append)
+    stray = _frame(3, 900)  # a map of no frame of ours: its goal never comes
+    assert j.add("map", stray) is None
+    assert j.open_frames() == [(3, 900)]
+    f0 = _frame(0, 1000)
+    j.add("map", f0)
+    assert j.add("goal", f0)[0] == JoinEvent.NEW_EPISODE
+    assert j.open_frames() == [] and drops == ["map"]
+
+
+def test_free_running_labels_older_than_the_bound_are_not_fused_and_both_kinds_are_counted():
+    j, pairs = _free(max_age_ns=250)
+    f = [_frame(i, 1000 + 100 * i) for i in range(8)]
+    j.add_frame(f[0])
+    j.add_side(_labels(f[0]))  # its own labels: fused
+    j.add_frame(f[1])  # no labels of its own come (perception stopped after frame 0)
+    j.add_frame(f[2])  # frame 1 goes with frame 0's labels, 200 ns old as of frame 2: fused late
+    assert [p[1] for p in pairs] == [f[0], f[1]] and j.late == 1
+    for frame in f[3:]:  # as of frame 3 on, frame 0's labels are older than 250: not fused
+        j.add_frame(frame)
+    assert [p[1] for p in pairs] == [f[0], f[1]]
+    assert j.skipped == {"old": 5} and j.late == 1  # frames 2..6 (7 still waits)
+    j.add_side(_labels(f[7]))  # perception is back: its frame is fused with its own labels
+    assert pairs[-1][1] is f[7] and j.late == 1
+    # ... and labels of a frame far ahead of the one waiting are too far from it as well
+    j.add_frame(_frame(8, 2000))
+    j.add_side(_labels(_frame(9, 2400)))
+    j.add_frame(_frame(10, 2450))
+    assert pairs[-1][1] is f[7] and j.skipped == {"old": 6}
 
 
 def test_a_frame_waits_for_its_own_labels_until_the_next_frame_comes():

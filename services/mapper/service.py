@@ -10,13 +10,19 @@ Lock-step: a frame's depth and labels are paired by (seq, stamp);
 free-running: a frame is mapped with its own labels (whichever of the two comes first waits for
 the other) unless the next frame comes before them; then it is mapped with the newest labels of
 its episode, whatever frame they came from (a slow detector delays the map by one frame, never
-stops it). A new episode shows as frame 0 or as a frame number going
-back; labels captured before its first frame are never used in it.
+stops it), unless the camera has moved on more than ``max_label_age_s`` since those were
+captured: then the frame is not mapped (perception is gone or far behind, and old labels would
+be painted where the camera no longer looks), so no map goes out and the planner stops the base.
+Skipped frames count as ``dropped`` on ``sensor/rgbd`` (``lrognav stats``); frames mapped with
+another frame's labels are counted too, and both are logged while they grow. A new episode
+shows as frame 0 or as a frame number going back; labels captured before its first frame are
+never used in it.
 """
 
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass, field
 
 from lrognav import codec
@@ -29,6 +35,8 @@ from lrognav.mapping.stage import MappingStage, mapper_config_for_frame
 from lrognav.stages import Frame
 from lrognav.topics import MAP_KEYFRAME, query_key, topic
 from lrognav.transport.service import Service, service_main
+
+LOG_EVERY_S = 5.0  # free-running: the late and skipped frame counts, at most this often
 
 
 @dataclass(frozen=True)
@@ -47,6 +55,13 @@ class MapperServiceConfig:
         default=DEFAULT_KEYFRAME_EVERY,
         metadata={"help": "map/delta: send the whole map every N frames"},
     )
+    max_label_age_s: float = field(
+        default=0.25,
+        metadata={
+            "help": "free-running: labels older than this (by the newest frame's stamp) are "
+            "not fused; the frame is skipped, s"
+        },
+    )
 
     def __post_init__(self) -> None:
         if self.height_band not in HEIGHT_BANDS_M:
@@ -57,6 +72,8 @@ class MapperServiceConfig:
             raise ValueError(f"keyframe_every must be at least 1, got {self.keyframe_every}")
         if self.map_size_cells < 100:
             raise ValueError("map_size_cells must be at least 100 (the 5 m vision range)")
+        if not self.max_label_age_s > 0:  # NaN too
+            raise ValueError(f"max_label_age_s must be positive, got {self.max_label_age_s}")
 
 
 class MapperService:
@@ -67,7 +84,14 @@ class MapperService:
         self.last: tuple[MapSnapshot, int] | None = None  # the last map and its frame's stamp
         parts = {"rgbd": topic("sensor/rgbd"), "labels": topic("perception/semantic")}
         self.joiner = SeqJoiner(tuple(parts), on_drop=lambda name: svc.note_dropped(parts[name]))
-        self.free = FreeRunningJoiner(self._map, fits=_labels_fit)
+        self.free = FreeRunningJoiner(
+            self._map,
+            fits=_labels_fit,
+            max_age_ns=round(cfg.max_label_age_s * 1e9),
+            on_skip=self._skipped,
+        )
+        self.reported: tuple[float, int, int] = (-LOG_EVERY_S, 0, 0)  # when, late, skipped
+        self.warned_old_s = -LOG_EVERY_S
         self.encoder = MapDeltaEncoder(cfg.keyframe_every)
         self.last_delta: m.SemanticMapDelta | None = None
         self.pub = svc.publisher(topic("map/semantic"))
@@ -88,10 +112,51 @@ class MapperService:
         else:
             self.free.add_side(msg)
 
+    def _skipped(self, frame: m.RgbdFrame, reason: str) -> None:
+        self.svc.note_dropped(topic("sensor/rgbd"))
+        now = time.monotonic()
+        if reason != "old" or now - self.warned_old_s < LOG_EVERY_S:
+            self._report()
+            return
+        self.warned_old_s = now
+        age_s = self.free.age_ns(frame, self.free.latest) / 1e9
+        self.svc.log.warning(
+            "frame %d not mapped: the newest labels are %.2f s old (max_label_age_s %.2f; is "
+            "perception running?); %s",
+            frame.seq,
+            age_s,
+            self.cfg.max_label_age_s,
+            self._counts(),
+        )
+
+    def _counts(self) -> str:
+        skipped = sum(self.free.skipped.values())
+        why = ", ".join(f"{n} {r}" for r, n in sorted(self.free.skipped.items())) or "none"
+        return (
+            f"{skipped} frames skipped so far ({why}), {self.free.late} mapped with another "
+            "frame's labels"
+        )
+
+    def _report(self) -> None:
+        """Say, at most every LOG_EVERY_S while they grow, how many free-running frames were
+        mapped with another frame's labels and how many were skipped."""
+        now = time.monotonic()
+        counts = (self.free.late, sum(self.free.skipped.values()))
+        if now - self.reported[0] < LOG_EVERY_S or counts == self.reported[1:]:
+            return
+        self.reported = (now, *counts)
+        self.svc.log.info("free-running: %s", self._counts())
+
     def _joined(self, joined) -> None:
-        if joined is not None:
-            event, parts = joined
+        if joined is None:
+            return
+        event, parts = joined
+        try:
             self._map(event, parts["rgbd"], parts["labels"])
+        except Exception:
+            # Not mapped: its resend maps it again instead of repeating the last frame's delta.
+            self.joiner.failed((parts["rgbd"].seq, parts["rgbd"].stamp_ns))
+            raise
 
     def _map(self, event: JoinEvent, msg: m.RgbdFrame, labels: m.SemanticFrame) -> None:
         if event == JoinEvent.REPEAT and self.last_delta is not None:
@@ -115,6 +180,8 @@ class MapperService:
                 math.degrees(frame.hfov_rad),
             )
         snapshot: MapSnapshot = self.stage.run(frame, labels.labels)
+        if not self.cfg.lockstep and self.free.late:
+            self._report()
         self.last_delta = self.encoder.delta(
             snapshot, msg.stamp_ns, self.stage.mapper.last_update_box
         )

@@ -56,6 +56,14 @@ class PlannerServiceConfig:
         default="delta",
         metadata={"help": "map/delta from our mapper, or whole maps on map/semantic"},
     )
+    map_timeout_s: float = field(
+        default=0.2,
+        metadata={"help": "velocity mode: no new map for this long: command zero, s"},
+    )
+
+    def __post_init__(self) -> None:
+        if not self.map_timeout_s > 0:  # NaN too
+            raise ValueError(f"map_timeout_s must be positive, got {self.map_timeout_s}")
 
 
 class PlannerService:
@@ -78,6 +86,8 @@ class PlannerService:
         self.deltas: collections.deque[m.SemanticMapDelta] = collections.deque()
         self.last_action: m.ActionCommand | None = None
         self.last_command_s: float | None = None
+        self.last_vel: m.VelocityCommand | None = None
+        self.stale_stops = 0  # zero commanded because no map came within map_timeout_s
         self.pub_action = svc.publisher(topic("cmd/action"))
         self.pub_vel = svc.publisher(topic("cmd/vel"))
         if cfg.map_input == "delta":
@@ -87,8 +97,39 @@ class PlannerService:
         svc.subscribe(
             topic("goal/long_term"), lambda msg: self._joined(self.joiner.add("goal", msg))
         )
+        if cfg.command_mode == "velocity":
+            svc.every(min(0.02, cfg.map_timeout_s / 4), self.check_map_age)
+
+    def check_map_age(self) -> None:
+        """Velocity mode: a base moving on a map that stopped coming (perception gone, so the
+        mapper skips its frames; the mapper or the goal predictor gone) is stopped now, not
+        after the base's watchdog (0.5 s on a Kobuki) on top of the mapper's label age."""
+        last = self.last_vel
+        if (
+            last is None
+            or self.last_command_s is None
+            or (last.linear_mps == 0.0 and last.angular_radps == 0.0)
+            or time.monotonic() - self.last_command_s < self.cfg.map_timeout_s
+        ):
+            return
+        self.velocity.reset()
+        self.stale_stops += 1
+        self.last_vel = m.VelocityCommand(
+            stamp_ns=last.stamp_ns, seq=last.seq, linear_mps=0.0, angular_radps=0.0
+        )
+        self.pub_vel.put(self.last_vel)
+        self.svc.log.warning(
+            "no map and goal for %.2f s after frame %d (is perception running? the mapper "
+            "skips frames whose labels are old): base stopped (%d such stops so far)",
+            time.monotonic() - self.last_command_s,
+            last.seq,
+            self.stale_stops,
+        )
 
     def on_delta(self, msg: m.SemanticMapDelta) -> None:
+        # A delta no map of ours is built from (another layout) raises here, counted as this
+        # topic's handler error: kept, it would fail the frame that applies it.
+        self.maps.check(msg)
         self.deltas.append(msg)
         while len(self.deltas) > DELTA_BUFFER:
             self.deltas.popleft()
@@ -122,8 +163,10 @@ class PlannerService:
         """The map of ``msg``'s frame: every buffered delta up to it applied in order."""
         if isinstance(msg, m.SemanticMap):
             return MapSnapshot.from_message(msg, only=goal_channels(target))
-        upto = (msg.map_stamp_ns, msg.update)
-        while self.deltas and (self.deltas[0].map_stamp_ns, self.deltas[0].update) <= upto:
+        # The deltas that came up to this one, in the order they came (map stamps are not
+        # ranked across maps: see lrognav.mapping.delta); later frames' deltas stay buffered.
+        upto = next((i for i, d in enumerate(self.deltas) if d is msg), -1)
+        for _ in range(upto + 1):
             self.maps.take(self.deltas.popleft(), self.fetch_keyframe)
         if not self.maps.holds(msg) and self.maps.take(msg, self.fetch_keyframe) != Applied.APPLIED:
             return None  # the map has moved past this frame (a resync brought a newer one)
@@ -138,7 +181,15 @@ class PlannerService:
                 self.pub_action.put(self.last_action)
             return
         map_msg: MapMessage = parts["map"]
-        goal: m.LongTermGoal = parts["goal"]
+        try:
+            self._act(event, map_msg, parts["goal"])
+        except Exception:
+            # Not handled: the resend of this frame plans it again (see SeqJoiner.failed); the
+            # error is counted as the handler error of the topic that completed the frame.
+            self.joiner.failed((map_msg.seq, map_msg.stamp_ns))
+            raise
+
+    def _act(self, event: JoinEvent, map_msg: MapMessage, goal: m.LongTermGoal) -> None:
         new_episode = event == JoinEvent.NEW_EPISODE
         if new_episode:
             self.velocity.reset()
@@ -151,8 +202,9 @@ class PlannerService:
             new_episode=new_episode,
             map_stamp_ns=map_msg.map_stamp_ns if delta else None,
         )
-        if planned is None:
+        if planned is None:  # no map of this frame (no keyframe came): its resend tries again
             self.svc.note_dropped(self.map_topic)
+            self.joiner.failed((map_msg.seq, map_msg.stamp_ns))
             return
         snapshot, step = planned
         if self.cfg.command_mode == "discrete":
@@ -172,14 +224,13 @@ class PlannerService:
             # ramp, and say STOP for this frame (the judge scores it, the bridge stops the base).
             self.velocity.reset()
             twist = self.velocity.last
-        self.pub_vel.put(
-            m.VelocityCommand(
-                stamp_ns=map_msg.stamp_ns,
-                seq=map_msg.seq,
-                linear_mps=twist.linear_mps,
-                angular_radps=twist.angular_radps,
-            )
+        self.last_vel = m.VelocityCommand(
+            stamp_ns=map_msg.stamp_ns,
+            seq=map_msg.seq,
+            linear_mps=twist.linear_mps,
+            angular_radps=twist.angular_radps,
         )
+        self.pub_vel.put(self.last_vel)
         if step.action == m.DiscreteAction.STOP:
             self.pub_action.put(
                 m.ActionCommand(stamp_ns=map_msg.stamp_ns, seq=map_msg.seq, action=step.action)

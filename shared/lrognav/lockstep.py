@@ -6,7 +6,9 @@ message per topic for that frame. A frame is identified by (seq, stamp_ns): fram
 restart at 0 with each episode, and the capture stamp tells a new episode's frame 0 from a
 resent one. A frame seen again (the simulator resends frames nobody answered, with their
 original stamp) is reported as a repeat, so the service answers it with its previous output
-instead of running its stage twice.
+instead of running its stage twice. A frame whose stage raised was not handled: the service
+tells :meth:`SeqJoiner.failed`, and a resend of it runs the stage again (a frame marked done
+before its stage ran would be answered with nothing, or with an older frame's output, for good).
 
 Nothing vanishes uncounted: a part whose frame never completes (evicted beyond ``window`` open
 frames, when a burst outruns the service or a frame's other part was dropped upstream) and a
@@ -15,9 +17,12 @@ late copy of an older frame are reported to ``on_drop(name)``, which the service
 
 Free-running (a real robot), :class:`FreeRunningJoiner` pairs a frame with its own side message
 (the mapper: depth with its labels) while they come together, and with the newest of its episode
-when the next frame comes first. :class:`SideInputJoiner` gives each main message (a map) the
-side input of its own frame (a room belief) in lock-step, waiting for it a bounded time, and the
-latest one otherwise. No Zenoh here: the services feed these and publish what they give back.
+when the next frame comes first, unless the camera has moved on more than ``max_age_ns`` since
+that one was captured (perception slow or gone: old labels projected onto new depth land where
+the camera no longer looks); skipped and late-paired frames are both counted.
+:class:`SideInputJoiner` gives each main message (a map) the side input of its own frame (a room
+belief) in lock-step, waiting for it a bounded time, and the latest one otherwise. No Zenoh
+here: the services feed these and publish what they give back.
 """
 
 from __future__ import annotations
@@ -45,6 +50,7 @@ class SeqJoiner:
     _parts: dict[tuple[int, int], dict[str, Any]] = field(default_factory=dict)
     last: tuple[int, int] | None = None
     dropped: dict[str, int] = field(default_factory=dict)
+    _before: tuple[int, int] | None = None  # ``last`` before the frame just joined
 
     def _drop(self, names) -> None:
         for name in names:
@@ -72,13 +78,29 @@ class SeqJoiner:
             return JoinEvent.REPEAT, parts
         if frame[0] == 0:
             event = JoinEvent.NEW_EPISODE
+            # Parts captured before this episode began never complete in it (a frame another
+            # episode left open, a stray message of no frame of ours): they must not stay open.
+            for older in [f for f in self._parts if f[1] < frame[1]]:
+                self._drop(self._parts.pop(older))
         elif self.last is not None and frame[1] < self.last[1]:
             self._drop(parts)  # a late copy of an older frame
             return None
         else:
             event = JoinEvent.NEW
-        self.last = frame
+        self._before, self.last = self.last, frame
         return event, parts
+
+    def failed(self, frame: tuple[int, int]) -> None:
+        """The stage of ``frame``, just joined, raised: forget that it was handled, so its
+        resend runs the stage again (REPEAT would resend an output that never came) and the
+        next frame is joined as if ``frame`` had not come."""
+        if self.last == frame:
+            self.last = self._before
+
+
+# Why a free-running frame was not paired: no side message of its episode yet, one that does not
+# fit it, or only one captured too long before or after it.
+SKIP_REASONS = ("none", "unfit", "old")
 
 
 def _frame(message: Any) -> tuple[int, int]:
@@ -91,21 +113,32 @@ class FreeRunningJoiner:
 
     A frame is paired with its own side message (whichever of the two comes first waits for the
     other) unless the next frame comes before it; then it is paired with the newest side message
-    of its episode, whatever frame that came from. A new episode shows as frame 0 or as a frame
-    number going back; side messages captured before its first frame are never used in it, nor
-    any that ``fits(frame, side)`` refuses. Each pair goes to ``on_pair(event, frame, side)``,
-    with :attr:`JoinEvent.NEW_EPISODE` for the first pair of an episode.
+    of its episode, whatever frame that came from (``late`` counts those), unless the camera
+    has moved on more than ``max_age_ns`` since it was captured (None: any age): its age is
+    measured from the newest frame's capture stamp, so a frame paired when the next one comes
+    is judged as of then, by the sender's clock alone. A new episode shows as frame 0 or as a
+    frame number going back; side messages captured before its first frame are never used in
+    it, nor any that ``fits(frame, side)`` refuses. Each pair goes to
+    ``on_pair(event, frame, side)``, with :attr:`JoinEvent.NEW_EPISODE` for the first pair of an
+    episode; each frame left unpaired to ``on_skip(frame, reason)`` and counted in ``skipped``
+    by reason (:data:`SKIP_REASONS`).
     """
 
     on_pair: Callable[[JoinEvent, Any, Any], None]
     fits: Callable[[Any, Any], bool] = lambda _frame, _side: True
+    max_age_ns: int | None = None
+    on_skip: Callable[[Any, str], None] | None = None
+    late: int = 0  # frames paired with another frame's side message
+    skipped: dict[str, int] = field(default_factory=dict)
     latest: Any = None  # the newest side message
     waiting: Any = None  # the frame waiting for its side message
     last_seq: int | None = None
     episode_start_ns: int = 0  # the capture stamp of the episode's first frame
     episode_paired: bool = False
+    newest_ns: int = 0  # the capture stamp of the newest frame
 
     def add_frame(self, msg: Any) -> None:
+        self.newest_ns = msg.stamp_ns
         if self.waiting is not None:  # its own side message did not come before this frame
             waiting, self.waiting = self.waiting, None
             self._pair(waiting, self.latest)
@@ -127,15 +160,32 @@ class FreeRunningJoiner:
             self._pair(w, msg)
 
     def _pair(self, frame: Any, side: Any) -> None:
-        if (
-            side is None
-            or side.stamp_ns < self.episode_start_ns  # another episode's view
-            or not self.fits(frame, side)
-        ):
+        if side is None or side.stamp_ns < self.episode_start_ns:  # none of this episode yet
+            self._skip(frame, "none")
             return
+        if not self.fits(frame, side):
+            self._skip(frame, "unfit")
+            return
+        if self.max_age_ns is not None and self.age_ns(frame, side) > self.max_age_ns:
+            self._skip(frame, "old")
+            return
+        if _frame(side) != _frame(frame):
+            self.late += 1
         event = JoinEvent.NEW if self.episode_paired else JoinEvent.NEW_EPISODE
         self.episode_paired = True
         self.on_pair(event, frame, side)
+
+    def age_ns(self, frame: Any, side: Any) -> int:
+        """How far ``side`` is from what the camera sees now: the newest frame's stamp after
+        its own (labels from before), or ``frame``'s before it (labels from a later frame)."""
+        return max(
+            max(self.newest_ns, frame.stamp_ns) - side.stamp_ns, side.stamp_ns - frame.stamp_ns
+        )
+
+    def _skip(self, frame: Any, reason: str) -> None:
+        self.skipped[reason] = self.skipped.get(reason, 0) + 1
+        if self.on_skip is not None:
+            self.on_skip(frame, reason)
 
 
 @dataclass

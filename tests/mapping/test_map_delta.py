@@ -4,6 +4,7 @@ that only a keyframe fills (never a wrong map); bad deltas and unknown versions 
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import msgpack
 import numpy as np
@@ -11,12 +12,13 @@ import pytest
 
 from lrognav import codec
 from lrognav import messages as m
-from lrognav.mapping.delta import Applied, MapDeltaEncoder, MapReceiver
+from lrognav.mapping.delta import Applied, MapDeltaEncoder, MapDeltaError, MapReceiver
 from lrognav.mapping.stage import MappingStage, mapper_config_for
 from lrognav.world.episodes import sample_episodes
 from lrognav.world.procedural import generate_house
 from lrognav.world.simulator import Simulator, SimulatorConfig
 
+GOLDEN = Path(__file__).resolve().parents[1] / "data" / "golden"
 ACTIONS = (1, 1, 2, 1, 3, 1, 1, 2, 2, 1, 1, 3)  # forward, turns: the view sweeps new cells
 
 
@@ -111,18 +113,67 @@ def test_a_late_joiner_resyncs_from_the_encoders_keyframe(episode):
     assert np.array_equal(late.snapshot().channels, frames[-1][1])
 
 
-def test_an_older_delta_or_an_older_map_is_stale(episode):
+def test_an_older_update_is_stale_and_another_maps_delta_is_a_gap(episode):
     frames, _ = episode
     receiver = MapReceiver()
     for _, _, payload in frames[:5]:
         receiver.apply(_decode(payload))
     assert receiver.apply(_decode(frames[2][2])) == Applied.STALE
-    older_map = _decode(frames[0][2]).model_copy(update={"map_stamp_ns": 10})
-    assert receiver.apply(older_map) == Applied.STALE
-    newer_map = _decode(frames[7][2]).model_copy(update={"map_stamp_ns": 2_000})
-    assert not newer_map.keyframe
-    assert receiver.apply(newer_map) == Applied.GAP  # a new map starts with its keyframe
-    assert receiver.position == (1_000, 4)
+    for stamp in (10, 2_000):  # map stamps are names, not ranks: older or newer, another map
+        other_map = _decode(frames[7][2]).model_copy(update={"map_stamp_ns": stamp})
+        assert not other_map.keyframe
+        assert receiver.apply(other_map) == Applied.GAP  # a new map starts with its keyframe
+        assert receiver.position == (1_000, 4)
+
+
+def test_a_keyframe_of_any_other_map_stamp_is_a_new_map_and_the_mappers_keyframe_takes_over(
+    episode,
+):
+    """One keyframe stamped 2**63 (or by another map's clock) made every real delta after it
+    STALE, for good: map stamps were ranked across maps."""
+    frames, encoder = episode
+    receiver = MapReceiver()
+    for _, _, payload in frames[:5]:
+        receiver.apply(_decode(payload))
+    poison = m.SemanticMapDelta.model_validate(
+        {
+            **_decode(frames[0][2]).model_dump(),
+            "map_stamp_ns": 2**63,
+            "map_shape": (20, 16, 16),
+            "values": np.full((20, 16, 16), 255, np.uint8),  # 5 KB of "all mapped"
+            "agent_row": 8,
+            "agent_col": 8,
+        }
+    )
+    assert len(codec.encode(poison)) < 6_000
+    assert receiver.apply(poison) == Applied.APPLIED  # a new map, whatever its stamp
+    assert receiver.position == (2**63, 0)
+    # The mapper's next delta is of another map: a gap, filled by the mapper's own keyframe.
+    assert receiver.take(_decode(frames[5][2]), lambda: _keyframe_of(frames, 4)) == Applied.APPLIED
+    assert receiver.position == (1_000, 5)
+    assert np.array_equal(receiver.snapshot().channels_u8, frames[5][0])
+    # A keyframe of an older stamp is a new map too (another episode's, a restarted mapper's)
+    older = _decode(frames[0][2]).model_copy(update={"map_stamp_ns": 10})
+    assert receiver.apply(older) == Applied.APPLIED and receiver.position == (10, 0)
+    # ... and a late delta of a map left behind is STALE once the mapper's keyframe says so.
+    assert receiver.take(_decode(frames[3][2]), lambda: older) == Applied.STALE
+    assert receiver.position == (10, 0)
+
+
+def test_a_delta_of_another_layout_is_one_error_and_changes_nothing(episode):
+    """The repo's own golden SemanticMapDelta (4 channels of another layout) is schema-valid."""
+    frames, _ = episode
+    receiver = MapReceiver()
+    for _, _, payload in frames[:3]:
+        receiver.apply(_decode(payload))
+    golden = (GOLDEN / "SemanticMapDelta_v1.msgpack").read_bytes()
+    other = codec.decode(golden, m.SemanticMapDelta)
+    with pytest.raises(MapDeltaError, match="4 channels .* are not the SemExp layout"):
+        MapReceiver.check(other)
+    with pytest.raises(MapDeltaError):
+        receiver.take(other, lambda: pytest.fail("no keyframe is asked for a bad delta"))
+    assert receiver.position == (1_000, 2)
+    assert receiver.apply(_decode(frames[3][2])) == Applied.APPLIED
 
 
 def _keyframe_of(frames, update: int) -> m.SemanticMapDelta:

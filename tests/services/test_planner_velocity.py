@@ -65,9 +65,11 @@ def _goal(msg: m.SemanticMap, x_m: float, found: bool) -> m.LongTermGoal:
 
 @pytest.fixture
 def planner(router, port):
+    # Frames here come as fast as the test sends them: no stop for a map that is late.
     with running_service(
-        port, "planner", "--command-mode", "velocity", "--map-input", "full"
-    ) as running:
+        port, "planner", "--command-mode", "velocity", "--map-input", "full",
+        "--map-timeout-s", "5",
+    ) as running:  # fmt: skip
         yield running
 
 
@@ -116,3 +118,42 @@ def test_velocity_mode_drives_straight_on_a_creeping_base_and_stops_at_the_goal(
     with lock:
         assert [(a.seq, a.action) for a in actions] == [(seq, m.DiscreteAction.STOP)]
         assert (vel[seq].linear_mps, vel[seq].angular_radps) == (0.0, 0.0)
+
+
+def test_velocity_mode_commands_zero_once_no_map_comes(router, port):
+    """Perception gone (the mapper skips its frames) or the mapper gone: no map, no goal. The
+    planner says zero after ``map_timeout_s`` (0.2 s) instead of leaving the base on its last
+    command until the base's own watchdog (0.5 s on a Kobuki) on top of the mapper's label age."""
+    with running_service(port, "planner", "--command-mode", "velocity", "--map-input", "full") as (
+        bus,
+        out,
+    ):
+        lock = threading.Lock()
+        vel: list[tuple[float, m.VelocityCommand]] = []
+
+        def on_vel(v, _raw):
+            with lock:
+                vel.append((time.monotonic(), v))
+
+        bus.subscribe(topic("cmd/vel"), on_vel)
+        maps, goals = bus.publisher(topic("map/semantic")), bus.publisher(topic("goal/long_term"))
+        assert maps.wait_for_subscribers(5.0) and goals.wait_for_subscribers(5.0)
+        t = time.time_ns()
+        for seq in range(8):  # 10 Hz, as the camera sends
+            msg = _map(seq, t + seq, x_m=0.01 * seq)
+            maps.put(msg)
+            goals.put(_goal(msg, x_m=2.0, found=False))
+            time.sleep(0.1)
+        wait_for(lambda: len(vel) >= 8, what="a command per frame")
+        with lock:
+            last_s, last = vel[7]
+        assert last.linear_mps > 0.0  # moving
+        wait_for(lambda: len(vel) >= 9, timeout_s=2.0, what="a zero once no map came")
+        with lock:
+            stop_s, stop = vel[8]
+        assert (stop.linear_mps, stop.angular_radps) == (0.0, 0.0) and stop.seq == last.seq
+        print(f"zero {stop_s - last_s:.3f} s after the last command")
+        assert 0.2 <= stop_s - last_s < 0.4
+        time.sleep(0.5)
+        assert len(vel) == 9  # said once, not repeated while no map comes
+        out.wait_for("base stopped (1 such stops so far)")

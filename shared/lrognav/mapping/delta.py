@@ -11,10 +11,17 @@ memory and decoding it in two consumers cost more than mapping the frame. One fr
 window of at most the 5 m vision range, and in it a few channels.
 
 The receiver never guesses. It applies update ``n`` only on top of update ``n - 1`` of the same
-map, takes a keyframe whatever it holds (unless it is older than what it holds), and calls
-anything else a gap: then :meth:`MapReceiver.take` asks for the whole map (the service passes a
-function that queries the mapper's ``map/keyframe``), so a late joiner or a dropped message
-gets a full map, never a wrong one.
+map, takes a keyframe whatever it holds (unless it is an older update of the map it holds), and
+calls anything else a gap: then :meth:`MapReceiver.take` asks for the whole map (the service
+passes a function that queries the mapper's ``map/keyframe``), so a late joiner or a dropped
+message gets a full map, never a wrong one.
+
+Map stamps are names, not ranks: a keyframe of a map other than the one held is a new map,
+whatever its stamp, and a delta of another map is a gap. Ranking maps by stamp let one keyframe
+stamped in the future (``2**63``, or a map from another robot) make every later map "older",
+so every delta after it was ignored until a restart. Now the mapper's own keyframe (fetched on
+the next gap, or its next periodic one) replaces any map that came from elsewhere within one
+frame, and a late delta of a map already left costs one keyframe query and is STALE.
 """
 
 from __future__ import annotations
@@ -27,6 +34,7 @@ import numpy as np
 from lrognav import codec
 from lrognav import messages as m
 from lrognav.categories import ONLINE_MAP_CHANNELS
+from lrognav.errors import LrognavError
 from lrognav.mapping.snapshot import MAP_SCALE, MapSnapshot, dequantize_map
 
 DEFAULT_KEYFRAME_EVERY = 50
@@ -34,6 +42,10 @@ DEFAULT_KEYFRAME_EVERY = 50
 # level 1, once per keyframe_every frames), so a consumer behind a 5 Mbit/s link can resync
 # within its query timeout. Deltas stay raw: their windows are small and change every frame.
 KEYFRAME_CODECS: dict[str, codec.ArrayCodec] = {"values": codec.ArrayCodec("zlib", level=1)}
+
+
+class MapDeltaError(LrognavError, ValueError):
+    """A map delta that cannot be part of a map a consumer holds (another layout or shape)."""
 
 
 class Applied(StrEnum):
@@ -182,17 +194,24 @@ class MapReceiver:
         """Whether the map it holds is the one after ``delta``."""
         return self.position == (delta.map_stamp_ns, delta.update)
 
-    def apply(self, delta: m.SemanticMapDelta) -> Applied:
+    @staticmethod
+    def check(delta: m.SemanticMapDelta) -> None:
+        """Raise :class:`MapDeltaError` for a delta no map of ours can be built from (checked
+        on arrival, so it is neither kept nor waited on)."""
         if tuple(delta.channel_names) != ONLINE_MAP_CHANNELS:
-            raise ValueError(f"map delta seq {delta.seq}: channels are not the SemExp layout")
+            raise MapDeltaError(
+                f"map delta seq {delta.seq}: {len(delta.channel_names)} channels "
+                f"({', '.join(delta.channel_names[:3])}, ...) are not the SemExp layout"
+            )
+
+    def apply(self, delta: m.SemanticMapDelta) -> Applied:
+        self.check(delta)
         here = self.position
         there = (delta.map_stamp_ns, delta.update)
         if here == there:
             return Applied.REPEAT
         same_map = here is not None and here[0] == delta.map_stamp_ns
-        if here is not None and (
-            delta.map_stamp_ns < here[0] or (same_map and delta.update < here[1])
-        ):
+        if same_map and delta.update < here[1]:  # type: ignore[index]
             return Applied.STALE
         if delta.keyframe:
             self._take_keyframe(delta)
@@ -200,7 +219,7 @@ class MapReceiver:
         if not same_map or delta.update != here[1] + 1 or self._u8 is None:  # type: ignore[index]
             return Applied.GAP
         if tuple(delta.map_shape) != self._u8.shape:
-            raise ValueError(
+            raise MapDeltaError(
                 f"map delta update {delta.update}: map shape {delta.map_shape} differs from "
                 f"its map's {self._u8.shape}"
             )
@@ -221,8 +240,9 @@ class MapReceiver:
         fetch_keyframe: Callable[[], m.SemanticMapDelta | None],
     ) -> Applied:
         """:meth:`apply`, and on a gap the whole map from ``fetch_keyframe()`` first. Returns
-        APPLIED when it then holds ``delta``'s map; STALE when the keyframe is already newer
-        (the mapper moved on: its next deltas follow); GAP when no keyframe came."""
+        APPLIED when it then holds ``delta``'s map; STALE when the keyframe is already newer or
+        of another map (the mapper moved on: its next deltas follow); GAP when no keyframe
+        came."""
         result = self.apply(delta)
         if result != Applied.GAP:
             return result
