@@ -37,6 +37,13 @@ def register(sub: argparse._SubParsersAction) -> None:
         "$LROGNAV_UP_HANG_TIMEOUT_S or 5; 0 = off)",
     )
     p.add_argument(
+        "--stall-timeout",
+        type=float,
+        metavar="S",
+        help="frames published and no cmd/* for S seconds is reported as a stall, with the keys "
+        "(default $LROGNAV_UP_STALL_TIMEOUT_S or 10; 0 = off)",
+    )
+    p.add_argument(
         "--tls-dir",
         type=Path,
         metavar="DIR",
@@ -169,8 +176,9 @@ def cmd_up(args: argparse.Namespace) -> int:
             restart=args.restart,
             hang_timeout_s=args.hang_timeout,
             tls_dir=args.tls_dir,
+            stall_timeout_s=args.stall_timeout,
         ).run(args.duration)
-    # ValueError: a malformed --listen endpoint or --hang-timeout
+    # ValueError: a malformed --listen endpoint, --hang-timeout or --stall-timeout
     except (BusError, ValueError) as exc:
         raise CliError(str(exc)) from None
 

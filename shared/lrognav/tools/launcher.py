@@ -19,6 +19,12 @@ session by the router's lease (10 s), while a stats answer needs the process to 
 that never answer stats (``monitor``) are only watched for their exit. With ``restart=True``
 the sim also gets a state file in a folder that lives as long as the launcher
 (``LROGNAV_SIM_STATE_FILE``), so a restarted sim resumes its episode instead of forgetting it.
+
+A stack can also stall with every service answering (a frame nobody acts on): the same probe's
+counters show it, as frames published on ``sensor/rgbd`` while no ``cmd/*`` is published for
+``stall_timeout_s`` (default 10 s, ``LROGNAV_UP_STALL_TIMEOUT_S``, 0 turns it off; the sim
+resends an unanswered frame every 2 s, so frames flow through a lock-step stall too). That is
+reported once, with the keys, and again when commands come back; nothing is restarted for it.
 """
 
 from __future__ import annotations
@@ -41,8 +47,8 @@ from typing import TextIO
 
 from lrognav import codec
 from lrognav.config import BusConfig
-from lrognav.messages import ServiceStats
-from lrognav.topics import stats_pattern
+from lrognav.messages import Direction, ServiceStats
+from lrognav.topics import stats_pattern, topic
 from lrognav.transport.bus import Bus
 from lrognav.transport.router import host_router
 
@@ -58,6 +64,9 @@ DEFAULT_HANG_TIMEOUT_S = 5.0
 # stats answer), up to this long; a stopped or deadlocked one uses next to none.
 BUSY_HANG_TIMEOUT_S = 120.0
 BUSY_CPU_S = 0.1  # CPU seconds since its last answer that make a silent child busy
+DEFAULT_STALL_TIMEOUT_S = 10.0
+FRAME_TOPICS = ("sensor/rgbd",)
+COMMAND_TOPICS = ("cmd/action", "cmd/vel")
 _COLORS = ("36", "33", "35", "32", "34", "31", "96", "93")
 
 
@@ -98,6 +107,75 @@ def _die_with_parent() -> None:
         pass
 
 
+class FlowWatch:
+    """Frames flow and no command comes: a stall that hang detection cannot see.
+
+    Fed every probe's :class:`ServiceStats`; compares the published-message counters of the
+    frame and command topics with the last probe's, per process (a restarted one starts again
+    from 0). :meth:`update` returns a line when a stall begins (frames published within the last
+    ``timeout_s``, none of ``cmd/*`` for ``timeout_s`` since the first frame after the last
+    command) and when a command comes again; None otherwise.
+    """
+
+    def __init__(self, robot: str, timeout_s: float) -> None:
+        self.timeout_s = timeout_s
+        self.frame_keys = {topic(t).key(robot) for t in FRAME_TOPICS}
+        self.command_keys = {topic(t).key(robot) for t in COMMAND_TOPICS}
+        self._seen: dict[tuple[int, str], int] = {}  # (pid, key) -> messages at the last probe
+        self.frame_key: str | None = None  # the frame topic last seen flowing
+        self.last_frame_s: float | None = None
+        self.waiting_since_s: float | None = None  # first frame after the last command
+        self.last_command: tuple[float, str] | None = None  # when, on which key
+        self.stalled = False
+        self.stalls = 0
+
+    def update(self, stats: list[ServiceStats], now: float) -> str | None:
+        command_key = None
+        for s in stats:
+            for t in s.topics:
+                if t.direction != Direction.OUT or (
+                    t.key not in self.frame_keys and t.key not in self.command_keys
+                ):
+                    continue
+                grown = t.messages - self._seen.get((s.pid, t.key), 0)
+                self._seen[(s.pid, t.key)] = t.messages
+                if grown <= 0:
+                    continue
+                if t.key in self.command_keys:
+                    command_key = t.key
+                else:
+                    self.frame_key, self.last_frame_s = t.key, now
+        if command_key is not None:
+            self.last_command = (now, command_key)
+            self.waiting_since_s = None
+            if self.stalled:
+                self.stalled = False
+                return f"commands flow again on {command_key}"
+            return None
+        if self.last_frame_s == now and self.waiting_since_s is None:
+            self.waiting_since_s = now
+        if (
+            self.stalled
+            or self.timeout_s <= 0
+            or self.waiting_since_s is None
+            or self.last_frame_s is None
+            or now - self.last_frame_s > self.timeout_s  # frames stopped too (episode over)
+            or now - self.waiting_since_s < self.timeout_s
+        ):
+            return None
+        self.stalled = True
+        self.stalls += 1
+        if self.last_command is None:
+            last = "none yet"
+        else:
+            last = f"last on {self.last_command[1]} {now - self.last_command[0]:.0f} s ago"
+        return (
+            f"stall: frames flow on {self.frame_key}, no cmd/* for "
+            f"{now - self.waiting_since_s:.0f} s ({last}); see the services' handler errors "
+            "and drops in `lrognav stats`"
+        )
+
+
 class _Child:
     def __init__(self, spec: ChildSpec, color: str) -> None:
         self.spec = spec
@@ -132,6 +210,7 @@ class Launcher:
         out: TextIO | None = None,
         hang_timeout_s: float | None = None,
         tls_dir: Path | None = None,
+        stall_timeout_s: float | None = None,
     ) -> None:
         self.listen = listen
         self.robot = robot
@@ -169,6 +248,13 @@ class Launcher:
         if hang_timeout_s < 0:
             raise ValueError(f"hang timeout must be >= 0 s, got {hang_timeout_s}")
         self.hang_timeout_s = hang_timeout_s
+        if stall_timeout_s is None:
+            stall_timeout_s = float(
+                os.environ.get("LROGNAV_UP_STALL_TIMEOUT_S", DEFAULT_STALL_TIMEOUT_S)
+            )
+        if stall_timeout_s < 0:
+            raise ValueError(f"stall timeout must be >= 0 s, got {stall_timeout_s}")
+        self.flow = FlowWatch(robot, stall_timeout_s)
         self._state_dir: str | None = None  # with restart: what a restarted child resumes from
 
     def _bus_for(self, identity: str) -> BusConfig:
@@ -252,7 +338,7 @@ class Launcher:
                 self._note(f"router listening on {', '.join(self.listen)} (robot {self.robot})")
             for child in self.children:
                 self._start(child)
-            if self.hang_timeout_s > 0:
+            if self.hang_timeout_s > 0 or self.flow.timeout_s > 0:
                 probe = threading.Thread(target=self._probe_stats, name="up-probe", daemon=True)
                 probe.start()
             if on_ready:
@@ -281,7 +367,8 @@ class Launcher:
                     signal.signal(s, h)
 
     def _probe_stats(self) -> None:
-        """Ask every service for its stats each PROBE_PERIOD_S; note which pids answered."""
+        """Ask every service for its stats each PROBE_PERIOD_S; note which pids answered, and
+        whether frames flow with no command."""
         timeout_s = min(PROBE_PERIOD_S, max(0.2, self.hang_timeout_s / 2))
         try:
             bus = Bus(self._probe_bus)
@@ -297,6 +384,7 @@ class Launcher:
                 except Exception:
                     replies = []
                 answered = set()
+                answers = []
                 for _key, payload, encoding, ok in replies:
                     if not ok:
                         continue
@@ -304,8 +392,13 @@ class Launcher:
                         stats = codec.decode(payload, ServiceStats, encoding)
                     except codec.DecodeError:
                         continue
+                    assert isinstance(stats, ServiceStats)
                     answered.add(stats.pid)
+                    answers.append(stats)
                 now = time.monotonic()
+                stall = self.flow.update(answers, now)
+                if stall is not None:
+                    self._note(stall)
                 with self._lock:
                     for child in self.children:
                         if child.proc is not None and child.proc.pid in answered:
