@@ -337,11 +337,25 @@ class RandomGoalSettings:
 
 
 FUSIONS: tuple[str, ...] = ("weighted", "uncertainty")
+# Where the learned goal's argmax may fall (lrognav.planning.potential_policy, step 5).
+GOAL_SUPPORTS: tuple[str, ...] = ("unexplored", "frontier")
+
+# The named goal policies of poni/lrognav: values of the commitment knobs (potential_policy,
+# step 6) that a knob set explicitly overrides. ``committed``: ours, today's default;
+# ``paper``: PONI's evaluation (a new argmax every step, no goal dropped or blacklisted).
+POLICIES: dict[str, dict[str, Any]] = {
+    "committed": {"switch_margin": 1.0, "give_up_steps": 60, "blacklist_unexplored": True},
+    "paper": {"switch_margin": 0.0, "give_up_steps": 0, "blacklist_unexplored": False},
+}
+DEFAULT_POLICY = "committed"
 
 
 @dataclass(frozen=True)
 class PoniSettings:
-    """``poni``: the exported object + area network, fused 0.5 / 0.5 (PONI's Gibson eval)."""
+    """``poni``: the exported object + area network, fused 0.5 / 0.5 (PONI's Gibson eval).
+
+    ``policy`` names a preset of the commitment knobs (:data:`POLICIES`); a knob left None takes
+    the preset's value, one set explicitly keeps its own (:meth:`commitment_values`)."""
 
     model_path: str = dataclasses.field(
         default="",
@@ -356,31 +370,67 @@ class PoniSettings:
     decide_every_steps: int = dataclasses.field(
         default=1, metadata={"help": "poni/lrognav: run the model every N steps (PONI: 1)"}
     )
-    switch_margin: float = dataclasses.field(
-        default=1.0,
+    policy: str = dataclasses.field(
+        default=DEFAULT_POLICY,
         metadata={
-            "help": "poni/lrognav: a new goal replaces the current one only when its potential "
-            "beats the current goal's by this fraction (0: PONI's plain argmax each step)"
+            "help": "poni/lrognav: committed (ours: switch_margin 1, give_up_steps 60, "
+            "blacklist_unexplored true) or paper (PONI's eval: a new argmax every step, 0, 0, "
+            "false); switch_margin, give_up_steps or blacklist_unexplored set explicitly "
+            "override the preset"
         },
     )
-    give_up_steps: int = dataclasses.field(
-        default=60,
+    switch_margin: float | None = dataclasses.field(
+        default=None,
+        metadata={
+            "help": "poni/lrognav: a new goal replaces the current one only when its potential "
+            "beats the current goal's by this fraction (0: PONI's plain argmax each step; "
+            "none: the policy's)"
+        },
+    )
+    give_up_steps: int | None = dataclasses.field(
+        default=None,
         metadata={
             "help": "poni/lrognav: drop and blacklist a goal the agent gets no 0.25 m nearer "
-            "to in N steps (0: never)"
+            "to in N steps (0: never; none: the policy's)"
+        },
+    )
+    blacklist_unexplored: bool | None = dataclasses.field(
+        default=None,
+        metadata={
+            "help": "poni/lrognav: never choose again around a goal the agent came within 1 m "
+            "of without exploring it (none: the policy's)"
+        },
+    )
+    goal_support: str = dataclasses.field(
+        default="unexplored",
+        metadata={
+            "help": "poni/lrognav: cells the argmax may pick: unexplored (every unexplored "
+            "cell) or frontier (unexplored cells within the labels' 7 x 7 frontier blocks)"
         },
     )
     seed: int = 0
     replan_every_steps: int = 10  # of the frontier fallback
 
     def __post_init__(self) -> None:
-        if self.switch_margin < 0:
+        if self.policy not in POLICIES:
+            raise ValueError(f"policy must be one of {tuple(POLICIES)}, got {self.policy!r}")
+        if self.switch_margin is not None and self.switch_margin < 0:
             raise ValueError(f"switch_margin must be >= 0, got {self.switch_margin}")
-        if self.give_up_steps < 0:
+        if self.give_up_steps is not None and self.give_up_steps < 0:
             raise ValueError(f"give_up_steps must be >= 0, got {self.give_up_steps}")
+        if self.goal_support not in GOAL_SUPPORTS:
+            raise ValueError(
+                f"goal_support must be one of {GOAL_SUPPORTS}, got {self.goal_support!r}"
+            )
         _check_onnx_runtime(self.device, self.threads)
         if self.decide_every_steps < 1:
             raise ValueError(f"decide_every_steps must be >= 1, got {self.decide_every_steps}")
+
+    def commitment_values(self) -> dict[str, Any]:
+        """``switch_margin``, ``give_up_steps`` and ``blacklist_unexplored``: each knob set
+        explicitly, else the value of :attr:`policy`."""
+        preset = POLICIES[self.policy]
+        return {k: preset[k] if getattr(self, k) is None else getattr(self, k) for k in preset}
 
 
 @dataclass(frozen=True)

@@ -342,3 +342,102 @@ def test_goals_taking_turns_still_run_out(tmp_path):
     # A was the goal on steps 0, 2, 4 (never nearer): it runs out although each turn was short
     assert (20, 200) in stage.blacklist
     assert (20, 200) not in cells[6:]
+
+
+# ---- named policies (committed, paper) and the goal support --------------------------------
+def test_policy_presets_and_explicit_knobs_override_them():
+    committed = stages.PoniSettings()
+    assert committed.policy == "committed"
+    assert committed.commitment_values() == {
+        "switch_margin": 1.0,
+        "give_up_steps": 60,
+        "blacklist_unexplored": True,
+    }
+    paper = stages.LrognavSettings(policy="paper")
+    assert paper.commitment_values() == {
+        "switch_margin": 0.0,
+        "give_up_steps": 0,
+        "blacklist_unexplored": False,
+    }
+    mixed = stages.PoniSettings(policy="paper", give_up_steps=30)
+    assert mixed.commitment_values()["give_up_steps"] == 30
+    assert mixed.commitment_values()["switch_margin"] == 0.0
+    with pytest.raises(ValueError, match="policy must be one of"):
+        stages.build("goal", "poni", {"policy": "greedy"})
+    with pytest.raises(ValueError, match="goal_support"):
+        stages.build("goal", "lrognav", {"goal_support": "everywhere"})
+
+
+def test_the_paper_policy_takes_a_new_argmax_every_step(tmp_path):
+    path = _two_peaks(tmp_path)
+    moved = dict(row=120.5, col=110.5)  # see test_the_goal_stays_unless_...: 6 % better elsewhere
+    paper = _build("poni", path, policy="paper")
+    assert paper.select(_snapshot(_channels()), TARGET, None).goal_col == 200
+    switched = paper.select(_snapshot(_channels(), seq=1, **moved), TARGET, None)
+    assert (switched.goal_row, switched.goal_col) == (20, 190)
+    # an explicit knob beats the preset: the paper policy with the committed margin keeps it
+    held = _build("poni", path, policy="paper", switch_margin=1.0)
+    held.select(_snapshot(_channels()), TARGET, None)
+    kept = held.select(_snapshot(_channels(), seq=1, **moved), TARGET, None)
+    assert (kept.goal_row, kept.goal_col) == (20, 200)
+
+
+def test_the_paper_policy_blacklists_nothing(tmp_path):
+    path = _two_peaks(tmp_path)
+    for settings, blacklist in (
+        ({"policy": "paper"}, ()),
+        ({"policy": "paper", "blacklist_unexplored": True}, ((20, 200),)),
+        ({"policy": "paper", "give_up_steps": 0}, ()),
+    ):
+        stage = _build("poni", path, **settings)
+        assert stage.select(_snapshot(_channels()), TARGET, None).goal_col == 200
+        # inside the 1 m box of the unexplored goal (committed: blacklisted, see above)
+        stage.select(_snapshot(_channels(), seq=1, row=35.5, col=200.5), TARGET, None)
+        assert stage.blacklist == blacklist, settings
+    # never given up either: 70 steps without progress keep the same goal
+    stage = _build("poni", path, policy="paper")
+    goals = {stage.select(_snapshot(_channels(), seq=i), TARGET, None).goal_col for i in range(70)}
+    assert goals == {200} and stage.blacklist == ()
+
+
+def _near_frontier(cell: tuple[int, int], channels: np.ndarray, cells: int = 3) -> bool:
+    """Whether ``cell`` lies within ``cells`` (Chebyshev) of a free explored cell with an
+    unexplored 4-neighbour (computed here cell by cell, not by the policy's code)."""
+    explored = channels[ONLINE_EXPLORED] >= 0.5
+    free = explored & (channels[ONLINE_OBSTACLE] < 0.5)
+    r, c = cell
+    for i in range(max(r - cells, 0), min(r + cells + 1, N)):
+        for j in range(max(c - cells, 0), min(c + cells + 1, N)):
+            if not free[i, j]:
+                continue
+            for di, dj in ((1, 0), (-1, 0), (0, 1), (0, -1)):
+                a, b = i + di, j + dj
+                if 0 <= a < N and 0 <= b < N and not explored[a, b]:
+                    return True
+    return False
+
+
+def test_frontier_support_never_picks_a_cell_away_from_a_frontier(tmp_path):
+    # lrognav with a zero O2R everywhere: every unexplored cell gets (0 + 1) / 2 / 3 = 0.167.
+    obj = blank("object")
+    obj[T, 2, 20] = 0.6  # far from the explored box: fused 0.367, the plain argmax
+    obj[T, 14, 12] = 0.3  # rows 140..149, just below the box's frontier row 139: fused 0.267
+    values = {"object": obj, "o2r": blank("o2r")}
+    path = write_model(tmp_path / "f.onnx", "lrognav", values)
+    channels = _channels()
+    plain = _build("lrognav", path).select(_snapshot(channels), TARGET, None)
+    assert (plain.goal_row, plain.goal_col) == (20, 200)
+    assert not _near_frontier((plain.goal_row, plain.goal_col), channels)
+    stage = _build("lrognav", path, goal_support="frontier")
+    decision = stage.select(_snapshot(channels), TARGET, None)
+    assert decision.source == m.GoalSource.PREDICTOR
+    # row 140 is the last of the agent's 1 m box (rows 100..140): the first cell left is below
+    assert (decision.goal_row, decision.goal_col) == (141, 120)
+    # every cell left above 0 for the argmax lies on the frontier support, unexplored
+    rows, cols = np.nonzero(decision.value_map > 0)
+    assert len(rows) > 0
+    assert not (channels[ONLINE_EXPLORED][rows, cols] >= 0.5).any()
+    for cell in list(zip(rows.tolist(), cols.tolist(), strict=True))[::7]:
+        assert _near_frontier(cell, channels), cell
+    # the background's 0.167 is gone wherever no frontier is near
+    assert decision.value_map[:90].max() == 0.0

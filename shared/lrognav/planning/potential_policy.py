@@ -23,16 +23,21 @@ Per decision (lrog_spec 5.2, PONI's policy, run every ``decide_every_steps`` ste
 5. Back on the map grid (:func:`~lrognav.inference.inputs.potential_to_map`, 0 beyond the crop),
    zero explored cells (explored channel >= 0.5) and the ``(2 * 20 + 1)^2`` cell square (1 m)
    around the agent; the argmax is the goal cell. Nothing left above 0: the frontier goal of
-   that step (:meth:`FrontierPolicy.explore`).
-6. Commitment (ours; PONI has none). The crop follows the agent, so two far-apart cells can
-   swap places as the argmax from one step to the next; the agent then turns back and forth
-   between them until the step limit (most of our failed episodes before this rule). So the
-   current goal stays while its fused potential is still above 0 and the new argmax does not
-   beat it by ``switch_margin`` (a fraction of its value; 0 is PONI's plain argmax). A goal the
-   agent gets no ``progress_m`` nearer to in ``give_up_steps`` steps as the goal (counted over
-   every time it is chosen, so goals taking turns run out too), or one it came within the
-   1 m box of without exploring it (seen through a doorway, behind furniture), is dropped and
-   its ``blacklist_radius_m`` surroundings are never chosen again this episode (FBE's rule for
+   that step (:meth:`FrontierPolicy.explore`). ``goal_support="frontier"`` also zeroes every
+   cell farther than 3 cells (the labels' 7 x 7 frontier blocks, lrog_spec 3.5) from a frontier
+   of FBE's (:func:`~lrognav.planning.frontiers.frontier_mask`, clusters under
+   ``min_cluster_cells`` ignored): the network was trained to say something only there, and
+   elsewhere a zero O2R still adds its offset, so background could outrank a poor frontier.
+6. Commitment (ours; PONI has none, and ``policy="paper"`` turns all of it off). The crop
+   follows the agent, so two far-apart cells can swap places as the argmax from one step to
+   the next; the agent then turns back and forth between them until the step limit (most of
+   our failed episodes before this rule). So the current goal stays while its fused potential
+   is still above 0 and the new argmax does not beat it by ``switch_margin`` (a fraction of its
+   value; 0 is PONI's plain argmax). A goal the agent gets no ``progress_m`` nearer to in
+   ``give_up_steps`` steps as the goal (counted over every time it is chosen, so goals taking
+   turns run out too), or one it came within the 1 m box of without exploring it (seen through
+   a doorway, behind furniture; only with ``blacklist_unexplored``), is dropped and its
+   ``blacklist_radius_m`` surroundings are never chosen again this episode (FBE's rule for
    frontiers it cannot clear).
 
 Fallback. A model file that is missing or does not load, or a run that raises, is logged once
@@ -48,11 +53,12 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 from lrognav import messages as m
 from lrognav import models_dir
-from lrognav.categories import ONLINE_EXPLORED, goal_index
+from lrognav.categories import ONLINE_EXPLORED, ONLINE_OBSTACLE, goal_index
 from lrognav.inference.inputs import HEAD_CHANNELS, inputs_from_online_map, potential_to_map
 from lrognav.inference.onnx_model import (
     HEADS_OF_METHOD,
@@ -62,14 +68,25 @@ from lrognav.inference.onnx_model import (
 )
 from lrognav.inference.rooms import belief_pairs
 from lrognav.mapping.snapshot import MapSnapshot
+from lrognav.planning.frontiers import frontier_clusters, frontier_mask
 from lrognav.planning.goal_backends import MapPolicyStage
 from lrognav.planning.policies import FrontierPolicy, FrontierPolicyConfig
-from lrognav.stages import DecisionOutcome, GoalDecision, LrognavSettings, PoniSettings
+from lrognav.stages import (
+    DEFAULT_POLICY,
+    GOAL_SUPPORTS,
+    POLICIES,
+    DecisionOutcome,
+    GoalDecision,
+    LrognavSettings,
+    PoniSettings,
+)
 
 log = logging.getLogger(__name__)
 
 DEFAULT_MODEL_FILES: dict[str, str] = {"poni": "poni.onnx", "lrognav": "lrognav-tiny.onnx"}
 MASK_SIZE_M = 1.0  # PONI's mask_nearest_locations square half-side: (2 * 20 + 1)^2 at 5 cm
+# goal_support="frontier": cells within this of a frontier, the labels' 7 x 7 max-pool.
+FRONTIER_SUPPORT_CELLS = 3
 POTENTIAL_NAMES: dict[str, tuple[str, ...]] = {
     "poni": ("fused", "object", "area"),
     "lrognav": ("fused", "object", "area", "o2r"),
@@ -121,11 +138,13 @@ class Fusion:
 
 @dataclass(frozen=True)
 class Commitment:
-    """When the learned goal may change (module doc, step 6); distances in metres. The two
-    settings are :class:`~lrognav.stages.PoniSettings` fields, checked (and defaulted) there."""
+    """When the learned goal may change (module doc, step 6); distances in metres. The first
+    three are :class:`~lrognav.stages.PoniSettings` fields, checked there; the defaults are the
+    ``committed`` policy's."""
 
-    switch_margin: float = PoniSettings.switch_margin
-    give_up_steps: int = PoniSettings.give_up_steps
+    switch_margin: float = POLICIES[DEFAULT_POLICY]["switch_margin"]
+    give_up_steps: int = POLICIES[DEFAULT_POLICY]["give_up_steps"]
+    blacklist_unexplored: bool = POLICIES[DEFAULT_POLICY]["blacklist_unexplored"]
     progress_m: float = 0.25
     blacklist_radius_m: float = 0.5
 
@@ -163,10 +182,14 @@ class PotentialPolicyStage:
         frontier: FrontierPolicyConfig | None = None,
         seed: int = 0,
         fallback_reason: str | None = None,
+        goal_support: str = GOAL_SUPPORTS[0],
     ) -> None:
         if method not in POTENTIAL_NAMES:
             raise ValueError(f"method must be one of {tuple(POTENTIAL_NAMES)}, got {method!r}")
+        if goal_support not in GOAL_SUPPORTS:
+            raise ValueError(f"goal_support must be one of {GOAL_SUPPORTS}, got {goal_support!r}")
         self.method = method
+        self.goal_support = goal_support
         self.fusion = fusion
         self.decide_every_steps = decide_every_steps
         self.commitment = commitment or Commitment()
@@ -178,6 +201,8 @@ class PotentialPolicyStage:
         # What the potentials stack is made of, kept until someone reads it (mapping the heads
         # back to the grid costs more than the argmax needs; the in-process agent never asks).
         self._pending: tuple | None = None
+        # The last model run of the episode and its goal, for pictures (last_potentials).
+        self._last: tuple | None = None
         self._o2r_score: np.ndarray | None = None
         self._decision: GoalDecision | None = None
         self._decided_step = 0
@@ -202,6 +227,17 @@ class PotentialPolicyStage:
     @potentials.setter
     def potentials(self, value: np.ndarray | None) -> None:
         self._potentials, self._pending = value, None
+
+    @property
+    def last_potentials(self) -> tuple[tuple[str, ...], np.ndarray, tuple[int, int] | None] | None:
+        """``(names, stack, goal_cell)`` of the last step this episode that the model ran (the
+        :attr:`potentials` stack of that step, and the goal chosen from it; None when nothing was
+        above 0), kept when later steps go to the target or fall back; None before it ran."""
+        if self._last is None:
+            return None
+        goal_map, planes, window, shape, goal = self._last
+        stack = np.stack([goal_map, *(potential_to_map(p, window, shape) for p in planes)])
+        return self.potential_names, stack, goal
 
     @property
     def potential_names(self) -> tuple[str, ...]:
@@ -243,6 +279,7 @@ class PotentialPolicyStage:
         self._goal = None
         self._goals = []
         self._blacklist = []
+        self._last = None
         self.potentials = None
 
     @property
@@ -314,7 +351,8 @@ class PotentialPolicyStage:
         stalled = 0 < cfg.give_up_steps <= goal.stale_steps
         # inside the agent's masked box: worth 0 now, and seen unless something hides it
         near = max(abs(goal.row - agent_row), abs(goal.col - agent_col)) <= box_cells
-        if stalled or (near and not explored[goal.row, goal.col]):
+        unexplored = near and not explored[goal.row, goal.col] and cfg.blacklist_unexplored
+        if stalled or unexplored:
             self._blacklist.append((goal.row, goal.col))
         if stalled or near or not goal_map[goal.row, goal.col] > 0:
             self._goal = None
@@ -338,6 +376,20 @@ class PotentialPolicyStage:
             goal_map[
                 max(row - r, 0) : min(row + r + 1, h), max(col - r, 0) : min(col + r + 1, w)
             ] = 0
+
+    def _frontier_support(self, channels: np.ndarray) -> np.ndarray:
+        """``(H, W) bool``: cells within :data:`FRONTIER_SUPPORT_CELLS` of a frontier cell
+        (module doc, step 5); explored ones are zeroed anyway."""
+        cfg = self.frontier.config
+        frontier = frontier_mask(
+            channels[ONLINE_OBSTACLE],
+            channels[ONLINE_EXPLORED],
+            dilate_free_cells=cfg.dilate_free_cells,
+        )
+        frontier = frontier_clusters(frontier).mask(cfg.min_cluster_cells)
+        size = 2 * FRONTIER_SUPPORT_CELLS + 1
+        kernel = np.ones((size, size), np.uint8)
+        return cv2.dilate(frontier.astype(np.uint8), kernel).astype(bool)
 
     def _predict(
         self, snapshot: MapSnapshot, room_belief: m.RoomBelief | None
@@ -379,6 +431,8 @@ class PotentialPolicyStage:
         ac = min(max(int(col), 0), shape[1] - 1)
         r = round(MASK_SIZE_M / snapshot.resolution_m)
         goal_map[max(ar - r, 0) : ar + r + 1, max(ac - r, 0) : ac + r + 1] = 0.0
+        if self.goal_support == "frontier":
+            goal_map[~self._frontier_support(channels)] = 0.0
         self._drop_stale_goal(goal_map, explored, ar, ac, snapshot.resolution_m, r)
         self._mask_blacklist(goal_map, snapshot.resolution_m)
         goal_map.flags.writeable = False
@@ -387,6 +441,7 @@ class PotentialPolicyStage:
         best = int(np.argmax(goal_map))
         if not goal_map.flat[best] > 0:
             self._goal = None
+            self._last = (*self._pending, None)
             return None
         grow, gcol = divmod(best, shape[1])
         kept = self._goal
@@ -396,6 +451,7 @@ class PotentialPolicyStage:
             grow, gcol = kept.row, kept.col
         elif kept is None or (kept.row, kept.col) != (grow, gcol):
             self._goal = self._adopt(grow, gcol, math.hypot(grow - row, gcol - col), snapshot)
+        self._last = (*self._pending, (grow, gcol))
         mask = np.zeros(shape, bool)
         mask[grow, gcol] = True
         mask.flags.writeable = False
@@ -429,14 +485,13 @@ def _build(method: str, settings: PoniSettings, fusion: Fusion) -> PotentialPoli
         model,
         fusion,
         decide_every_steps=settings.decide_every_steps,
-        commitment=Commitment(
-            switch_margin=settings.switch_margin, give_up_steps=settings.give_up_steps
-        ),
+        commitment=Commitment(**settings.commitment_values()),
         frontier=FrontierPolicyConfig(
             replan_every_steps=settings.replan_every_steps, seed=settings.seed
         ),
         seed=settings.seed,
         fallback_reason=reason,
+        goal_support=settings.goal_support,
     )
 
 
