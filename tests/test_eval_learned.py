@@ -30,3 +30,30 @@ def test_eval_policy_settings_reach_the_backend_or_fail_clearly(tmp_path):
     assert cfg.goal_settings() == {"model_path": "m.onnx", "fusion": "uncertainty"}
     with pytest.raises(ValueError, match="has no setting fusion"):
         ev.EvalConfig(method="fbe", policy_settings=(("fusion", "uncertainty"),))
+
+
+def test_the_paper_policy_is_a_setting_of_the_learned_backends():
+    cfg = ev.EvalConfig(method="lrognav", policy_settings=(("policy", "paper"),))
+    assert cfg.goal_settings()["policy"] == "paper"
+    cfg = ev.EvalConfig(method="poni", policy_settings=(("goal_support", "frontier"),))
+    assert cfg.goal_settings()["goal_support"] == "frontier"
+
+
+def test_a_learned_methods_failure_picture_shows_its_potentials(tmp_path):
+    """The failure picture of an lrognav episode gains a row: the agent's map and one panel
+    per potential (fused, object, area, O2R); FBE's has the trajectory alone."""
+    import cv2
+
+    path = tmp_path / "lrognav.onnx"
+    write_model(path, "lrognav")
+    heights = {}
+    for method in ("fbe", "lrognav"):
+        out = tmp_path / method
+        cfg = ev.EvalConfig(method=method, max_steps=6, model_path=str(path))
+        (row,) = ev.run_job(ev.procedural_jobs(1, 0, 1)[0], cfg, str(out))
+        assert not row.success
+        (picture,) = (out / "failures").glob("*.png")
+        heights[method] = cv2.imread(str(picture)).shape
+    fbe, learned = heights["fbe"], heights["lrognav"]
+    assert learned[0] > fbe[0] + 100  # the panel row under the same trajectory plot
+    assert learned[1] >= fbe[1]

@@ -272,8 +272,11 @@ class _EpisodeRunner:
         agent.reset(ep.goal_category)
         actions, path = [], [(obs.pose.x_m, obs.pose.y_m)]
         hits: list[int] = []
+        snapshot, cells = None, []  # the agent's own map and its path on it, for the picture
         while not obs.done:
-            action = agent.act(sim.frame(obs)).action
+            step = agent.act(sim.frame(obs))
+            action, snapshot = step.action, step.snapshot
+            cells.append((snapshot.agent_row_f, snapshot.agent_col_f))
             actions.append(int(action))
             obs = sim.step(action)
             path.append((obs.pose.x_m, obs.pose.y_m))
@@ -299,7 +302,9 @@ class _EpisodeRunner:
             fallback_reason=getattr(agent.policy, "fallback_reason", None),
         )
         if cfg.failure_pictures and not r.success:
-            _failure_picture(house, path, row, Path(out_dir), hits)
+            last = getattr(agent.policy, "last_potentials", None)
+            mapped = (snapshot, cells, last) if snapshot is not None and last is not None else None
+            _failure_picture(house, path, row, Path(out_dir), hits, mapped)
         return row
 
 
@@ -324,8 +329,10 @@ def failure_reason(row: EpisodeRow) -> str:
     return "step limit"
 
 
-def _failure_picture(house, path, row: EpisodeRow, out_dir: Path, hits=()) -> None:
-    from lrognav.viz import failure_picture
+def _failure_picture(house, path, row: EpisodeRow, out_dir: Path, hits=(), mapped=None) -> None:
+    """``mapped``: (the agent's last map snapshot, its path on that grid, a learned policy's
+    ``last_potentials``), drawn under the trajectory."""
+    from lrognav.viz import PotentialMaps, failure_picture
     from lrognav.world.draw import save_picture
 
     folder = out_dir / "failures"
@@ -335,7 +342,16 @@ def _failure_picture(house, path, row: EpisodeRow, out_dir: Path, hits=()) -> No
         f"DTS {row.dts_m:.2f} m, {row.steps} steps, start {row.start_distance_m:.1f} m"
     )
     safe = f"{row.house}_{row.episode_id}".replace("/", "_").replace(":", "_")
-    save_picture(failure_picture(house, path, row.target, title, hits), str(folder / f"{safe}.png"))
+    extra: dict = {}
+    if mapped is not None:
+        snapshot, cells, (names, stack, goal) = mapped
+        extra = {
+            "channels": snapshot.channels,
+            "path_cells": cells,
+            "potentials": PotentialMaps(tuple(names), stack, goal),
+        }
+    picture = failure_picture(house, path, row.target, title, hits, **extra)
+    save_picture(picture, str(folder / f"{safe}.png"))
 
 
 def load_rows(out_dir: Path) -> list[EpisodeRow]:

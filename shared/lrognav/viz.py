@@ -1,14 +1,16 @@
 """Pictures of episodes: the agent's map with its path and goal, video frames, trajectory plots.
 
-Consumes semantic maps (SemExp layout, float or uint8), camera frames, poses and houses;
-produces RGB uint8 images, an episode video (MP4 through imageio-ffmpeg, GIF otherwise) and the
-one trajectory plot on the house's top-down picture (the demo's trajectory picture, and eval's
-picture of a failed episode). No Zenoh here.
+Consumes semantic maps (SemExp layout, float or uint8), camera frames, poses and houses, and a
+learned goal policy's potentials (:class:`PotentialMaps`: ``goal/potentials``, Potentials/v1,
+or ``PotentialPolicyStage.last_potentials``); produces RGB uint8 images, an episode video (MP4
+through imageio-ffmpeg, GIF otherwise) and the one trajectory plot on the house's top-down
+picture (the demo's trajectory picture, and eval's picture of a failed episode). No Zenoh here.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -28,6 +30,65 @@ OBJECT_RGB = (150, 190, 150)
 TARGET_RGB = (220, 40, 40)
 PATH_RGB = (30, 90, 220)
 GOAL_RGB = (250, 160, 0)
+CAPTION_PX = 18  # the name bar above each potential panel
+
+
+@dataclass(frozen=True)
+class PotentialMaps:
+    """What a learned goal policy chose its goal from, on the agent's map grid: ``values``
+    ``(K, H, W)`` in [0, 1], one plane per name (``fused``, as masked for the argmax, then the
+    target's ``object``, ``area`` and, for lrognav, ``o2r``), and the goal cell chosen from
+    them (None: unknown)."""
+
+    names: tuple[str, ...]
+    values: np.ndarray
+    goal_cell: tuple[int, int] | None = None
+
+    def __post_init__(self) -> None:
+        values = np.asarray(self.values)
+        if values.ndim != 3 or values.shape[0] != len(self.names):
+            raise ValueError(
+                f"{len(self.names)} potential names for values of shape {values.shape}"
+            )
+
+
+def _to_unit(channels: np.ndarray) -> np.ndarray:
+    return channels.astype(np.float32) / (255.0 if channels.dtype == np.uint8 else 1.0)
+
+
+def view_window(
+    channels: np.ndarray,
+    path_cells: Sequence[tuple[float, float]] = (),
+    margin_cells: int = 20,
+) -> tuple[int, int, int] | None:
+    """``(row0, col0, side)``: the square of the map :func:`map_view` shows (what was seen and
+    walked, plus ``margin_cells``); None when nothing was."""
+    c = _to_unit(channels)
+    h, w = c.shape[1:]
+    seen = np.argwhere((c[ONLINE_EXPLORED] > 0.5) | (c[ONLINE_OBSTACLE] > 0.5))
+    if len(path_cells):
+        seen = (
+            np.vstack([seen, np.array(path_cells, int)]) if len(seen) else np.array(path_cells, int)
+        )
+    if not len(seen):
+        return None
+    r0, c0 = np.maximum(seen.min(axis=0) - margin_cells, 0)
+    r1, c1 = np.minimum(seen.max(axis=0) + margin_cells + 1, (h, w))
+    side = max(r1 - r0, c1 - c0)
+    rc, cc = (r0 + r1) // 2, (c0 + c1) // 2
+    return int(max(0, rc - side // 2)), int(max(0, cc - side // 2)), int(side)
+
+
+def _crop_north_up(img: np.ndarray, window: tuple[int, int, int] | None, size_px: int):
+    import cv2
+
+    if window is not None:
+        r0, c0, side = window
+        img = img[r0 : r0 + side, c0 : c0 + side]
+    img = img[::-1]  # rows grow north; pictures have north up
+    return cv2.resize(
+        np.ascontiguousarray(img), (size_px, size_px), interpolation=cv2.INTER_NEAREST
+    )
 
 
 def map_view(
@@ -42,7 +103,7 @@ def map_view(
     objects, the target's cells, the path so far and the long-term goal."""
     import cv2
 
-    c = channels.astype(np.float32) / (255.0 if channels.dtype == np.uint8 else 1.0)
+    c = _to_unit(channels)
     h, w = c.shape[1:]
     img = np.empty((h, w, 3), np.uint8)
     img[:] = UNKNOWN_RGB
@@ -62,20 +123,56 @@ def map_view(
         cv2.drawMarker(
             img, (int(goal_cell[1]), int(goal_cell[0])), GOAL_RGB, cv2.MARKER_CROSS, 12, 2
         )
-    seen = np.argwhere((c[ONLINE_EXPLORED] > 0.5) | (c[ONLINE_OBSTACLE] > 0.5))
-    if len(path_cells):
-        seen = (
-            np.vstack([seen, np.array(path_cells, int)]) if len(seen) else np.array(path_cells, int)
-        )
-    if len(seen):
-        r0, c0 = np.maximum(seen.min(axis=0) - margin_cells, 0)
-        r1, c1 = np.minimum(seen.max(axis=0) + margin_cells + 1, (h, w))
-        side = max(r1 - r0, c1 - c0)
-        rc, cc = (r0 + r1) // 2, (c0 + c1) // 2
-        r0, c0 = max(0, rc - side // 2), max(0, cc - side // 2)
-        img = img[r0 : r0 + side, c0 : c0 + side]
-    img = img[::-1]  # rows grow north; pictures have north up
-    return cv2.resize(img, (size_px, size_px), interpolation=cv2.INTER_NEAREST)
+    return _crop_north_up(img, view_window(channels, path_cells, margin_cells), size_px)
+
+
+def potential_panels(
+    channels: np.ndarray,
+    potentials: PotentialMaps,
+    path_cells: Sequence[tuple[float, float]] = (),
+    size_px: int = 240,
+    margin_cells: int = 20,
+) -> list[np.ndarray]:
+    """One picture per potential plane, each ``(size_px + CAPTION_PX, size_px, 3)``: the plane
+    in viridis over the same window as :func:`map_view` (so the panels line up with it), the
+    map's obstacles in grey, the goal as a cross, the name and the plane's maximum above."""
+    import cv2
+
+    c = _to_unit(channels)
+    values = np.asarray(potentials.values, np.float32)
+    if values.shape[1:] != c.shape[1:]:
+        raise ValueError(f"potentials {values.shape[1:]} are not on the map grid {c.shape[1:]}")
+    window = view_window(channels, path_cells, margin_cells)
+    obstacle = c[ONLINE_OBSTACLE] > 0.5
+    panels = []
+    for name, plane in zip(potentials.names, values, strict=True):
+        unit = np.clip(np.nan_to_num(plane), 0.0, 1.0)
+        img = cv2.applyColorMap((unit * 255).astype(np.uint8), cv2.COLORMAP_VIRIDIS)[..., ::-1]
+        img = np.ascontiguousarray(img)
+        img[obstacle] = OBSTACLE_RGB
+        if potentials.goal_cell is not None:
+            row, col = potentials.goal_cell
+            cv2.drawMarker(img, (int(col), int(row)), GOAL_RGB, cv2.MARKER_CROSS, 12, 2)
+        view = _crop_north_up(img, window, size_px)
+        bar = np.full((CAPTION_PX, size_px, 3), 255, np.uint8)
+        _caption(bar, f"{name} (max {float(unit.max()):.2f})")
+        panels.append(np.concatenate([bar, view], axis=0))
+    return panels
+
+
+def with_potentials(
+    view: np.ndarray,
+    channels: np.ndarray,
+    potentials: PotentialMaps | None,
+    path_cells: Sequence[tuple[float, float]] = (),
+) -> np.ndarray:
+    """``view`` (a :func:`map_view` picture) with the potential panels to its right, at its
+    size (``view`` unchanged when ``potentials`` is None); 1 + K panels side by side."""
+    if potentials is None:
+        return view
+    size_px = view.shape[0]
+    panels = potential_panels(channels, potentials, path_cells, size_px - CAPTION_PX)
+    return np.concatenate([view, *panels], axis=1)
 
 
 def compose_frame(rgb: np.ndarray, view: np.ndarray, caption: str) -> np.ndarray:
@@ -199,10 +296,41 @@ def failure_picture(
     target: str,
     title: str,
     collision_indices: Sequence[int] = (),
+    *,
+    channels: np.ndarray | None = None,
+    path_cells: Sequence[tuple[float, float]] = (),
+    potentials: PotentialMaps | None = None,
 ) -> np.ndarray:
     """A failed episode a reviewer can read at a glance: :func:`trajectory_picture` with
-    ``failure=True``."""
-    return trajectory_picture(house, path_xy, target, title, collision_indices, failure=True)
+    ``failure=True``; with the agent's final map ``channels`` (its path on that grid in
+    ``path_cells``) and a learned policy's last ``potentials``, a row under it: the agent's map
+    and goal, then one panel per potential (object, area, O2R, and the fused map the goal is
+    the argmax of)."""
+    picture = trajectory_picture(house, path_xy, target, title, collision_indices, failure=True)
+    if channels is None or potentials is None:
+        return picture
+    goal = potentials.goal_cell
+    n = 1 + len(potentials.names)
+    size_px = max(120, min(320, picture.shape[1] // n))
+    view = map_view(channels, target, path_cells, goal, size_px=size_px)
+    bar = np.full((CAPTION_PX, size_px, 3), 255, np.uint8)
+    _caption(bar, "agent's map and goal")
+    row = with_potentials(np.concatenate([bar, view], axis=0), channels, potentials, path_cells)
+    width = max(picture.shape[1], row.shape[1])
+    return np.concatenate([_pad_width(picture, width), _pad_width(row, width)], axis=0)
+
+
+def _caption(bar: np.ndarray, text: str) -> None:
+    import cv2
+
+    cv2.putText(bar, text, (4, 13), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (20, 20, 20), 1, cv2.LINE_AA)
+
+
+def _pad_width(img: np.ndarray, width: int) -> np.ndarray:
+    if img.shape[1] >= width:
+        return img
+    pad = np.full((img.shape[0], width - img.shape[1], 3), 255, np.uint8)
+    return np.concatenate([img, pad], axis=1)
 
 
 _PATH_COLOUR = "#1e5adc"

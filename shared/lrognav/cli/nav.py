@@ -99,6 +99,19 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", type=Path, default=None, help="output folder (default runs/<time>)")
     p.add_argument("--monitor", action="store_true", help="also run the bus monitor")
     p.add_argument("--no-video", action="store_true", help="skip episode.mp4")
+    p.add_argument(
+        "--policy-set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="a setting of the goal backend, as for eval (e.g. policy=paper); repeatable",
+    )
+    p.add_argument(
+        "--potentials",
+        action="store_true",
+        help="poni/lrognav: draw the predicted maps (fused, object, area, O2R) and the goal "
+        "beside the map in episode.mp4 and map.png (the predictor then publishes them)",
+    )
     p.add_argument("--data-dir", type=Path, default=None, help="research data (gibson houses)")
     p.add_argument(
         "--base",
@@ -182,6 +195,8 @@ def _demo_config(args: argparse.Namespace, width: int, height: int):
         perception_settings=perception_settings(args),
         rooms=args.rooms,
         rooms_model_path=args.rooms_model,
+        policy_settings=tuple(key_values(args.policy_set, "--policy-set")),
+        potentials=args.potentials,
         width=width,
         height=height,
         max_steps=args.max_steps,
@@ -260,7 +275,9 @@ def register_eval(sub: argparse._SubParsersAction) -> None:
         default=[],
         metavar="KEY=VALUE",
         help="another setting of the goal backend (JSON value or plain string), e.g. "
-        "fusion=uncertainty, threads=1, o2r_weight=0.5; repeatable",
+        "fusion=uncertainty, threads=1, o2r_weight=0.5; poni/lrognav: policy=paper (PONI's "
+        "eval: a new argmax every step, no commitment) or committed (the default); a "
+        "commitment knob given too (switch_margin=0.5) overrides the policy's; repeatable",
     )
     p.add_argument("--size", default="160x120", help="camera WxH (default 160x120)")
     p.add_argument("--max-steps", type=int, default=500)

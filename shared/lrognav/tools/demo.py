@@ -6,6 +6,12 @@ queryable, follows the episode on the bus (frames, map, long-term goal, status) 
 progress, and writes ``runs/<time>/episode.mp4`` (camera | map with path and goal) and
 ``trajectory.png`` (the house from above with the path), then stops every process.
 
+``potentials=True`` (``lrognav demo --potentials``) also follows ``goal/potentials`` and draws
+the learned policy's maps (fused, object, area, O2R, the goal marked) beside the map in the
+video and in ``map.png``. Off by default: the goal predictor then encodes and sends a
+480 x 480 float map per plane and decision (about 4.6 MB a step for lrognav), which it skips
+while nobody subscribes, and the demo would keep one per step for the video.
+
 ``base="virtual-kobuki"`` runs the free-running robot profile instead of the sim: a virtual
 Kobuki on a pty (the Kobuki bridge), the camera service rendering the house where the base's
 odometry says it is (and judging the episode), the mapper free-running and the planner driving
@@ -47,6 +53,9 @@ class DemoConfig:
     perception_settings: tuple[tuple[str, object], ...] = ()
     rooms: str = "gt"
     rooms_model_path: str = ""
+    # Fields of the goal backend's settings, e.g. (("policy", "paper"),).
+    policy_settings: tuple[tuple[str, object], ...] = ()
+    potentials: bool = False
     width: int = 160
     height: int = 120
     max_steps: int = 500
@@ -66,22 +75,28 @@ class DemoConfig:
 
         from lrognav import stages
 
-        entry = stages.backend(stages.StageKind.SEGMENTER, self.perception)
-        known = {f.name for f in fields(entry.settings)}
-        unknown = sorted({k for k, _ in self.perception_settings} - known)
-        if unknown:
-            raise ValueError(
-                f"segmenter backend {self.perception!r} has no setting {', '.join(unknown)}; "
-                f"known: {', '.join(sorted(known)) or 'none'}"
-            )
+        for kind, name, settings in (
+            (stages.StageKind.SEGMENTER, self.perception, self.perception_settings),
+            (stages.StageKind.GOAL, self.method, self.policy_settings),
+        ):
+            entry = stages.backend(kind, name)
+            known = {f.name for f in fields(entry.settings)}
+            unknown = sorted({k for k, _ in settings} - known)
+            if unknown:
+                raise ValueError(
+                    f"{kind.value} backend {name!r} has no setting {', '.join(unknown)}; "
+                    f"known: {', '.join(sorted(known)) or 'none'}"
+                )
 
 
 class _Follower:
     """Collects what the episode publishes (on Zenoh's threads) for progress and pictures."""
 
-    def __init__(self, bus: Bus, keep_frames: bool) -> None:
+    def __init__(self, bus: Bus, keep_frames: bool, potentials: bool = False) -> None:
         self.lock = threading.Lock()
         self.keep_frames = keep_frames
+        # seq -> (names, (K, H, W) uint8 planes, 0..255 for [0, 1]): a quarter of the floats
+        self.potentials: dict[int, tuple[tuple[str, ...], np.ndarray]] = {}
         self.frames: dict[int, np.ndarray] = {}
         self.poses: dict[int, m.Pose2D] = {}
         self.maps: dict[int, m.SemanticMap] = {}
@@ -96,6 +111,8 @@ class _Follower:
         bus.subscribe(topic("cmd/action"), lambda a, _r: self._put(self.actions, a.seq, a.action))
         bus.subscribe(topic("cmd/vel"), lambda v, _r: self._put(self.velocities, v.seq, v))
         bus.subscribe(topic("episode/status"), self._on_status)
+        if potentials:
+            bus.subscribe(topic("goal/potentials"), self._on_potentials)
 
     def _put(self, store: dict, key: int, value: object) -> None:
         with self.lock:
@@ -113,6 +130,13 @@ class _Follower:
                 self.maps[msg.seq] = msg
             else:  # the last one is enough for the final picture
                 self.maps = {msg.seq: msg}
+
+    def _on_potentials(self, msg: m.Potentials, _raw) -> None:
+        planes = (np.clip(np.nan_to_num(msg.values), 0.0, 1.0) * 255).astype(np.uint8)
+        with self.lock:
+            if not self.keep_frames:
+                self.potentials.clear()  # the last one is enough for the final picture
+            self.potentials[msg.seq] = (tuple(msg.names), planes)
 
     def _on_status(self, s: m.EpisodeStatus, _raw) -> None:
         with self.lock:
@@ -182,6 +206,7 @@ def run_demo(cfg: DemoConfig) -> int:
         **{f"LROGNAV_PERCEPTION_{k.upper()}": str(v) for k, v in cfg.perception_settings},
         "LROGNAV_ROOM_CLIP_BACKEND": cfg.rooms,
         "LROGNAV_ROOM_CLIP_MODEL_PATH": cfg.rooms_model_path,
+        **{f"LROGNAV_GOAL_PREDICTOR_{k.upper()}": str(v) for k, v in cfg.policy_settings},
         "LROGNAV_LOG_LEVEL": "WARNING",
     }
     if cfg.data_dir is not None:
@@ -231,7 +256,7 @@ def run_demo(cfg: DemoConfig) -> int:
         check_stack()
         with Bus(bus_cfg) as bus:
             _wait_alive(bus, cfg.robot, stack, 120, check_stack)
-            follower = _Follower(bus, keep_frames=cfg.video)
+            follower = _Follower(bus, keep_frames=cfg.video, potentials=cfg.potentials)
             request = m.SimReset(
                 house=cfg.house, episode_index=cfg.episode_index, target=cfg.target
             )
@@ -289,6 +314,23 @@ def run_demo(cfg: DemoConfig) -> int:
     return 0 if status is not None and status.success is not None else 1
 
 
+def _potentials_at(potentials: dict, seq: int, goal: m.LongTermGoal | None, shape: tuple):
+    """The learned policy's maps in force at frame ``seq`` (the last published at or before
+    it: a kept goal publishes none), as :class:`lrognav.viz.PotentialMaps`; None if none, or
+    if they are not on the map's ``shape`` grid."""
+    from lrognav import viz
+
+    earlier = [s for s in potentials if s <= seq]
+    if not earlier:
+        return None
+    names, planes = potentials[max(earlier)]
+    if len(names) < 2 or planes.shape[1:] != tuple(shape):  # 1: FBE's or a fallback's values
+        return None
+    return viz.PotentialMaps(
+        names, planes.astype(np.float32) / 255.0, (goal.row, goal.col) if goal else None
+    )
+
+
 def _check_house(cfg: DemoConfig) -> None:
     """A house the sim cannot load is an error now, not after the stack is up."""
     from lrognav.world.sources import HouseSpecError, load_house, parse_house_spec
@@ -310,6 +352,7 @@ def _write_pictures(cfg, reply, follower: _Follower, status, out_dir: Path) -> N
         frames = dict(follower.frames)
         poses = dict(follower.poses)
         goals = dict(follower.goals)
+        potentials = dict(follower.potentials)
         actions = dict(follower.actions)
         velocities = dict(follower.velocities)
     if maps:
@@ -332,6 +375,8 @@ def _write_pictures(cfg, reply, follower: _Follower, status, out_dir: Path) -> N
                     path_cells,
                     (goal.row, goal.col) if goal else None,
                 )
+                shown = _potentials_at(potentials, seq, goal, maps[seq].channels.shape[1:])
+                view = viz.with_potentials(view, maps[seq].channels, shown, path_cells)
                 act = actions.get(seq)
                 vel = velocities.get(seq)
                 doing = act.name if act is not None else ""
@@ -350,6 +395,8 @@ def _write_pictures(cfg, reply, follower: _Follower, status, out_dir: Path) -> N
             (goal.row, goal.col) if goal else None,
             size_px=480,
         )
+        shown = _potentials_at(potentials, max(maps), goal, last.channels.shape[1:])
+        final = viz.with_potentials(final, last.channels, shown, path_cells)
         from lrognav.world.draw import save_picture
 
         save_picture(final, str(out_dir / "map.png"))
