@@ -126,6 +126,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="network input side in cells (tiny, poni: 96; base: 384)",
     )
     cache.add_argument("--workers", type=int, default=2, metavar="K", help="processes (default 2)")
+    cache.add_argument(
+        "--o2r-labels",
+        choices=("score", "positive", "negative"),  # lrognav.models.config.O2R_LABELS
+        default="score",
+        help="O2R labels and llm tokens from the score positive - negative (default, what the "
+        "datasets store), the positive prompt alone or the negative one as -negative, remade "
+        "from the rooms (for `lrognav train --ablation o2r-pos` / `o2r-neg`)",
+    )
     cache.add_argument("--no-progress", action="store_true", help="no progress bar")
     cache.set_defaults(func=_cache)
 
@@ -255,7 +263,12 @@ def _cache(args: argparse.Namespace) -> int:
     try:
         spec = InputSpec(input_size_cells=args.input_size)
         out = build_cache(
-            args.datasets, args.out, spec, workers=args.workers, progress=not args.no_progress
+            args.datasets,
+            args.out,
+            spec,
+            workers=args.workers,
+            progress=not args.no_progress,
+            o2r_labels=args.o2r_labels,
         )
     except (CacheError, ValueError) as exc:
         raise CliError(str(exc)) from None
@@ -264,6 +277,7 @@ def _cache(args: argparse.Namespace) -> int:
     print(
         f"cache {out}: {meta['examples']} examples at {spec.input_size_cells}^2 "
         f"({spec.cell_m:.3f} m cells) from {len(meta['sources'])} dataset(s), {size / 1e6:.0f} MB"
+        f", {meta.get('o2r_labels', 'score')} O2R labels"
     )
     return 0
 

@@ -30,7 +30,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     train.add_argument(
         "--config", required=True, help="model config: tiny, base, poni or lrog-unet"
     )
-    train.add_argument("--ablation", default=None, metavar="NAME", help="ablation of the config")
+    train.add_argument(
+        "--ablation",
+        default=None,
+        metavar="NAME",
+        help="a paper ablation of the config (lrognav.models.config.ABLATIONS): decoders-o, "
+        "decoders-oa, decoders-oar; O2R prompts o2r-pos, o2r-neg (caches from `lrognav dataset "
+        "cache --o2r-labels positive|negative`), o2r-posneg (pos - neg, the default); "
+        "o2r-clamped (pos - neg clamped >= 0; once named o2r-positive); tokens-*, pe-*",
+    )
     train.add_argument(
         "--data", type=Path, required=True, metavar="CACHE_DIR", help="training cache"
     )

@@ -11,7 +11,7 @@ every epoch sees other targets and other room-classifier mistakes.
 Folder layout (``N`` examples, side ``S``, ``M`` label cells in all):
 
 - ``meta.json``: spec, sources (folder, config hash, dataset hash, houses, sample count), O2R
-  scores, counts;
+  scores, which prompt's O2R labels (``o2r_labels``, absent: ``score``), counts;
 - ``maps.npy`` ``(N, 17*S*S/8) uint8``: the partial map, ``np.packbits`` of ``(17, S, S)``;
 - ``loss_mask.npy`` ``(N, S*S/8) uint8``; ``agent_room.npy`` ``(N,) int16``;
 - ``distance.npy`` ``(N, 15) float32``, ``direction.npy`` ``(N, 15, 2) float32``;
@@ -21,6 +21,7 @@ Folder layout (``N`` examples, side ``S``, ``M`` label cells in all):
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import multiprocessing as mp
 import os
@@ -58,6 +59,7 @@ class _Chunk:
     start: int
     stop: int
     spec: dict
+    o2r_table: list | None = None  # relabel O2R with this (15, 19) table (o2r_labels)
 
 
 _READERS: dict[str, DatasetReader] = {}
@@ -72,8 +74,13 @@ def _reduce_chunk(task: _Chunk) -> dict:
     from lrognav.inference.inputs import block_or, unpack_channels
 
     maps, masks, rooms, dists, dirs, counts, cells, values = [], [], [], [], [], [], [], []
+    table = None if task.o2r_table is None else np.asarray(task.o2r_table, np.float32)
     for position in range(task.start, task.stop):
         sample = reader[position]
+        if table is not None:
+            from lrognav.learning.o2r_labels import relabel_o2r
+
+            sample = dataclasses.replace(sample, o2r_q=relabel_o2r(sample, table))
         planes = unpack_channels(block_or(sample.object_code * sample.visible, s), N_MAP_CHANNELS)
         labels = labels_from_sample(sample, spec)
         mod = sample.modalities
@@ -111,12 +118,32 @@ def build_cache(
     workers: int = 2,
     o2r_score: np.ndarray | None = None,
     progress: bool = True,
+    o2r_labels: str = "score",
+    o2r_matrix=None,
 ) -> Path:
     """Reduce every sample of ``dataset_dirs`` into a cache at ``out`` (replaced if present).
 
     ``o2r_score``: the matrix the LLM-room tokens read; by default the one the datasets were
-    labelled with (they must agree)."""
+    labelled with (they must agree). ``o2r_labels`` other than ``score`` (the prompt
+    ablations, :mod:`lrognav.learning.o2r_labels`): the O2R labels and the tokens' matrix are
+    remade from that prompt of ``o2r_matrix`` (default: the authors' Gibson matrix), whose
+    score must be the one the datasets were labelled with."""
     out = Path(out)
+    table = None
+    if o2r_labels != "score":
+        from lrognav.learning.o2r_labels import label_table
+
+        if o2r_score is not None:
+            raise CacheError("o2r_labels other than 'score' choose the tokens' matrix too")
+        if o2r_matrix is None:
+            from lrognav.knowledge.o2r import load_authors_gibson
+
+            o2r_matrix = load_authors_gibson()
+        try:
+            table = label_table(o2r_matrix, o2r_labels)
+        except ValueError as exc:
+            raise CacheError(str(exc)) from None
+        o2r_score = np.asarray(o2r_matrix.score, np.float32)
     if o2r_score is not None:
         o2r_score = np.asarray(o2r_score, np.float32)
     sources, tasks = [], []
@@ -152,8 +179,9 @@ def build_cache(
                 "houses": [h["spec"] for h in manifest.get("houses", [])],
             }
         )
+        listed = None if table is None else table.tolist()
         tasks.extend(
-            _Chunk(str(directory), a, min(a + _CHUNK, n), spec.to_dict())
+            _Chunk(str(directory), a, min(a + _CHUNK, n), spec.to_dict(), listed)
             for a in range(0, n, _CHUNK)
         )
     total = sum(s["samples"] for s in sources)
@@ -225,8 +253,10 @@ def build_cache(
         "examples": total,
         "label_cells": m,
         "sources": sources,
-        "o2r_score": o2r_score.tolist(),
+        "o2r_score": (o2r_score if table is None else table).tolist(),
     }
+    if table is not None:
+        meta["o2r_labels"] = o2r_labels
     # meta.json last: its presence says the folder is complete.
     (out / "meta.json").write_text(json.dumps(meta, indent=1))
     return out
@@ -257,6 +287,7 @@ class TrainingCache:
         self.meta = meta
         self.spec = InputSpec.from_dict(meta["spec"])
         self.o2r_score = np.asarray(meta["o2r_score"], np.float32)
+        self.o2r_labels = str(meta.get("o2r_labels", "score"))
         self.confusion = confusion or RoomConfusion(default_confusion())
         self.targets = tuple(int(t) for t in targets)
         if not self.targets:

@@ -23,6 +23,10 @@ EMBEDDING_TABLES = ("learned", "clip")
 # Which cells the Swin-Unet's L1 + SSIM terms average over (training only; lrognav.models.losses).
 LOSS_PIXELS = ("mapped", "frontier", "balanced")
 PHOTOMETRIC_LOSSES = ("l1", "l2")
+# Which prompt of the LLM O2R matrix the O2R labels (and the llm tokens) come from: the score
+# positive - negative (the release), the positive prompt alone, or the negative one as -negative
+# (lrognav.learning.o2r_labels; a cache built with `lrognav dataset cache --o2r-labels`).
+O2R_LABELS = ("score", "positive", "negative")
 CLIP_TEXT_DIM = 512  # ViT-B/32 text features
 # Bumped whenever a change to the network code changes what a config builds.
 MODEL_VERSION = "lrognav.models/1"
@@ -62,6 +66,9 @@ class ModelConfig:
     ``"l1"`` (the paper's equation) or ``"l2"`` (its text: "MSE-based"; :mod:`.losses`).
     ``loss_sigma_floor`` (training only, not hashed): the loss reads ``max(sigma, floor)``
     (0: the network's own bound only; :mod:`.losses`).
+    ``o2r_labels`` (training data, not hashed: the network is the same): which prompt's O2R
+    labels (:data:`O2R_LABELS`) the training cache must hold; ``negative`` labels are <= 0 and
+    need ``o2r_negative``.
     """
 
     name: str = "custom"
@@ -92,6 +99,7 @@ class ModelConfig:
     loss_pixels: str = "mapped"
     photometric_loss: str = "l1"
     loss_sigma_floor: float = 0.0
+    o2r_labels: str = "score"
 
     def __post_init__(self) -> None:
         setattr_ = object.__setattr__  # frozen: normalise in place once
@@ -117,6 +125,10 @@ class ModelConfig:
                 f"photometric_loss must be one of {PHOTOMETRIC_LOSSES}, "
                 f"got {self.photometric_loss!r}"
             )
+        if self.o2r_labels not in O2R_LABELS:
+            raise ValueError(f"o2r_labels must be one of {O2R_LABELS}, got {self.o2r_labels!r}")
+        if self.o2r_labels == "negative" and not self.o2r_negative:
+            raise ValueError("o2r_labels 'negative' are <= 0: they need o2r_negative (tanh)")
         if not 0.0 <= self.loss_sigma_floor < 1.0:
             raise ValueError(f"loss_sigma_floor must be in [0, 1), got {self.loss_sigma_floor}")
         if self.text_embedding_dim == 0:
@@ -220,14 +232,16 @@ class ModelConfig:
 
     def config_hash(self) -> str:
         """16 hex digits naming what this config builds (neither the name nor the training-only
-        loss settings ``loss_pixels``, ``photometric_loss`` and ``loss_sigma_floor`` are part of
-        it)."""
+        settings ``loss_pixels``, ``photometric_loss``, ``loss_sigma_floor`` and ``o2r_labels``
+        are part of it)."""
         body = {k: v for k, v in self.to_dict().items() if k not in _NOT_HASHED}
         text = json.dumps({"version": MODEL_VERSION, "config": body}, sort_keys=True)
         return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
-_NOT_HASHED = frozenset({"name", "loss_pixels", "photometric_loss", "loss_sigma_floor"})
+_NOT_HASHED = frozenset(
+    {"name", "loss_pixels", "photometric_loss", "loss_sigma_floor", "o2r_labels"}
+)
 
 CONFIGS: dict[str, ModelConfig] = {
     # One CPU core, about an hour of training: 24 m at 0.25 m cells, 24x24 tokens of 48, three
@@ -292,9 +306,16 @@ ABLATIONS: dict[str, dict] = {
     "decoders-o": {"decoders": ("object",)},
     "decoders-oa": {"decoders": ("object", "area")},
     "decoders-oar": {"decoders": DECODERS},
-    # O2R label sign: positive-only (clamped, sigmoid) vs the release's [-1, 1] (tanh).
+    # O2R prompts (paper ablation): the positive prompt's labels alone (sigmoid), the negative
+    # prompt's alone (as -negative, tanh), and positive - negative (the release's [-1, 1], tanh).
+    # The first two need a cache built with `lrognav dataset cache --o2r-labels positive|negative`.
+    "o2r-pos": {"o2r_labels": "positive", "o2r_negative": False},
+    "o2r-neg": {"o2r_labels": "negative", "o2r_negative": True},
+    "o2r-posneg": {"o2r_labels": "score", "o2r_negative": True},
+    # Not a prompt ablation: positive - negative clamped to >= 0, with a sigmoid.
+    "o2r-clamped": {"o2r_negative": False},
+    # The name o2r-clamped was trained under for the models README's 2026-12-18 row.
     "o2r-positive": {"o2r_negative": False},
-    "o2r-posneg": {"o2r_negative": True},
     # Modalities: which tokens of eq. X_t the attention sees.
     "tokens-none": {"tokens": ()},
     "tokens-rooms": {"tokens": ("rooms",)},
@@ -337,6 +358,7 @@ __all__ = [
     "ABLATIONS",
     "CONFIGS",
     "DECODERS",
+    "O2R_LABELS",
     "TOKENS",
     "ModelConfig",
     "model_config",

@@ -165,7 +165,8 @@ def _label(name: str, labels: dict, config: ModelConfig) -> torch.Tensor:
         raise KeyError(f"labels have no {name!r} entry (have {sorted(labels)})")
     y = labels[name]
     if name == "o2r" and not config.o2r_negative:
-        # Positive-only ablation: the network's sigmoid cannot reach negative O2R scores.
+        # A sigmoid O2R head cannot reach negative scores: the o2r-clamped ablation clamps the
+        # release's labels; the positive prompt's (o2r-pos, config.o2r_labels) are >= 0 already.
         y = y.clamp(min=0.0)
     return y
 

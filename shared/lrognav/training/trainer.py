@@ -237,6 +237,20 @@ def check_spec(config, spec: InputSpec, what: str) -> None:
         raise TrainError(f"{what} has top_k_rooms {spec.top_k_rooms}, the model wants {k}")
 
 
+def check_o2r_labels(config, cache, what: str) -> None:
+    """A model with an O2R head trains only on the prompt's labels its config names (the prompt
+    ablations ``o2r-pos`` / ``o2r-neg`` need a cache built for them)."""
+    if "o2r" not in getattr(config, "decoders", ()):
+        return
+    want = getattr(config, "o2r_labels", "score")
+    have = getattr(cache, "o2r_labels", "score")
+    if want != have:
+        raise TrainError(
+            f"{what} holds {have} O2R labels, {config.name} trains on {want}: build one with "
+            f"`lrognav dataset cache --o2r-labels {want}`"
+        )
+
+
 def dataset_meta(cache, path: Path) -> dict:
     """What a run records of a cache: its folder, size, spec and sources (config hashes, houses)."""
     meta = dict(cache.meta)  # o2r_score included: the llm_room tokens were built from it
@@ -372,6 +386,7 @@ class _Trainer:
         self.config = resolve_config(opts.config, opts.ablation, opts.overrides)
         self.cache = open_cache(opts.data, "training cache", opts.room_confusion)
         check_spec(self.config, self.cache.spec, f"training cache {opts.data}")
+        check_o2r_labels(self.config, self.cache, f"training cache {opts.data}")
         self.val_cache = (
             open_cache(opts.val_data, "validation cache", opts.room_confusion)
             if opts.val_data
@@ -379,6 +394,7 @@ class _Trainer:
         )
         if self.val_cache is not None:
             check_spec(self.config, self.val_cache.spec, f"validation cache {opts.val_data}")
+            check_o2r_labels(self.config, self.val_cache, f"validation cache {opts.val_data}")
 
         self.device = _device(opts, dist)
         if opts.threads:
