@@ -8,7 +8,12 @@ ground-truth labels, the learned backends their RGB); ``--frames`` timed frames 
 warm-up, median reported.
 
 For ``rednet`` (the shipped model unless ``--model rednet=FILE``) the backend, and its network
-alone in onnxruntime and in torch eager (the ``--rednet-config`` network, random weights).
+alone in onnxruntime and in torch eager (the ``--rednet-config`` network, random weights, when
+its input is the model's). Then the served size (``--served``, default 160x120, the camera's):
+the ``--rednet-config`` network with random weights at that size (each side rounded up to a
+multiple of 32, the five stride-2 stages: 160x128), exported here, timed as the backend on a
+served frame, alone in onnxruntime and alone in torch eager, rows ``rednet (served)``; the
+time per frame the segmenter would cost at that size, whatever the shipped model's size.
 For ``maskrcnn`` the whole backend (resize, onnxruntime, pasting, labels) is timed, and its
 network alone in onnxruntime and in torch eager (torchvision's modules, the same weights, the
 same network-size input), with the ratio eager / onnxruntime, all in one run with ``--threads``
@@ -19,6 +24,7 @@ depend on the weights, the pasting's on how many detections pass the threshold, 
 network's input follows the frame (``--min-size`` = the frame's height) unless ``--min-size N``.
 
     python benchmarks/perception.py --maskrcnn-random [--frames 3] [--threads 1]
+    python benchmarks/perception.py --served 160x120 --frames 20     # rednet at the camera's size
 """
 
 from __future__ import annotations
@@ -196,6 +202,65 @@ def rednet_rows(settings: dict, frames, args) -> list[str]:
     return rows
 
 
+def served_network_size(width: int, height: int) -> tuple[int, int]:
+    """The network input for a ``width`` x ``height`` frame: each side up to a multiple of 32."""
+    return -(-width // 32) * 32, -(-height // 32) * 32
+
+
+def served_rednet_rows(served: tuple[int, int], tmp: Path, args) -> list[str]:
+    """The ``--rednet-config`` network at the served size, exported here with random weights:
+    backend, onnxruntime and torch eager per frame (see the module doc)."""
+    try:
+        import torch
+
+        from lrognav.models.rednet import RedNetSegmenter, build_rednet, rednet_config
+        from lrognav.training.export import export_rednet
+    except ImportError as exc:
+        print(f"rednet (served): skipped, needs torch to export ({exc})")
+        return []
+    from lrognav import stages
+    from lrognav.world.simulator import Simulator, SimulatorConfig
+
+    width, height = served
+    net_w, net_h = served_network_size(width, height)
+    torch.set_num_threads(args.threads)
+    torch.manual_seed(args.seed)
+    net = build_rednet(
+        rednet_config(args.rednet_config, input_width=net_w, input_height=net_h)
+    ).eval()
+    path = tmp / f"rednet-served-{net_w}x{net_h}.onnx"
+    export_rednet(net, path, {"note": "random weights, benchmarks/perception.py"})
+    from lrognav.evaluation import job_episodes, procedural_jobs
+
+    house, episodes = job_episodes(procedural_jobs(1, args.seed, 1)[0])
+    with Simulator(SimulatorConfig(width=width, height=height, seed=args.seed)) as sim:
+        frame = sim.frame(sim.reset(house, episodes[0]))
+    seg = stages.build("segmenter", "rednet", {"model_path": str(path), "threads": args.threads})
+    backend_ms = _median_ms(lambda: seg.segment(frame), args.frames)
+    rng = np.random.default_rng(args.seed)
+    feed = {
+        "rgb": (255 * rng.random((1, 3, net_h, net_w))).astype(np.float32),
+        "depth_m": (5 * rng.random((1, 1, net_h, net_w))).astype(np.float32),
+    }
+    ort_ms = _median_ms(lambda: seg.session.run(None, feed), args.frames)
+    eager = RedNetSegmenter(net).eval()
+    tensors = [torch.from_numpy(feed[k]) for k in ("rgb", "depth_m")]
+
+    def run_eager() -> None:
+        with torch.inference_mode():
+            eager(*tensors)
+
+    eager_ms = _median_ms(run_eager, args.frames)
+    params = sum(p.numel() for p in net.parameters())
+    row = (
+        f"| rednet (served, {args.rednet_config}, {params / 1e6:.1f} M) | {width}x{height} | "
+        f"{net_w}x{net_h} | {backend_ms:.2f} | {ort_ms:.2f} | {eager_ms:.2f} | "
+        f"{eager_ms / ort_ms:.2f}x | - |"
+    )
+    print(row, flush=True)
+    return [row]
+
+
 def generic_rows(entry, settings: dict, frames, args) -> list[str]:
     from lrognav import stages
 
@@ -226,8 +291,21 @@ def main() -> None:
     parser.add_argument(
         "--rednet-config", default="small", help="RedNet config of the eager column (small)"
     )
+    parser.add_argument(
+        "--served",
+        default="160x120",
+        metavar="WxH",
+        help="the frame size the stack serves (the camera's; default 160x120); 'none' skips",
+    )
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
+    served = None
+    if args.served.lower() != "none":
+        try:
+            w, h = (int(v) for v in args.served.lower().split("x"))
+        except ValueError:
+            parser.error(f"--served wants WxH, got {args.served!r}")
+        served = (w, h)
     os.environ.setdefault("MUJOCO_GL", "egl")
     from lrognav import stages
 
@@ -261,6 +339,8 @@ def main() -> None:
             else:
                 settings = {fields[0]: given[entry.name]} if fields else {}
                 rows += generic_rows(entry, settings, frames, args)
+        if served is not None:
+            rows += served_rednet_rows(served, Path(tmp), args)
     print("\n" + "\n".join(rows))
 
 
