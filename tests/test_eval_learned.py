@@ -32,11 +32,23 @@ def test_eval_policy_settings_reach_the_backend_or_fail_clearly(tmp_path):
         ev.EvalConfig(method="fbe", policy_settings=(("fusion", "uncertainty"),))
 
 
-def test_the_paper_policy_is_a_setting_of_the_learned_backends():
+def test_the_paper_policy_is_a_setting_of_the_learned_backends(tmp_path, capsys):
+    from lrognav.cli import main
+
     cfg = ev.EvalConfig(method="lrognav", policy_settings=(("policy", "paper"),))
     assert cfg.goal_settings()["policy"] == "paper"
     cfg = ev.EvalConfig(method="poni", policy_settings=(("goal_support", "frontier"),))
     assert cfg.goal_settings()["goal_support"] == "frontier"
+    # a bad value is one line from lrognav eval, before any episode runs
+    for setting, message in (
+        ("policy=greedy", "policy must be one of ('committed', 'paper'), got 'greedy'"),
+        ("switch_margin=-1", "switch_margin must be >= 0, got -1"),
+    ):
+        args = ["eval", "--method", "lrognav", "--policy-set", setting, "--out", str(tmp_path)]
+        assert main(args) == 2
+        err = capsys.readouterr().err.strip()
+        assert err == f"lrognav eval: error: {message}"
+    assert not (tmp_path / ev.ROWS_FILE).exists()
 
 
 def test_a_learned_methods_failure_picture_shows_its_potentials(tmp_path):

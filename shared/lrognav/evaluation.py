@@ -90,6 +90,8 @@ class EvalConfig:
                     f"{kind.value} backend {name!r} has no setting {', '.join(unknown)}; "
                     f"known: {', '.join(sorted(known)) or 'none'}"
                 )
+            # a bad value (policy=greedy, switch_margin=-1) fails here, not in every worker
+            stages.settings_for(entry, dict(settings))
 
     def goal_settings(self) -> dict:
         """The goal backend's settings this evaluation sets (model path, then the others)."""

@@ -32,6 +32,8 @@ def test_demo_flags_become_goal_settings_and_the_service_reads_them():
     assert not _demo_config(_demo_args(), 160, 120).potentials  # off unless asked
     with pytest.raises(ValueError, match="goal backend 'fbe' has no setting policy"):
         DemoConfig(method="fbe", policy_settings=(("policy", "paper"),))
+    with pytest.raises(ValueError, match="policy must be one of"):
+        DemoConfig(method="lrognav", policy_settings=(("policy", "greedy"),))
     # what run_demo puts in the goal predictor's environment, read as the service reads it
     from services.goal_predictor.service import GoalPredictorConfig
 

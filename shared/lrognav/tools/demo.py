@@ -87,6 +87,7 @@ class DemoConfig:
                     f"{kind.value} backend {name!r} has no setting {', '.join(unknown)}; "
                     f"known: {', '.join(sorted(known)) or 'none'}"
                 )
+            stages.settings_for(entry, dict(settings))  # a bad value fails now, not in a child
 
 
 class _Follower:
