@@ -198,4 +198,3 @@ def test_no_library_file_over_1000_lines():
         if (n := len(path.read_text().splitlines())) > 1000
     }
     assert long == {}
-
