@@ -26,8 +26,10 @@ from lrognav.camera.virtual import CameraFrame, VirtualCamera, VirtualCameraConf
 from lrognav.config import BusConfig
 from lrognav.topics import SIM_RESET, query_key, topic
 from lrognav.transport.service import Service, service_main
+from lrognav.world.body import DiscFootprint
 from lrognav.world.episode_service import EpisodeBook, reset_queryable
 from lrognav.world.episode_source import EpisodeSourceConfig, load_house_episodes
+from lrognav.world.episodes import START_SNAP_M, placed_episode
 
 if TYPE_CHECKING:
     from lrognav.camera.video import VideoRgbSource
@@ -57,11 +59,17 @@ class CameraConfig(EpisodeSourceConfig):
     odom_timeout_s: float = field(
         default=0.5, metadata={"help": "no frame when the odometry is older than this, s"}
     )
+    start_snap_m: float = field(
+        default=START_SNAP_M,
+        metadata={"help": "move a start the body does not fit this far at most, m (0: refuse)"},
+    )
 
     def __post_init__(self) -> None:
         super().__post_init__()
         if self.rate_hz <= 0 or self.odom_timeout_s <= 0:
             raise ValueError("rate_hz and odom_timeout_s must be positive")
+        if not self.start_snap_m >= 0:
+            raise ValueError(f"start_snap_m must be >= 0, got {self.start_snap_m}")
         self.camera()  # image size, field of view and step limit are checked there
 
     def camera(self) -> VirtualCameraConfig:
@@ -86,6 +94,7 @@ class CameraService:
         self.video = video  # a VideoRgbSource in opencv mode
         self.intrinsics = cfg.camera().intrinsics()
         self.book = EpisodeBook(cfg, cfg.max_steps)
+        self.footprint: DiscFootprint | None = None  # of the loaded house, to place starts
         self.odom: m.Odometry | None = None
         self.odom_at_s = 0.0
         self.frame_seq = 0
@@ -117,6 +126,7 @@ class CameraService:
         env = os.environ.get("LROGNAV_DATA_DIR")
         house, episodes = load_house_episodes(self.cfg, spec, Path(env) if env else None)
         self.camera.load(house)  # a renderer that cannot start fails here, at boot
+        self.footprint = DiscFootprint.for_agent(house, self.cfg.camera().radius_m)
         # The spec is not kept: a reset that names the house by it, not by its name, reloads it.
         self.book.loaded(house, episodes)
         self.svc.log.info(
@@ -145,21 +155,25 @@ class CameraService:
         spec = self.book.house_to_load(request)
         if spec is not None:
             self.load(spec)
-        episode = self.book.pick(request)
-        assert self.book.house is not None
+        assert self.book.house is not None and self.footprint is not None
+        # The base is put where the body fits in the virtual world (the sim's rule).
+        episode, moved_m = placed_episode(
+            self.book.house, self.book.pick(request), self.footprint, self.cfg.start_snap_m
+        )
         frame = self.camera.reset(self.book.house, episode, odom.pose)
         self.book.episode = episode
         self.frame_seq = 0
         self.episode_stamp_ns = time.time_ns()
         reply = self.book.reply(episode.start, frame.distance_to_goal_m)
         self.svc.log.info(
-            "episode %s: find a %s, %.2f m away; odometry (%.2f, %.2f, %.0f deg) is the start",
+            "episode %s: find a %s, %.2f m away; odometry (%.2f, %.2f, %.0f deg) is the start%s",
             reply.episode_id,
             reply.target,
             reply.geodesic_distance_m,
             odom.pose.x_m,
             odom.pose.y_m,
             math.degrees(odom.pose.yaw_rad),
+            f" (moved {moved_m:.3f} m to where the body fits)" if moved_m > 0 else "",
         )
         # The task goal carries frame 0's stamp, so services can tell which episode it is for.
         self.publish_task()

@@ -37,6 +37,7 @@ from lrognav.world.appearance import APPEARANCES, DEFAULT_APPEARANCE, check_appe
 from lrognav.world.episode_host import EpisodeProgress
 from lrognav.world.episode_service import EpisodeBook, reset_queryable
 from lrognav.world.episode_source import EpisodeSourceConfig, load_house_episodes
+from lrognav.world.episodes import START_SNAP_M
 from lrognav.world.simulator import Observation, Simulator, SimulatorConfig
 
 
@@ -65,12 +66,18 @@ class SimConfig(EpisodeSourceConfig):
         default=None,
         metadata={"help": "keep the running episode here, so a restarted sim resumes it"},
     )
+    start_snap_m: float = field(
+        default=START_SNAP_M,
+        metadata={"help": "move a start the body does not fit this far at most, m (0: refuse)"},
+    )
 
     def __post_init__(self) -> None:
         super().__post_init__()
         check_appearance(self.appearance)
         if self.rate_hz <= 0 or self.resend_after_s <= 0 or self.cmd_timeout_s <= 0:
             raise ValueError("rate_hz, resend_after_s and cmd_timeout_s must be positive")
+        if not self.start_snap_m >= 0:
+            raise ValueError(f"start_snap_m must be >= 0, got {self.start_snap_m}")
 
 
 # v2: JSON lines, a header for the episode and then one line per step (its motion and the frame
@@ -93,6 +100,7 @@ class SimService:
                 max_steps=cfg.max_steps,
                 seed=cfg.seed,
                 appearance=cfg.appearance,
+                start_snap_m=cfg.start_snap_m,
             )
         )
         self.book = EpisodeBook(cfg, cfg.max_steps)
@@ -167,10 +175,13 @@ class SimService:
         self.motions = []
         reply = self.book.reply(self.obs.pose, self.obs.distance_to_goal_m)
         self.svc.log.info(
-            "episode %s: find a %s, %.2f m away",
+            "episode %s: find a %s, %.2f m away%s",
             reply.episode_id,
             reply.target,
             reply.geodesic_distance_m,
+            f"; start moved {self.sim.start_moved_m:.3f} m to where the body fits"
+            if self.sim.start_moved_m > 0
+            else "",
         )
         # The task goal carries frame 0's stamp, so services can tell which episode it belongs to.
         self.frame_stamp = (0, time.time_ns())

@@ -166,10 +166,12 @@ def test_episode_of_another_house_is_refused(house: House) -> None:
 def test_invalid_start_is_refused_or_snapped(house: House) -> None:
     bad = episode_at(house, 1.0, 0.1, 0.0)  # 5 cm from the south wall's face
     with pytest.raises(InvalidPoseError, match="hand-1"):
-        headless().reset(house, bad)
-    obs = headless(start_snap_m=0.2).reset(house, bad)
+        headless(start_snap_m=0.0).reset(house, bad)
+    sim = headless()  # the default snaps 0.25 m
+    obs = sim.reset(house, bad)
     assert obs.pose.y_m == pytest.approx(0.25 + RES / 2, abs=RES)
     assert obs.odometry == obs.pose
+    assert sim.start_moved_m == pytest.approx(math.hypot(obs.pose.x_m - 1.0, obs.pose.y_m - 0.1))
 
 
 def test_sampled_episodes_run(house: House) -> None:

@@ -4,6 +4,9 @@
   ``<OUT>/<house>_episodes.json.gz``: starts where the 0.18 m agent fits, goal reachable, at
   least ``--min-geodesic-m`` from the goal region, balanced over the goal categories present.
 - ``show``: summarise an episode file and list its episodes (or print them as JSON).
+- ``check``: before a run, how the simulator would place an episode set's starts on a house
+  (how many fit the body, how many move and how far, how many cannot be placed) and how many
+  goals are reachable from there; exit status 1 when any episode could not run.
 """
 
 from __future__ import annotations
@@ -81,6 +84,35 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--limit", type=int, default=50, help="list at most this many episodes (default 50)"
     )
     show.set_defaults(func=_show)
+
+    from lrognav.world.episodes import START_SNAP_M
+
+    check = commands.add_parser(
+        "check",
+        help="how an episode set's starts fit the body on a house, and whether goals are reachable",
+        description="Place each start as the simulator would (a start the body does not fit "
+        "moves to the nearest cell where it fits, within --start-snap-m) and report how many fit, "
+        "move (max and median distance) or cannot be placed, and how many goals are reachable "
+        "from the placed start. Exit status 1 when any episode could not run.",
+    )
+    check.add_argument(
+        "path",
+        type=Path,
+        metavar="FILE|DIR",
+        help="an episode file, or a folder holding <house>_episodes.json.gz",
+    )
+    add_house_arguments(check)
+    check.add_argument(
+        "--start-snap-m",
+        type=float,
+        default=START_SNAP_M,
+        help=f"how far a start may move to where the body fits, m (default {START_SNAP_M:g}, "
+        "as lrognav eval)",
+    )
+    check.add_argument(
+        "--list", type=int, default=20, help="list at most this many problem episodes (default 20)"
+    )
+    check.set_defaults(func=_check)
 
 
 def _missing_subcommand(parser: argparse.ArgumentParser) -> int:
@@ -182,3 +214,54 @@ def _show(args: argparse.Namespace) -> int:
     if len(episodes) > args.limit:
         print(f"  ... {len(episodes) - args.limit} more (--limit)")
     return 0
+
+
+def _check(args: argparse.Namespace) -> int:
+    import statistics
+
+    from lrognav.cli.house_args import house_from_args
+    from lrognav.world.episodes import (
+        EpisodeFormatError,
+        check_starts,
+        episodes_filename,
+        load_episodes,
+    )
+
+    if not args.start_snap_m >= 0:
+        raise CliError(f"--start-snap-m must be >= 0, got {args.start_snap_m}")
+    house = house_from_args(args)
+    path = Path(args.path)
+    if path.is_dir():
+        path = path / episodes_filename(house.name)
+    try:
+        episodes = load_episodes(path)
+    except (FileNotFoundError, EpisodeFormatError) as exc:
+        raise CliError(str(exc)) from None
+    # As the sim takes a file: its episodes of this house, else all of them.
+    episodes = [e for e in episodes if e.house_name == house.name] or episodes
+    checks = check_starts(house, episodes, snap_m=args.start_snap_m)
+    fit = [c for c in checks if c.moved_m == 0.0]
+    moved = [c.moved_m for c in checks if c.moved_m]
+    unplaced = [c for c in checks if c.moved_m is None]
+    reachable = [
+        c for c in checks if c.goal_distance_m is not None and math.isfinite(c.goal_distance_m)
+    ]
+    print(f"{path}: {len(checks)} episodes on house {house.name}")
+    print(f"  starts where the body fits:  {len(fit)}")
+    print(
+        f"  starts that would move:      {len(moved)}"
+        + (
+            f" (max {max(moved):.3f} m, median {statistics.median(moved):.3f} m; at most "
+            f"{args.start_snap_m:g} m)"
+            if moved
+            else ""
+        )
+    )
+    print(f"  starts that cannot be placed: {len(unplaced)} (invalid_start rows in a run)")
+    print(f"  goals reachable from the start: {len(reachable)} of {len(checks)}")
+    problems = [c for c in checks if c.problem]
+    for c in problems[: max(args.list, 0)]:
+        print(f"    episode {c.episode_id} ({c.goal_category}): {c.problem}")
+    if len(problems) > args.list > 0:
+        print(f"    ... {len(problems) - args.list} more (--list)")
+    return 1 if problems else 0

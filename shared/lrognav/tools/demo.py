@@ -28,6 +28,7 @@ from lrognav.config import BusConfig
 from lrognav.tools.launcher import Launcher, child_spec
 from lrognav.topics import SIM_RESET, alive_key, alive_pattern, query_key, topic
 from lrognav.transport.bus import Bus
+from lrognav.world.episodes import START_SNAP_M
 
 # room_clip always runs (a method that does not read perception/room ignores its beliefs).
 STACK = ("sim", "perception", "room_clip", "mapper", "goal_predictor", "planner")
@@ -58,6 +59,8 @@ class DemoConfig:
     timeout_s: float = 600.0
     data_dir: Path | None = None
     base: str = "sim"  # one of BASES
+    # How far the sim (or camera) moves a start the body does not fit, m.
+    start_snap_m: float = START_SNAP_M
 
     def __post_init__(self) -> None:
         if self.base not in BASES:
@@ -154,6 +157,7 @@ def _robot_env(cfg: DemoConfig) -> dict[str, str]:
         "LROGNAV_CAMERA_WIDTH": str(cfg.width),
         "LROGNAV_CAMERA_HEIGHT": str(cfg.height),
         "LROGNAV_CAMERA_MAX_STEPS": str(cfg.max_steps),
+        "LROGNAV_CAMERA_START_SNAP_M": str(cfg.start_snap_m),
         "LROGNAV_MAPPER_LOCKSTEP": "false",
         # No per-frame room beliefs off the sim: a room method takes the latest one.
         "LROGNAV_GOAL_PREDICTOR_LOCKSTEP": "false",
@@ -177,6 +181,7 @@ def run_demo(cfg: DemoConfig) -> int:
         "LROGNAV_SIM_WIDTH": str(cfg.width),
         "LROGNAV_SIM_HEIGHT": str(cfg.height),
         "LROGNAV_SIM_MAX_STEPS": str(cfg.max_steps),
+        "LROGNAV_SIM_START_SNAP_M": str(cfg.start_snap_m),
         "LROGNAV_GOAL_PREDICTOR_METHOD": cfg.method,
         "LROGNAV_PERCEPTION_BACKEND": cfg.perception,
         **{f"LROGNAV_PERCEPTION_{k.upper()}": str(v) for k, v in cfg.perception_settings},

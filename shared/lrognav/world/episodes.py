@@ -26,6 +26,13 @@ Sampler: starts at centres of cells where the agent fits
 cells that contains a cell within the success distance of the goal region (so the agent can
 succeed), with a geodesic start distance of at least ``min_geodesic_m``; goal categories
 round-robin over those present and reachable in the house; uniform yaw; deterministic per seed.
+
+Starts from other tools (:func:`place_start`): Habitat samples starts on its own navmesh, which
+is not this body's valid set (SemExp's Gibson val set: 66 of 1,000 starts 0.01-0.18 m too close
+to geometry this world draws). A start where the body does not fit moves to the nearest valid
+cell centre within ``START_SNAP_M`` (preferring cells from which the goal can be reached); a
+start with none that near cannot be placed (:class:`InvalidStartError`). A start that fits is
+never moved. :func:`check_starts` reports all of it for an episode set before a run.
 """
 
 from __future__ import annotations
@@ -35,7 +42,7 @@ import json
 import math
 import re
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -51,9 +58,11 @@ from lrognav.world.house import House
 from lrognav.world.metrics import (
     GOAL_RADIUS_M,
     STOP_TOLERANCE_M,
+    GoalDistanceField,
     UnreachableGoalError,
     goal_distance_field,
 )
+from lrognav.world.motion import InvalidPoseError
 
 EPISODES_SUFFIX = "_episodes.json.gz"
 _REQUIRED = ("episode_id", "scene_id", "start_position", "start_rotation", "object_category")
@@ -252,6 +261,178 @@ def check_episode(
         raise UnreachableGoalError(
             f"episode {episode.episode_id}: house {house.name} has no {episode.goal_category!r}"
         )
+
+
+# ---- placing starts from other tools ------------------------------------------------------
+
+# How far a start the body does not fit may move to a cell where it does (every entry point that
+# places an agent from an episode file uses this default). 0.25 m covers the 0.01-0.18 m
+# clearances of SemExp's Gibson val starts plus the half-cell diagonal to a cell centre (0.035 m).
+START_SNAP_M = 0.25
+
+
+class InvalidStartError(InvalidPoseError):
+    """An episode start where the body does not fit, with no cell where it does near enough."""
+
+    @classmethod
+    def of(cls, episode: Episode, house_name: str, snap_m: float) -> InvalidStartError:
+        s = episode.start
+        return cls(
+            f"episode {episode.episode_id} in house {house_name}: start ({s.x_m:.3f}, "
+            f"{s.y_m:.3f}) m: the body does not fit there and no cell where it fits is within "
+            f"{snap_m:g} m (start_snap_m)"
+        )
+
+
+@dataclass(frozen=True)
+class StartPlacement:
+    """Where the body starts: ``(x_m, y_m)``, ``moved_m`` from the episode's start (0: it fit)."""
+
+    x_m: float
+    y_m: float
+    moved_m: float
+
+
+def place_start(
+    footprint: DiscFootprint,
+    x_m: float,
+    y_m: float,
+    snap_m: float = START_SNAP_M,
+    reachable: np.ndarray | None = None,
+) -> StartPlacement | None:
+    """Where the body starts for an episode start at ``(x_m, y_m)``.
+
+    There, when the body fits; else the nearest centre of a cell where it fits within
+    ``snap_m``, among the ``reachable`` cells (the goal's geodesic field is finite there) when
+    any is that near; None when no cell is.
+    """
+    if not (math.isfinite(x_m) and math.isfinite(y_m)):
+        return None
+    if footprint.is_valid(x_m, y_m):
+        return StartPlacement(x_m, y_m, 0.0)
+    if not snap_m > 0:
+        return None
+    res = footprint.resolution_m
+    h, w = footprint.shape
+    u = (x_m - footprint.origin_x_m) / res
+    v = (y_m - footprint.origin_y_m) / res
+    reach = snap_m / res + 1.0
+    c0, c1 = max(math.floor(u - reach), 0), min(math.ceil(u + reach), w)
+    r0, r1 = max(math.floor(v - reach), 0), min(math.ceil(v + reach), h)
+    if c0 >= c1 or r0 >= r1:
+        return None  # the window lies off the grid (a start from another map)
+    rows, cols = np.nonzero(footprint.valid_cells[r0:r1, c0:c1])
+    rows, cols = rows + r0, cols + c0
+    cx = footprint.origin_x_m + (cols + 0.5) * res
+    cy = footprint.origin_y_m + (rows + 0.5) * res
+    d = np.hypot(cx - x_m, cy - y_m)
+    near = d <= snap_m
+    if reachable is not None and (near & reachable[rows, cols]).any():
+        near &= reachable[rows, cols]
+    for i in np.flatnonzero(near)[np.argsort(d[near], kind="stable")]:
+        # valid_cells is the rule at cell centres; the exact query decides (round-off at edges).
+        if footprint.is_valid(float(cx[i]), float(cy[i])):
+            return StartPlacement(float(cx[i]), float(cy[i]), float(d[i]))
+    return None
+
+
+def placed_episode(
+    house: House,
+    episode: Episode,
+    footprint: DiscFootprint,
+    snap_m: float = START_SNAP_M,
+    goal_radius_m: float = GOAL_RADIUS_M,
+) -> tuple[Episode, float]:
+    """``episode`` with its start where the body fits (:func:`place_start`) and how far it
+    moved; raises :class:`InvalidStartError` when it cannot be placed."""
+    s = episode.start
+    if math.isfinite(s.x_m) and math.isfinite(s.y_m) and footprint.is_valid(s.x_m, s.y_m):
+        return episode, 0.0
+    try:
+        goal = goal_distance_field(house, episode.goal_category, goal_radius_m)
+        reachable = np.isfinite(goal.distance_m)
+    except UnreachableGoalError:
+        reachable = None
+    placed = place_start(footprint, s.x_m, s.y_m, snap_m, reachable)
+    if placed is None:
+        raise InvalidStartError.of(episode, house.name, snap_m)
+    start = Pose2D(x_m=placed.x_m, y_m=placed.y_m, yaw_rad=s.yaw_rad)
+    return replace(episode, start=start), placed.moved_m
+
+
+def unplaced_distance_m(goal: GoalDistanceField, x_m: float, y_m: float) -> float:
+    """The goal distance of a start that was never placed: the field's where it is finite, else
+    SemExp's value for a cell the front does not reach (the largest distance plus one cell)."""
+    d = goal.at(x_m, y_m)
+    if math.isfinite(d):
+        return d
+    finite = goal.distance_m[np.isfinite(goal.distance_m)]
+    return float(finite.max() if finite.size else 0.0) + goal.resolution_m
+
+
+@dataclass(frozen=True)
+class StartCheck:
+    """One episode's start and goal as a run would find them (:func:`check_starts`).
+
+    ``moved_m``: 0 when the body fits, None when it cannot be placed; ``goal_distance_m``:
+    geodesic from the placed start (inf: unreachable; None: not placed or no such goal).
+    """
+
+    episode_id: int | str
+    goal_category: str
+    moved_m: float | None
+    goal_distance_m: float | None
+    problem: str = ""  # why it cannot run ("" when it can)
+
+
+def check_starts(
+    house: House,
+    episodes: Sequence[Episode],
+    snap_m: float = START_SNAP_M,
+    radius_m: float = AGENT_RADIUS_M,
+    clearance_m: float | None = None,
+    goal_radius_m: float = GOAL_RADIUS_M,
+) -> list[StartCheck]:
+    """Place each episode's start as the simulator does and measure its goal distance."""
+    footprint = DiscFootprint.for_agent(house, radius_m, clearance_m)
+    fields: dict[str, GoalDistanceField | None] = {}
+    out = []
+    for e in episodes:
+        if e.goal_category not in fields:
+            try:
+                fields[e.goal_category] = goal_distance_field(house, e.goal_category, goal_radius_m)
+            except UnreachableGoalError:
+                fields[e.goal_category] = None
+        goal = fields[e.goal_category]
+        reachable = np.isfinite(goal.distance_m) if goal is not None else None
+        placed = place_start(footprint, e.start.x_m, e.start.y_m, snap_m, reachable)
+        if placed is None:
+            out.append(
+                StartCheck(
+                    e.episode_id,
+                    e.goal_category,
+                    None,
+                    None,
+                    f"start ({e.start.x_m:.2f}, {e.start.y_m:.2f}) m: no cell where the body "
+                    f"fits within {snap_m:g} m",
+                )
+            )
+            continue
+        if goal is None:
+            out.append(
+                StartCheck(
+                    e.episode_id,
+                    e.goal_category,
+                    placed.moved_m,
+                    None,
+                    f"house {house.name} has no {e.goal_category}",
+                )
+            )
+            continue
+        dist = goal.at(placed.x_m, placed.y_m)
+        problem = "" if math.isfinite(dist) else f"no path to a {e.goal_category}"
+        out.append(StartCheck(e.episode_id, e.goal_category, placed.moved_m, dist, problem))
+    return out
 
 
 # ---- sampling ------------------------------------------------------------------------------

@@ -32,13 +32,12 @@ from lrognav.messages import DiscreteAction, Pose2D
 from lrognav.world.appearance import DEFAULT_APPEARANCE, check_appearance
 from lrognav.world.body import AGENT_RADIUS_M, DiscFootprint
 from lrognav.world.episode_host import EpisodeHost, FrameSource
-from lrognav.world.episodes import Episode
+from lrognav.world.episodes import START_SNAP_M, Episode, InvalidStartError, place_start
 from lrognav.world.house import House
 from lrognav.world.metrics import GOAL_RADIUS_M, MAX_STEPS, STOP_TOLERANCE_M, EpisodeResult
 from lrognav.world.motion import (
     FORWARD_STEP_M,
     TURN_ANGLE_RAD,
-    InvalidPoseError,
     KinematicAgent,
     MotionConfig,
     MotionResult,
@@ -69,8 +68,9 @@ class SimulatorConfig:
     goal_radius_m: float = GOAL_RADIUS_M
     stop_tolerance_m: float = STOP_TOLERANCE_M
     # Episodes from other tools may start a little off this agent's valid set (a different
-    # navmesh erosion); move such starts to the nearest valid cell centre within this distance.
-    start_snap_m: float = 0.0
+    # navmesh erosion); move such starts to the nearest valid cell centre within this distance
+    # (lrognav.world.episodes.place_start; 0: refuse them). A start that fits never moves.
+    start_snap_m: float = START_SNAP_M
     # Seeds the odometry noise of each episode together with the episode id, and each house's
     # random appearance together with the house name.
     seed: int = 0
@@ -158,6 +158,8 @@ class Simulator(EpisodeHost[SimulatorConfig]):
     ) -> None:
         super().__init__(config or SimulatorConfig(), renderer_factory)
         self._agent: KinematicAgent | None = None
+        # How far the last reset moved the episode's start to where the body fits (0: it fit).
+        self.start_moved_m = 0.0
 
     # ---- episodes -----------------------------------------------------------------------------
     @property
@@ -180,22 +182,29 @@ class Simulator(EpisodeHost[SimulatorConfig]):
         return self._agent.pose if self._agent is not None else None
 
     def reset(self, house: House, episode: Episode) -> Observation:
-        """Start ``episode`` in ``house``; raises when the start or goal is unusable."""
+        """Start ``episode`` in ``house``; a start the body does not fit moves to the nearest
+        cell where it does within ``start_snap_m`` (:attr:`start_moved_m` says how far).
+
+        Raises :class:`InvalidStartError` when no such cell is that near, and
+        :class:`~lrognav.world.metrics.UnreachableGoalError` when the goal cannot be reached."""
         self._episode = None  # even a reset refused for the wrong house ends the episode
+        self.start_moved_m = 0.0
         field = self._prepare(house, episode)
         agent = self.agent
         start = episode.start
-        if not agent.footprint.is_valid(start.x_m, start.y_m) and self.config.start_snap_m > 0:
-            snapped = agent.footprint.nearest_valid(start.x_m, start.y_m, self.config.start_snap_m)
-            if snapped is not None:
-                start = Pose2D(x_m=snapped[0], y_m=snapped[1], yaw_rad=start.yaw_rad)
-        try:
-            agent.reset(start, seed=_episode_seed(self.config.seed, episode.episode_id))
-        except InvalidPoseError as exc:
-            raise InvalidPoseError(
-                f"episode {episode.episode_id} in house {house.name}: {exc}"
-            ) from None
+        placed = place_start(
+            agent.footprint,
+            start.x_m,
+            start.y_m,
+            self.config.start_snap_m,
+            reachable=np.isfinite(field.distance_m),
+        )
+        if placed is None:
+            raise InvalidStartError.of(episode, house.name, self.config.start_snap_m)
+        start = Pose2D(x_m=placed.x_m, y_m=placed.y_m, yaw_rad=start.yaw_rad)
+        agent.reset(start, seed=_episode_seed(self.config.seed, episode.episode_id))
         self._begin(episode, field, agent.pose.x_m, agent.pose.y_m)
+        self.start_moved_m = placed.moved_m
         return self._observe(None)
 
     def step(self, action: DiscreteAction | int) -> Observation:
