@@ -84,3 +84,48 @@ def test_compare_runs_uses_common_episodes_and_pairs_differences(tmp_path, capsy
     assert "| poni - fbe |" in capsys.readouterr().out
     assert main(["compare", str(tmp_path / "nope")]) != 0
     assert "no episodes.jsonl" in capsys.readouterr().err
+
+
+def test_rows_from_before_still_load_and_moves_invalid_starts_and_errors_are_counted(
+    tmp_path,
+) -> None:
+    import json
+    from dataclasses import asdict
+
+    from lrognav.evaluation import ROWS_FILE, error_row, load_rows, read_rows
+
+    old = asdict(_row(0, True, 2.0, 0, "success"))
+    for name in ("start_moved_m", "error", "fallback_reason", "collisions"):
+        old.pop(name)  # a row written before these fields
+    moved = _row(1, False, 4.0, 3, "step_limit")
+    moved.start_moved_m = 0.17
+    fits = _row(2, True, 2.5, 1, "success")
+    fits.start_moved_m = 0.0
+    invalid = _row(3, False, 20.0, 0, "invalid_start")
+    broken = error_row("h", "4", "tv", "RuntimeError: boom\nsecond line")
+    (tmp_path / ROWS_FILE).write_text(
+        "\n".join(json.dumps(r) for r in (old, *map(asdict, (moved, fits, invalid, broken)))) + "\n"
+    )
+    rows = load_rows(tmp_path)
+    assert rows[0].start_moved_m is None and rows[0].collisions == -1
+    assert broken.error == "RuntimeError: boom second line"  # one line
+    s = summarize(rows)
+    assert s["all"]["episodes"] == 4  # the error row is not scored; the invalid start is
+    assert s["all"]["sr"]["mean"] == pytest.approx(0.5)
+    assert s["starts"]["moved"] == 1 and s["starts"]["moved_max_m"] == pytest.approx(0.17)
+    assert s["starts"]["invalid"] == 1 and s["starts"]["not_known"] == 1
+    assert s["errors"]["episodes"] == 1 and s["errors"]["rows"][0]["episode_id"] == "4"
+    # invalid starts are in no start-distance band (their distance is no path's)
+    assert sum(b["episodes"] for b in s["per_distance_band"].values()) == 3
+    text = format_summary(s, "t")
+    assert "starts: 1 moved to where the body fits (max 0.17 m" in text
+    assert "1 could not be placed (invalid_start" in text
+    assert "1 episodes raised and are not scored" in text and "h/4: RuntimeError: boom" in text
+    # a later row of an episode replaces an earlier one (an error run again)
+    again = _row(4, True, 2.0, 0, "success")
+    with open(tmp_path / ROWS_FILE, "a") as f:
+        f.write(json.dumps(asdict(again)) + "\n")
+    rows, skipped = read_rows(tmp_path)
+    assert skipped == [] and [r.outcome for r in rows if r.episode_id == "4"] == ["success"]
+    with pytest.raises(ValueError, match="1 raised"):
+        summarize([broken])

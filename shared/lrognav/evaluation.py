@@ -9,28 +9,49 @@ services, :mod:`lrognav.agent`); ``lrognav eval --distributed`` drives the servi
 Every episode's row is appended to ``episodes.jsonl`` the moment it finishes (with
 ``--workers`` too: the workers take single episodes and keep each house loaded between them), so
 an interrupted run loses at most the episodes in flight and resumes from the rest.
+
+One bad episode never ends a run: a start the body does not fit moves to where it does (within
+``start_snap_m``, :func:`lrognav.world.episodes.place_start`; the row's ``start_moved_m``); a
+start that cannot be placed is an ``invalid_start`` row, scored as a failure; any other
+exception is an ``error`` row with its message, not scored and run again on resume. With
+``--workers``, a worker that dies has its episode run again once (an ``error`` row the second
+time) by a fresh worker; an interrupt stops every worker within seconds (:func:`evaluate`).
 """
 
 from __future__ import annotations
 
 import json
+import logging
 import math
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from types import TracebackType
 
 import numpy as np
 
 from lrognav import DEFAULT_GOAL_METHOD
 from lrognav.categories import GOAL_CATEGORIES
+from lrognav.errors import LrognavError
 from lrognav.mapping.mapper import HEIGHT_BAND_DEFAULT
 from lrognav.messages import EpisodeOutcome
 from lrognav.world.appearance import DEFAULT_APPEARANCE, check_appearance
+from lrognav.world.episodes import START_SNAP_M, InvalidStartError
 from lrognav.world.metrics import bootstrap_ci
+
+log = logging.getLogger(__name__)
 
 ROWS_FILE = "episodes.jsonl"
 RESULTS_FILE = "results.json"
+# A run's method when the learned one could not load its model and FBE ran instead.
+FALLBACK_METHOD = "fbe (fallback)"
+# Episodes whose worker died this many times are an error row instead of a third try.
+WORKER_DEATHS_PER_EPISODE = 2
+
+
+class OutDirError(LrognavError, OSError):
+    """An output folder that cannot be written."""
 
 
 @dataclass(frozen=True)
@@ -70,6 +91,8 @@ class EvalConfig:
     perception_settings: tuple[tuple[str, object], ...] = ()
     rooms: str = "gt"  # the rooms backend, run for a method that reads room beliefs
     rooms_model_path: str = ""  # its ONNX model (trained: "" = the shipped one)
+    # How far a start the body does not fit may move to where it fits (SimulatorConfig's).
+    start_snap_m: float = START_SNAP_M
 
     def __post_init__(self) -> None:
         from dataclasses import fields
@@ -77,6 +100,8 @@ class EvalConfig:
         from lrognav import stages
 
         check_appearance(self.appearance)
+        if not self.start_snap_m >= 0:
+            raise ValueError(f"start_snap_m must be >= 0, got {self.start_snap_m}")
         stages.backend(stages.StageKind.ROOMS, self.rooms)
         for kind, name, settings in (
             (stages.StageKind.GOAL, self.method, self.policy_settings),
@@ -96,6 +121,23 @@ class EvalConfig:
         out = {"model_path": self.model_path} if self.model_path else {}
         out.update(dict(self.policy_settings))
         return out
+
+    def model_fallback_reason(self) -> str | None:
+        """Why the goal backend would explore with FBE instead of its model (a learned method
+        whose model is missing or does not load); None when it runs as asked."""
+        from lrognav import stages
+
+        # The stage would log the reason as a warning; the caller reports it once, itself.
+        quiet = logging.getLogger("lrognav.planning.potential_policy")
+        was = quiet.disabled
+        quiet.disabled = True
+        try:
+            policy = stages.build(
+                stages.StageKind.GOAL, self.method, {"seed": self.seed, **self.goal_settings()}
+            )
+        finally:
+            quiet.disabled = was
+        return getattr(policy, "fallback_reason", None)
 
 
 @dataclass
@@ -118,6 +160,11 @@ class EpisodeRow:
     collisions: int = -1
     # A learned method that could not run its model explored with FBE; why (None: it ran).
     fallback_reason: str | None = None
+    # How far the start moved to where the body fits (0: it fit). None: rows from before, a
+    # start that could not be placed, or a distributed row of sampled episodes (not known).
+    start_moved_m: float | None = None
+    # Why an invalid_start or error row could not run its episode (one line).
+    error: str | None = None
 
     def __post_init__(self) -> None:
         # Rows read back from episodes.jsonl carry the outcome as its string ("" before it
@@ -128,6 +175,75 @@ class EpisodeRow:
     @property
     def key(self) -> tuple[str, str]:
         return self.house, self.episode_id
+
+    @property
+    def scored(self) -> bool:
+        """Whether the row counts in the metrics (an ``error`` row does not: it is ours)."""
+        return self.outcome != EpisodeOutcome.ERROR
+
+
+def one_line(text: str, limit: int = 400) -> str:
+    """``text`` on one line, at most ``limit`` characters (a row's ``error``)."""
+    flat = " ".join(str(text).split())
+    return flat if len(flat) <= limit else flat[: limit - 3] + "..."
+
+
+def error_row(
+    house: str, episode_id: str, target: str, reason: str, wall_s: float = 0.0
+) -> EpisodeRow:
+    """The row of an episode that raised: not scored, its message kept."""
+    return EpisodeRow(
+        house=house,
+        episode_id=episode_id,
+        target=target,
+        success=False,
+        spl=0.0,
+        spl_poni=0.0,
+        dts_m=0.0,
+        steps=0,
+        path_length_m=0.0,
+        start_distance_m=0.0,
+        outcome=EpisodeOutcome.ERROR,
+        wall_s=wall_s,
+        error=one_line(reason),
+    )
+
+
+def invalid_start_row(house, episode, reason: str, wall_s: float = 0.0) -> EpisodeRow:
+    """The row of an episode whose start cannot be placed: a failure (success and SPL 0) and,
+    as SemExp scores an agent that never moved, DTS the goal distance where the episode put it
+    (:func:`~lrognav.world.episodes.unplaced_distance_m`; the start distance too)."""
+    from lrognav.world.episodes import unplaced_distance_m
+    from lrognav.world.metrics import goal_distance_field
+
+    goal = goal_distance_field(house, episode.goal_category)
+    d = unplaced_distance_m(goal, episode.start.x_m, episode.start.y_m)
+    return EpisodeRow(
+        house=house.name,
+        episode_id=str(episode.episode_id),
+        target=episode.goal_category,
+        success=False,
+        spl=0.0,
+        spl_poni=0.0,
+        dts_m=d,
+        steps=0,
+        path_length_m=0.0,
+        start_distance_m=d,
+        outcome=EpisodeOutcome.INVALID_START,
+        wall_s=wall_s,
+        error=one_line(reason),
+    )
+
+
+def check_out_dir(out_dir: Path) -> None:
+    """Make ``out_dir`` and check that rows can be written there (before anything runs)."""
+    out_dir = Path(out_dir)
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        with open(out_dir / ROWS_FILE, "a"):
+            pass
+    except OSError as exc:
+        raise OutDirError(f"--out {out_dir}: cannot write there ({exc.strerror or exc})") from None
 
 
 # ---- episode sets -------------------------------------------------------------------------
@@ -147,13 +263,17 @@ def procedural_jobs(n_episodes: int, seed: int, per_house: int = 5) -> list[Hous
 
 
 def semexp_jobs(
-    maps: Path, episodes_dir: Path, rooms_dir: Path | None, n_episodes: int | None
+    maps: Path | None, episodes_dir: Path, rooms_dir: Path | None, n_episodes: int | None
 ) -> list[HouseJob]:
     """One job per ``<Scene>_episodes.json.gz``; with ``n_episodes``, the first N / houses of
-    each file in file order."""
+    each file in file order. A file of a procedural house (``scene_id`` ``procedural/
+    procedural-SEED.glb``, as ``lrognav episodes sample`` writes) needs no ``maps``; a Gibson
+    one reads ``maps`` (None: the research-data root's)."""
+    import re
+
     from lrognav.world.episodes import load_episodes
 
-    if not Path(maps).is_file():
+    if maps is not None and not Path(maps).is_file():
         raise FileNotFoundError(f"maps file not found: {maps}")
     files = sorted(Path(episodes_dir).glob("*_episodes.json*"))
     if not files:
@@ -164,12 +284,17 @@ def semexp_jobs(
         episodes = load_episodes(f)
         count = len(episodes) if per_house is None else min(per_house, len(episodes))
         name = episodes[0].house_name if episodes else f.name.split("_episodes")[0]
+        procedural = re.fullmatch(r"procedural-(\d+)", name)
+        if procedural and episodes and episodes[0].scene_id.startswith("procedural/"):
+            spec = f"procedural:{procedural.group(1)}"
+        else:
+            spec = f"gibson:{name}"
         jobs.append(
             HouseJob(
-                f"gibson:{name}",
+                spec,
                 tuple(range(count)),
                 episodes_file=str(f),
-                maps=str(maps),
+                maps=str(maps) if maps and spec.startswith("gibson:") else None,
                 rooms_dir=str(rooms_dir) if rooms_dir else None,
             )
         )
@@ -232,6 +357,7 @@ class _EpisodeRunner:
             max_steps=cfg.max_steps,
             seed=cfg.seed,
             appearance=cfg.appearance,
+            start_snap_m=cfg.start_snap_m,
         )
         if self._sim is None or sim_cfg != self._sim_cfg:
             self.close()
@@ -244,17 +370,53 @@ class _EpisodeRunner:
         cfg: EvalConfig,
         out_dir: str,
         done: frozenset[tuple[str, str]] = frozenset(),
+        started: Callable[[str, str, str], None] | None = None,
     ) -> EpisodeRow | None:
-        """Episode ``index`` of ``job``; None when the job has no such episode or it is done."""
-        from lrognav.agent import AgentConfig, ObjectNavAgent
+        """Episode ``index`` of ``job``; None when the job has no such episode or it is done.
 
-        self._load(job, cfg)
+        Whatever the episode raises becomes its row (``invalid_start`` or ``error``);
+        ``started(house, episode_id, target)`` is called once the episode is known."""
+        t0 = time.perf_counter()
+        try:
+            self._load(job, cfg)
+        except Exception as exc:
+            # No episode ids without the house: the row is named by the spec and the index.
+            self._key = None
+            return error_row(job.house_spec, f"#{index}", "", _reason(exc), 0.0)
         if index >= len(self._episodes):
             return None
-        house, ep, sim = self._house, self._episodes[index], self._sim
+        house, ep = self._house, self._episodes[index]
         if (house.name, str(ep.episode_id)) in done:
             return None
-        t0 = time.perf_counter()
+        if started is not None:
+            started(house.name, str(ep.episode_id), ep.goal_category)
+        failed: Exception
+        try:
+            return self._episode(house, ep, cfg, Path(out_dir), t0)
+        except InvalidStartError as exc:
+            failed = exc
+            try:
+                return invalid_start_row(house, ep, str(exc), time.perf_counter() - t0)
+            except Exception as inner:
+                failed = inner  # e.g. the house has no such goal: an error row after all
+        except Exception as exc:
+            failed = exc
+        # A simulator or renderer that raised may be broken: the next episode gets a new one.
+        self.close()
+        log.warning("episode %s/%s raised: %s", house.name, ep.episode_id, _reason(failed))
+        return error_row(
+            house.name,
+            str(ep.episode_id),
+            ep.goal_category,
+            _reason(failed),
+            time.perf_counter() - t0,
+        )
+
+    def _episode(self, house, ep, cfg: EvalConfig, out_dir: Path, t0: float) -> EpisodeRow:
+        from lrognav.agent import AgentConfig, ObjectNavAgent
+
+        sim = self._sim
+        assert sim is not None
         obs = sim.reset(house, ep)
         agent = ObjectNavAgent(
             AgentConfig(
@@ -297,10 +459,19 @@ class _EpisodeRunner:
             actions=actions,
             collisions=len(hits),
             fallback_reason=getattr(agent.policy, "fallback_reason", None),
+            start_moved_m=sim.start_moved_m,
         )
         if cfg.failure_pictures and not r.success:
-            _failure_picture(house, path, row, Path(out_dir), hits)
+            try:
+                _failure_picture(house, path, row, out_dir, hits)
+            except Exception as exc:
+                # The picture is extra: its failure must not cost the episode's row.
+                log.warning("no failure picture for %s/%s: %s", row.house, row.episode_id, exc)
         return row
+
+
+def _reason(exc: BaseException) -> str:
+    return one_line(f"{type(exc).__name__}: {exc}")
 
 
 def run_job(
@@ -338,15 +509,63 @@ def _failure_picture(house, path, row: EpisodeRow, out_dir: Path, hits=()) -> No
     save_picture(failure_picture(house, path, row.target, title, hits), str(folder / f"{safe}.png"))
 
 
-def load_rows(out_dir: Path) -> list[EpisodeRow]:
+def read_rows(out_dir: Path) -> tuple[list[EpisodeRow], list[str]]:
+    """The rows of ``out_dir/episodes.jsonl`` and what was skipped (``"line N: why"``).
+
+    A line that is not a row (torn by a run killed mid-write) is skipped, not fatal: its episode
+    is simply not done. A later row of an episode replaces an earlier one (an ``error`` row run
+    again on resume)."""
     path = Path(out_dir) / ROWS_FILE
     if not path.is_file():
-        return []
-    rows = []
-    for line in path.read_text().splitlines():
-        if line.strip():
-            rows.append(EpisodeRow(**json.loads(line)))
-    return rows
+        return [], []
+    by_key: dict[tuple[str, str], EpisodeRow] = {}
+    skipped = []
+    for n, line in enumerate(path.read_text(errors="replace").splitlines(), start=1):
+        if not line.strip():
+            continue
+        try:
+            row = EpisodeRow(**json.loads(line))
+        except (ValueError, TypeError) as exc:  # JSONDecodeError is a ValueError
+            skipped.append(f"line {n}: {one_line(str(exc), 120)}")
+            continue
+        by_key[row.key] = row
+    return list(by_key.values()), skipped
+
+
+def load_rows(out_dir: Path) -> list[EpisodeRow]:
+    """:func:`read_rows` without the report of skipped lines."""
+    return read_rows(out_dir)[0]
+
+
+class RowSink:
+    """Appends rows to ``out_dir/episodes.jsonl``, one flushed line each; a torn last line left
+    by a killed run gets its own line ended first, so the next row does not join it."""
+
+    def __init__(self, out_dir: Path) -> None:
+        path = Path(out_dir) / ROWS_FILE
+        self._fh = open(path, "a+b")  # noqa: SIM115 (closed by close() / the with block)
+        if self._fh.tell() > 0:
+            self._fh.seek(-1, 2)
+            if self._fh.read(1) != b"\n":
+                self._fh.write(b"\n")
+
+    def write(self, row: EpisodeRow) -> None:
+        self._fh.write((json.dumps(asdict(row)) + "\n").encode())
+        self._fh.flush()
+
+    def close(self) -> None:
+        self._fh.close()
+
+    def __enter__(self) -> RowSink:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()
 
 
 def compare_runs(
@@ -356,9 +575,11 @@ def compare_runs(
     differences of each run against the first (mean of per-episode differences, 95 % bootstrap
     interval): on the same episodes a paired interval is much narrower than two separate ones.
 
-    Returns the table and the ``(house, episode_id)`` keys it covers."""
+    Returns the table and the ``(house, episode_id)`` keys it covers (``error`` rows are no
+    run's: left out)."""
     if len(runs) < 1:
         raise ValueError("compare_runs needs at least one run")
+    runs = [(label, [r for r in rows if r.scored]) for label, rows in runs]
     common = set.intersection(*({r.key for r in rows} for _, rows in runs))
     if not common:
         raise ValueError("the runs share no episode")
@@ -425,49 +646,72 @@ def evaluate(
     workers: int = 1,
     progress: Callable[[EpisodeRow, list[EpisodeRow]], None] | None = None,
 ) -> list[EpisodeRow]:
-    """Run every job (skipping episodes already in ``out_dir``), appending rows as they finish."""
+    """Run every job (skipping episodes already in ``out_dir``), appending rows as they finish.
+
+    ``error`` rows of an earlier run are run again. With ``workers`` > 1 the episodes go to that
+    many spawned processes; KeyboardInterrupt (SIGINT, or SIGTERM where the caller maps it so)
+    stops them all within seconds, and every row taken so far is on disk."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    rows = load_rows(out_dir)
+    rows = [r for r in load_rows(out_dir) if r.scored]
     done = frozenset(r.key for r in rows)
-    with open(out_dir / ROWS_FILE, "a") as sink:
+    with RowSink(out_dir) as sink:
 
         def take(row: EpisodeRow | None) -> None:
             if row is None:
                 return
-            sink.write(json.dumps(asdict(row)) + "\n")
-            sink.flush()
+            sink.write(row)
             rows.append(row)
             if progress:
                 progress(row, rows)
 
-        tasks = [(job, i, cfg, str(out_dir), done) for job in jobs for i in job.episode_indices]
+        tasks = [(job, i, cfg, str(out_dir)) for job in jobs for i in job.episode_indices]
         if workers <= 1:
             runner = _EpisodeRunner()
             try:
                 for job, i, *rest in tasks:
-                    take(runner.run(job, i, *rest))
+                    take(runner.run(job, i, *rest, done))
             finally:
                 runner.close()
         else:
-            import multiprocessing as mp
+            from functools import partial
 
-            # spawn: each worker makes its own EGL context; a forked one would share the parent's.
-            # One episode per task, in order, so rows land (and the bar moves) per episode.
-            with mp.get_context("spawn").Pool(workers) as pool:
-                for row in pool.imap_unordered(_run_task, tasks, chunksize=1):
-                    take(row)
+            from lrognav.process_pool import run_in_workers
+
+            run_in_workers(
+                tasks,
+                workers,
+                partial(_EpisodeWorker, done),
+                take,
+                _lost_episode,
+                deaths_per_task=WORKER_DEATHS_PER_EPISODE,
+            )
     return rows
 
 
-_WORKER_RUNNER: _EpisodeRunner | None = None
+class _EpisodeWorker:
+    """What a worker process runs: one runner, kept across its episodes."""
+
+    def __init__(self, done: frozenset[tuple[str, str]]) -> None:
+        self.done = done
+        self.runner = _EpisodeRunner()
+
+    def __call__(self, task: tuple, announce: Callable[[tuple], None]) -> EpisodeRow | None:
+        job, index, cfg, out_dir = task
+        return self.runner.run(
+            job, index, cfg, out_dir, self.done, started=lambda *info: announce(info)
+        )
+
+    def close(self) -> None:
+        self.runner.close()
 
 
-def _run_task(args) -> EpisodeRow | None:
-    global _WORKER_RUNNER
-    if _WORKER_RUNNER is None:
-        _WORKER_RUNNER = _EpisodeRunner()
-    return _WORKER_RUNNER.run(*args)
+def _lost_episode(task: tuple, info: tuple | None, reason: str) -> EpisodeRow:
+    """The error row of an episode whose workers kept dying (named by the spec and the index
+    when the worker died before it knew the episode)."""
+    job, index = task[0], task[1]
+    house, episode_id, target = info if info else (job.house_spec, f"#{index}", "")
+    return error_row(house, episode_id, target, f"WorkerDied: {reason}")
 
 
 # ---- summary ------------------------------------------------------------------------------
@@ -491,9 +735,19 @@ def summarize(rows: list[EpisodeRow], seed: int = 0) -> dict:
     (the row's ``spl_poni``): use it wherever a number is compared with a paper. ``spl_strict``
     is SPL with the plain geodesic start distance (the row's ``spl``). ``spl`` and ``spl_poni``
     stay as aliases for readers of older results.
+
+    ``error`` rows are not scored (``errors`` lists them); ``invalid_start`` rows are failures in
+    every block but the distance bands (their distance was never a path's). ``starts`` counts
+    the starts moved to where the body fits and those that could not be placed; ``fallback``
+    the episodes a learned method explored with FBE.
     """
+    errors = [r for r in rows if not r.scored]
+    rows = [r for r in rows if r.scored]
     if not rows:
-        raise ValueError("no episodes to summarise")
+        raise ValueError(
+            "no episodes to summarise"
+            + (f" ({len(errors)} raised; see their error in {ROWS_FILE})" if errors else "")
+        )
 
     def block(rs: list[EpisodeRow]) -> dict:
         out = {"episodes": len(rs)}
@@ -521,10 +775,28 @@ def summarize(rows: list[EpisodeRow], seed: int = 0) -> dict:
         rs = [r for r in rows if r.target == category]
         if rs:
             summary["per_category"][category] = block(rs)
+    placed = [r for r in rows if r.outcome != EpisodeOutcome.INVALID_START]
     for lo, hi in DISTANCE_BANDS_M:
-        rs = [r for r in rows if lo <= r.start_distance_m < hi]
+        rs = [r for r in placed if lo <= r.start_distance_m < hi]
         if rs:
             summary["per_distance_band"][band_name(lo, hi)] = block(rs)
+    moved = [r.start_moved_m for r in placed if r.start_moved_m]
+    summary["starts"] = {
+        "moved": len(moved),
+        "moved_max_m": float(max(moved, default=0.0)),
+        "moved_median_m": float(np.median(moved)) if moved else 0.0,
+        "invalid": len(rows) - len(placed),
+        "not_known": sum(r.start_moved_m is None for r in placed),
+        "snap_rule": "a start the body does not fit moves to the nearest cell centre where it "
+        "fits within start_snap_m; one with none that near is an invalid_start row: success "
+        "and SPL 0, DTS the goal distance where the episode put it (SemExp's largest distance "
+        "plus one cell where that is unreachable or off the map)",
+    }
+    summary["errors"] = {
+        "episodes": len(errors),
+        "rows": [{"house": r.house, "episode_id": r.episode_id, "error": r.error} for r in errors],
+    }
+    summary["fallback"] = {"episodes": sum(r.fallback_reason is not None for r in rows)}
     return summary
 
 
@@ -551,6 +823,30 @@ def format_summary(summary: dict, title: str) -> str:
             else ""
         ),
     ]
+    starts = summary.get("starts", {})
+    if starts.get("moved") or starts.get("invalid"):
+        lines.append(
+            f"  starts: {starts['moved']} moved to where the body fits"
+            + (
+                f" (max {starts['moved_max_m']:.2f} m, median {starts['moved_median_m']:.2f} m)"
+                if starts["moved"]
+                else ""
+            )
+            + f"; {starts['invalid']} could not be placed (invalid_start, scored as failures)"
+        )
+    fallback = summary.get("fallback", {}).get("episodes", 0)
+    if fallback:
+        lines.append(f"  {fallback} episodes explored with FBE (fallback_reason in their rows)")
+    errors = summary.get("errors", {"episodes": 0, "rows": []})
+    if errors["episodes"]:
+        lines.append(
+            f"  {errors['episodes']} episodes raised and are not scored (the same --out runs "
+            "them again):"
+        )
+        for e in errors["rows"][:10]:
+            lines.append(f"    {e['house']}/{e['episode_id']}: {e['error']}")
+        if errors["episodes"] > 10:
+            lines.append(f"    ... {errors['episodes'] - 10} more in {ROWS_FILE}")
     header = (
         f"{'n':>4}  {'SR % [95% CI]':>22}  {'SPL SemExp % [95% CI]':>22}  "
         f"{'SPL strict % [95% CI]':>22}  {'DTS m [95% CI]':>22}  {'coll. mean/max':>14}"

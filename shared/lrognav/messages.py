@@ -509,6 +509,9 @@ class EpisodeOutcome(StrEnum):
     STOPPED_OUTSIDE = "stopped_outside"
     STEP_LIMIT = "step_limit"
     ABORTED = "aborted"
+    # An evaluation row's: the start could not be placed (a failure), or the episode raised.
+    INVALID_START = "invalid_start"
+    ERROR = "error"
 
 
 class EpisodeStatus(Message):

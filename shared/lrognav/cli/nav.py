@@ -9,9 +9,17 @@ from pathlib import Path
 from lrognav import DEFAULT_GOAL_METHOD, default_goal_method, stages
 from lrognav.cli import CliError, frame_size, key_values
 from lrognav.config import DEFAULT_ROUTER_ENDPOINT
+from lrognav.evaluation import FALLBACK_METHOD
 from lrognav.mapping.mapper import HEIGHT_BANDS_M
 from lrognav.stages import StageKind
 from lrognav.world.appearance import APPEARANCES, DEFAULT_APPEARANCE
+from lrognav.world.episodes import START_SNAP_M
+
+START_SNAP_HELP = (
+    "move an episode start the body does not fit to the nearest cell where it fits, at most "
+    f"this far, m (default {START_SNAP_M:g}; 0: such a start cannot be placed). A start that "
+    "fits never moves"
+)
 
 
 def _backend_help(kind: StageKind) -> str:
@@ -94,6 +102,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--size", default="160x120", help="camera WxH (default 160x120, what the mapper consumes)"
     )
     p.add_argument("--max-steps", type=int, default=500)
+    p.add_argument("--start-snap-m", type=float, default=START_SNAP_M, help=START_SNAP_HELP)
     p.add_argument("--listen", default=DEFAULT_ROUTER_ENDPOINT, help="router endpoint")
     p.add_argument("--robot", default="robot0")
     p.add_argument("--out", type=Path, default=None, help="output folder (default runs/<time>)")
@@ -192,6 +201,7 @@ def _demo_config(args: argparse.Namespace, width: int, height: int):
         video=not args.no_video,
         data_dir=data_dir_from_args(args),
         base=args.base,
+        start_snap_m=args.start_snap_m,
     )
 
 
@@ -203,7 +213,8 @@ def cmd_compare(args: argparse.Namespace) -> int:
         raise CliError(f"{len(labels)} labels for {len(args.runs)} runs")
     runs = []
     for label, path in zip(labels, args.runs, strict=True):
-        rows = ev.load_rows(path)
+        rows, skipped = ev.read_rows(path)
+        _report_skipped(path, skipped)
         if not rows:
             raise CliError(f"{path}: no {ev.ROWS_FILE} with episodes (not an eval folder?)")
         runs.append((label, rows))
@@ -240,10 +251,15 @@ def register_eval(sub: argparse._SubParsersAction) -> None:
         "--seed", type=int, default=0, help="first procedural house and the sampling / policy seed"
     )
     p.add_argument(
-        "--maps", type=Path, help="SemExp maps (train_info.pbz2 or the held-out val file)"
+        "--maps",
+        type=Path,
+        help="SemExp maps (train_info.pbz2 or the held-out val file; default: --data-dir's)",
     )
     p.add_argument(
-        "--episodes-dir", type=Path, help="folder of <Scene>_episodes.json.gz (SemExp format)"
+        "--episodes-dir",
+        type=Path,
+        help="folder of <Scene>_episodes.json.gz (SemExp format; procedural houses' need no "
+        "--maps)",
     )
     p.add_argument("--rooms-dir", type=Path, help="3D Scene Graph .scn folder (rooms; optional)")
     p.add_argument(
@@ -251,8 +267,15 @@ def register_eval(sub: argparse._SubParsersAction) -> None:
         "--model-path",
         dest="model_path",
         default="",
-        help="ONNX model of a learned method (poni, lrognav; default: the shipped one). Rows "
-        "record fallback_reason when it could not run and the episode explored with FBE",
+        help="ONNX model of a learned method (poni, lrognav; default: the shipped one). One "
+        "that is missing or does not load is an error (see --allow-fallback); rows record "
+        "fallback_reason when it could not run and the episode explored with FBE",
+    )
+    p.add_argument(
+        "--allow-fallback",
+        action="store_true",
+        help="run FBE when the learned method's model cannot be loaded, instead of refusing; "
+        f"the run's method is then '{FALLBACK_METHOD}' in the summary and results.json",
     )
     p.add_argument(
         "--policy-set",
@@ -264,6 +287,7 @@ def register_eval(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--size", default="160x120", help="camera WxH (default 160x120)")
     p.add_argument("--max-steps", type=int, default=500)
+    p.add_argument("--start-snap-m", type=float, default=START_SNAP_M, help=START_SNAP_HELP)
     p.add_argument("--map-size-cells", type=int, default=480, help="agent map side, 5 cm cells")
     p.add_argument(
         "--appearance",
@@ -289,25 +313,59 @@ def register_eval(sub: argparse._SubParsersAction) -> None:
         help="mapper obstacle/category height band (default: the mapper's default profile)",
     )
     p.add_argument(
-        "--out", type=Path, required=True, help="results folder (resumes if it has episodes)"
+        "--out",
+        type=Path,
+        required=True,
+        help="results folder (resumes if it has episodes; episodes that raised run again)",
     )
     p.set_defaults(func=cmd_eval)
 
 
+def _report_skipped(path: Path, skipped: list[str]) -> None:
+    import sys
+
+    from lrognav.evaluation import ROWS_FILE
+
+    if skipped:
+        print(
+            f"{path / ROWS_FILE}: skipped {len(skipped)} unreadable line(s) ({'; '.join(skipped[:3])}"
+            f"{'; ...' if len(skipped) > 3 else ''}): a run cut short mid-write? Their episodes "
+            "are not done",
+            file=sys.stderr,
+        )
+
+
 def cmd_eval(args: argparse.Namespace) -> int:
+    import signal
+
+    # A process manager stops a run with SIGTERM: the same clean stop as Ctrl-C (workers
+    # stopped, rows kept, resumable), not a bare exit that leaves the workers running.
+    previous = signal.signal(signal.SIGTERM, signal.default_int_handler)
+    try:
+        return _eval(args)
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def _eval(args: argparse.Namespace) -> int:
     import sys
     import time
 
     from lrognav import evaluation as ev
 
+    try:
+        ev.check_out_dir(args.out)
+    except ev.OutDirError as exc:
+        raise CliError(str(exc)) from None
     width, height = frame_size(args.size)
     os.environ.setdefault("MUJOCO_GL", "egl")
     try:
-        if args.maps or args.episodes_dir:
-            if not (args.maps and args.episodes_dir):
-                raise CliError("--maps and --episodes-dir go together")
+        if args.maps and not args.episodes_dir:
+            raise CliError("--maps and --episodes-dir go together")
+        if args.episodes_dir:
             jobs = ev.semexp_jobs(args.maps, args.episodes_dir, args.rooms_dir, args.episodes)
-            source = f"SemExp episodes in {args.episodes_dir} on {args.maps}"
+            on = f" on {args.maps}" if args.maps else ""
+            source = f"SemExp episodes in {args.episodes_dir}{on}"
         else:
             n = args.episodes if args.episodes is not None else 200
             jobs = ev.procedural_jobs(n, args.seed, args.per_house)
@@ -334,21 +392,35 @@ def cmd_eval(args: argparse.Namespace) -> int:
             model_path=args.model_path,
             policy_settings=tuple(key_values(args.policy_set, "--policy-set")),
             appearance=args.appearance,
+            start_snap_m=args.start_snap_m,
             **({"height_band": args.height_band} if args.height_band else {}),
         )
     except ValueError as exc:
         raise CliError(str(exc)) from None
+    method = args.method
+    fallback = cfg.model_fallback_reason()
+    if fallback is not None:
+        if not args.allow_fallback:
+            raise CliError(
+                f"--method {args.method} cannot run its model: {ev.one_line(fallback)} (pass "
+                "--allow-fallback to explore with FBE instead)"
+            )
+        method = ev.FALLBACK_METHOD
+        print(f"{args.method}: {ev.one_line(fallback)}; running FBE ({method})", file=sys.stderr)
     total = sum(len(j.episode_indices) for j in jobs)
     from tqdm import tqdm
 
-    bar = tqdm(total=total, unit="ep", desc=f"{args.method}", file=sys.stderr, dynamic_ncols=True)
-    existing = ev.load_rows(args.out)
+    existing, skipped = ev.read_rows(args.out)
+    _report_skipped(args.out, skipped)
+    existing = [r for r in existing if r.scored]  # episodes that raised run again
+    bar = tqdm(total=total, unit="ep", desc=method, file=sys.stderr, dynamic_ncols=True)
     bar.update(len(existing))
 
     def progress(_row, rows) -> None:
         bar.update(1)
-        sr = sum(r.success for r in rows) / len(rows)
-        spl = sum(r.spl_poni for r in rows) / len(rows)
+        scored = [r for r in rows if r.scored] or rows
+        sr = sum(r.success for r in scored) / len(scored)
+        spl = sum(r.spl_poni for r in scored) / len(scored)
         bar.set_postfix_str(f"SR {sr * 100:.1f}  SPL(SemExp) {spl * 100:.1f}")
 
     t0 = time.time()
@@ -356,18 +428,13 @@ def cmd_eval(args: argparse.Namespace) -> int:
         if args.distributed:
             from lrognav.tools.eval_distributed import evaluate_distributed
 
-            args.out.mkdir(parents=True, exist_ok=True)
             rows = list(existing)
             done = frozenset(r.key for r in rows)
-            import json
-            from dataclasses import asdict
-
-            with open(args.out / ev.ROWS_FILE, "a") as sink:
+            with ev.RowSink(args.out) as sink:
 
                 def take(new) -> None:
                     for row in new:
-                        sink.write(json.dumps(asdict(row)) + "\n")
-                        sink.flush()
+                        sink.write(row)
                         rows.append(row)
                         progress(row, rows)
 
@@ -376,8 +443,9 @@ def cmd_eval(args: argparse.Namespace) -> int:
             rows = ev.evaluate(jobs, cfg, args.out, workers=args.workers, progress=progress)
     except KeyboardInterrupt:
         bar.close()
+        saved = sum(r.scored for r in ev.load_rows(args.out))
         print(
-            f"interrupted; {len(ev.load_rows(args.out))} episodes are saved in {args.out} (rerun to resume)",
+            f"interrupted; {saved} episodes are saved in {args.out} (rerun to resume)",
             file=sys.stderr,
         )
         return 130
@@ -385,12 +453,19 @@ def cmd_eval(args: argparse.Namespace) -> int:
         raise CliError(str(exc)) from None
     finally:
         bar.close()
-    rows = [r for r in rows if r.key in {(r2.house, r2.episode_id) for r2 in rows}]
-    summary = ev.summarize(rows, seed=args.seed)
-    title = f"{args.method}{' (distributed)' if args.distributed else ''}: {source}"
+    errored = [r for r in rows if not r.scored]
+    title = f"{method}{' (distributed)' if args.distributed else ''}: {source}"
+    try:
+        summary = ev.summarize(rows, seed=args.seed)
+    except ValueError as exc:
+        for r in errored[:10]:
+            print(f"  {r.house}/{r.episode_id}: {r.error}", file=sys.stderr)
+        raise CliError(f"{title}: {exc}") from None
     print(ev.format_summary(summary, title))
     meta = {
-        "method": args.method,
+        "method": method,
+        "method_requested": args.method,
+        "fallback_reason": fallback,
         "perception": args.perception,
         "perception_settings": dict(cfg.perception_settings),
         "rooms": args.rooms,
@@ -404,22 +479,33 @@ def cmd_eval(args: argparse.Namespace) -> int:
         "height_band": cfg.height_band,
         "model_path": cfg.model_path,
         "policy_settings": dict(cfg.policy_settings),
+        "start_snap_m": cfg.start_snap_m,
+        "rows_skipped": skipped,
         "wall_s": time.time() - t0,
         "metrics": "SemExp: success = STOP within 0.1 m geodesic of the goal cells dilated by 1 m; "
         "spl_semexp: SPL as SemExp and PONI compute it (start distance + 1 m; the rows' "
         "spl_poni); spl_strict: plain geodesic start distance (the rows' spl); DTS to the "
-        "dilated goal",
+        "dilated goal; error rows are not scored, invalid_start rows are failures",
     }
     path = ev.write_results(rows, summary, meta, args.out)
-    kind = "Gibson floors" if (args.maps or args.episodes_dir) else "procedural houses"
-    short = f"{args.method}, {len(rows)} episodes on {len(jobs)} {kind}"
+    procedural = all(j.house_spec.startswith("procedural:") for j in jobs)
+    kind = "procedural houses" if procedural else "Gibson floors"
+    scored = [r for r in rows if r.scored]
+    short = f"{method}, {len(scored)} episodes on {len(jobs)} {kind}"
     ev.category_chart(summary, args.out / "per_category.png", short)
     print(
         f"wrote {path}, {args.out / 'per_category.png'}"
         + (
-            f", failures/ ({sum(not r.success for r in rows)})"
+            f", failures/ ({sum(not r.success for r in scored)})"
             if cfg.failure_pictures and not args.distributed
             else ""
         )
     )
+    if errored:
+        print(
+            f"{len(errored)} episodes raised (listed above); rerun with the same --out to run "
+            "them again",
+            file=sys.stderr,
+        )
+        return 1
     return 0

@@ -6,10 +6,16 @@ to end on ``episode/status`` and turns the status into a result row. The actions
 are recorded from ``cmd/action`` so they can be compared with the in-process agent's, and the
 goal predictor's ``fallback_reason`` from ``goal/long_term`` (a learned method that explored with
 FBE says so in its rows).
+
+As in process, one bad episode never ends the run: a reset the sim refuses because the start
+cannot be placed is an ``invalid_start`` row, any other refusal or an episode that does not end
+is an ``error`` row, and the next episode goes on. ``start_moved_m`` is known where the episodes
+come from a file (the reply's start against the file's); sampled starts leave it None.
 """
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 from collections.abc import Callable
@@ -18,12 +24,42 @@ from pathlib import Path
 from lrognav import codec
 from lrognav import messages as m
 from lrognav.config import BusConfig
-from lrognav.evaluation import EpisodeRow, EvalConfig, HouseJob
+from lrognav.errors import LrognavError
+from lrognav.evaluation import (
+    EpisodeRow,
+    EvalConfig,
+    HouseJob,
+    error_row,
+    invalid_start_row,
+    job_episodes,
+    one_line,
+)
 from lrognav.tools.demo import STACK, _wait_alive
 from lrognav.tools.launcher import Launcher, child_spec
 from lrognav.topics import SIM_RESET, query_key, topic
 from lrognav.transport.bus import Bus
+from lrognav.world.episodes import Episode, InvalidStartError, load_episodes
 from lrognav.world.metrics import GOAL_RADIUS_M
+
+# Resets in a row that get no reply at all before the run stops (the stack is gone, not one
+# episode: each waits out the reset timeout).
+SILENT_RESETS = 3
+
+
+class _NoReply(LrognavError, RuntimeError):
+    """The sim did not answer a reset at all."""
+
+
+class _ResetRefused(LrognavError, RuntimeError):
+    """The sim answered the reset with an error (its text: ``Type: message``)."""
+
+    def __init__(self, reason: str) -> None:
+        super().__init__(reason)
+        self.reason = reason
+
+    @property
+    def invalid_start(self) -> bool:
+        return self.reason.startswith(f"{InvalidStartError.__name__}:")
 
 
 class _EpisodeWatch:
@@ -85,6 +121,7 @@ def evaluate_distributed(
         "LROGNAV_SIM_MAX_STEPS": str(cfg.max_steps),
         "LROGNAV_SIM_SEED": str(cfg.seed),
         "LROGNAV_SIM_APPEARANCE": cfg.appearance,
+        "LROGNAV_SIM_START_SNAP_M": str(cfg.start_snap_m),
         "LROGNAV_GOAL_PREDICTOR_METHOD": cfg.method,
         "LROGNAV_GOAL_PREDICTOR_SEED": str(cfg.seed),
         "LROGNAV_GOAL_PREDICTOR_MODEL_PATH": cfg.model_path,
@@ -120,9 +157,32 @@ def evaluate_distributed(
         with Bus(BusConfig(connect=(listen,), robot=robot, connect_timeout_s=30)) as bus:
             _wait_alive(bus, robot, STACK, 120)
             watch = _EpisodeWatch(bus)
+            files: dict[str, list[Episode]] = {}
+            silent = 0  # resets in a row the sim did not answer at all
             for job in jobs:
                 for index in job.episode_indices:
-                    row = _run_one(bus, watch, job, index, robot, done, episode_timeout_s)
+                    episode = _file_episode(job, index, files)
+                    if episode is not None and _key(episode) in done:
+                        continue
+                    t0 = time.perf_counter()
+                    try:
+                        row = _run_one(
+                            bus, watch, job, index, robot, done, episode_timeout_s, episode
+                        )
+                    except _ResetRefused as exc:
+                        row = _refused_row(job, index, episode, exc, cfg, time.perf_counter() - t0)
+                    except _NoReply as exc:
+                        silent += 1
+                        if silent >= SILENT_RESETS:
+                            raise RuntimeError(
+                                f"the sim answered none of {silent} resets in a row (is the "
+                                "stack down?); the rows so far are saved, rerun to resume"
+                            ) from None
+                        row = _error_row(job, index, episode, exc, time.perf_counter() - t0)
+                    except (RuntimeError, ValueError, TimeoutError) as exc:
+                        row = _error_row(job, index, episode, exc, time.perf_counter() - t0)
+                    else:
+                        silent = 0
                     if row is not None:
                         take([row])
                         if after_episode is not None:
@@ -132,8 +192,60 @@ def evaluate_distributed(
         thread.join(30)
 
 
+def _key(episode: Episode) -> tuple[str, str]:
+    return episode.house_name, str(episode.episode_id)
+
+
+def _file_episode(job: HouseJob, index: int, files: dict[str, list[Episode]]) -> Episode | None:
+    """The episode a reset of ``index`` starts, where the job reads a file (as the sim picks
+    it: the file's episodes of its house, the index modulo their count)."""
+    if not job.episodes_file:
+        return None
+    if job.episodes_file not in files:
+        files[job.episodes_file] = load_episodes(job.episodes_file)
+    episodes = files[job.episodes_file]
+    kind, _, arg = job.house_spec.partition(":")
+    name = f"procedural-{arg}" if kind == "procedural" else arg  # the house's name, as the sim's
+    pool = [e for e in episodes if e.house_name == name] or episodes
+    return pool[index % len(pool)] if pool else None
+
+
+def _error_row(
+    job: HouseJob, index: int, episode: Episode | None, exc: Exception, wall_s: float
+) -> EpisodeRow:
+    house, episode_id = _key(episode) if episode else (job.house_spec, f"#{index}")
+    target = episode.goal_category if episode else ""
+    return error_row(house, episode_id, target, f"{type(exc).__name__}: {exc}", wall_s)
+
+
+def _refused_row(
+    job: HouseJob,
+    index: int,
+    episode: Episode | None,
+    exc: _ResetRefused,
+    cfg: EvalConfig,
+    wall_s: float,
+) -> EpisodeRow:
+    if not exc.invalid_start:
+        return _error_row(job, index, episode, exc, wall_s)
+    # Rare: the house is loaded here only to score the start where the episode put it.
+    try:
+        house, episodes = job_episodes(job, Path(cfg.data_dir) if cfg.data_dir else None, False)
+        ep = episode or episodes[index % len(episodes)]
+        return invalid_start_row(house, ep, exc.reason.partition(": ")[2], wall_s)
+    except Exception as inner:
+        return _error_row(job, index, episode, inner, wall_s)
+
+
 def _run_one(
-    bus, watch, job: HouseJob, index: int, robot: str, done, timeout_s: float
+    bus,
+    watch,
+    job: HouseJob,
+    index: int,
+    robot: str,
+    done,
+    timeout_s: float,
+    episode: Episode | None = None,
 ) -> EpisodeRow | None:
     t0 = time.perf_counter()
     request = m.SimReset(house=job.house_spec, episode_index=index)
@@ -145,9 +257,10 @@ def _run_one(
         # No reply at all: the sim's token is up but its reset queryable not yet (a slow start,
         # or a sim restarting); ask again rather than fail the run.
         time.sleep(0.5)
-    if not replies or not replies[0][3]:
-        reason = replies[0][1].decode(errors="replace") if replies else "no reply"
-        raise RuntimeError(f"sim refused {job.house_spec} episode {index}: {reason}")
+    if not replies:
+        raise _NoReply(f"no reply from the sim to a reset of {job.house_spec} #{index}")
+    if not replies[0][3]:
+        raise _ResetRefused(one_line(replies[0][1].decode(errors="replace")))
     reply = codec.decode(replies[0][1], m.SimResetReply)
     assert isinstance(reply, m.SimResetReply)
     house, _, episode_id = reply.episode_id.rpartition("/")
@@ -162,6 +275,11 @@ def _run_one(
         fallback_reason = watch.fallback_reason
     assert s is not None and s.success is not None and s.spl is not None and s.dts_m is not None
     start = reply.geodesic_distance_m
+    moved_m = None
+    if episode is not None and _key(episode) == (house, episode_id):
+        moved_m = math.hypot(
+            reply.start_pose.x_m - episode.start.x_m, reply.start_pose.y_m - episode.start.y_m
+        )
     spl_poni = (
         float(s.success) * (start + GOAL_RADIUS_M) / max(s.path_length_m, start + GOAL_RADIUS_M)
     )
@@ -180,4 +298,5 @@ def _run_one(
         wall_s=time.perf_counter() - t0,
         actions=actions,
         fallback_reason=fallback_reason,
+        start_moved_m=moved_m,
     )
