@@ -15,6 +15,7 @@ come from a file (the reply's start against the file's); sampled starts leave it
 
 from __future__ import annotations
 
+import functools
 import math
 import threading
 import time
@@ -157,18 +158,15 @@ def evaluate_distributed(
         with Bus(BusConfig(connect=(listen,), robot=robot, connect_timeout_s=30)) as bus:
             _wait_alive(bus, robot, STACK, 120)
             watch = _EpisodeWatch(bus)
-            files: dict[str, list[Episode]] = {}
             silent = 0  # resets in a row the sim did not answer at all
             for job in jobs:
                 for index in job.episode_indices:
-                    episode = _file_episode(job, index, files)
+                    episode = _file_episode(job, index)
                     if episode is not None and _key(episode) in done:
                         continue
                     t0 = time.perf_counter()
                     try:
-                        row = _run_one(
-                            bus, watch, job, index, robot, done, episode_timeout_s, episode
-                        )
+                        row = _run_one(bus, watch, job, index, robot, done, episode_timeout_s)
                     except _ResetRefused as exc:
                         row = _refused_row(job, index, episode, exc, cfg, time.perf_counter() - t0)
                     except _NoReply as exc:
@@ -196,14 +194,17 @@ def _key(episode: Episode) -> tuple[str, str]:
     return episode.house_name, str(episode.episode_id)
 
 
-def _file_episode(job: HouseJob, index: int, files: dict[str, list[Episode]]) -> Episode | None:
+@functools.lru_cache(maxsize=4)
+def _episodes_of(path: str, _mtime_ns: int) -> list[Episode]:
+    return load_episodes(path)
+
+
+def _file_episode(job: HouseJob, index: int) -> Episode | None:
     """The episode a reset of ``index`` starts, where the job reads a file (as the sim picks
     it: the file's episodes of its house, the index modulo their count)."""
     if not job.episodes_file:
         return None
-    if job.episodes_file not in files:
-        files[job.episodes_file] = load_episodes(job.episodes_file)
-    episodes = files[job.episodes_file]
+    episodes = _episodes_of(job.episodes_file, Path(job.episodes_file).stat().st_mtime_ns)
     kind, _, arg = job.house_spec.partition(":")
     name = f"procedural-{arg}" if kind == "procedural" else arg  # the house's name, as the sim's
     pool = [e for e in episodes if e.house_name == name] or episodes
@@ -238,14 +239,7 @@ def _refused_row(
 
 
 def _run_one(
-    bus,
-    watch,
-    job: HouseJob,
-    index: int,
-    robot: str,
-    done,
-    timeout_s: float,
-    episode: Episode | None = None,
+    bus, watch, job: HouseJob, index: int, robot: str, done, timeout_s: float
 ) -> EpisodeRow | None:
     t0 = time.perf_counter()
     request = m.SimReset(house=job.house_spec, episode_index=index)
@@ -276,6 +270,7 @@ def _run_one(
     assert s is not None and s.success is not None and s.spl is not None and s.dts_m is not None
     start = reply.geodesic_distance_m
     moved_m = None
+    episode = _file_episode(job, index)
     if episode is not None and _key(episode) == (house, episode_id):
         moved_m = math.hypot(
             reply.start_pose.x_m - episode.start.x_m, reply.start_pose.y_m - episode.start.y_m
