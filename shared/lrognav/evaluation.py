@@ -240,10 +240,18 @@ def invalid_start_row(house, episode, reason: str, wall_s: float = 0.0) -> Episo
 def check_out_dir(out_dir: Path) -> None:
     """Make ``out_dir`` and check that rows can be written there (before anything runs)."""
     out_dir = Path(out_dir)
+    rows = out_dir / ROWS_FILE
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
-        with open(out_dir / ROWS_FILE, "a"):
-            pass
+        if rows.exists():
+            with open(rows, "a"):
+                pass
+        else:
+            # A probe, not the rows file: a run refused later (bad settings) leaves no rows.
+            import tempfile
+
+            with tempfile.NamedTemporaryFile(dir=out_dir, prefix=".write-probe-"):
+                pass
     except OSError as exc:
         raise OutDirError(f"--out {out_dir}: cannot write there ({exc.strerror or exc})") from None
 
