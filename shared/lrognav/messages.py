@@ -6,7 +6,9 @@ encoding (``application/msgpack;RgbdFrame/v1``) and inside the payload, so a rec
 plain Zenoh tool can tell what it holds. Schemas change additively (new fields get defaults); a
 breaking change is a new class with ``VERSION + 1``, registered beside the old one.
 
-Array fields hold numpy arrays. They are validated for dtype and rank, accept nested lists (so
+Every float that must be a number is pydantic's ``FiniteFloat``: NaN and inf are refused where the
+message is made and where it is decoded (a counted decode error), since one NaN pose or origin
+poisons every map cell and plan computed from it. Array fields hold numpy arrays. They are validated for dtype and rank, accept nested lists (so
 ``lrognav pub`` can take JSON), and decoded arrays are read-only views of the received buffer.
 """
 
@@ -22,6 +24,7 @@ from pydantic import (
     BaseModel,
     ConfigDict,
     Field,
+    FiniteFloat,
     PlainSerializer,
     PlainValidator,
     WithJsonSchema,
@@ -112,25 +115,18 @@ class Message(Model):
 class Pose2D(Model):
     """A planar pose in the world frame (x east, y north, yaw counter-clockwise from +x)."""
 
-    x_m: float
-    y_m: float
-    yaw_rad: float
-
-    @field_validator("x_m", "y_m", "yaw_rad")
-    @classmethod
-    def _finite(cls, v: float) -> float:
-        if not math.isfinite(v):
-            raise ValueError("must be finite")
-        return v
+    x_m: FiniteFloat
+    y_m: FiniteFloat
+    yaw_rad: FiniteFloat
 
 
 class CameraIntrinsics(Model):
     """Pinhole intrinsics in pixels; when absent, receivers derive them from ``hfov_rad``."""
 
-    fx_px: float = Field(gt=0)
-    fy_px: float = Field(gt=0)
-    cx_px: float
-    cy_px: float
+    fx_px: FiniteFloat = Field(gt=0)
+    fy_px: FiniteFloat = Field(gt=0)
+    cx_px: FiniteFloat
+    cy_px: FiniteFloat
 
 
 # ---- sensors ------------------------------------------------------------------------------
@@ -148,12 +144,12 @@ class RgbdFrame(Message):
 
     rgb: UInt8Image
     depth_m: Float32Image
-    hfov_rad: float = Field(gt=0, lt=math.pi)
-    camera_height_m: float = Field(gt=0)
+    hfov_rad: FiniteFloat = Field(gt=0, lt=math.pi)
+    camera_height_m: FiniteFloat = Field(gt=0)
     pose: Pose2D
     intrinsics: CameraIntrinsics | None = None
-    depth_min_m: float = Field(default=0.5, ge=0)
-    depth_max_m: float = Field(default=5.0, gt=0)
+    depth_min_m: FiniteFloat = Field(default=0.5, ge=0)
+    depth_max_m: FiniteFloat = Field(default=5.0, gt=0)
 
     @model_validator(mode="after")
     def _shapes(self) -> RgbdFrame:
@@ -175,8 +171,8 @@ class Odometry(Message):
     VERSION: ClassVar[int] = 1
 
     pose: Pose2D
-    linear_mps: float = 0.0
-    angular_radps: float = 0.0
+    linear_mps: FiniteFloat = 0.0
+    angular_radps: FiniteFloat = 0.0
 
 
 class BaseState(Message):
@@ -193,8 +189,8 @@ class BaseState(Message):
     cliff_right: bool = False
     wheel_drop_left: bool = False
     wheel_drop_right: bool = False
-    battery_v: float | None = None
-    battery_percent: float | None = Field(default=None, ge=0, le=100)
+    battery_v: FiniteFloat | None = None
+    battery_percent: FiniteFloat | None = Field(default=None, ge=0, le=100)
     charging: bool = False
     motion_inhibited: bool = False
 
@@ -270,7 +266,7 @@ class SemanticFrame(SemanticFrameV1):
 
 class RoomScore(Model):
     room: str
-    probability: float = Field(ge=0.0, le=1.0)
+    probability: FiniteFloat = Field(ge=0.0, le=1.0)
 
     @field_validator("room")
     @classmethod
@@ -312,9 +308,9 @@ class SemanticMap(Message):
 
     channels: MapStack
     channel_names: tuple[str, ...]
-    resolution_m: float = Field(gt=0)
-    origin_x_m: float
-    origin_y_m: float
+    resolution_m: FiniteFloat = Field(gt=0)
+    origin_x_m: FiniteFloat
+    origin_y_m: FiniteFloat
     agent_pose: Pose2D
     agent_row: int
     agent_col: int
@@ -354,9 +350,9 @@ class SemanticMapDelta(Message):
     col0: int = Field(ge=0)
     changed: tuple[int, ...]
     values: MapStack
-    resolution_m: float = Field(gt=0)
-    origin_x_m: float
-    origin_y_m: float
+    resolution_m: FiniteFloat = Field(gt=0)
+    origin_x_m: FiniteFloat
+    origin_y_m: FiniteFloat
     agent_pose: Pose2D
     agent_row: int
     agent_col: int
@@ -395,9 +391,9 @@ class Potentials(Message):
     target: str
     values: Float32Stack
     names: tuple[str, ...]
-    resolution_m: float = Field(gt=0)
-    origin_x_m: float
-    origin_y_m: float
+    resolution_m: FiniteFloat = Field(gt=0)
+    origin_x_m: FiniteFloat
+    origin_y_m: FiniteFloat
 
     @model_validator(mode="after")
     def _names(self) -> Potentials:
@@ -421,8 +417,8 @@ class LongTermGoalV1(Message):
 
     row: int
     col: int
-    x_m: float
-    y_m: float
+    x_m: FiniteFloat
+    y_m: FiniteFloat
     source: GoalSource
     target: str
     target_found: bool = False
@@ -467,15 +463,8 @@ class VelocityCommand(Message):
     SCHEMA: ClassVar[str] = "VelocityCommand"
     VERSION: ClassVar[int] = 1
 
-    linear_mps: float
-    angular_radps: float
-
-    @field_validator("linear_mps", "angular_radps")
-    @classmethod
-    def _finite(cls, v: float) -> float:
-        if not math.isfinite(v):
-            raise ValueError("must be finite")
-        return v
+    linear_mps: FiniteFloat
+    angular_radps: FiniteFloat
 
 
 # ---- task ---------------------------------------------------------------------------------
@@ -523,11 +512,13 @@ class EpisodeStatus(Message):
     phase: EpisodePhase
     step: int = Field(ge=0)
     max_steps: int = Field(gt=0)
-    path_length_m: float = Field(default=0.0, ge=0)
-    distance_to_goal_m: float | None = None
+    path_length_m: FiniteFloat = Field(default=0.0, ge=0)
+    distance_to_goal_m: FiniteFloat | None = None  # None off the goal's reach
     outcome: EpisodeOutcome | None = None
     success: bool | None = None
-    spl: float | None = Field(default=None, ge=0, le=1)
+    spl: FiniteFloat | None = Field(default=None, ge=0, le=1)
+    # inf is a result, not an error: an agent that ended off the goal's reach (SemExp's DTS);
+    # NaN fails ge=0.
     dts_m: float | None = Field(default=None, ge=0)
 
 
