@@ -16,8 +16,9 @@ shows; a new process replays those actions in the same deterministic world (the 
 seeded per episode) and shows that frame again with its original stamp, so the services take it
 for a resent frame and answer it as before, and the episode goes on as if nothing had happened.
 Free-running mode (robot-like): the world advances every 1 / ``rate_hz`` seconds with the
-latest velocity command (zero after ``cmd_timeout_s``, as a real base's watchdog) or the latest
-discrete action, and publishes a frame each tick.
+latest velocity command (zero after ``cmd_timeout_s``, as a real base's watchdog; cut to the
+Kobuki's limits, :mod:`lrognav.base_limits`, counted and logged) or the latest discrete action,
+and publishes a frame each tick.
 """
 
 from __future__ import annotations
@@ -30,6 +31,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from lrognav import messages as m
+from lrognav.base_limits import clamp_velocity
 from lrognav.config import BusConfig
 from lrognav.topics import SIM_RESET, query_key, topic
 from lrognav.transport.service import Service, release_freed_memory, service_main
@@ -73,6 +75,9 @@ class SimConfig(EpisodeSourceConfig):
             raise ValueError("rate_hz, resend_after_s and cmd_timeout_s must be positive")
 
 
+# At most one "cmd/vel clamped" line this often; the count in it covers the silent ones.
+CLAMP_LOG_EVERY_S = 5.0
+
 # v2: JSON lines, a header for the episode and then one line per step (its motion and the frame
 # it shows), appended: rewriting the whole episode each step grew with its length (16 % of the
 # sim's time in a soak). A torn last line, from a crash mid-write, is ignored on resume.
@@ -103,6 +108,8 @@ class SimService:
         self.last_frame_s = 0.0
         self.ignored_actions = 0
         self.velocity: tuple[float, float, float] | None = None  # linear, angular, when
+        self.clamped_commands = 0  # cmd/vel beyond the base's limits, cut to them
+        self._clamp_logged_s = -CLAMP_LOG_EVERY_S
         self.pending_action: m.DiscreteAction | None = None
         # What the state file holds: the episode's reset, and every motion since ("a", action)
         # or ("v", linear, angular, dt), replayed by a restarted sim.
@@ -268,7 +275,24 @@ class SimService:
         self.publish_frame()
 
     def on_velocity(self, msg: m.VelocityCommand) -> None:
-        self.velocity = (msg.linear_mps, msg.angular_radps, time.monotonic())
+        # Cut to the Kobuki's limits, as the real base's bridge does: the agent is that base, and
+        # an unclamped 1e6 m/s command teleported it 4.9 m in one tick.
+        linear, angular, clamped = clamp_velocity(msg.linear_mps, msg.angular_radps)
+        now = time.monotonic()
+        if clamped:
+            self.clamped_commands += 1
+            if now - self._clamp_logged_s >= CLAMP_LOG_EVERY_S:
+                self._clamp_logged_s = now
+                self.svc.log.warning(
+                    "cmd/vel (%g m/s, %g rad/s) is beyond the base's limits: clamped to "
+                    "(%g m/s, %g rad/s); %d command(s) clamped so far",
+                    msg.linear_mps,
+                    msg.angular_radps,
+                    linear,
+                    angular,
+                    self.clamped_commands,
+                )
+        self.velocity = (linear, angular, now)
 
     def tick(self) -> None:
         """Free-running: advance one period with the latest command."""

@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from lrognav.base_limits import MAX_ANGULAR_RADPS, MAX_LINEAR_MPS, clamp_velocity
 from lrognav.kobuki.protocol import BaseControl
 
 WHEELBASE_M = 0.230
@@ -26,10 +27,6 @@ _EPSILON = 1e-4
 
 INT16_MIN = -32768
 INT16_MAX = 32767
-
-# Hardware spec (part B): 0.7 m/s, 180 deg/s.
-MAX_LINEAR_MPS = 0.7
-MAX_ANGULAR_RADPS = math.pi
 
 
 def _bound_int16(value: float) -> int:
@@ -107,9 +104,9 @@ class VelocityLimits:
 
     def clamp(self, linear_mps: float, angular_radps: float) -> tuple[float, float, bool]:
         """Clamped (linear, angular) and whether anything was cut."""
-        lin = min(max(linear_mps, -self.max_linear_mps), self.max_linear_mps)
-        ang = min(max(angular_radps, -self.max_angular_radps), self.max_angular_radps)
-        return lin, ang, (lin != linear_mps or ang != angular_radps)
+        return clamp_velocity(
+            linear_mps, angular_radps, self.max_linear_mps, self.max_angular_radps
+        )
 
 
 @dataclass(frozen=True, slots=True)
