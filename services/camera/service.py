@@ -10,6 +10,11 @@ and the episode's messages are :class:`lrognav.world.episode_service.EpisodeBook
 
 This is the robot profile's stand-in for the sim: it answers the same reset query and judges
 the episode the same way, but never moves anything; the base moves (and stops) itself.
+A restarted camera resumes its episode (``state_file``, which ``lrognav up --restart`` sets): at
+the reset it writes the request and the odometry it anchored the episode to, then one line per
+step with the odometry pose of the frame (or of the STOP); a new process scores those steps
+again (:meth:`VirtualCamera.resume`) and goes on from the base's current odometry, with the
+episode's stamp, so every service takes it for the same episode.
 """
 
 from __future__ import annotations
@@ -17,6 +22,7 @@ from __future__ import annotations
 import math
 import os
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Literal
@@ -26,13 +32,20 @@ from lrognav.camera.virtual import CameraFrame, VirtualCamera, VirtualCameraConf
 from lrognav.config import BusConfig
 from lrognav.topics import SIM_RESET, query_key, topic
 from lrognav.transport.service import Service, service_main
-from lrognav.world.episode_service import EpisodeBook, reset_queryable
+from lrognav.world.episode_service import (
+    EpisodeBook,
+    EpisodeJournal,
+    JournalError,
+    reset_queryable,
+)
 from lrognav.world.episode_source import EpisodeSourceConfig, load_house_episodes
 
 if TYPE_CHECKING:
     from lrognav.camera.video import VideoRgbSource
 
 LOG_EVERY_S = 5.0
+# The state file's layout (services/camera/README.md): a header, then one line per step.
+STATE_VERSION = 1
 
 
 @dataclass(frozen=True)
@@ -56,6 +69,10 @@ class CameraConfig(EpisodeSourceConfig):
     rate_hz: float = field(default=10.0, metadata={"help": "frame rate, Hz"})
     odom_timeout_s: float = field(
         default=0.5, metadata={"help": "no frame when the odometry is older than this, s"}
+    )
+    state_file: Path | None = field(
+        default=None,
+        metadata={"help": "keep the running episode here, so a restarted camera resumes it"},
     )
 
     def __post_init__(self) -> None:
@@ -86,6 +103,10 @@ class CameraService:
         self.video = video  # a VideoRgbSource in opencv mode
         self.intrinsics = cfg.camera().intrinsics()
         self.book = EpisodeBook(cfg, cfg.max_steps)
+        self.house_spec: str | None = None  # what the loaded house was loaded as
+        self.journal = (
+            EpisodeJournal(cfg.state_file, STATE_VERSION) if cfg.state_file is not None else None
+        )
         self.odom: m.Odometry | None = None
         self.odom_at_s = 0.0
         self.frame_seq = 0
@@ -117,8 +138,10 @@ class CameraService:
         env = os.environ.get("LROGNAV_DATA_DIR")
         house, episodes = load_house_episodes(self.cfg, spec, Path(env) if env else None)
         self.camera.load(house)  # a renderer that cannot start fails here, at boot
-        # The spec is not kept: a reset that names the house by it, not by its name, reloads it.
+        # The book is not given the spec: a reset that names the house by it, not by its name,
+        # reloads it. The state file keeps it, so that a resume loads this very house.
         self.book.loaded(house, episodes)
+        self.house_spec = spec
         self.svc.log.info(
             "house %s: %.1f m2 navigable, %d episodes, %dx%d camera at %.1f Hz (%s)",
             house.name,
@@ -151,6 +174,20 @@ class CameraService:
         self.book.episode = episode
         self.frame_seq = 0
         self.episode_stamp_ns = time.time_ns()
+        self._keep(
+            lambda j: j.start(
+                {
+                    "reset": {
+                        "house": self.house_spec,
+                        "target": request.target,
+                        "episode_index": request.episode_index,
+                    },
+                    "episode_id": self.book.episode_id,
+                    "episode_stamp_ns": self.episode_stamp_ns,
+                    "odom_at_start": _pose_list(odom.pose),
+                }
+            )
+        )
         reply = self.book.reply(episode.start, frame.distance_to_goal_m)
         self.svc.log.info(
             "episode %s: find a %s, %.2f m away; odometry (%.2f, %.2f, %.0f deg) is the start",
@@ -180,6 +217,7 @@ class CameraService:
         if odom is None:
             return
         r = self.camera.stop(odom.pose)
+        self._keep(lambda j: j.append({"odom": _pose_list(odom.pose), "stop": True}))
         self.publish_status()
         self.svc.log.info(
             "episode %s ended after %d steps: %s (SPL %.3f, DTS %.2f m, path %.2f m%s)",
@@ -208,6 +246,7 @@ class CameraService:
             return
         frame = self.camera.capture(odom.pose)
         self.frame_seq += 1
+        self._keep(lambda j: j.append({"odom": _pose_list(odom.pose)}))
         if frame.off_floor:
             self._warn_every(
                 "floor", "the base is off the floor (inside a wall or object) in the virtual world"
@@ -220,6 +259,69 @@ class CameraService:
             self.svc.log.info(
                 "episode %s ended at the step limit (%d steps)", self.book.episode_id, r.steps
             )
+
+    # ---- surviving a restart ---------------------------------------------------------------
+    def _keep(self, write: Callable[[EpisodeJournal], None]) -> None:
+        """Write to the state file, if there is one; a failed write costs the resume only."""
+        if self.journal is None:
+            return
+        try:
+            write(self.journal)
+        except OSError as exc:
+            self._warn_every(
+                "state", "cannot write the state file %s (%s): a restart loses this episode",
+                self.journal.path, exc,
+            )  # fmt: skip
+
+    def resume(self) -> bool:
+        """Take up the episode in ``state_file``: load its house, score its steps again.
+        False (the caller starts afresh) when there is none; a file that cannot be resumed
+        from says why, in one warning."""
+        if self.journal is None or not self.journal.path.is_file():
+            return False
+        path = self.journal.path
+        try:
+            header, entries = self.journal.read()
+            request = m.SimReset(**header["reset"])
+            odom_at_start = _pose(header["odom_at_start"])
+            episode_stamp_ns = int(header["episode_stamp_ns"])
+            steps = [(_pose(e["odom"]), bool(e.get("stop", False))) for e in entries]
+        except (OSError, JournalError, KeyError, TypeError, ValueError) as exc:
+            self.svc.log.warning("cannot resume from %s (%s): starting afresh", path, exc)
+            return False
+        try:
+            if self.book.house is None or request.house != self.house_spec:
+                self.load(request.house)
+            episode = self.book.pick(request)
+        except (ValueError, FileNotFoundError) as exc:
+            self.svc.log.warning("cannot resume from %s (%s): starting afresh", path, exc)
+            return False
+        assert self.book.house is not None
+        self.book.episode = episode
+        if self.book.episode_id != header.get("episode_id"):
+            self.svc.log.warning(
+                "state file %s names episode %s, the house gives %s: starting afresh",
+                path, header.get("episode_id"), self.book.episode_id,
+            )  # fmt: skip
+            self.book.episode = None
+            return False
+        t0 = time.monotonic()
+        self.camera.resume(self.book.house, episode, odom_at_start, steps)
+        self.frame_seq = sum(not stopped for _, stopped in steps)
+        self.episode_stamp_ns = episode_stamp_ns
+        self.autostart_pending = False  # the episode runs already
+        self.svc.log.warning(
+            "resumed episode %s at step %d%s (%d steps scored again in %.2f s); frames go on "
+            "from the base's current odometry",
+            self.book.episode_id,
+            self.camera.steps,
+            ", ended" if self.camera.done else "",
+            len(steps),
+            time.monotonic() - t0,
+        )
+        self.publish_task()
+        self.publish_status()
+        return True
 
     def publish_frame(self, frame: CameraFrame, stamp_ns: int) -> None:
         rgb = frame.rgb
@@ -252,6 +354,15 @@ class CameraService:
             self._pub_status.put(self.book.status(self.frame_seq, self.camera.progress()))
 
 
+def _pose_list(pose: m.Pose2D) -> list[float]:
+    return [pose.x_m, pose.y_m, pose.yaw_rad]
+
+
+def _pose(values: list[float]) -> m.Pose2D:
+    x_m, y_m, yaw_rad = values
+    return m.Pose2D(x_m=x_m, y_m=y_m, yaw_rad=yaw_rad)
+
+
 def run(cfg: CameraConfig, bus_cfg: BusConfig, *, signals: bool = True) -> int:
     from contextlib import ExitStack
 
@@ -268,7 +379,8 @@ def run(cfg: CameraConfig, bus_cfg: BusConfig, *, signals: bool = True) -> int:
             svc.install_signal_handlers()
         camera = CameraService(cfg, svc, video)
         stack.callback(camera.camera.close)
-        camera.load(cfg.house)
+        if not camera.resume():
+            camera.load(cfg.house)
         svc.spin()
     return 0
 

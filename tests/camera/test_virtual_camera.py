@@ -125,3 +125,38 @@ def test_a_gibson_floor_renders_at_the_odometry_pose(data_dir: Path):
         assert frame.pose.yaw_rad == pytest.approx(
             math.remainder(episode.start.yaw_rad + math.pi / 2, 2 * math.pi)
         )
+
+
+def test_a_resumed_episode_scores_and_renders_as_the_uninterrupted_one():
+    """A camera in a new process takes the episode up from the reset's odometry and the steps'
+    poses: without rendering them it holds the same score, and its next frame is the one the
+    first camera renders there (one of the poses is off the floor: that count is kept too)."""
+    house = generate_house(1)
+    episode = sample_episodes(house, 3, seed=0)[0]
+    cfg = VirtualCameraConfig(width=W, height=H, max_steps=100)
+    odom0 = m.Pose2D(x_m=7.0, y_m=-3.0, yaw_rad=math.radians(100.0))
+    poses = [
+        m.Pose2D(x_m=7.0 + 0.05 * i * math.cos(0.3 * i), y_m=-3.0 + 0.04 * i, yaw_rad=0.2 * i)
+        for i in range(1, 12)
+    ]
+    poses.insert(5, m.Pose2D(x_m=107.0, y_m=-3.0, yaw_rad=0.0))  # 100 m away: off the floor
+    nxt = m.Pose2D(x_m=7.3, y_m=-2.6, yaw_rad=1.0)
+    with VirtualCamera(cfg) as first, VirtualCamera(cfg) as second:
+        first.reset(house, episode, odom0)
+        for odom in poses:
+            first.capture(odom)
+        second.resume(house, episode, odom0, [(p, False) for p in poses])
+        assert second.progress() == first.progress()
+        assert (second.steps, second.off_floor_frames) == (first.steps, first.off_floor_frames)
+        assert first.off_floor_frames >= 1  # the far pose at least
+        a, b = first.capture(nxt), second.capture(nxt)
+        assert np.array_equal(a.rgb, b.rgb) and np.array_equal(a.depth_m, b.depth_m)
+        assert (a.pose, a.step, a.distance_to_goal_m) == (b.pose, b.step, b.distance_to_goal_m)
+        assert second.path_length_m == first.path_length_m
+        stopped = first.stop(nxt)
+        # A STOP in the steps ends the resumed episode with the same result; later steps are
+        # ignored (a journal line written after the end changes nothing).
+        with VirtualCamera(cfg) as third:
+            steps = [(p, False) for p in poses] + [(nxt, False), (nxt, True), (odom0, False)]
+            third.resume(house, episode, odom0, steps)
+            assert third.done and third.result() == stopped

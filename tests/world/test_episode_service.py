@@ -136,3 +136,25 @@ def test_the_reset_query_runs_the_reset_on_the_spin_thread_and_encodes_its_reply
     assert codec.decode(payload, m.SimResetReply).episode_id == "h/1"
     answer(codec.encode(m.SimReset(house="h", episode_index=2, target="bed")), "")
     assert seen[-1] == ("h", 2, "bed")
+
+
+def test_the_journal_keeps_the_header_and_steps_and_skips_a_torn_last_line(tmp_path):
+    from lrognav.world.episode_service import EpisodeJournal, JournalError
+
+    path = tmp_path / "camera.json"
+    journal = EpisodeJournal(path, version=3)
+    journal.start({"episode_id": "old"}, [{"step": 0}])
+    journal.start({"episode_id": "a", "odom": [1.0, 2.0, 0.5]})  # a new episode: file replaced
+    journal.append({"step": 1})
+    journal.append({"step": 2}, {"step": 3})
+    with path.open("a") as f:
+        f.write('{"step": 4, "od')  # a crash in mid-write
+    header, entries = journal.read()
+    assert header == {"version": 3, "episode_id": "a", "odom": [1.0, 2.0, 0.5]}
+    assert entries == [{"step": 1}, {"step": 2}, {"step": 3}]
+    assert not path.with_name("camera.json.tmp").exists()
+    with pytest.raises(JournalError, match="version 3, expected 4"):
+        EpisodeJournal(path, version=4).read()
+    path.write_text("not json\n")
+    with pytest.raises(JournalError, match="unreadable header"):
+        journal.read()

@@ -15,6 +15,8 @@ footprint outside the navigable floor is flagged ``off_floor`` (and counted), no
 Steps: frame 0 comes with the reset; every later :meth:`VirtualCamera.capture` is one step (its
 path increment is the planar distance from the previous frame's pose), and :meth:`stop` is one
 more, scored where the base stands. The episode ends at STOP or after ``max_steps`` steps.
+:meth:`VirtualCamera.resume` takes an episode up again in a new process (the camera restarted,
+the base kept its odometry): the reset's odometry and the steps' poses scored again, unrendered.
 Loading houses and renderers, starting and scoring episodes is the
 :class:`~lrognav.world.episode_host.EpisodeHost`'s (the simulator's too); this module maps the
 odometry into the house and flags frames off the floor.
@@ -23,7 +25,7 @@ odometry into the house and flags frames off the floor.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 
 import numpy as np
@@ -136,13 +138,37 @@ class VirtualCamera(EpisodeHost[VirtualCameraConfig]):
 
     def reset(self, house: House, episode: Episode, odom: m.Pose2D) -> CameraFrame:
         """Start ``episode``: the base, wherever its odometry says it is, is at the start pose."""
+        self._start(house, episode, odom)
+        return self._render(episode.start)
+
+    def resume(
+        self,
+        house: House,
+        episode: Episode,
+        odom_at_start: m.Pose2D,
+        steps: Iterable[tuple[m.Pose2D, bool]],
+    ) -> None:
+        """Take ``episode`` up where it was: started with the odometry at ``odom_at_start``,
+        then ``steps`` (the odometry pose of each capture, and whether it was the STOP) scored
+        again as :meth:`capture` and :meth:`stop` scored them, with nothing rendered. The anchor
+        holds as long as the base kept its odometry. Steps past the episode's end are ignored."""
+        self._start(house, episode, odom_at_start)
+        self._check_floor(episode.start)
+        for odom, stopped in steps:
+            if not self.running:
+                break
+            pose = self.house_pose(odom)
+            self._record(pose, stopped)
+            if not stopped:  # a STOP renders nothing, so it is never a frame off the floor
+                self._check_floor(pose)
+
+    def _start(self, house: House, episode: Episode, odom: m.Pose2D) -> None:
         field = self._prepare(house, episode)
         start = episode.start
         self._begin(episode, field, start.x_m, start.y_m)
         self._anchor = OdometryAnchor(start=start, odom_at_start=odom)
         self._pose = start
         self.off_floor_frames = 0
-        return self._render(start)
 
     def house_pose(self, odom: m.Pose2D) -> m.Pose2D:
         if self._anchor is None:
@@ -171,8 +197,7 @@ class VirtualCamera(EpisodeHost[VirtualCameraConfig]):
     def _render(self, pose: m.Pose2D) -> CameraFrame:
         assert self._renderer is not None and self._footprint is not None
         frame = self._renderer.render(pose.x_m, pose.y_m, pose.yaw_rad)
-        off_floor = not self._footprint.is_valid(pose.x_m, pose.y_m)
-        self.off_floor_frames += off_floor
+        off_floor = self._check_floor(pose)
         return CameraFrame(
             rgb=frame.rgb,
             depth_m=frame.depth_m,
@@ -182,6 +207,13 @@ class VirtualCamera(EpisodeHost[VirtualCameraConfig]):
             distance_to_goal_m=self.distance_to_goal_m(),
             off_floor=off_floor,
         )
+
+    def _check_floor(self, pose: m.Pose2D) -> bool:
+        """Whether a frame at ``pose`` is off the floor (counted in :attr:`off_floor_frames`)."""
+        assert self._footprint is not None
+        off_floor = not self._footprint.is_valid(pose.x_m, pose.y_m)
+        self.off_floor_frames += off_floor
+        return off_floor
 
     # ---- lifetime -----------------------------------------------------------------------------
     def close(self) -> None:

@@ -17,8 +17,9 @@ hung (a sim compiling a large house on a loaded machine), and counts as hung onl
 ``BUSY_HANG_TIMEOUT_S``. Stats rather than liveliness: a token outlives a stopped
 session by the router's lease (10 s), while a stats answer needs the process to run. Children
 that never answer stats (``monitor``) are only watched for their exit. With ``restart=True``
-the sim also gets a state file in a folder that lives as long as the launcher
-(``LROGNAV_SIM_STATE_FILE``), so a restarted sim resumes its episode instead of forgetting it.
+the sim and the camera (the two that run episodes) also get a state file in a folder that lives
+as long as the launcher (``LROGNAV_SIM_STATE_FILE``, ``LROGNAV_CAMERA_STATE_FILE``), so a
+restarted one resumes its episode instead of forgetting it.
 """
 
 from __future__ import annotations
@@ -59,6 +60,8 @@ DEFAULT_HANG_TIMEOUT_S = 5.0
 BUSY_HANG_TIMEOUT_S = 120.0
 BUSY_CPU_S = 0.1  # CPU seconds since its last answer that make a silent child busy
 _COLORS = ("36", "33", "35", "32", "34", "31", "96", "93")
+# The services that run episodes and resume them from a state file after a restart.
+RESUMING = ("sim", "camera")
 
 
 @dataclass
@@ -200,9 +203,12 @@ class Launcher:
     def _start(self, child: _Child) -> None:
         bus = self._child_buses.get(child.spec.name, self.child_bus)
         env = {**os.environ, **bus.to_env(), **child.spec.env, "PYTHONUNBUFFERED": "1"}
-        if self._state_dir is not None and child.spec.name == "sim":
-            # A restarted sim resumes its episode from here (services/sim/service.py).
-            env.setdefault("LROGNAV_SIM_STATE_FILE", str(Path(self._state_dir) / "sim.json"))
+        if self._state_dir is not None and child.spec.name in RESUMING:
+            # A restarted sim or camera resumes its episode from here (services/*/service.py).
+            name = child.spec.name
+            env.setdefault(
+                f"LROGNAV_{name.upper()}_STATE_FILE", str(Path(self._state_dir) / f"{name}.json")
+            )
         child.proc = subprocess.Popen(
             child.spec.argv,
             stdout=subprocess.PIPE,

@@ -6,16 +6,23 @@ houses and episodes a service loaded, and its host's
 the episode it asks for, and the ``SimResetReply``, ``TaskGoal`` and ``EpisodeStatus`` messages
 that report the episode. The services publish them; how a reset places the agent (the sim moves
 it to the start, the camera anchors the base's odometry there) stays theirs.
+
+:class:`EpisodeJournal` is the file a restarted service resumes its episode from: a header
+written when the episode starts, then one line appended per step (JSON lines).
 """
 
 from __future__ import annotations
 
+import json
 import math
-from collections.abc import Callable
+import os
+from collections.abc import Callable, Iterable
+from pathlib import Path
 from typing import Any
 
 from lrognav import codec
 from lrognav import messages as m
+from lrognav.errors import LrognavError
 from lrognav.world.episode_host import EpisodeProgress
 from lrognav.world.episode_source import EpisodeSourceConfig, pick_episode
 from lrognav.world.episodes import Episode
@@ -120,3 +127,54 @@ def reset_queryable(
         return codec.encode(reply), codec.encoding_of(m.SimResetReply)
 
     return answer
+
+
+class JournalError(LrognavError, ValueError):
+    """An episode journal that cannot be resumed from (missing header, another version)."""
+
+
+class EpisodeJournal:
+    """The running episode of a service, kept in ``path`` so that a new process resumes it.
+
+    JSON lines: the header (the episode's reset request and what the service needs to place it
+    again) is written atomically by :meth:`start`; each step is one line :meth:`append` adds, so
+    a step costs one short write whatever the episode's length. A last line torn by a crash in
+    mid-write is no step: :meth:`read` stops there.
+    """
+
+    def __init__(self, path: Path, version: int) -> None:
+        self.path = path
+        self.version = version
+
+    def start(self, header: dict[str, Any], entries: Iterable[dict[str, Any]] = ()) -> None:
+        """A new episode: the file is ``header`` (with the version) and ``entries`` alone."""
+        lines = [{"version": self.version, **header}, *entries]
+        tmp = self.path.with_name(self.path.name + ".tmp")
+        tmp.write_text("".join(json.dumps(line) + "\n" for line in lines))
+        os.replace(tmp, self.path)
+
+    def append(self, *entries: dict[str, Any]) -> None:
+        with self.path.open("a") as f:
+            f.write("".join(json.dumps(e) + "\n" for e in entries))
+
+    def read(self) -> tuple[dict[str, Any], list[dict[str, Any]]]:
+        """The header and the entries (raises OSError, or JournalError for a file that is not
+        this version's journal)."""
+        lines = self.path.read_text().split("\n")
+        try:
+            header = json.loads(lines[0])
+        except json.JSONDecodeError as exc:
+            raise JournalError(f"{self.path}: unreadable header ({exc})") from None
+        if not isinstance(header, dict) or header.get("version") != self.version:
+            got = header.get("version") if isinstance(header, dict) else header
+            raise JournalError(f"{self.path}: journal version {got!r}, expected {self.version}")
+        entries = []
+        for line in lines[1:]:
+            try:
+                entry = json.loads(line)
+            except json.JSONDecodeError:
+                break  # the last line, torn by a crash mid-write (or the final newline)
+            if not isinstance(entry, dict):
+                raise JournalError(f"{self.path}: entry {entry!r} is not an object")
+            entries.append(entry)
+        return header, entries
