@@ -14,6 +14,7 @@ odometry says it is (and judging the episode), the mapper free-running and the p
 
 from __future__ import annotations
 
+import tempfile
 import threading
 import time
 from collections.abc import Callable
@@ -169,8 +170,7 @@ def _say(text: str) -> None:
 
 
 def run_demo(cfg: DemoConfig) -> int:
-    out_dir = cfg.out_dir or Path("runs") / time.strftime("%Y%m%d-%H%M%S")
-    out_dir.mkdir(parents=True, exist_ok=True)
+    out_dir = _out_dir(cfg)
     env = {
         "LROGNAV_SIM_HOUSE": cfg.house,
         "LROGNAV_SIM_AUTOSTART": "false",
@@ -196,7 +196,8 @@ def run_demo(cfg: DemoConfig) -> int:
         spec.env.update(env)
         specs.append(spec)
     _check_house(cfg)
-    launcher = Launcher(specs, listen=(cfg.listen,), robot=cfg.robot)
+    # No restart hint: the demo has no --restart (a dead service ends it, saying which).
+    launcher = Launcher(specs, listen=(cfg.listen,), robot=cfg.robot, restart_hint=None)
     ready = threading.Event()
     failure: list[BaseException] = []
 
@@ -287,6 +288,21 @@ def run_demo(cfg: DemoConfig) -> int:
         launcher.stop()
         thread.join(30)
     return 0 if status is not None and status.success is not None else 1
+
+
+def _out_dir(cfg: DemoConfig) -> Path:
+    """The folder the pictures go to, made and checked writable now: not after the episode."""
+    out_dir = cfg.out_dir or Path("runs") / time.strftime("%Y%m%d-%H%M%S")
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=out_dir):
+            pass
+    except OSError as exc:
+        raise RuntimeError(
+            f"cannot write the demo's pictures to {out_dir}: {exc.strerror or exc}; "
+            "give --out a folder you can write to"
+        ) from None
+    return out_dir
 
 
 def _check_house(cfg: DemoConfig) -> None:

@@ -135,12 +135,16 @@ class Launcher:
         out: TextIO | None = None,
         hang_timeout_s: float | None = None,
         tls_dir: Path | None = None,
+        restart_hint: str | None = "use --restart",
     ) -> None:
         self.listen = listen
         self.robot = robot
         self.restart = restart
         self.host_router_here = host_router_here
         self.out = out or sys.stdout
+        # Said when a child dies or hangs without restart=True: how the caller's user asks for one
+        # (None for a caller that has no such option, `lrognav demo`).
+        self._not_restarting = "not restarting" + (f" ({restart_hint})" if restart_hint else "")
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._probe_stop = threading.Event()
@@ -349,7 +353,7 @@ class Launcher:
             f"no stats answer for {now - last:.1f} s"
         )
         if not self.restart:
-            self._note(f"{what}; not restarting (use --restart)")
+            self._note(f"{what}; {self._not_restarting}")
             return
         self._note(f"{what}; killing it")
         try:
@@ -385,7 +389,7 @@ class Launcher:
                 child.proc = None
                 child.next_start_s = now + delay
             elif not child.reported:
-                self._note(f"{child.spec.name} {how}; not restarting (use --restart)")
+                self._note(f"{child.spec.name} {how}; {self._not_restarting}")
                 child.reported = True
 
     def _shutdown(self) -> None:
