@@ -23,7 +23,15 @@ import zenoh
 from lrognav import messages as m
 from lrognav.access import PUBLISHES, access_control
 from lrognav.config import BusConfig
-from lrognav.topics import alive_key, alive_pattern, topic
+from lrognav.topics import (
+    MAP_KEYFRAME,
+    SIM_RESET,
+    alive_key,
+    alive_pattern,
+    query_key,
+    stats_key,
+    topic,
+)
 from lrognav.transport.bus import Bus, BusError
 from tests.bus.helpers import ROOT, LineReader, child_env, wait_for
 
@@ -285,3 +293,125 @@ def test_lrognav_up_tls_dir_without_a_services_certificate_is_one_line(tmp_path)
     assert res.returncode != 0
     assert "TLS file" in res.stderr and "lrognav certs" in res.stderr
     assert "Traceback" not in res.stderr
+
+
+# ---- queries and presence under the ACL ---------------------------------------------------
+
+
+def _answer(name: str):
+    """A queryable handler that says who answered."""
+    return lambda _payload, _params: (name.encode(), "text/plain")
+
+
+def _answers(bus: Bus, key: str) -> set[bytes]:
+    """Every answer ``key`` gets, once the first one came (and half a second for the rest)."""
+    replies: list = []
+    wait_for(
+        lambda: replies.extend(bus.get(key, timeout_s=1.0)) or replies,
+        timeout_s=15,
+        what=f"an answer on {key}",
+    )
+    time.sleep(0.5)
+    replies += bus.get(key, timeout_s=1.0)
+    return {r[1] for r in replies}
+
+
+@needs_openssl
+def test_only_the_operator_may_reset_the_sim_and_only_sim_or_camera_may_serve_it(acl_router):
+    """``sim/reset`` starts an episode (and moves the sim's agent): only the operator may ask,
+    only the sim and the camera may answer. A stranger's queryable on it (a spoofed judge) is
+    never asked, and no other identity's question reaches the real one."""
+    certs, port = acl_router
+    key = query_key("robot0", SIM_RESET)
+    asked: list[str] = []
+
+    def judge(name: str):
+        def on(_payload, _params):
+            asked.append(name)
+            return name.encode(), "text/plain"
+
+        return on
+
+    with (
+        Bus(_as(certs, "camera", port)) as camera,
+        Bus(_as(certs, "intruder", port)) as intruder,
+        Bus(_as(certs, "planner", port)) as planner,
+    ):
+        # Spoofers first, so by the time the real one is found they had every chance.
+        spoof = [
+            intruder.queryable(key, judge("intruder")),
+            planner.queryable(key, judge("planner")),
+        ]
+        real = camera.queryable(key, judge("camera"))
+        with Bus(_as(certs, "operator", port)) as op:
+            assert _answers(op, key) == {b"camera"}  # never a spoofer's answer
+        assert set(asked) == {"camera"}
+        n = len(asked)
+        for ident in ("planner", "mapper", "sim", "intruder"):
+            with Bus(_as(certs, ident, port)) as other:
+                assert other.get(key, timeout_s=1.0) == [], ident  # refused at the router
+        assert len(asked) == n  # the real judge never heard their questions
+        for q in (*spoof, real):
+            q.undeclare()
+
+
+@needs_openssl
+def test_a_spoofed_stats_or_keyframe_queryable_is_never_asked(acl_router):
+    """An identity may serve only its own ``stats/<name>`` (and the mapper ``map/keyframe``): a
+    planner answering as the sim's stats, or a stranger answering ``map/keyframe``, is not
+    reached, so the launcher's hang probe and a map consumer hear only the real service."""
+    certs, port = acl_router
+    stats_sim = stats_key("robot0", "sim")
+    keyframe = query_key("robot0", MAP_KEYFRAME)
+    with (
+        Bus(_as(certs, "planner", port)) as planner,
+        Bus(_as(certs, "intruder", port)) as intruder,
+        Bus(_as(certs, "sim", port)) as sim,
+        Bus(_as(certs, "mapper", port)) as mapper,
+    ):
+        spoof = [
+            planner.queryable(stats_sim, _answer("planner")),
+            intruder.queryable(stats_sim, _answer("intruder")),
+            intruder.queryable(keyframe, _answer("intruder")),
+            planner.queryable(keyframe, _answer("planner")),
+        ]
+        real = [
+            sim.queryable(stats_sim, _answer("sim")),
+            mapper.queryable(keyframe, _answer("mapper")),
+        ]
+        with Bus(_as(certs, "goal_predictor", port)) as asker:
+            assert _answers(asker, stats_sim) == {b"sim"}
+            assert _answers(asker, keyframe) == {b"mapper"}
+        for q in (*spoof, *real):
+            q.undeclare()
+
+
+@needs_openssl
+def test_a_spoofed_liveliness_token_is_not_seen(acl_router):
+    """Presence is what the launcher and the demo wait for: an identity declares only its own
+    ``alive/<name>``. A planner (or a stranger) claiming to be the sim is not seen; the
+    planner's own token is."""
+    certs, port = acl_router
+    with (
+        Bus(_as(certs, "planner", port)) as planner,
+        Bus(_as(certs, "intruder", port)) as intruder,
+        Bus(_as(certs, "operator", port)) as op,
+    ):
+        events: list[tuple[str, bool]] = []
+        op.watch_liveliness(alive_pattern(), lambda key, up: events.append((key, up)))
+        spoofed = [
+            planner.declare_token(alive_key("robot0", "sim")),
+            intruder.declare_token(alive_key("robot0", "sim")),
+            intruder.declare_token(alive_key("robot0", "intruder")),
+        ]
+        own = planner.declare_token(alive_key("robot0", "planner"))
+        wait_for(
+            lambda: alive_key("robot0", "planner") in op.alive(alive_pattern()),
+            timeout_s=15,
+            what="the planner's own token",
+        )
+        time.sleep(0.5)
+        assert op.alive(alive_pattern()) == [alive_key("robot0", "planner")]
+        assert {k for k, up in events if up} == {alive_key("robot0", "planner")}
+        for t in (*spoofed, own):
+            t.undeclare()
