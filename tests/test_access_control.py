@@ -298,13 +298,22 @@ def test_lrognav_up_tls_dir_without_a_services_certificate_is_one_line(tmp_path)
 # ---- queries and presence under the ACL ---------------------------------------------------
 
 
-def _answer(name: str):
-    """A queryable handler that says who answered."""
-    return lambda _payload, _params: (name.encode(), "text/plain")
+def _recording(asked: list[str]):
+    """Queryable handlers that note who was asked (replies on one key are consolidated into
+    one, so the answers alone would not show a spoofer that was asked too)."""
+
+    def handler(name: str):
+        def on(_payload, _params):
+            asked.append(name)
+            return name.encode(), "text/plain"
+
+        return on
+
+    return handler
 
 
 def _answers(bus: Bus, key: str) -> set[bytes]:
-    """Every answer ``key`` gets, once the first one came (and half a second for the rest)."""
+    """The answers ``key`` gets, once the first one came (and half a second for the rest)."""
     replies: list = []
     wait_for(
         lambda: replies.extend(bus.get(key, timeout_s=1.0)) or replies,
@@ -324,14 +333,7 @@ def test_only_the_operator_may_reset_the_sim_and_only_sim_or_camera_may_serve_it
     certs, port = acl_router
     key = query_key("robot0", SIM_RESET)
     asked: list[str] = []
-
-    def judge(name: str):
-        def on(_payload, _params):
-            asked.append(name)
-            return name.encode(), "text/plain"
-
-        return on
-
+    judge = _recording(asked)
     with (
         Bus(_as(certs, "camera", port)) as camera,
         Bus(_as(certs, "intruder", port)) as intruder,
@@ -363,6 +365,8 @@ def test_a_spoofed_stats_or_keyframe_queryable_is_never_asked(acl_router):
     certs, port = acl_router
     stats_sim = stats_key("robot0", "sim")
     keyframe = query_key("robot0", MAP_KEYFRAME)
+    asked: list[str] = []
+    serve = _recording(asked)
     with (
         Bus(_as(certs, "planner", port)) as planner,
         Bus(_as(certs, "intruder", port)) as intruder,
@@ -370,18 +374,19 @@ def test_a_spoofed_stats_or_keyframe_queryable_is_never_asked(acl_router):
         Bus(_as(certs, "mapper", port)) as mapper,
     ):
         spoof = [
-            planner.queryable(stats_sim, _answer("planner")),
-            intruder.queryable(stats_sim, _answer("intruder")),
-            intruder.queryable(keyframe, _answer("intruder")),
-            planner.queryable(keyframe, _answer("planner")),
+            planner.queryable(stats_sim, serve("planner as sim")),
+            intruder.queryable(stats_sim, serve("intruder as sim")),
+            intruder.queryable(keyframe, serve("intruder as mapper")),
+            planner.queryable(keyframe, serve("planner as mapper")),
         ]
         real = [
-            sim.queryable(stats_sim, _answer("sim")),
-            mapper.queryable(keyframe, _answer("mapper")),
+            sim.queryable(stats_sim, serve("sim")),
+            mapper.queryable(keyframe, serve("mapper")),
         ]
         with Bus(_as(certs, "goal_predictor", port)) as asker:
             assert _answers(asker, stats_sim) == {b"sim"}
             assert _answers(asker, keyframe) == {b"mapper"}
+        assert set(asked) == {"sim", "mapper"}  # no spoofer was ever asked
         for q in (*spoof, *real):
             q.undeclare()
 
