@@ -1,5 +1,6 @@
-"""The robot profile under ``lrognav up --restart``: the camera SIGKILLed mid-episode comes back
-with the episode, and the episode ends (issue 26, item 3).
+"""The robot profile under ``lrognav up --restart``: the camera SIGKILLed (or SIGSTOPped: hung,
+so the launcher kills it) mid-episode comes back with the episode, and the episode ends (issue
+26, item 3).
 
 Before, the restarted camera knew no episode: the base stopped (its watchdog) and nothing moved
 or said why until the caller gave up. The whole profile runs as separate processes on loopback
@@ -31,8 +32,16 @@ KILL_AT_STEP = 15
 EPISODE_LIMIT_S = 180.0  # the episode, a camera restart (imports, house, renderer) included
 
 
+# What the launcher says before it restarts the camera.
+RESTARTED = {
+    signal.SIGKILL: "camera killed by SIGKILL; restarting",
+    signal.SIGSTOP: "no stats answer for",  # "camera (pid N, stopped) is hung: ..."
+}
+
+
 @pytest.mark.timeout(600)
-def test_a_killed_camera_in_the_robot_profile_comes_back_and_the_episode_ends(port):
+@pytest.mark.parametrize("how", list(RESTARTED), ids=lambda s: s.name)
+def test_a_killed_camera_in_the_robot_profile_comes_back_and_the_episode_ends(port, how):
     env = {
         **_robot_env(DemoConfig(house="procedural:0", max_steps=450)),
         "LROGNAV_PERCEPTION_BACKEND": "gt",
@@ -71,7 +80,7 @@ def test_a_killed_camera_in_the_robot_profile_comes_back_and_the_episode_ends(po
                 assert time.monotonic() - t0 < EPISODE_LIMIT_S, "the episode never got going"
                 time.sleep(0.05)
             (camera,) = fetch_stats(bus, "robot0", "camera")
-            os.kill(camera.pid, signal.SIGKILL)
+            os.kill(camera.pid, how)
             killed.update(pid=camera.pid, step=s.step)
             with watch.lock:
                 watch.status.clear()
@@ -86,8 +95,8 @@ def test_a_killed_camera_in_the_robot_profile_comes_back_and_the_episode_ends(po
         launcher.stop()
         thread.join(60)
     log = out.getvalue()
-    print(f"killed the camera at step {killed['step']}; ended: {s.outcome}, {s.step} steps")
-    assert "camera killed by SIGKILL; restarting" in log, log
+    print(f"{how.name} to the camera at step {killed['step']}; ended: {s.outcome}, {s.step} steps")
+    assert RESTARTED[how] in log and "restart 1)" in log, log
     assert f"resumed episode {reply.episode_id}" in log, log
     # The same episode went on: never back to step 0, and it ended past the kill.
     assert all(x.episode_id == reply.episode_id for x in after)
