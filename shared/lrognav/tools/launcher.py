@@ -17,8 +17,9 @@ hung (a sim compiling a large house on a loaded machine), and counts as hung onl
 ``BUSY_HANG_TIMEOUT_S``. Stats rather than liveliness: a token outlives a stopped
 session by the router's lease (10 s), while a stats answer needs the process to run. Children
 that never answer stats (``monitor``) are only watched for their exit. With ``restart=True``
-the sim also gets a state file in a folder that lives as long as the launcher
-(``LROGNAV_SIM_STATE_FILE``), so a restarted sim resumes its episode instead of forgetting it.
+the sim and the camera (the two that run episodes) also get a state file in a folder that lives
+as long as the launcher (``LROGNAV_SIM_STATE_FILE``, ``LROGNAV_CAMERA_STATE_FILE``), so a
+restarted one resumes its episode instead of forgetting it.
 
 A stack can also stall with every service answering (a frame nobody acts on): the same probe's
 counters show it, as frames published on ``sensor/rgbd`` while no ``cmd/*`` is published for
@@ -68,6 +69,8 @@ DEFAULT_STALL_TIMEOUT_S = 10.0
 FRAME_TOPICS = ("sensor/rgbd",)
 COMMAND_TOPICS = ("cmd/action", "cmd/vel")
 _COLORS = ("36", "33", "35", "32", "34", "31", "96", "93")
+# The services that run episodes and resume them from a state file after a restart.
+RESUMING = ("sim", "camera")
 
 
 @dataclass
@@ -211,12 +214,16 @@ class Launcher:
         hang_timeout_s: float | None = None,
         tls_dir: Path | None = None,
         stall_timeout_s: float | None = None,
+        restart_hint: str | None = "use --restart",
     ) -> None:
         self.listen = listen
         self.robot = robot
         self.restart = restart
         self.host_router_here = host_router_here
         self.out = out or sys.stdout
+        # Said when a child dies or hangs without restart=True: how the caller's user asks for one
+        # (None for a caller that has no such option, `lrognav demo`).
+        self._not_restarting = "not restarting" + (f" ({restart_hint})" if restart_hint else "")
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._probe_stop = threading.Event()
@@ -286,9 +293,12 @@ class Launcher:
     def _start(self, child: _Child) -> None:
         bus = self._child_buses.get(child.spec.name, self.child_bus)
         env = {**os.environ, **bus.to_env(), **child.spec.env, "PYTHONUNBUFFERED": "1"}
-        if self._state_dir is not None and child.spec.name == "sim":
-            # A restarted sim resumes its episode from here (services/sim/service.py).
-            env.setdefault("LROGNAV_SIM_STATE_FILE", str(Path(self._state_dir) / "sim.json"))
+        if self._state_dir is not None and child.spec.name in RESUMING:
+            # A restarted sim or camera resumes its episode from here (services/*/service.py).
+            name = child.spec.name
+            env.setdefault(
+                f"LROGNAV_{name.upper()}_STATE_FILE", str(Path(self._state_dir) / f"{name}.json")
+            )
         child.proc = subprocess.Popen(
             child.spec.argv,
             stdout=subprocess.PIPE,
@@ -439,7 +449,7 @@ class Launcher:
             f"no stats answer for {now - last:.1f} s"
         )
         if not self.restart:
-            self._note(f"{what}; not restarting (use --restart)")
+            self._note(f"{what}; {self._not_restarting}")
             return
         self._note(f"{what}; killing it")
         try:
@@ -475,7 +485,7 @@ class Launcher:
                 child.proc = None
                 child.next_start_s = now + delay
             elif not child.reported:
-                self._note(f"{child.spec.name} {how}; not restarting (use --restart)")
+                self._note(f"{child.spec.name} {how}; {self._not_restarting}")
                 child.reported = True
 
     def _shutdown(self) -> None:
