@@ -1,24 +1,33 @@
-# The lrognav graph, in three profiles that match the laptop/robot split (deploy/README.md):
+# The lrognav graph, in profiles that match the laptop/robot split (deploy/README.md):
 #
-#   docker compose --profile sim up      everything on one host with the embedded world
+#   docker compose up                    the `sim` profile (the project's .env): everything on one
+#                                        host with the embedded world and the ROS 2 bridge
+#   docker compose --profile record up   the same plus an MCAP recorder (runs/recording.mcap)
 #   docker compose --profile robot up    on the robot: TLS + ACL router, Kobuki bridge, camera,
-#                                        mapper, planner (certificates: `lrognav certs deploy/certs`)
-#   docker compose --profile laptop up   on the laptop: goal predictor, perception and room_clip in
-#                                        the GPU image, against the robot's router (LROGNAV_ROBOT_ADDR)
+#                                        mapper, planner (first: `lrognav certs deploy/certs`)
+#   docker compose --profile laptop up   on the laptop: goal predictor, perception and room_clip
+#                                        against the robot's router (LROGNAV_ROBOT_ADDR)
 #
-# `--profile gpu` is the laptop's GPU services alone (the same entries); `--profile record` adds
-# an MCAP recorder to the sim. A plain `docker compose up` starts nothing: pick a profile.
-# Every service is a client of a router; config is environment (see services/*/README.md).
+# Every image is the CPU `runtime` target (the shipped models are small ONNX networks, and every
+# service defaults to device=cpu). For an NVIDIA GPU on the laptop add deploy/compose.gpu.yml;
+# for a real Kobuki on the robot add deploy/compose.kobuki.yml (its serial device). A service is
+# a client of a router; config is environment (see services/*/README.md).
 name: lrognav
+
+# One Dockerfile; EXTRAS picks each image's service group. LROGNAV_PYTHON_IMAGE swaps the base
+# (any Debian-based Python 3.11+, e.g. a registry mirror's copy of python:3.11-slim).
+x-build: &build
+  context: .
+  dockerfile: deploy/Dockerfile
+  target: runtime
+x-build-args: &build-args
+  PYTHON_IMAGE: ${LROGNAV_PYTHON_IMAGE:-python:3.11-slim}
 
 x-lrognav-service: &lrognav-service
   image: lrognav/runtime:0.1.0
   build:
-    context: .
-    dockerfile: deploy/Dockerfile
-    target: runtime
-    args:
-      EXTRAS: "record"
+    <<: *build
+    args: { <<: *build-args, EXTRAS: "record" }
   environment: &lrognav-env
     LROGNAV_ZENOH_CONNECT: tcp/zenoh:7447
     LROGNAV_ROBOT: ${LROGNAV_ROBOT:-robot0}
@@ -27,9 +36,23 @@ x-lrognav-service: &lrognav-service
     zenoh:
       condition: service_started
   restart: unless-stopped
-  # Zenoh shared memory between containers on one host (large RGB-D frames and maps) needs
-  # one IPC namespace; drop this line to fall back to sending those frames over TCP.
+  # Zenoh shared memory (large RGB-D frames and maps) needs every process that shares it, the
+  # routers included, in one IPC namespace, and may lock its 64 MiB pool in memory (Docker's
+  # default memlock limit, 8 MiB, refuses it). Drop these lines to send those frames over TCP.
   ipc: host
+  ulimits: &memlock
+    memlock: -1
+
+# The certificates `lrognav certs deploy/certs` makes (git-ignored: keys are never committed).
+# A bind that must exist: without the folder, container creation stops with "bind source path
+# does not exist" instead of mounting an empty folder.
+x-certs: &certs
+  type: bind
+  source: ./deploy/certs
+  target: /certs
+  read_only: true
+  bind:
+    create_host_path: false
 
 # The robot's services: mutual TLS to the robot's router, each with its own certificate (the
 # CN is the identity the access-control list checks; LROGNAV_ZENOH_TLS_IDENTITY names it).
@@ -40,7 +63,7 @@ x-robot-service: &robot-service
     zenoh-robot:
       condition: service_started
   volumes:
-    - ./deploy/certs:/certs:ro
+    - *certs
 
 x-robot-env: &robot-env
   LROGNAV_ZENOH_CONNECT: tls/zenoh-robot:7447
@@ -48,28 +71,15 @@ x-robot-env: &robot-env
   LROGNAV_ROBOT: ${LROGNAV_ROBOT:-robot0}
   LROGNAV_LOG_LEVEL: ${LROGNAV_LOG_LEVEL:-INFO}
 
-# The laptop's services: the GPU image, no router of their own; they dial the robot's router
-# over TLS (LROGNAV_ROBOT_ADDR; its certificate must name that address: `lrognav certs
-# --router-host`). No shared memory across hosts, so the network codecs are on.
+# The laptop's services: no router of their own; they dial the robot's router over TLS
+# (LROGNAV_ROBOT_ADDR; its certificate must name that address: `lrognav certs --router-host`).
+# No shared memory across hosts, so the network codecs are on.
 x-laptop-service: &laptop-service
-  image: lrognav/gpu:0.1.0
-  build:
-    context: .
-    dockerfile: deploy/Dockerfile
-    target: gpu
-    args:
-      EXTRAS: "predictor,perception"
-  profiles: ["laptop", "gpu"]
-  restart: unless-stopped
+  <<: *lrognav-service
+  profiles: ["laptop"]
+  depends_on: {}
   volumes:
-    - ./deploy/certs:/certs:ro
-  deploy:
-    resources:
-      reservations:
-        devices:
-          - driver: nvidia
-            count: all
-            capabilities: [gpu]
+    - *certs
 
 x-laptop-env: &laptop-env
   LROGNAV_ZENOH_CONNECT: tls/${LROGNAV_ROBOT_ADDR:-192.168.1.10}:7447
@@ -78,10 +88,9 @@ x-laptop-env: &laptop-env
   LROGNAV_ZENOH_CONNECT_TIMEOUT_S: "60"
   LROGNAV_ROBOT: ${LROGNAV_ROBOT:-robot0}
   LROGNAV_LOG_LEVEL: ${LROGNAV_LOG_LEVEL:-INFO}
-  NVIDIA_VISIBLE_DEVICES: all
 
 services:
-  # ---- sim: one host -----------------------------------------------------------------------
+  # ---- sim: one host (and record: the sim plus a recorder) --------------------------------
   zenoh:
     image: eclipse/zenoh:1.10.2
     profiles: ["sim", "record"]
@@ -91,6 +100,8 @@ services:
     # This router has neither TLS nor access control: reachable from this host only.
     ports:
       - "127.0.0.1:7447:7447"
+    ipc: host
+    ulimits: *memlock
     restart: unless-stopped
 
   recorder:
@@ -105,13 +116,10 @@ services:
 
   sim:
     <<: *lrognav-service
-    profiles: ["sim"]
+    profiles: ["sim", "record"]
     build:
-      context: .
-      dockerfile: deploy/Dockerfile
-      target: runtime
-      args:
-        EXTRAS: "sim"
+      <<: *build
+      args: { <<: *build-args, EXTRAS: "sim" }
     image: lrognav/sim:0.1.0
     command: ["lrognav-sim"]
     environment:
@@ -123,51 +131,38 @@ services:
 
   perception:
     <<: *lrognav-service
-    profiles: ["sim"]
-    build:
-      context: .
-      dockerfile: deploy/Dockerfile
-      target: runtime
-      args:
-        EXTRAS: "perception"
+    profiles: ["sim", "record"]
+    build: &perception-build
+      <<: *build
+      args: { <<: *build-args, EXTRAS: "perception" }
     image: lrognav/perception:0.1.0
     command: ["lrognav-perception"]
 
-  # The room belief (perception/room) for a goal method that reads it; backend gt reads the
-  # sim's true room on sim/semantic (lrognav.learning: the planner extras' scikit-fmm and scipy).
+  # The room belief (perception/room). Backend gt (the default) reads the sim's true room on
+  # sim/semantic (no scipy or scikit-fmm); trained and clip run ONNX models: the perception
+  # image (opencv, onnxruntime) serves all three.
   room_clip:
     <<: *lrognav-service
-    profiles: ["sim"]
-    build:
-      context: .
-      dockerfile: deploy/Dockerfile
-      target: runtime
-      args:
-        EXTRAS: "planner"
-    image: lrognav/room-clip:0.1.0
+    profiles: ["sim", "record"]
+    build: *perception-build
+    image: lrognav/perception:0.1.0
     command: ["lrognav-room-clip"]
 
   mapper:
     <<: *lrognav-service
-    profiles: ["sim"]
-    build:
-      context: .
-      dockerfile: deploy/Dockerfile
-      target: runtime
-      args:
-        EXTRAS: "mapper"
+    profiles: ["sim", "record"]
+    build: &mapper-build
+      <<: *build
+      args: { <<: *build-args, EXTRAS: "mapper" }
     image: lrognav/mapper:0.1.0
     command: ["lrognav-mapper"]
 
   goal_predictor:
     <<: *lrognav-service
-    profiles: ["sim"]
-    build:
-      context: .
-      dockerfile: deploy/Dockerfile
-      target: runtime
-      args:
-        EXTRAS: "predictor"
+    profiles: ["sim", "record"]
+    build: &goal-predictor-build
+      <<: *build
+      args: { <<: *build-args, EXTRAS: "predictor" }
     image: lrognav/goal-predictor:0.1.0
     command: ["lrognav-goal-predictor"]
     environment:
@@ -178,25 +173,21 @@ services:
 
   planner:
     <<: *lrognav-service
-    profiles: ["sim"]
-    build:
-      context: .
-      dockerfile: deploy/Dockerfile
-      target: runtime
-      args:
-        EXTRAS: "planner"
+    profiles: ["sim", "record"]
+    build: &planner-build
+      <<: *build
+      args: { <<: *build-args, EXTRAS: "planner" }
     image: lrognav/planner:0.1.0
     command: ["lrognav-planner"]
 
+  # On the plain router only: the robot's access-control list refuses the bridge's rmw_zenoh
+  # keys (outside lrognav/) and its /cmd_vel (deploy/README.md, Access control).
   ros2_bridge:
     <<: *lrognav-service
-    profiles: ["sim"]
+    profiles: ["sim", "record"]
     build:
-      context: .
-      dockerfile: deploy/Dockerfile
-      target: runtime
-      args:
-        EXTRAS: "ros2"
+      <<: *build
+      args: { <<: *build-args, EXTRAS: "ros2" }
     image: lrognav/ros2_bridge:0.1.0
     command: ["lrognav-ros2-bridge"]
     environment:
@@ -205,26 +196,46 @@ services:
       LROGNAV_ROS2_BRIDGE_DOMAIN_ID: ${ROS_DOMAIN_ID:-0}
 
   # ---- robot: the base side ----------------------------------------------------------------
+  # The robot's router dies on a missing router.key with a TLS error; this one-shot check says
+  # which file is missing and how to make it, and the router starts only after it passed.
+  robot-certs:
+    <<: *robot-service
+    depends_on: {}
+    restart: "no"
+    command:
+      - sh
+      - -c
+      - >-
+        for f in ca.crt router.crt router.key kobuki.key camera.key mapper.key planner.key; do
+        [ -s /certs/$$f ] || { echo "deploy/certs/$$f is missing: make the certificates with
+        lrognav certs deploy/certs --router-host zenoh-robot --router-host <the robot's address>
+        (deploy/README.md, Certificates)"; exit 1; }; done
+
   zenoh-robot:
     image: eclipse/zenoh:1.10.2
     profiles: ["robot"]
     command: ["-c", "/etc/zenoh/router.json5"]
+    depends_on:
+      robot-certs:
+        condition: service_completed_successfully
     volumes:
       - ./deploy/zenoh/router-tls-acl.json5:/etc/zenoh/router.json5:ro
-      - ./deploy/certs:/etc/zenoh/certs:ro
+      - <<: *certs
+        target: /etc/zenoh/certs
     # Mutual TLS + default-deny access control: this one may face the network.
     ports:
       - "7447:7447"
+    ipc: host
+    ulimits: *memlock
     restart: unless-stopped
 
+  # The serial device is mapped by deploy/compose.kobuki.yml (LROGNAV_KOBUKI_DEVICE_HOST), so
+  # LROGNAV_KOBUKI_DEVICE=virtual (the built-in emulator) runs on a host without one.
   kobuki:
     <<: *robot-service
     build:
-      context: .
-      dockerfile: deploy/Dockerfile
-      target: runtime
-      args:
-        EXTRAS: "kobuki"
+      <<: *build
+      args: { <<: *build-args, EXTRAS: "kobuki" }
     image: lrognav/kobuki:0.1.0
     command: ["lrognav-kobuki"]
     environment:
@@ -232,8 +243,6 @@ services:
       LROGNAV_ZENOH_TLS_IDENTITY: kobuki
       LROGNAV_KOBUKI_DEVICE: ${LROGNAV_KOBUKI_DEVICE:-/dev/kobuki}
       LROGNAV_KOBUKI_CMD_TIMEOUT_MS: "500"
-    devices:
-      - ${LROGNAV_KOBUKI_DEVICE_HOST:-/dev/kobuki}:/dev/kobuki
 
   # The camera (services/camera/README.md): the virtual world at the base's odometry pose, or
   # LROGNAV_CAMERA_SOURCE=opencv for RGB from a device with rendered depth. It also serves the
@@ -241,12 +250,9 @@ services:
   camera:
     <<: *robot-service
     build:
-      context: .
-      dockerfile: deploy/Dockerfile
-      target: runtime
-      args:
-        EXTRAS: "sim"
-    image: lrognav/camera:0.1.0
+      <<: *build
+      args: { <<: *build-args, EXTRAS: "sim" }
+    image: lrognav/sim:0.1.0
     command: ["lrognav-camera"]
     environment:
       <<: *robot-env
@@ -259,12 +265,7 @@ services:
 
   robot-mapper:
     <<: *robot-service
-    build:
-      context: .
-      dockerfile: deploy/Dockerfile
-      target: runtime
-      args:
-        EXTRAS: "mapper"
+    build: *mapper-build
     image: lrognav/mapper:0.1.0
     command: ["lrognav-mapper"]
     environment:
@@ -274,12 +275,7 @@ services:
 
   robot-planner:
     <<: *robot-service
-    build:
-      context: .
-      dockerfile: deploy/Dockerfile
-      target: runtime
-      args:
-        EXTRAS: "planner"
+    build: *planner-build
     image: lrognav/planner:0.1.0
     command: ["lrognav-planner"]
     environment:
@@ -287,9 +283,11 @@ services:
       LROGNAV_ZENOH_TLS_IDENTITY: planner
       LROGNAV_PLANNER_COMMAND_MODE: velocity
 
-  # ---- laptop: the GPU side ----------------------------------------------------------------
+  # ---- laptop: the goal side ---------------------------------------------------------------
   laptop-goal-predictor:
     <<: *laptop-service
+    build: *goal-predictor-build
+    image: lrognav/goal-predictor:0.1.0
     command: ["lrognav-goal-predictor"]
     environment:
       <<: *laptop-env
@@ -300,6 +298,8 @@ services:
 
   laptop-perception:
     <<: *laptop-service
+    build: *perception-build
+    image: lrognav/perception:0.1.0
     command: ["lrognav-perception"]
     environment:
       <<: *laptop-env
@@ -310,6 +310,8 @@ services:
   # room (truth_room -1), so its beliefs are empty until a room classifier backend exists.
   laptop-room-clip:
     <<: *laptop-service
+    build: *perception-build
+    image: lrognav/perception:0.1.0
     command: ["lrognav-room-clip"]
     environment:
       <<: *laptop-env
