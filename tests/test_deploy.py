@@ -110,7 +110,7 @@ def test_every_profile_resolves_with_every_overlay(profile, overlay):
         # The check's overlay: every container on the host's network, nothing published.
         for name, svc in services.items():
             assert svc["network_mode"] == "host", name
-            assert not svc.get("ports"), name
+            assert not svc.get("ports") and not svc.get("ulimits"), name
             if name not in ("zenoh", "zenoh-robot", "robot-certs"):
                 assert "127.0.0.1" in svc["environment"]["LROGNAV_ZENOH_CONNECT"], name
         for name in set(services) & {"zenoh", "zenoh-robot"}:
