@@ -53,7 +53,8 @@ cleanup() {
   if [ "$PRUNE" = 1 ] && docker info >/dev/null 2>&1; then
     docker images --format '{{.Repository}}:{{.Tag}}' | grep '^lrognav/' | xargs -r docker rmi -f >/dev/null
     [ "$PRUNE_BASE" = 1 ] && docker rmi -f "$BASE" >/dev/null 2>&1
-    docker builder prune -af >/dev/null
+    docker image prune -f >/dev/null  # earlier builds of a tag, left dangling
+    docker builder prune -af >/dev/null 2>&1
     log "pruned the lrognav images and the build cache"
   fi
   if [ -n "$DOCKERD_PID" ]; then
@@ -149,19 +150,26 @@ fi
 log "base image $BASE: $(docker run --rm --network none "$BASE" python3 --version)"
 
 # ---- the images ----------------------------------------------------------------------------
-# One build per service in turn (2 cores build one at a time best); layers and pip's download
-# cache are shared, so images after the first cost their own wheels only.
+# One build per image in turn (2 cores build one at a time best); layers and pip's download
+# cache are shared, so images after the first cost their own wheels only. Entries that share an
+# image (perception and room_clip, sim and camera, ...) build it once: compose labels each
+# build with its service, so a second build would only re-tag it and leave the first dangling.
+declare -A BUILT=()
 build_profiles() {
-  local svc
+  local svc image
   for svc in $(compose "$@" config --services); do
     case "$svc" in zenoh | zenoh-robot) continue ;; esac  # the routers run the runtime image
+    image="$(compose "$@" config --images "$svc")"
+    [ -z "${BUILT[$image]:-}" ] || continue
     compose "$@" build --quiet "$svc" >"$WORK/build-$svc.log" 2>&1 \
       || { tail -30 "$WORK/build-$svc.log"; die "building $svc (log $WORK/build-$svc.log)"; }
+    BUILT[$image]=1
   done
 }
 t0=$SECONDS
 compose --profile record build --quiet recorder >"$WORK/build-recorder.log" 2>&1 \
   || { tail -30 "$WORK/build-recorder.log"; die "building $RUNTIME_IMAGE"; }
+BUILT[$RUNTIME_IMAGE]=1
 for step in "${STEPS[@]}"; do
   if [ "$step" = sim ]; then build_profiles --profile sim; else build_profiles --profile robot --profile laptop; fi
 done
