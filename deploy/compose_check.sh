@@ -156,14 +156,18 @@ log "base image $BASE: $(docker run --rm --network none "$BASE" python3 --versio
 # build with its service, so a second build would only re-tag it and leave the first dangling.
 declare -A BUILT=()
 build_profiles() {
-  local svc image
+  local svc image images new
   for svc in $(compose "$@" config --services); do
     case "$svc" in zenoh | zenoh-robot) continue ;; esac  # the routers run the runtime image
-    image="$(compose "$@" config --images "$svc")"
-    [ -z "${BUILT[$image]:-}" ] || continue
+    # `config --images SERVICE` lists its dependencies' images too (the routers' runtime image,
+    # built first): build when any of them is new.
+    images="$(compose "$@" config --images "$svc")"
+    new=0
+    for image in $images; do [ -n "${BUILT[$image]:-}" ] || new=1; done
+    [ "$new" = 1 ] || continue
     compose "$@" build --quiet "$svc" >"$WORK/build-$svc.log" 2>&1 \
       || { tail -30 "$WORK/build-$svc.log"; die "building $svc (log $WORK/build-$svc.log)"; }
-    BUILT[$image]=1
+    for image in $images; do BUILT[$image]=1; done
   done
 }
 t0=$SECONDS
