@@ -384,8 +384,12 @@ class _EpisodeRunner:
     ) -> EpisodeRow | None:
         """Episode ``index`` of ``job``; None when the job has no such episode or it is done.
 
-        Whatever the episode raises becomes its row (``invalid_start`` or ``error``);
-        ``started(house, episode_id, target)`` is called once the episode is known."""
+        Whatever the episode raises becomes its row (``invalid_start`` or ``error``), except a
+        model that cannot load (:class:`~lrognav.inference.onnx_model.ModelLoadError`), which
+        ends the run; ``started(house, episode_id, target)`` is called once the episode is
+        known."""
+        from lrognav.inference.onnx_model import ModelLoadError
+
         t0 = time.perf_counter()
         try:
             self._load(job, cfg)
@@ -403,6 +407,10 @@ class _EpisodeRunner:
         failed: Exception
         try:
             return self._episode(house, ep, cfg, Path(out_dir), t0)
+        except ModelLoadError:
+            # A model that cannot load fails every episode alike: the run's setup is wrong, and
+            # a row per episode would hide that behind a table of errors.
+            raise
         except InvalidStartError as exc:
             failed = exc
             try:

@@ -9,7 +9,9 @@ Why not ``multiprocessing.Pool``: a pool whose worker dies waits for that worker
 ever, and an interrupted parent leaves its workers taking new tasks. Here each worker has its own
 pipe and one task at a time, so the parent knows which task a dead worker had: the task runs
 again in a fresh worker, and once it has killed ``deaths_per_task`` workers, ``lost(task, info,
-reason)`` makes its result instead. Any exception in the parent (KeyboardInterrupt included)
+reason)`` makes its result instead. An exception a task raises in its worker is raised in the
+parent (``work`` turns what it can survive into results). Any exception in the parent
+(KeyboardInterrupt included)
 terminates every worker (SIGTERM, then SIGKILL after ``stop_timeout_s``) before it propagates.
 Workers ignore SIGINT (a terminal's Ctrl-C reaches the whole process group: the parent decides)
 and exit when the parent goes away.
@@ -49,7 +51,11 @@ def _worker_main(conn: connection.Connection, make_worker: Callable[[], Any]) ->
                 return
             if task is None:
                 return
-            result = work(task, lambda info: conn.send(("started", info)))
+            try:
+                result = work(task, lambda info: conn.send(("started", info)))
+            except Exception as exc:  # the parent raises it: a task may refuse the whole run
+                conn.send(("raised", exc))
+                return
             conn.send(("done", result))
     finally:
         close = getattr(work, "close", None)
@@ -123,6 +129,8 @@ def run_in_workers(
                         kind, value = w.conn.recv()
                         if kind == "started":
                             w.info = value
+                        elif kind == "raised":
+                            raise value
                         else:
                             result_ready = True
                             break

@@ -80,3 +80,15 @@ def test_a_setting_the_segmenter_lacks_is_one_cli_error(capsys, tmp_path):
         "confusion_probability, erode_px, min_area_px, miss_probability, seed"
     )
     assert "\n" not in err
+
+
+def test_a_missing_segmenter_model_stops_a_run_with_workers_in_one_line(capsys, tmp_path):
+    """The model fails in the workers, before any episode: the run stops with the model's
+    error (rc 2, one line), not a table of per-episode error rows."""
+    args = ["eval", "--perception", "rednet", "--perception-model", str(tmp_path / "none.onnx")]
+    args += ["--episodes", "2", "--workers", "2", "--max-steps", "4"]
+    args += ["--no-failure-pictures", "--out", str(tmp_path / "run")]
+    assert main(args) == 2
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert err == f"lrognav eval: error: segmenter model {tmp_path / 'none.onnx'}: no such file"
+    assert ev.load_rows(tmp_path / "run") == []

@@ -369,6 +369,7 @@ def _eval(args: argparse.Namespace) -> int:
     import time
 
     from lrognav import evaluation as ev
+    from lrognav.inference.onnx_model import ModelLoadError
 
     try:
         ev.check_out_dir(args.out)
@@ -458,6 +459,9 @@ def _eval(args: argparse.Namespace) -> int:
                 evaluate_distributed(jobs, cfg, take, done, listen=args.listen)
         else:
             rows = ev.evaluate(jobs, cfg, args.out, workers=args.workers, progress=progress)
+    except ModelLoadError as exc:
+        bar.close()
+        raise CliError(str(exc)) from None
     except KeyboardInterrupt:
         bar.close()
         saved = sum(r.scored for r in ev.load_rows(args.out))
