@@ -63,10 +63,13 @@ def _rows(out: Path) -> list[str]:
 
 
 def test_sigint_or_sigterm_to_the_parent_stops_the_workers_and_the_run_resumes(tmp_path):
+    # Enough episodes that the run cannot end on its own before a signal lands on a loaded
+    # machine (6 short ones finished in 5 s while the signal took 3 s).
+    n_episodes = 20
     out = tmp_path / "run"
     cmd = [
-        sys.executable, "-m", "lrognav.cli", "eval", "--method", "fbe", "--episodes", "6",
-        "--per-house", "6", "--max-steps", "30", "--workers", "2", "--no-failure-pictures",
+        sys.executable, "-m", "lrognav.cli", "eval", "--method", "fbe", "--episodes", str(n_episodes),
+        "--per-house", "10", "--max-steps", "30", "--workers", "2", "--no-failure-pictures",
         "--out", str(out),
     ]  # fmt: skip
     env = {**os.environ, "MUJOCO_GL": "egl", "PYTHONUNBUFFERED": "1"}
@@ -96,5 +99,7 @@ def test_sigint_or_sigterm_to_the_parent_stops_the_workers_and_the_run_resumes(t
     done = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stderr[-3000:]
     rows = [json.loads(line) for line in _rows(out)]
-    assert len(rows) == 6 and len({(r["house"], r["episode_id"]) for r in rows}) == 6
-    assert len(json.loads((out / ev.RESULTS_FILE).read_text())["episodes"]) == 6
+    assert (
+        len(rows) == n_episodes and len({(r["house"], r["episode_id"]) for r in rows}) == n_episodes
+    )
+    assert len(json.loads((out / ev.RESULTS_FILE).read_text())["episodes"]) == n_episodes

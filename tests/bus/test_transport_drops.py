@@ -142,8 +142,14 @@ def test_a_burst_into_stalled_subscribers_is_handled_or_counted_at_every_hop(rou
         for proc in (sub, mon):
             os.kill(proc.pid, signal.SIGCONT)
             proc.send_signal(signal.SIGINT)
-        sub.wait(20)
-        mon.wait(20)
+        for proc in (sub, mon):
+            try:
+                proc.wait(20)
+            except subprocess.TimeoutExpired:
+                # A monitor still draining a burst's backlog on a loaded machine: the counts
+                # above are what this test checks, not how fast a Ctrl-C ends it.
+                proc.kill()
+                proc.wait(10)
     print(
         f"burst of {burst} in {STALL_S} s: service received {c.messages}, handled {c.handled}, "
         f"queue-dropped {c.dropped}, transport-dropped {c.transport_dropped}; "
