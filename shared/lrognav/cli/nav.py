@@ -356,12 +356,18 @@ def cmd_eval(args: argparse.Namespace) -> int:
     import signal
 
     # A process manager stops a run with SIGTERM: the same clean stop as Ctrl-C (workers
-    # stopped, rows kept, resumable), not a bare exit that leaves the workers running.
-    previous = signal.signal(signal.SIGTERM, signal.default_int_handler)
+    # stopped, rows kept, resumable), not a bare exit that leaves the workers running. SIGINT is
+    # set too: a run started as a script's background job inherits SIGINT ignored, and the
+    # script's SIGINT must still stop it.
+    previous = {
+        sig: signal.signal(sig, signal.default_int_handler)
+        for sig in (signal.SIGTERM, signal.SIGINT)
+    }
     try:
         return _eval(args)
     finally:
-        signal.signal(signal.SIGTERM, previous)
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
 
 
 def _eval(args: argparse.Namespace) -> int:
