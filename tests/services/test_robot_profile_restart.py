@@ -40,7 +40,13 @@ RESTARTED = {
 
 
 @pytest.mark.timeout(600)
-@pytest.mark.parametrize("how", list(RESTARTED), ids=lambda s: s.name)
+# SIGSTOP goes through the hang detector first (tests/tools/test_up_hang.py covers that part
+# quickly); its whole-profile run is slow, so the default suite runs the SIGKILL one.
+@pytest.mark.parametrize(
+    "how",
+    [signal.SIGKILL, pytest.param(signal.SIGSTOP, marks=pytest.mark.slow)],
+    ids=lambda s: s.name,
+)
 def test_a_killed_camera_in_the_robot_profile_comes_back_and_the_episode_ends(port, how):
     env = {
         **_robot_env(DemoConfig(house="procedural:0", max_steps=450)),
