@@ -95,7 +95,6 @@ class EvalConfig:
     start_snap_m: float = START_SNAP_M
 
     def __post_init__(self) -> None:
-        from dataclasses import fields
 
         from lrognav import stages
 
@@ -103,20 +102,9 @@ class EvalConfig:
         if not self.start_snap_m >= 0:
             raise ValueError(f"start_snap_m must be >= 0, got {self.start_snap_m}")
         stages.backend(stages.StageKind.ROOMS, self.rooms)
-        for kind, name, settings in (
-            (stages.StageKind.GOAL, self.method, self.policy_settings),
-            (stages.StageKind.SEGMENTER, self.perception, self.perception_settings),
-        ):
-            entry = stages.backend(kind, name)
-            known = {f.name for f in fields(entry.settings)}
-            unknown = sorted({k for k, _ in settings} - known)
-            if unknown:
-                raise ValueError(
-                    f"{kind.value} backend {name!r} has no setting {', '.join(unknown)}; "
-                    f"known: {', '.join(sorted(known)) or 'none'}"
-                )
-            # a bad value (policy=greedy, switch_margin=-1) fails here, not in every worker
-            stages.settings_for(entry, dict(settings))
+        # A bad value (policy=greedy, switch_margin=-1) fails here, not in every worker.
+        stages.check_settings(stages.StageKind.GOAL, self.method, self.policy_settings)
+        stages.check_settings(stages.StageKind.SEGMENTER, self.perception, self.perception_settings)
 
     def goal_settings(self) -> dict:
         """The goal backend's settings this evaluation sets (model path, then the others)."""

@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import dataclasses
 import importlib
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from enum import StrEnum
 from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
@@ -668,6 +668,21 @@ def settings_for(entry: Backend, config: Any = None) -> Any:
         raise TypeError(f"settings come from a dataclass or a mapping, not {type(config)}")
     names = {f.name for f in dataclasses.fields(entry.settings)}
     return entry.settings(**{k: v for k, v in values.items() if k in names})
+
+
+def check_settings(kind: StageKind | str, name: str, settings: Iterable[tuple[str, Any]]) -> Any:
+    """The settings of backend ``name`` of ``kind`` from ``(key, value)`` pairs, checked now: an
+    unknown key or a bad value is one ``ValueError`` before any process or episode starts."""
+    entry = backend(kind, name)
+    known = {f.name for f in dataclasses.fields(entry.settings)}
+    pairs = dict(settings)
+    unknown = sorted(set(pairs) - known)
+    if unknown:
+        raise ValueError(
+            f"{entry.kind.value} backend {name!r} has no setting {', '.join(unknown)}; "
+            f"known: {', '.join(sorted(known)) or 'none'}"
+        )
+    return settings_for(entry, pairs)
 
 
 def build(kind: StageKind | str, name: str, config: Any = None) -> Any:

@@ -75,23 +75,11 @@ class DemoConfig:
     def __post_init__(self) -> None:
         if self.base not in BASES:
             raise ValueError(f"unknown base {self.base!r}; expected one of {', '.join(BASES)}")
-        from dataclasses import fields
-
         from lrognav import stages
 
-        for kind, name, settings in (
-            (stages.StageKind.SEGMENTER, self.perception, self.perception_settings),
-            (stages.StageKind.GOAL, self.method, self.policy_settings),
-        ):
-            entry = stages.backend(kind, name)
-            known = {f.name for f in fields(entry.settings)}
-            unknown = sorted({k for k, _ in settings} - known)
-            if unknown:
-                raise ValueError(
-                    f"{kind.value} backend {name!r} has no setting {', '.join(unknown)}; "
-                    f"known: {', '.join(sorted(known)) or 'none'}"
-                )
-            stages.settings_for(entry, dict(settings))  # a bad value fails now, not in a child
+        # A bad setting fails now, not in a child process.
+        stages.check_settings(stages.StageKind.SEGMENTER, self.perception, self.perception_settings)
+        stages.check_settings(stages.StageKind.GOAL, self.method, self.policy_settings)
 
 
 class _Follower:

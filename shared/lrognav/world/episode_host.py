@@ -14,6 +14,7 @@ how the agent gets where it stands stays theirs.
 from __future__ import annotations
 
 import math
+from abc import ABC, abstractmethod
 from collections.abc import Callable
 from dataclasses import dataclass
 from types import TracebackType
@@ -70,7 +71,7 @@ class EpisodeProgress:
     result: EpisodeResult | None
 
 
-class EpisodeHost(Generic[ConfigT]):
+class EpisodeHost(ABC, Generic[ConfigT]):
     """A house, its renderer and one episode at a time, judged by SemExp's rules.
 
     Subclasses place and move the agent: :meth:`_fit` builds what the agent needs of a new house,
@@ -178,9 +179,9 @@ class EpisodeHost(Generic[ConfigT]):
             result=self.result(),
         )
 
+    @abstractmethod
     def _position(self) -> Pose2D | None:
         """Where the agent stands (house frame), None before it was placed."""
-        raise NotImplementedError
 
     def _prepare(self, house: House, episode: Episode) -> GoalDistanceField:
         """End the current episode, load ``house``; ``episode``'s goal distance field."""
