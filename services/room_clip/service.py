@@ -77,12 +77,18 @@ class RoomClipService:
         self.last_frame: tuple[int, int] | None = None  # (seq, stamp) of the last belief
         self.last_belief: m.RoomBelief | None = None
         self.latest: Frame | None = None  # free-running: the newest frame
-        if "sim/semantic" in entry.inputs:
+        # A backend whose input depends on its settings says which (objects: its segmenter's).
+        reads = getattr(self.classifier, "input_topic", None)
+        if reads is None:
+            reads = "sim/semantic" if "sim/semantic" in entry.inputs else None
+        if reads is None and "sensor/rgbd" in entry.inputs:
+            reads = "sensor/rgbd"
+        if reads == "sim/semantic":
             # Ground truth needs only the simulator's labels and true room.
             svc.subscribe(
                 topic("sim/semantic"), lambda msg: self.on_frame(Frame.from_truth(msg)), latest=True
             )
-        elif "sensor/rgbd" in entry.inputs:
+        elif reads == "sensor/rgbd":
             svc.subscribe(
                 topic("sensor/rgbd"),
                 lambda msg: self.on_frame(Frame.from_message(msg)),

@@ -17,7 +17,9 @@ Stage kinds:
   ``frame.truth_labels`` instead).
 - ``rooms``: ``classify(frame) -> RoomBelief`` (most likely rooms first). ``gt`` (the
   simulator's true room, ``frame.truth_room``, through the training data's confusion model);
-  ``trained`` and ``clip`` read ``frame.rgb`` (exported networks, top 3); the in-process agent
+  ``trained`` and ``clip`` read ``frame.rgb`` (exported networks, top 3); ``objects`` runs a
+  segmenter on the frame and names the room from the objects it finds (its ``segmenter``
+  setting: ``gt`` reads ``frame.truth_labels``, ``rednet`` the RGB-D); the in-process agent
   runs the backend on each frame for a goal backend that reads ``perception/room``,
   ``services/room_clip`` publishes it.
 - ``goal``: ``select(snapshot, target, room_belief) -> GoalDecision``; ``room_belief`` is the
@@ -524,6 +526,68 @@ class ClipRoomSettings(OnnxRoomSettings):
             raise ValueError(f"similarity must be clip or dot, got {self.similarity!r}")
 
 
+ROOM_SEGMENTERS: tuple[str, ...] = ("gt", "rednet", "maskrcnn")
+
+
+@dataclass(frozen=True)
+class ObjectRoomSettings(OnnxRoomSettings):
+    """``objects`` rooms: the room named by the object classes a segmenter finds in the frame
+    (Matterport3D counts, naive Bayes; ``lrognav.perception.rooms_objects``), optionally fused
+    with the ``trained`` image classifier (``model_path``, ``device`` and ``threads`` are its)."""
+
+    objects_model: str = dataclasses.field(
+        default="",
+        metadata={
+            "help": "objects rooms: room-objects statistics JSON ('' = the shipped "
+            "rooms-objects.json; lrognav fit-rooms-objects writes one)"
+        },
+    )
+    segmenter: str = dataclasses.field(
+        default="gt",
+        metadata={
+            "help": "objects rooms: the segmenter run in process on each frame: gt (the "
+            "simulator's labels, sim/semantic; simulation only), rednet or maskrcnn (sensor/rgbd)"
+        },
+    )
+    segmenter_model_path: str = dataclasses.field(
+        default="",
+        metadata={
+            "help": "objects rooms: the rednet/maskrcnn ONNX file ('' = rednet: the shipped "
+            "rednet-small.onnx)"
+        },
+    )
+    # For room evidence a less sure pixel still counts (a class seen over min_pixels pixels,
+    # not one pixel mapped): rednet-small's labels at 0.0 / 0.5 / 0.8 / 0.9 / 0.98 gave top-1
+    # 0.283 / 0.290 / 0.302 / 0.307 / 0.280 on 600 training-floor frames (each refitted), never
+    # the development floors.
+    segmenter_min_score: float = dataclasses.field(
+        default=0.9,
+        metadata={"help": "objects rooms, rednet: a pixel below this top probability is none"},
+    )
+    image_weight: float = dataclasses.field(
+        default=0.0,
+        metadata={
+            "help": "objects rooms: exponent of the trained image classifier in the product "
+            "of distributions (0: objects alone)"
+        },
+    )
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.segmenter not in ROOM_SEGMENTERS:
+            raise ValueError(
+                f"segmenter must be one of {', '.join(ROOM_SEGMENTERS)}, got {self.segmenter!r}"
+            )
+        if self.segmenter == "gt" and self.segmenter_model_path:
+            raise ValueError("segmenter_model_path is for rednet or maskrcnn, not gt")
+        if not 0.0 <= self.segmenter_min_score < 1.0:
+            raise ValueError(
+                f"segmenter_min_score must be in [0, 1), got {self.segmenter_min_score}"
+            )
+        if not (self.image_weight >= 0 and self.image_weight < float("inf")):
+            raise ValueError(f"image_weight must be >= 0 and finite, got {self.image_weight}")
+
+
 # ---- the table --------------------------------------------------------------------------------
 
 
@@ -592,6 +656,15 @@ BACKENDS: tuple[Backend, ...] = (
         "open_clip zero-shot (ONNX image encoder, precomputed prompt features), PredictRoomTypes top 3",
         inputs=("sensor/rgbd",),
         extra="perception",
+    ),
+    Backend(
+        StageKind.ROOMS,
+        "objects",
+        "lrognav.perception.rooms_objects:build_objects",
+        ObjectRoomSettings,
+        "the objects a segmenter finds in the frame (segmenter=gt: sim/semantic; rednet: "
+        "sensor/rgbd), P(room | objects) from Matterport3D counts; optionally x trained",
+        inputs=("sensor/rgbd", "sim/semantic"),
     ),
     Backend(
         StageKind.GOAL,

@@ -1,11 +1,13 @@
 """Room-classifier subcommands: ``room-frames``, ``train-rooms``, ``eval-rooms``,
-``export-clip-rooms``.
+``fit-rooms-objects``, ``export-clip-rooms``.
 
 - ``room-frames``: render labelled frames (the room under the view centre) of houses to one
   ``.npz`` (:mod:`lrognav.learning.rooms_frames`);
 - ``train-rooms``: train the ``trained`` classifier on such frames, export it to ONNX with its
   card, score it on development frames (:mod:`lrognav.training.rooms`; torch);
 - ``eval-rooms``: top-1 / top-3 and the confusion matrix of any rooms backend on frames;
+- ``fit-rooms-objects``: the ``objects`` backend's statistics (Matterport3D counts, fitted on
+  training frames; :mod:`lrognav.perception.rooms_objects`);
 - ``export-clip-rooms``: an open_clip checkpoint to the ``clip`` room model (torch + open_clip).
 
 Heavy imports (mujoco, torch, open_clip) stay inside the handlers.
@@ -45,6 +47,12 @@ def register(sub: argparse._SubParsersAction) -> None:
         metavar="KEY=VALUE",
         help="a keyword argument of the renderer (JSON value or plain string), e.g. "
         "appearance=random where the renderer has it; repeatable",
+    )
+    p.add_argument(
+        "--with-labels",
+        action="store_true",
+        help="keep each frame's depth and ground-truth object labels too (what the objects "
+        "backend reads: its gt segmenter the labels, rednet the RGB-D); same frames, same seed",
     )
     p.add_argument("--data-dir", type=Path, default=None, help="research data (gibson houses)")
     p.add_argument("--out", type=Path, required=True, metavar="FILE.npz")
@@ -98,6 +106,35 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=cmd_eval_rooms)
 
     p = sub.add_parser(
+        "fit-rooms-objects",
+        help="the objects rooms backend's statistics: Matterport3D counts, fitted on frames",
+        description="Write the room-objects statistics of the `objects` rooms backend: mean "
+        "instances of each object class per room from the Matterport3D co-occurrence counts "
+        "(DATA_DIR/mp3d_cooccurrence), the room prior from --train frames, and the visibility, "
+        "evidence weight and pixel threshold that give the best top-1 on --train frames (made "
+        "with `lrognav room-frames --with-labels`; their ground-truth labels). Frames of the "
+        "development floors are refused.",
+    )
+    p.add_argument("--train", type=Path, required=True, metavar="FRAMES.npz")
+    p.add_argument(
+        "--segmenter",
+        default="gt",
+        choices=stages.ROOM_SEGMENTERS,
+        help="fit the parameters for this segmenter's labels (gt: the frames' own labels); "
+        "an existing --out file keeps the other segmenters' parameters",
+    )
+    p.add_argument("--segmenter-model", default="", metavar="MODEL.onnx", help="rednet/maskrcnn")
+    p.add_argument(
+        "--segmenter-min-score",
+        type=float,
+        default=stages.ObjectRoomSettings.segmenter_min_score,
+        help="rednet: a pixel below this top probability is none (the backend's default)",
+    )
+    p.add_argument("--data-dir", type=Path, default=None, help="research data (mp3d_cooccurrence)")
+    p.add_argument("--out", type=Path, required=True, metavar="ROOMS_OBJECTS.json")
+    p.set_defaults(func=cmd_fit_rooms_objects)
+
+    p = sub.add_parser(
         "export-clip-rooms",
         help="an open_clip checkpoint to the `clip` room model (ONNX + prompt features)",
         description="Export the image encoder of a local open_clip checkpoint to ONNX and "
@@ -143,6 +180,7 @@ def cmd_room_frames(args: argparse.Namespace) -> int:
         width=width,
         height=height,
         renderer_options=tuple(key_values(args.render_option, "--render-option")),
+        with_labels=args.with_labels,
     )
 
     def progress(name: str, n: int) -> None:
@@ -251,13 +289,96 @@ def cmd_eval_rooms(args: argparse.Namespace) -> int:
     except (ModelLoadError, ImportError, ValueError, TypeError) as exc:
         raise CliError(str(exc)) from None
     # --truth matters only to a backend that reads the simulator's true room
-    reads_truth = "sim/semantic" in stages.backend(StageKind.ROOMS, args.rooms).inputs
+    reads_truth = stages.backend(StageKind.ROOMS, args.rooms).inputs == ("sim/semantic",)
+    if getattr(classifier, "input_topic", None) and frames.labels is None:
+        raise CliError(
+            f"{args.frames} has no depth or labels, which the {args.rooms} backend reads: make "
+            "it with `lrognav room-frames --with-labels`"
+        )
     name = f"{args.rooms} (truth: {args.truth})" if reads_truth else args.rooms
     scores = score_backend(name, classifier, frames, truth=args.truth if reads_truth else "view")
     print(scores.markdown())
     if args.json:
         args.json.write_text(json.dumps(scores.to_dict(), indent=1))
         print(f"wrote {args.json}")
+    return 0
+
+
+def cmd_fit_rooms_objects(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from lrognav.cli.house_args import data_dir_from_args
+    from lrognav.inference.onnx_model import ModelLoadError
+    from lrognav.learning.rooms_frames import RoomFrames, RoomFramesError
+    from lrognav.perception import rooms_objects as ro
+    from lrognav.world.gibson import DEVELOPMENT_FLOORS
+
+    data_dir = data_dir_from_args(args)
+    if data_dir is None:
+        raise CliError("fit-rooms-objects needs --data-dir or $LROGNAV_DATA_DIR")
+    try:
+        frames = RoomFrames.load(args.train)
+    except RoomFramesError as exc:
+        raise CliError(str(exc)) from None
+    if frames.labels is None or frames.depth_m is None:
+        raise CliError(
+            f"{args.train} has no labels: make it with `lrognav room-frames --with-labels`"
+        )
+    houses = sorted(set(map(str, frames.house)))
+    dev = sorted(set(houses) & set(DEVELOPMENT_FLOORS))
+    if dev:
+        raise CliError(f"--train holds development floors ({', '.join(dev)}): fit on training ones")
+    previous: dict = {}
+    if args.out.is_file():
+        try:
+            previous = dict(ro.RoomObjectModel.read(args.out).get("params") or {})
+        except ro.RoomObjectsError as exc:
+            raise CliError(f"{exc} (remove it to start a new file)") from None
+    try:
+        rate, provenance = ro.mp3d_rates(data_dir)
+        settings = stages.check_settings(
+            StageKind.ROOMS,
+            "objects",
+            [
+                ("segmenter", args.segmenter),
+                ("segmenter_model_path", args.segmenter_model),
+                ("segmenter_min_score", args.segmenter_min_score),
+            ],
+        )
+        segmenter = ro.build_segmenter(settings)
+    except (ro.RoomObjectsError, ModelLoadError, ImportError, ValueError) as exc:
+        raise CliError(str(exc)) from None
+    frame_args = frames.frame_args()
+    labels = np.stack(
+        [segmenter.segment(stages.Frame(seq=i, **frame_args(i))) for i in range(len(frames))]
+    )
+    provenance = {
+        **provenance,
+        "fit_frames": len(frames),
+        "fit_houses": houses,
+        "fit_frames_meta": dict(frames.meta),
+        "prior": "share of each room among the fit frames, plus one frame each",
+    }
+    model, grid = ro.fit(rate, provenance, frames.room, labels)
+    best = max(g["top1"] for g in grid)
+    command = "lrognav fit-rooms-objects " + " ".join(sys.argv[2:]) if len(sys.argv) > 2 else ""
+    params = {
+        **previous,
+        args.segmenter: {
+            **model.params(),
+            "fit_top1": round(best, 4),
+            "segmenter_model": args.segmenter_model,
+            "segmenter_min_score": args.segmenter_min_score if args.segmenter == "rednet" else None,
+            "command": command,
+        },
+    }
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(model.to_dict(params), indent=1) + "\n")
+    print(
+        f"wrote {args.out} ({args.segmenter}): visibility {model.visibility}, evidence_weight "
+        f"{model.evidence_weight}, min_pixels {model.min_pixels}: top-1 {best:.3f} on "
+        f"{len(frames)} frames of {len(houses)} houses"
+    )
     return 0
 
 

@@ -6,7 +6,9 @@ and a Markdown table). The truth is each frame's label, the room under the view 
 ``gt`` backend reads a frame's ``truth_room``: ``truth="view"`` feeds it that label (so it
 scores the confusion model itself), ``truth="agent"`` feeds it the room of the camera's own cell,
 which is what the simulator gives it in an episode. A frame whose belief is empty counts as
-wrong in both top-1 and top-3 (the "unknown room" column of the matrix).
+wrong in both top-1 and top-3 (the "unknown room" column of the matrix). Frames made with
+``room-frames --with-labels`` also hand each backend the depth and the simulator's labels
+(``truth_labels``), which the ``objects`` backend's segmenter reads.
 """
 
 from __future__ import annotations
@@ -103,10 +105,11 @@ def score_backend(
     if truth not in ("view", "agent"):
         raise ValueError(f"truth must be view or agent, got {truth!r}")
     fed = frames.room if truth == "view" else frames.agent_room
+    frame_args = frames.frame_args()
     classifier.reset(0)
     beliefs: list[list[int]] = []
     for i in range(len(frames)):
-        frame = Frame(seq=i, rgb=frames.rgb[i], truth_room=int(fed[i]))
+        frame = Frame(seq=i, truth_room=int(fed[i]), **frame_args(i))
         belief = classifier.classify(frame)
         beliefs.append([room_index(r.room) for r in belief.rooms])
         if progress is not None:

@@ -72,7 +72,10 @@ class RoomFrames:
     """``rgb`` (N, H, W, 3) uint8; ``room`` (N,) int64 ``GIBSON_ROOMS`` indices, the room under
     the view centre (the label); ``agent_room`` (N,) the room of the camera's own cell (what
     the simulator reports as ``truth_room``; -1 between rooms); ``house`` (N,) the house name
-    of each frame; ``pose`` (N, 3) the true ``x_m, y_m, yaw_rad``."""
+    of each frame; ``pose`` (N, 3) the true ``x_m, y_m, yaw_rad``. Optional (``room-frames
+    --with-labels``; None otherwise): ``depth_m`` (N, H, W) float32 and ``labels`` (N, H, W)
+    uint8, the simulator's per-pixel object labels, which a backend that reads objects
+    (``objects``) needs: its ``gt`` segmenter reads the labels, ``rednet`` the RGB-D."""
 
     rgb: np.ndarray
     room: np.ndarray
@@ -80,6 +83,8 @@ class RoomFrames:
     house: np.ndarray
     pose: np.ndarray
     meta: Mapping[str, Any]
+    depth_m: np.ndarray | None = None
+    labels: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         n = len(self.rgb)
@@ -90,9 +95,36 @@ class RoomFrames:
                 raise RoomFramesError(f"{name} has {len(getattr(self, name))} rows, rgb {n}")
         if n and (self.room.min() < 0 or self.room.max() >= len(GIBSON_ROOMS)):
             raise RoomFramesError("room labels must be GIBSON_ROOMS indices")
+        if (self.depth_m is None) != (self.labels is None):
+            raise RoomFramesError("depth_m and labels come together or not at all")
+        for name in ("depth_m", "labels"):
+            value = getattr(self, name)
+            if value is not None and value.shape != self.rgb.shape[:3]:
+                raise RoomFramesError(f"{name} has shape {value.shape}, rgb {self.rgb.shape}")
+
+    @property
+    def has_labels(self) -> bool:
+        return self.labels is not None
 
     def __len__(self) -> int:
         return len(self.rgb)
+
+    def frame_args(self) -> Callable[[int], dict[str, Any]]:
+        """Frame ``i`` as :class:`~lrognav.stages.Frame` keyword arguments: RGB, the camera,
+        and the depth and simulator labels (``truth_labels``) where the file has them."""
+        hfov_rad = math.radians(float(self.meta.get("hfov_deg", RoomFrameSettings.hfov_deg)))
+        height_m = float(self.meta.get("camera_height_m", RoomFrameSettings.camera_height_m))
+
+        def args(i: int) -> dict[str, Any]:
+            return {
+                "rgb": self.rgb[i],
+                "depth_m": None if self.depth_m is None else self.depth_m[i],
+                "truth_labels": None if self.labels is None else self.labels[i],
+                "hfov_rad": hfov_rad,
+                "camera_height_m": height_m,
+            }
+
+        return args
 
     def counts(self) -> np.ndarray:
         """Frames per room, (19,)."""
@@ -111,6 +143,11 @@ class RoomFrames:
             house=self.house.astype(str),
             pose=self.pose,
             meta=np.array(json.dumps(dict(self.meta), sort_keys=True)),
+            **(
+                {"depth_m": self.depth_m.astype(np.float32), "labels": self.labels}
+                if self.has_labels
+                else {}
+            ),
         )
 
     @classmethod
@@ -134,6 +171,8 @@ class RoomFrames:
                     house=data["house"],
                     pose=data["pose"],
                     meta=json.loads(str(data["meta"])),
+                    depth_m=data.get("depth_m"),
+                    labels=data["labels"].astype(np.uint8) if "labels" in data else None,
                 )
         except (OSError, ValueError, KeyError, zipfile.BadZipFile) as exc:
             if isinstance(exc, RoomFramesError):
@@ -145,6 +184,7 @@ class RoomFrames:
         parts = list(parts)
         if not parts:
             raise RoomFramesError("no frames to join")
+        with_labels = all(p.has_labels for p in parts)
         return RoomFrames(
             rgb=np.concatenate([p.rgb for p in parts]),
             room=np.concatenate([p.room for p in parts]),
@@ -152,19 +192,24 @@ class RoomFrames:
             house=np.concatenate([p.house for p in parts]),
             pose=np.concatenate([p.pose for p in parts]),
             meta=meta,
+            depth_m=np.concatenate([p.depth_m for p in parts]) if with_labels else None,
+            labels=np.concatenate([p.labels for p in parts]) if with_labels else None,
         )
 
 
 @dataclass(frozen=True)
 class RoomFrameSettings:
     """Camera of the rendered frames (the evaluation's default camera) and renderer options
-    passed through to the renderer as keyword arguments (e.g. an appearance setting)."""
+    passed through to the renderer as keyword arguments (e.g. an appearance setting);
+    ``with_labels`` keeps each frame's depth and ground-truth labels too (the labels' pass
+    draws no random number, so the same seed gives the same frames either way)."""
 
     width: int = 160
     height: int = 120
     hfov_deg: float = 79.0
     camera_height_m: float = 0.88
     renderer_options: tuple[tuple[str, Any], ...] = ()
+    with_labels: bool = False
 
 
 RendererFactory = Callable[[House, RoomFrameSettings], Any]
@@ -200,6 +245,8 @@ def sample_house_frames(
     room: list[int] = []
     agent_room: list[int] = []
     pose: list[tuple[float, float, float]] = []
+    depth: list[np.ndarray] = []
+    labels: list[np.ndarray] = []
     if len(rows) and house.rooms and n_frames > 0:
         renderer = renderer_factory(house, settings)
         try:
@@ -209,7 +256,7 @@ def sample_house_frames(
                 k = int(rng.integers(len(rows)))
                 x, y = house.cell_to_world(rows[k], cols[k])
                 yaw = float(rng.uniform(-math.pi, math.pi))
-                frame = renderer.render(x, y, yaw, labels=False)
+                frame = renderer.render(x, y, yaw, labels=settings.with_labels)
                 label = view_centre_room(house, x, y, yaw, centre_depth_m(frame.depth_m))
                 if label < 0:
                     continue
@@ -217,9 +264,18 @@ def sample_house_frames(
                 room.append(label)
                 agent_room.append(house.room_category_at(x, y))
                 pose.append((x, y, yaw))
+                if settings.with_labels:
+                    depth.append(np.asarray(frame.depth_m, np.float32))
+                    labels.append(np.asarray(frame.labels, np.uint8))
         finally:
             renderer.close()
     shape = (0, settings.height, settings.width, 3)
+    extra = {}
+    if settings.with_labels:
+        extra = {
+            "depth_m": np.stack(depth) if depth else np.zeros(shape[:3], np.float32),
+            "labels": np.stack(labels) if labels else np.zeros(shape[:3], np.uint8),
+        }
     return RoomFrames(
         rgb=np.stack(rgb) if rgb else np.zeros(shape, np.uint8),
         room=np.asarray(room, np.int64),
@@ -227,6 +283,7 @@ def sample_house_frames(
         house=np.asarray([house.name] * len(rgb), dtype=str),
         pose=np.asarray(pose, np.float64).reshape(-1, 3),
         meta={"houses": [house.name], "seed": seed},
+        **extra,
     )
 
 
@@ -263,6 +320,7 @@ def render_frames(
         "hfov_deg": settings.hfov_deg,
         "camera_height_m": settings.camera_height_m,
         "renderer_options": {k: str(v) for k, v in settings.renderer_options},
+        "with_labels": settings.with_labels,
         "label": "room under the view centre (lrognav.learning.rooms_frames)",
     }
     return RoomFrames.concatenate(parts, meta)
