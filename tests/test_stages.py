@@ -130,7 +130,7 @@ def test_an_unknown_backend_is_one_error_listing_the_known(kind: StageKind) -> N
         _subparser("eval").parse_args([flag, "nope", "--out", "x"])
     with pytest.raises(ValueError, match="known"):
         EvalConfig(**{"method" if kind == StageKind.GOAL else "perception": "nope"})
-    with pytest.raises(UnknownBackendError, match="known: gt, trained, clip"):
+    with pytest.raises(UnknownBackendError, match="known: gt, trained, clip, cooccurrence"):
         stages.backend(StageKind.ROOMS, "nope")
 
 

@@ -17,7 +17,7 @@ Stage kinds:
   ``frame.truth_labels`` instead).
 - ``rooms``: ``classify(frame) -> RoomBelief`` (most likely rooms first). ``gt`` (the
   simulator's true room, ``frame.truth_room``, through the training data's confusion model);
-  ``trained`` and ``clip`` read ``frame.rgb`` (exported networks, top 3); ``objects`` runs a
+  ``trained`` and ``clip`` read ``frame.rgb`` (exported networks, top 3); ``cooccurrence`` runs a
   segmenter on the frame and names the room from the objects it finds (its ``segmenter``
   setting: ``gt`` reads ``frame.truth_labels``, ``rednet`` the RGB-D); the in-process agent
   runs the backend on each frame for a goal backend that reads ``perception/room``,
@@ -526,33 +526,30 @@ class ClipRoomSettings(OnnxRoomSettings):
             raise ValueError(f"similarity must be clip or dot, got {self.similarity!r}")
 
 
-ROOM_SEGMENTERS: tuple[str, ...] = ("gt", "rednet", "maskrcnn")
-
-
 @dataclass(frozen=True)
 class ObjectRoomSettings(OnnxRoomSettings):
-    """``objects`` rooms: the room named by the object classes a segmenter finds in the frame
+    """``cooccurrence`` rooms: the room named by the object classes a segmenter finds in the frame
     (Matterport3D counts, naive Bayes; ``lrognav.perception.rooms_objects``), optionally fused
     with the ``trained`` image classifier (``model_path``, ``device`` and ``threads`` are its)."""
 
     objects_model: str = dataclasses.field(
         default="",
         metadata={
-            "help": "objects rooms: room-objects statistics JSON ('' = the shipped "
+            "help": "cooccurrence rooms: room-objects statistics JSON ('' = the shipped "
             "rooms-objects.json; lrognav fit-rooms-objects writes one)"
         },
     )
     segmenter: str = dataclasses.field(
         default="gt",
         metadata={
-            "help": "objects rooms: the segmenter run in process on each frame: gt (the "
+            "help": "cooccurrence rooms: the segmenter run in process on each frame: gt (the "
             "simulator's labels, sim/semantic; simulation only), rednet or maskrcnn (sensor/rgbd)"
         },
     )
     segmenter_model_path: str = dataclasses.field(
         default="",
         metadata={
-            "help": "objects rooms: the rednet/maskrcnn ONNX file ('' = rednet: the shipped "
+            "help": "cooccurrence rooms: the rednet/maskrcnn ONNX file ('' = rednet: the shipped "
             "rednet-small.onnx)"
         },
     )
@@ -562,24 +559,30 @@ class ObjectRoomSettings(OnnxRoomSettings):
     # the development floors.
     segmenter_min_score: float = dataclasses.field(
         default=0.9,
-        metadata={"help": "objects rooms, rednet: a pixel below this top probability is none"},
+        metadata={"help": "cooccurrence rooms, rednet: a pixel below this top probability is none"},
     )
     image_weight: float = dataclasses.field(
         default=0.0,
         metadata={
-            "help": "objects rooms: exponent of the trained image classifier in the product "
+            "help": "cooccurrence rooms: exponent of the trained image classifier in the product "
             "of distributions (0: objects alone)"
         },
     )
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        if self.segmenter not in ROOM_SEGMENTERS:
+        known = backend_names(StageKind.SEGMENTER)
+        if self.segmenter not in known:
             raise ValueError(
-                f"segmenter must be one of {', '.join(ROOM_SEGMENTERS)}, got {self.segmenter!r}"
+                f"segmenter must be a segmenter backend ({', '.join(known)}), got "
+                f"{self.segmenter!r}"
             )
-        if self.segmenter == "gt" and self.segmenter_model_path:
-            raise ValueError("segmenter_model_path is for rednet or maskrcnn, not gt")
+        if "sim/semantic" in backend(StageKind.SEGMENTER, self.segmenter).inputs and (
+            self.segmenter_model_path
+        ):
+            raise ValueError(
+                f"segmenter_model_path is for a learned segmenter, not {self.segmenter}"
+            )
         if not 0.0 <= self.segmenter_min_score < 1.0:
             raise ValueError(
                 f"segmenter_min_score must be in [0, 1), got {self.segmenter_min_score}"
@@ -659,7 +662,7 @@ BACKENDS: tuple[Backend, ...] = (
     ),
     Backend(
         StageKind.ROOMS,
-        "objects",
+        "cooccurrence",
         "lrognav.perception.rooms_objects:build_objects",
         ObjectRoomSettings,
         "the objects a segmenter finds in the frame (segmenter=gt: sim/semantic; rednet: "

@@ -6,7 +6,7 @@
 - ``train-rooms``: train the ``trained`` classifier on such frames, export it to ONNX with its
   card, score it on development frames (:mod:`lrognav.training.rooms`; torch);
 - ``eval-rooms``: top-1 / top-3 and the confusion matrix of any rooms backend on frames;
-- ``fit-rooms-objects``: the ``objects`` backend's statistics (Matterport3D counts, fitted on
+- ``fit-rooms-objects``: the ``cooccurrence`` backend's statistics (Matterport3D counts, fitted on
   training frames; :mod:`lrognav.perception.rooms_objects`);
 - ``export-clip-rooms``: an open_clip checkpoint to the ``clip`` room model (torch + open_clip).
 
@@ -107,8 +107,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
     p = sub.add_parser(
         "fit-rooms-objects",
-        help="the objects rooms backend's statistics: Matterport3D counts, fitted on frames",
-        description="Write the room-objects statistics of the `objects` rooms backend: mean "
+        help="the cooccurrence rooms backend's statistics: Matterport3D counts, fitted on frames",
+        description="Write the room-objects statistics of the `cooccurrence` rooms backend: mean "
         "instances of each object class per room from the Matterport3D co-occurrence counts "
         "(DATA_DIR/mp3d_cooccurrence), the room prior from --train frames, and the visibility, "
         "evidence weight and pixel threshold that give the best top-1 on --train frames (made "
@@ -119,7 +119,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--segmenter",
         default="gt",
-        choices=stages.ROOM_SEGMENTERS,
+        choices=stages.backend_names(StageKind.SEGMENTER),
         help="fit the parameters for this segmenter's labels (gt: the frames' own labels); "
         "an existing --out file keeps the other segmenters' parameters",
     )
@@ -338,7 +338,7 @@ def cmd_fit_rooms_objects(args: argparse.Namespace) -> int:
         rate, provenance = ro.mp3d_rates(data_dir)
         settings = stages.check_settings(
             StageKind.ROOMS,
-            "objects",
+            "cooccurrence",
             [
                 ("segmenter", args.segmenter),
                 ("segmenter_model_path", args.segmenter_model),
@@ -368,7 +368,7 @@ def cmd_fit_rooms_objects(args: argparse.Namespace) -> int:
             **model.params(),
             "fit_top1": round(best, 4),
             "segmenter_model": args.segmenter_model,
-            "segmenter_min_score": args.segmenter_min_score if args.segmenter == "rednet" else None,
+            "segmenter_min_score": args.segmenter_min_score,
             "command": command,
         },
     }

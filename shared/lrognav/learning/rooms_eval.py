@@ -8,7 +8,7 @@ scores the confusion model itself), ``truth="agent"`` feeds it the room of the c
 which is what the simulator gives it in an episode. A frame whose belief is empty counts as
 wrong in both top-1 and top-3 (the "unknown room" column of the matrix). Frames made with
 ``room-frames --with-labels`` also hand each backend the depth and the simulator's labels
-(``truth_labels``), which the ``objects`` backend's segmenter reads.
+(``truth_labels``), which the ``cooccurrence`` backend's segmenter reads.
 """
 
 from __future__ import annotations

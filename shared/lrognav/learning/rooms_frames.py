@@ -75,7 +75,7 @@ class RoomFrames:
     of each frame; ``pose`` (N, 3) the true ``x_m, y_m, yaw_rad``. Optional (``room-frames
     --with-labels``; None otherwise): ``depth_m`` (N, H, W) float32 and ``labels`` (N, H, W)
     uint8, the simulator's per-pixel object labels, which a backend that reads objects
-    (``objects``) needs: its ``gt`` segmenter reads the labels, ``rednet`` the RGB-D."""
+    (``cooccurrence``) needs: its ``gt`` segmenter reads the labels, ``rednet`` the RGB-D."""
 
     rgb: np.ndarray
     room: np.ndarray

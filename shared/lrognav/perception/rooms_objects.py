@@ -1,4 +1,4 @@
-"""The ``objects`` rooms backend: the room named by the objects the frame shows.
+"""The ``cooccurrence`` rooms backend: the room named by the objects the frame shows.
 
 Consumes a :class:`~lrognav.stages.Frame`, a segmenter of the stage table run in process
 (``segmenter``: ``gt`` reads ``frame.truth_labels``, the simulator's labels; ``rednet`` or
@@ -325,7 +325,7 @@ def fit(
 
 
 class ObjectRoomClassifier:
-    """The ``objects`` rooms backend: a segmenter's labels through :class:`RoomObjectModel`,
+    """The ``cooccurrence`` rooms backend: a segmenter's labels through :class:`RoomObjectModel`,
     optionally times the ``trained`` image classifier (``image`` an OnnxRoomModel)."""
 
     def __init__(
@@ -367,7 +367,7 @@ class ObjectRoomClassifier:
             pairs: list[tuple[int, float]] = []
         else:
             pairs = top_rooms(np.log(np.clip(self.probabilities(frame), 1e-300, None)), self.top_k)
-        return belief_message(pairs, seq=frame.seq, stamp_ns=frame.stamp_ns, backend="objects")
+        return belief_message(pairs, seq=frame.seq, stamp_ns=frame.stamp_ns, backend="cooccurrence")
 
 
 def shipped_model() -> Path:
@@ -377,7 +377,7 @@ def shipped_model() -> Path:
 
 
 def build_segmenter(settings: Any) -> Any:
-    """The segmenter an ``objects`` backend with ``settings`` runs on each frame."""
+    """The segmenter a ``cooccurrence`` backend with ``settings`` runs on each frame."""
     from lrognav import stages
     from lrognav.stages import StageKind
 
@@ -393,14 +393,14 @@ def build_segmenter(settings: Any) -> Any:
 
 
 def build_objects(settings: Any) -> ObjectRoomClassifier:
-    """The :data:`lrognav.stages.BACKENDS` factory of ``objects``."""
+    """The :data:`lrognav.stages.BACKENDS` factory of ``cooccurrence``."""
     from lrognav.inference.onnx_model import ModelLoadError
 
     path = Path(settings.objects_model) if settings.objects_model else shipped_model()
     try:
         model = RoomObjectModel.load(path, settings.segmenter)
     except RoomObjectsError as exc:
-        raise ModelLoadError(f"objects rooms: {exc}") from None
+        raise ModelLoadError(f"cooccurrence rooms: {exc}") from None
     segmenter = build_segmenter(settings)
     image = None
     if settings.image_weight > 0:
