@@ -553,7 +553,7 @@ class ObjectRoomSettings(OnnxRoomSettings):
             "rednet-small.onnx)"
         },
     )
-    # For room evidence a less sure pixel still counts (a class seen over min_pixels pixels,
+    # For room evidence a less sure pixel still counts (a class seen over min_fraction of the frame,
     # not one pixel mapped): rednet-small's labels at 0.0 / 0.5 / 0.8 / 0.9 / 0.98 gave top-1
     # 0.283 / 0.290 / 0.302 / 0.307 / 0.280 on 600 training-floor frames (each refitted), never
     # the development floors.

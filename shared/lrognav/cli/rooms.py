@@ -376,7 +376,7 @@ def cmd_fit_rooms_objects(args: argparse.Namespace) -> int:
     args.out.write_text(json.dumps(model.to_dict(params), indent=1) + "\n")
     print(
         f"wrote {args.out} ({args.segmenter}): visibility {model.visibility}, evidence_weight "
-        f"{model.evidence_weight}, min_pixels {model.min_pixels}: top-1 {best:.3f} on "
+        f"{model.evidence_weight}, min_fraction {model.min_fraction}: top-1 {best:.3f} on "
         f"{len(frames)} frames of {len(houses)} houses"
     )
     return 0

@@ -16,9 +16,9 @@ with probability ``q = 1 - exp(-visibility * rate)``. Then
 
     log P(r | frame) = log prior[r] + evidence_weight * sum_f log(q[f, r] if seen else 1 - q)
 
-up to a constant, where a feature is seen when ``min_pixels`` or more of the frame's pixels
-carry one of its labels, and ``prior`` is the share of each room among training frames.
-``visibility``, ``evidence_weight`` and ``min_pixels`` are chosen on training frames (the
+up to a constant, where a feature is seen when a ``min_fraction`` share (at least one pixel)
+of the frame's pixels carry one of its labels (a share, so any camera size reads alike), and ``prior`` is the share of each room among training frames.
+``visibility``, ``evidence_weight`` and ``min_fraction`` are chosen on training frames (the
 20 Gibson training floors), never on the development floors. With ``image_weight`` > 0 the
 ``trained`` image classifier's softmax joins as a product of distributions,
 ``+ image_weight * log P_image(r)``.
@@ -77,7 +77,7 @@ class RoomObjectModel:
     prior: np.ndarray
     visibility: float
     evidence_weight: float
-    min_pixels: int
+    min_fraction: float
     provenance: dict[str, Any]
 
     def __post_init__(self) -> None:
@@ -96,11 +96,11 @@ class RoomObjectModel:
             raise RoomObjectsError(f"visibility must be positive, got {self.visibility}")
         if not self.evidence_weight >= 0:
             raise RoomObjectsError(f"evidence_weight must be >= 0, got {self.evidence_weight}")
-        if self.min_pixels < 1:
-            raise RoomObjectsError(f"min_pixels must be >= 1, got {self.min_pixels}")
+        if not 0.0 <= self.min_fraction < 1.0:
+            raise RoomObjectsError(f"min_fraction must be in [0, 1), got {self.min_fraction}")
 
     def with_params(
-        self, visibility: float, evidence_weight: float, min_pixels: int
+        self, visibility: float, evidence_weight: float, min_fraction: float
     ) -> RoomObjectModel:
         return RoomObjectModel(
             self.features,
@@ -109,17 +109,18 @@ class RoomObjectModel:
             self.prior,
             visibility,
             evidence_weight,
-            min_pixels,
+            min_fraction,
             self.provenance,
         )
 
     # ---- the math ------------------------------------------------------------------------------
     def seen(self, labels: np.ndarray) -> np.ndarray:
-        """(F,) bool: which features ``labels`` ((H, W) uint8) shows with ``min_pixels``."""
-        counts = np.bincount(np.asarray(labels, np.uint8).ravel(), minlength=256)
-        return np.array(
-            [counts[list(ls)].sum() >= self.min_pixels for ls in self.feature_labels], bool
-        )
+        """(F,) bool: which features ``labels`` ((H, W) uint8) shows on ``min_fraction`` of its
+        pixels (one at least)."""
+        labels = np.asarray(labels, np.uint8)
+        need = max(1.0, self.min_fraction * labels.size)
+        counts = np.bincount(labels.ravel(), minlength=256)
+        return np.array([counts[list(ls)].sum() >= need for ls in self.feature_labels], bool)
 
     def log_posterior(self, seen: np.ndarray) -> np.ndarray:
         """(19,) log P(room | seen features), normalised."""
@@ -133,7 +134,7 @@ class RoomObjectModel:
         return {
             "visibility": self.visibility,
             "evidence_weight": self.evidence_weight,
-            "min_pixels": self.min_pixels,
+            "min_fraction": self.min_fraction,
         }
 
     def to_dict(self, params: dict[str, dict[str, Any]]) -> dict[str, Any]:
@@ -202,7 +203,7 @@ class RoomObjectModel:
                 prior=np.asarray(data["prior"], np.float64),
                 visibility=float(chosen["visibility"]),
                 evidence_weight=float(chosen["evidence_weight"]),
-                min_pixels=int(chosen["min_pixels"]),
+                min_fraction=float(chosen["min_fraction"]),
                 provenance=dict(data.get("provenance") or {}),
             )
         except RoomObjectsError:
@@ -297,24 +298,30 @@ def fit(
     label_images: np.ndarray,
     visibilities: tuple[float, ...] = (0.05, 0.1, 0.2, 0.3, 0.5, 0.75, 1.0, 1.5),
     weights: tuple[float, ...] = (0.25, 0.5, 0.75, 1.0, 1.5, 2.0, 3.0),
-    min_pixels: tuple[int, ...] = (1, 10, 50, 200),
+    # 1, 10, 50 and 200 pixels of a 160 x 120 frame
+    min_fractions: tuple[float, ...] = (0.0, 0.0005, 0.0025, 0.01),
+    features: tuple[str, ...] = tuple(FEATURES),
+    labels_of_features: tuple[tuple[int, ...], ...] | None = None,
 ) -> tuple[RoomObjectModel, list[dict[str, float]]]:
-    """The model whose ``visibility``, ``evidence_weight`` and ``min_pixels`` give the best
+    """The model whose ``visibility``, ``evidence_weight`` and ``min_fraction`` give the best
     top-1 on the given (training) frames, ties to the earlier grid point, and the grid's
-    scores."""
+    scores. ``features`` (default :data:`FEATURES`) name the rows of ``rate``."""
     prior = frame_prior(room_labels)
-    base = RoomObjectModel(tuple(FEATURES), feature_labels(), rate, prior, 1.0, 1.0, 1, provenance)
+    labels_of_features = labels_of_features or feature_labels()
+    base = RoomObjectModel(features, labels_of_features, rate, prior, 1.0, 1.0, 0.0, provenance)
     truth = np.asarray(room_labels, np.int64)
     grid: list[dict[str, float]] = []
     best: tuple[float, RoomObjectModel] | None = None
-    for px in min_pixels:
-        seen = np.stack([base.with_params(1.0, 1.0, px).seen(lab) for lab in label_images])
+    for frac in min_fractions:
+        seen = np.stack([base.with_params(1.0, 1.0, frac).seen(lab) for lab in label_images])
         for v in visibilities:
             for w in weights:
-                model = base.with_params(v, w, px)
+                model = base.with_params(v, w, frac)
                 guesses = np.array([int(np.argmax(model.log_posterior(s))) for s in seen])
                 top1 = float(np.mean(guesses == truth)) if len(truth) else 0.0
-                grid.append({"visibility": v, "evidence_weight": w, "min_pixels": px, "top1": top1})
+                grid.append(
+                    {"visibility": v, "evidence_weight": w, "min_fraction": frac, "top1": top1}
+                )
                 if best is None or top1 > best[0]:
                     best = (top1, model)
     assert best is not None
