@@ -24,7 +24,7 @@ and :mod:`lrognav.planning.stage`. No Zenoh here.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import Any
 
 from lrognav import DEFAULT_GOAL_METHOD, stages
@@ -86,6 +86,22 @@ class AgentStep:
 class ObjectNavAgent:
     """All the stages in one process (batch evaluation, data generation)."""
 
+    @staticmethod
+    def _rooms_settings(c: AgentConfig) -> dict[str, Any]:
+        """The rooms backend's settings: a backend that runs its own segmenter (a ``segmenter``
+        setting) runs the agent's, with its model file, unless told otherwise, so that an
+        evaluation with learned perception never names rooms from the simulator's labels."""
+        out = dict(c.rooms_settings)
+        names = {f.name for f in fields(stages.backend(StageKind.ROOMS, c.rooms).settings)}
+        if "segmenter" in names and "segmenter" not in out:
+            out["segmenter"] = c.segmenter
+            model = c.segmenter_settings.get("model_path") or c.segmenter_settings.get(
+                "maskrcnn_model_path"
+            )
+            if model and "segmenter_model_path" not in out:
+                out["segmenter_model_path"] = model
+        return out
+
     def __init__(self, config: AgentConfig | None = None) -> None:
         self.config = c = config or AgentConfig()
         self.segmenter = stages.build(
@@ -93,7 +109,7 @@ class ObjectNavAgent:
         )
         self.policy = stages.build(StageKind.GOAL, c.method, {"seed": c.seed, **c.policy_settings})
         self.rooms = (
-            stages.build(StageKind.ROOMS, c.rooms, {"seed": c.seed, **c.rooms_settings})
+            stages.build(StageKind.ROOMS, c.rooms, {"seed": c.seed, **self._rooms_settings(c)})
             if c.reads_rooms
             else None
         )

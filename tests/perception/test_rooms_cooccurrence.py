@@ -250,3 +250,24 @@ def test_the_cli_refuses_development_floors_and_frames_without_labels(tmp_path, 
     good = _frames_file(tmp_path / "good.npz", ["Allensville"] * 2, with_labels=True)
     assert main(["eval-rooms", "--frames", str(good), "--rooms", "cooccurrence"]) == 0
     assert "top-1 1.000" in capsys.readouterr().out
+
+
+def test_the_in_process_agent_names_rooms_with_its_own_segmenter() -> None:
+    from lrognav.agent import AgentConfig, ObjectNavAgent
+
+    # learned perception: the rooms backend runs the same rednet, never the simulator's labels
+    agent = ObjectNavAgent(AgentConfig(method="lrognav", segmenter="rednet", rooms="cooccurrence"))
+    assert agent.rooms.input_topic == "sensor/rgbd"
+    assert type(agent.rooms.segmenter) is type(agent.segmenter)
+    # ground-truth perception: the simulator's labels; an explicit setting wins
+    agent = ObjectNavAgent(AgentConfig(method="lrognav", rooms="cooccurrence"))
+    assert agent.rooms.input_topic == "sim/semantic"
+    agent = ObjectNavAgent(
+        AgentConfig(
+            method="lrognav",
+            segmenter="rednet",
+            rooms="cooccurrence",
+            rooms_settings={"segmenter": "gt"},
+        )
+    )
+    assert agent.rooms.input_topic == "sim/semantic"
