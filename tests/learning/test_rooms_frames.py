@@ -95,6 +95,19 @@ def test_rendered_frames_carry_the_label_their_pose_and_depth_give(procedural_fr
     assert np.any(frames.room != frames.agent_room)
     again = sample_house_frames(house, 24, seed=5, settings=RoomFrameSettings(width=64, height=48))
     assert np.array_equal(again.rgb, frames.rgb) and np.array_equal(again.room, frames.room)
+    assert frames.labels is None and frames.depth_m is None
+    # with labels: the same frames (the labels' pass draws no random number), plus the
+    # renderer's depth and labels of each
+    labelled = sample_house_frames(
+        house, 24, seed=5, settings=RoomFrameSettings(width=64, height=48, with_labels=True)
+    )
+    assert np.array_equal(labelled.rgb, frames.rgb) and np.array_equal(labelled.room, frames.room)
+    with Renderer(house, width=64, height=48) as renderer:
+        x, y, yaw = labelled.pose[0]
+        frame = renderer.render(x, y, yaw)
+        assert np.array_equal(frame.labels, labelled.labels[0])
+        assert np.array_equal(frame.depth_m, labelled.depth_m[0])
+    assert labelled.labels.any()  # a procedural house's furniture shows in some frame
 
 
 def test_frames_round_trip_and_bad_files_are_one_error(procedural_frames, tmp_path):
