@@ -89,18 +89,11 @@ class ObjectNavAgent:
     @staticmethod
     def _rooms_settings(c: AgentConfig) -> dict[str, Any]:
         """The rooms backend's settings: a backend that runs its own segmenter (a ``segmenter``
-        setting) runs the agent's, with its model file, unless told otherwise, so that an
-        evaluation with learned perception never names rooms from the simulator's labels."""
-        out = dict(c.rooms_settings)
+        setting) runs the agent's, with its model file, unless its settings name one."""
         names = {f.name for f in fields(stages.backend(StageKind.ROOMS, c.rooms).settings)}
-        if "segmenter" in names and "segmenter" not in out:
-            out["segmenter"] = c.segmenter
-            model = c.segmenter_settings.get("model_path") or c.segmenter_settings.get(
-                "maskrcnn_model_path"
-            )
-            if model and "segmenter_model_path" not in out:
-                out["segmenter_model_path"] = model
-        return out
+        if "segmenter" not in names or "segmenter" in c.rooms_settings:
+            return dict(c.rooms_settings)
+        return {**stages.rooms_segmenter(c.segmenter, c.segmenter_settings), **c.rooms_settings}
 
     def __init__(self, config: AgentConfig | None = None) -> None:
         self.config = c = config or AgentConfig()

@@ -761,6 +761,18 @@ def check_settings(kind: StageKind | str, name: str, settings: Iterable[tuple[st
     return settings_for(entry, pairs)
 
 
+def rooms_segmenter(segmenter: str, segmenter_settings: Mapping[str, Any]) -> dict[str, Any]:
+    """The settings that make a rooms backend which runs its own segmenter (``cooccurrence``)
+    run the stack's: the segmenter backend's name and its model file. The in-process agent, the
+    demo and the distributed evaluation all pass these, so a run with learned perception never
+    names rooms from the simulator's labels, in process or behind the bus alike."""
+    out: dict[str, Any] = {"segmenter": segmenter}
+    model = segmenter_settings.get("model_path") or segmenter_settings.get("maskrcnn_model_path")
+    if model:
+        out["segmenter_model_path"] = str(model)
+    return out
+
+
 def build(kind: StageKind | str, name: str, config: Any = None) -> Any:
     """Build backend ``name`` of ``kind`` with settings taken from ``config``.
 

@@ -271,3 +271,18 @@ def test_the_in_process_agent_names_rooms_with_its_own_segmenter() -> None:
         )
     )
     assert agent.rooms.input_topic == "sim/semantic"
+
+
+def test_the_stack_runs_perceptions_segmenter_for_rooms_behind_the_bus_too() -> None:
+    # what the demo and the distributed evaluation put in room_clip's environment
+    assert stages.rooms_segmenter("rednet", {"model_path": "seg.onnx", "min_score": 0.5}) == {
+        "segmenter": "rednet",
+        "segmenter_model_path": "seg.onnx",
+    }
+    assert stages.rooms_segmenter("gt", {"miss_probability": 0.1}) == {"segmenter": "gt"}
+    from lrognav.config import load_config
+    from services.room_clip.service import RoomClipConfig
+
+    env = {"LROGNAV_ROOM_CLIP_BACKEND": "cooccurrence", "LROGNAV_ROOM_CLIP_SEGMENTER": "rednet"}
+    cfg, _ = load_config(RoomClipConfig, "room_clip", [], env=env)
+    assert stages.build(StageKind.ROOMS, cfg.backend, cfg).input_topic == "sensor/rgbd"

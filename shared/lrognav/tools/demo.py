@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from lrognav import codec, default_goal_method
+from lrognav import codec, default_goal_method, stages
 from lrognav import messages as m
 from lrognav.config import BusConfig
 from lrognav.tools.launcher import Launcher, child_spec
@@ -75,8 +75,6 @@ class DemoConfig:
     def __post_init__(self) -> None:
         if self.base not in BASES:
             raise ValueError(f"unknown base {self.base!r}; expected one of {', '.join(BASES)}")
-        from lrognav import stages
-
         # A bad setting fails now, not in a child process.
         stages.check_settings(stages.StageKind.SEGMENTER, self.perception, self.perception_settings)
         stages.check_settings(stages.StageKind.GOAL, self.method, self.policy_settings)
@@ -200,6 +198,13 @@ def run_demo(cfg: DemoConfig) -> int:
         **{f"LROGNAV_PERCEPTION_{k.upper()}": str(v) for k, v in cfg.perception_settings},
         "LROGNAV_ROOM_CLIP_BACKEND": cfg.rooms,
         "LROGNAV_ROOM_CLIP_MODEL_PATH": cfg.rooms_model_path,
+        # a rooms backend that runs a segmenter runs perception's (other backends ignore it)
+        **{
+            f"LROGNAV_ROOM_CLIP_{k.upper()}": v
+            for k, v in stages.rooms_segmenter(
+                cfg.perception, dict(cfg.perception_settings)
+            ).items()
+        },
         **{f"LROGNAV_GOAL_PREDICTOR_{k.upper()}": str(v) for k, v in cfg.policy_settings},
         "LROGNAV_LOG_LEVEL": "WARNING",
     }

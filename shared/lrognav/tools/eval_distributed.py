@@ -22,7 +22,7 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-from lrognav import codec
+from lrognav import codec, stages
 from lrognav import messages as m
 from lrognav.config import BusConfig
 from lrognav.errors import LrognavError
@@ -132,6 +132,13 @@ def evaluate_distributed(
         "LROGNAV_ROOM_CLIP_SEED": str(cfg.seed),
         "LROGNAV_ROOM_CLIP_BACKEND": cfg.rooms,
         "LROGNAV_ROOM_CLIP_MODEL_PATH": cfg.rooms_model_path,
+        # a rooms backend that runs a segmenter runs perception's (other backends ignore it)
+        **{
+            f"LROGNAV_ROOM_CLIP_{k.upper()}": v
+            for k, v in stages.rooms_segmenter(
+                cfg.perception, dict(cfg.perception_settings)
+            ).items()
+        },
         "LROGNAV_MAPPER_MAP_SIZE_CELLS": str(cfg.map_size_cells),
         "LROGNAV_MAPPER_HEIGHT_BAND": cfg.height_band,
         "LROGNAV_LOG_LEVEL": "WARNING",
