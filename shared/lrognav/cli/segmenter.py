@@ -50,6 +50,62 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         default=0.5,
         help="share of frames facing an object instance (default 0.5; the rest random)",
     )
+    p.add_argument(
+        "--goal-fraction",
+        type=float,
+        default=0.0,
+        help="share of the object frames aimed at a goal category drawn uniformly (default 0)",
+    )
+    p.add_argument(
+        "--object-distance",
+        type=float,
+        nargs=2,
+        default=(0.6, 3.0),
+        metavar=("MIN_M", "MAX_M"),
+        help="distance range of object frames (default 0.6 3.0)",
+    )
+    p.add_argument(
+        "--uniform-distance",
+        action="store_true",
+        help="draw object-frame distances uniformly over the range (far views as common as near)",
+    )
+    p.add_argument(
+        "--visible-retries",
+        type=int,
+        default=0,
+        metavar="N",
+        help="re-draw an object frame that shows none of its object up to N times (default 0)",
+    )
+    p.add_argument(
+        "--val-houses",
+        nargs="+",
+        default=[],
+        metavar="SPEC",
+        help="validation houses for the learning curves (neither training nor evaluation "
+        "houses; e.g. procedural:9000-9019)",
+    )
+    p.add_argument("--val-frames-per-house", type=int, default=20, metavar="N", help="default 20")
+    p.add_argument(
+        "--val-every", type=int, default=500, metavar="N", help="validate every N steps (500)"
+    )
+    p.add_argument(
+        "--lovasz-weight",
+        type=float,
+        default=0.0,
+        help="weight of the Lovasz-softmax (IoU) term beside cross-entropy (default 0)",
+    )
+    p.add_argument(
+        "--augment",
+        action="store_true",
+        help="light, colour, noise and depth noise / dropout augmentation",
+    )
+    p.add_argument(
+        "--init-from",
+        type=Path,
+        default=None,
+        metavar="PT",
+        help="start from these RedNet weights (e.g. the shipped rednet-small.pt)",
+    )
     p.add_argument("--size", default="160x120", help="camera WxH the frames are rendered at")
     p.add_argument(
         "--render-set",
@@ -105,6 +161,7 @@ def _train_segmenter(args: argparse.Namespace) -> int:
         cfg = rednet_config(args.config)
         train = expand_house_specs(args.houses, paths)
         evaluation = expand_house_specs(args.eval_houses, paths)
+        validation = expand_house_specs(args.val_houses, paths) if args.val_houses else []
         opts = SegmenterTrainOptions(
             out_dir=args.out,
             train_houses=tuple(train),
@@ -118,6 +175,11 @@ def _train_segmenter(args: argparse.Namespace) -> int:
                 input_height=cfg.input_height,
                 object_fraction=args.object_fraction,
                 render_options=tuple(key_values(args.render_set, "--render-set")),
+                min_object_distance_m=args.object_distance[0],
+                max_object_distance_m=args.object_distance[1],
+                goal_fraction=args.goal_fraction,
+                uniform_distance=args.uniform_distance,
+                visible_retries=args.visible_retries,
             ),
             eval_frames_per_house=args.eval_frames_per_house,
             cache_dir=args.cache_dir,
@@ -132,6 +194,12 @@ def _train_segmenter(args: argparse.Namespace) -> int:
             progress=not args.no_progress,
             export_path=args.export,
             paths=paths,
+            lovasz_weight=args.lovasz_weight,
+            augment=args.augment,
+            val_houses=tuple(validation),
+            val_frames_per_house=args.val_frames_per_house,
+            val_every=args.val_every,
+            init_from=args.init_from,
         )
     except (DatasetBuildError, ValueError) as exc:
         raise CliError(str(exc)) from None
@@ -155,8 +223,10 @@ def _train_segmenter(args: argparse.Namespace) -> int:
         if value is not None:
             print(f"  {name:<14} IoU {value:.3f}  ({onnx['truth_pixels'].get(name, 0)} px)")
     miou = onnx["miou_objects"]
+    goals = onnx.get("miou_goals")
     print(
-        f"  mIoU (objects present) {'-' if miou is None else f'{miou:.3f}'}, with none "
+        f"  mIoU (goal categories) {'-' if goals is None else f'{goals:.3f}'}, "
+        f"(objects present) {'-' if miou is None else f'{miou:.3f}'}, with none "
         f"{onnx['miou_with_none']:.3f}, pixel accuracy {onnx['pixel_accuracy']:.3f}"
     )
     print(f"model: {report['model']}")

@@ -8,8 +8,13 @@ network's input size), named by the hash of everything that made it, so a rerun 
 exists and a change of settings renders anew. The trainer is :mod:`lrognav.training.segmenter`.
 
 A pose is a random valid agent cell with a random heading, or (``object_fraction`` of them) a
-valid cell 0.6-3 m from an object instance, facing it (a random pose in a house mostly sees
-walls). The camera is the simulator's (160x120, 79 deg, 0.88 m); frames are resized to the
+valid cell ``min_object_distance_m``-``max_object_distance_m`` from an object instance, facing
+it (a random pose in a house mostly sees walls). ``goal_fraction`` of the object poses aim at a
+goal category drawn uniformly from those the house has (then an instance of it), so a category
+with few instances (a toilet, a tv) is seen as often as chairs are; ``uniform_distance`` draws the
+distance uniformly in the range first (then a cell near it), so the far views a target must be
+found from are as common as near ones; ``visible_retries`` re-draws an object pose whose frame
+shows no pixel of the object's category (it stood behind a wall). The camera is the simulator's (160x120, 79 deg, 0.88 m); frames are resized to the
 network's input with the runtime's own :func:`lrognav.perception.rednet.resize_frame`, labels
 nearest. Labels are the renderer's (0 none, object index + 1); anything beyond the 16 classes
 (``LABEL_OTHER``) counts as none. ``render_options`` go to the renderer as keyword arguments
@@ -34,10 +39,13 @@ from lrognav.categories import LABEL_NONE
 from lrognav.errors import LrognavError
 from lrognav.learning.dataset import HousePaths
 
-FRAMES_VERSION = "lrognav.segmenter_frames/1"
+# /2: poses and rendering interleave (an object pose is re-drawn when its frame misses it)
+FRAMES_VERSION = "lrognav.segmenter_frames/2"
 MIN_OBJECT_DISTANCE_M = 0.6
 MAX_OBJECT_DISTANCE_M = 3.0
 HEADING_NOISE_RAD = 0.3
+DISTANCE_BAND_M = 0.25
+MIN_VISIBLE_PIXELS = 12
 
 
 class SegmenterFramesError(LrognavError, RuntimeError):
@@ -58,12 +66,25 @@ class SegmenterFrameSettings:
     input_height: int = 96
     object_fraction: float = 0.5
     render_options: tuple[tuple[str, Any], ...] = ()
+    min_object_distance_m: float = MIN_OBJECT_DISTANCE_M
+    max_object_distance_m: float = MAX_OBJECT_DISTANCE_M
+    goal_fraction: float = 0.0
+    uniform_distance: bool = False
+    visible_retries: int = 0
 
     def __post_init__(self) -> None:
         if self.frames_per_house < 1:
             raise ValueError(f"frames per house must be >= 1, got {self.frames_per_house}")
-        if not 0.0 <= self.object_fraction <= 1.0:
-            raise ValueError(f"object_fraction must be in [0, 1], got {self.object_fraction}")
+        for name in ("object_fraction", "goal_fraction"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ValueError(f"{name} must be in [0, 1], got {getattr(self, name)}")
+        if not 0.0 <= self.min_object_distance_m < self.max_object_distance_m:
+            raise ValueError(
+                f"object distance range [{self.min_object_distance_m}, "
+                f"{self.max_object_distance_m}] m is empty"
+            )
+        if self.visible_retries < 0:
+            raise ValueError(f"visible_retries must be >= 0, got {self.visible_retries}")
 
     def file_key(self, spec: str) -> str:
         values = {"version": FRAMES_VERSION, "house": spec, **dataclasses.asdict(self)}
@@ -87,9 +108,17 @@ def _seed_of(spec: str, seed: int) -> int:
     return int.from_bytes(hashlib.sha256(f"{seed}:{spec}".encode()).digest()[:8], "little")
 
 
-def sample_poses(house, n: int, rng: np.random.Generator, object_fraction: float):
-    """``n`` camera poses ``(x_m, y_m, yaw_rad)``: random valid cells and headings, and
-    ``object_fraction`` of them facing an object instance from 0.6-3 m."""
+@dataclass(frozen=True)
+class _Targets:
+    """What object poses aim at: instance centres and categories, the valid cells' centres."""
+
+    xs: np.ndarray
+    ys: np.ndarray
+    centres: list[tuple[float, float]]
+    categories: list[str]
+
+
+def _targets(house) -> _Targets:
     from lrognav.world.body import DiscFootprint
     from lrognav.world.house import NO_INSTANCE
 
@@ -97,24 +126,66 @@ def sample_poses(house, n: int, rng: np.random.Generator, object_fraction: float
     if len(valid) == 0:
         raise SegmenterFramesError(f"house {house.name}: no cell the agent can stand on")
     xs, ys = house.cell_to_world(valid[:, 0], valid[:, 1])  # elementwise on arrays
-    centres = []
+    centres, categories = [], []
     for obj in house.objects:
         cells = np.argwhere(house.object_map == obj.instance_id)
         if obj.instance_id != NO_INSTANCE and len(cells):
             centres.append(house.cell_to_world(*cells.mean(axis=0)))
+            categories.append(obj.category)
+    return _Targets(np.asarray(xs), np.asarray(ys), centres, categories)
+
+
+def _pick_instance(
+    targets: _Targets, settings: SegmenterFrameSettings, rng: np.random.Generator
+) -> int:
+    from lrognav.categories import GOAL_CATEGORIES
+
+    if settings.goal_fraction > 0 and rng.random() < settings.goal_fraction:
+        goals = sorted({c for c in targets.categories if c in GOAL_CATEGORIES})
+        if goals:
+            category = goals[int(rng.integers(len(goals)))]
+            members = [i for i, c in enumerate(targets.categories) if c == category]
+            return members[int(rng.integers(len(members)))]
+    return int(rng.integers(len(targets.centres)))
+
+
+def _object_pose(
+    targets: _Targets, k: int, settings: SegmenterFrameSettings, rng: np.random.Generator
+) -> tuple[float, float, float] | None:
+    """A valid cell in the distance range of instance ``k``, facing it; None if none is."""
+    cx, cy = targets.centres[k]
+    d = np.hypot(targets.xs - cx, targets.ys - cy)
+    lo, hi = settings.min_object_distance_m, settings.max_object_distance_m
+    near = np.flatnonzero((d >= lo) & (d <= hi))
+    if not len(near):
+        return None
+    if settings.uniform_distance:
+        band = near[np.abs(d[near] - rng.uniform(lo, hi)) <= DISTANCE_BAND_M]
+        if len(band):
+            near = band
+    i = int(near[rng.integers(len(near))])
+    xs, ys = targets.xs, targets.ys
+    yaw = math.atan2(cy - ys[i], cx - xs[i]) + rng.normal(0.0, HEADING_NOISE_RAD)
+    return float(xs[i]), float(ys[i]), float(yaw)
+
+
+def _random_pose(targets: _Targets, rng: np.random.Generator) -> tuple[float, float, float]:
+    i = int(rng.integers(len(targets.xs)))
+    return float(targets.xs[i]), float(targets.ys[i]), float(rng.uniform(-math.pi, math.pi))
+
+
+def sample_poses(house, n: int, rng: np.random.Generator, object_fraction: float):
+    """``n`` camera poses ``(x_m, y_m, yaw_rad)``: random valid cells and headings, and
+    ``object_fraction`` of them facing an object instance from 0.6-3 m (the first frames'
+    sampling; :func:`render_house_frames` has the settings' full one)."""
+    settings = SegmenterFrameSettings(object_fraction=object_fraction)
+    targets = _targets(house)
     poses = []
     for _ in range(n):
-        if centres and rng.random() < object_fraction:
-            cx, cy = centres[int(rng.integers(len(centres)))]
-            d = np.hypot(xs - cx, ys - cy)
-            near = np.flatnonzero((d >= MIN_OBJECT_DISTANCE_M) & (d <= MAX_OBJECT_DISTANCE_M))
-            if len(near):
-                i = int(near[rng.integers(len(near))])
-                yaw = math.atan2(cy - ys[i], cx - xs[i]) + rng.normal(0.0, HEADING_NOISE_RAD)
-                poses.append((float(xs[i]), float(ys[i]), float(yaw)))
-                continue
-        i = int(rng.integers(len(valid)))
-        poses.append((float(xs[i]), float(ys[i]), float(rng.uniform(-math.pi, math.pi))))
+        pose = None
+        if targets.centres and rng.random() < object_fraction:
+            pose = _object_pose(targets, _pick_instance(targets, settings, rng), settings, rng)
+        poses.append(pose or _random_pose(targets, rng))
     return poses
 
 
@@ -122,6 +193,7 @@ def render_house_frames(
     house, settings: SegmenterFrameSettings, rng: np.random.Generator
 ) -> SegmenterFrames:
     """``settings.frames_per_house`` frames of ``house`` at the network's input size."""
+    from lrognav.categories import LABEL_OFFSET, object_index
     from lrognav.perception.rednet import N_LABELS, resize_frame, resize_labels
     from lrognav.world.render import Renderer
 
@@ -130,7 +202,7 @@ def render_house_frames(
     rgb = np.empty((n, h, w, 3), np.uint8)
     depth = np.empty((n, h, w), np.float32)
     labels = np.empty((n, h, w), np.uint8)
-    poses = sample_poses(house, n, rng, settings.object_fraction)
+    targets = _targets(house)
     with Renderer(
         house,
         width=settings.camera_width,
@@ -139,10 +211,22 @@ def render_house_frames(
         camera_height_m=settings.camera_height_m,
         **dict(settings.render_options),
     ) as renderer:
-        for k, pose in enumerate(poses):
-            f = renderer.render(*pose)
-            rgb[k], depth[k] = resize_frame(f.rgb, f.depth_m, w, h)
-            lab = resize_labels(f.labels, w, h)
+        for k in range(n):
+            frame = None
+            if targets.centres and rng.random() < settings.object_fraction:
+                instance = _pick_instance(targets, settings, rng)
+                label = LABEL_OFFSET + object_index(targets.categories[instance])
+                for _ in range(1 + settings.visible_retries):
+                    pose = _object_pose(targets, instance, settings, rng)
+                    if pose is None:
+                        break
+                    frame = renderer.render(*pose)
+                    if np.count_nonzero(frame.labels == label) >= MIN_VISIBLE_PIXELS:
+                        break
+            if frame is None:
+                frame = renderer.render(*_random_pose(targets, rng))
+            rgb[k], depth[k] = resize_frame(frame.rgb, frame.depth_m, w, h)
+            lab = resize_labels(frame.labels, w, h)
             labels[k] = np.where(lab < N_LABELS, lab, LABEL_NONE)
     return SegmenterFrames(rgb, depth, labels, [house.name] * n)
 

@@ -31,6 +31,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -124,6 +125,14 @@ class RedNetConfig:
     depth_max_m: float = 10.0
     depth_mean: float = 0.213
     depth_std: float = 0.285
+    # A second depth-stream channel: each pixel's height above the floor, from its depth and
+    # the known camera (height, horizontal field of view, image aspect H / W, level pitch).
+    # How high a surface is separates a bed from a couch and a toilet from a sink better than
+    # its colour does in a small network.
+    height_channel: bool = False
+    camera_height_m: float = 0.88
+    hfov_deg: float = 79.0
+    camera_aspect: float = 0.75
 
     def __post_init__(self) -> None:
         for f in ("layers", "widths", "decoder_blocks", "rgb_mean", "rgb_std"):
@@ -152,6 +161,12 @@ class RedNetConfig:
             )
         if self.depth_max_m <= 0 or self.depth_std <= 0 or min(self.rgb_std) <= 0:
             raise ValueError("depth_max_m and the standard deviations must be positive")
+        if not 0.0 < self.hfov_deg < 180.0 or self.camera_aspect <= 0:
+            raise ValueError("hfov_deg must be in (0, 180) and camera_aspect positive")
+
+    @property
+    def depth_channels(self) -> int:
+        return 2 if self.height_channel else 1
 
     @property
     def expansion(self) -> int:
@@ -163,9 +178,15 @@ class RedNetConfig:
         return [table.get(c, LABEL_NONE) for c in range(self.num_classes)]
 
     def to_dict(self) -> dict[str, Any]:
-        return {
+        values = {
             k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(self).items()
         }
+        if not self.height_channel:
+            # the camera only matters to the height channel; leaving it out keeps the configs
+            # (and hashes) of the networks without one as they were
+            for key in _HEIGHT_FIELDS:
+                values.pop(key)
+        return values
 
     @classmethod
     def from_dict(cls, values: Mapping[str, Any]) -> RedNetConfig:
@@ -179,6 +200,12 @@ class RedNetConfig:
         text = json.dumps({"version": MODEL_VERSION, **self.to_dict()}, sort_keys=True)
         return hashlib.sha256(text.encode()).hexdigest()[:12]
 
+
+_HEIGHT_FIELDS = ("height_channel", "camera_height_m", "hfov_deg", "camera_aspect")
+# height above the floor, normalised: the floor at about -1.5, a bed top at 0, a tall shelf at +3
+HEIGHT_MEAN_M = 0.5
+HEIGHT_STD_M = 0.35
+HEIGHT_RANGE_M = (-0.5, 2.5)
 
 REDNET_CONFIGS: dict[str, RedNetConfig] = {
     "published": RedNetConfig(name="published"),
@@ -194,6 +221,21 @@ REDNET_CONFIGS: dict[str, RedNetConfig] = {
         input_height=96,
         # our renderer reads at most 5 m (lrognav.world.render); full range, PONI's statistics
         depth_max_m=5.0,
+    ),
+    # ``small`` with the height channel: the second segmenter trained here (the camera is the
+    # simulator's and the Kobuki's: 0.88 m, 79 deg, 4:3)
+    "small-height": RedNetConfig(
+        name="small-height",
+        block="basic",
+        layers=(2, 2, 2, 2),
+        widths=(16, 32, 64, 128),
+        stem=16,
+        decoder_blocks=(1, 1, 1, 1),
+        final_blocks=1,
+        input_width=128,
+        input_height=96,
+        depth_max_m=5.0,
+        height_channel=True,
     ),
 }
 
@@ -334,7 +376,9 @@ class RedNet(nn.Module):
         self.bn1 = nn.BatchNorm2d(s)
         self.relu = nn.ReLU(inplace=True)
         self.maxpool = nn.MaxPool2d(kernel_size=3, stride=2, padding=1)
-        self.conv1_d = nn.Conv2d(1, s, kernel_size=7, stride=2, padding=3, bias=False)
+        self.conv1_d = nn.Conv2d(
+            config.depth_channels, s, kernel_size=7, stride=2, padding=3, bias=False
+        )
         self.bn1_d = nn.BatchNorm2d(s)
         for suffix in ("", "_d"):
             cin = s
@@ -420,6 +464,14 @@ class RedNetSegmenter(nn.Module):
             "rgb_mean", torch.tensor(c.rgb_mean).view(1, 3, 1, 1), persistent=False
         )
         self.register_buffer("rgb_std", torch.tensor(c.rgb_std).view(1, 3, 1, 1), persistent=False)
+        # per input row, how far below the optical axis a pixel at 1 m depth is (metres): the
+        # row's normalised image coordinate times tan(vfov / 2); the resize to the input keeps
+        # rows proportional, so the camera's aspect gives the vertical field of view
+        rows = (torch.arange(c.input_height, dtype=torch.float32) + 0.5) / c.input_height
+        tan_half_v = math.tan(math.radians(c.hfov_deg) / 2.0) * c.camera_aspect
+        self.register_buffer(
+            "drop_per_m", ((2.0 * rows - 1.0) * tan_half_v).view(1, 1, -1, 1), persistent=False
+        )
 
     def normalise(
         self, rgb: torch.Tensor, depth_m: torch.Tensor
@@ -429,8 +481,12 @@ class RedNetSegmenter(nn.Module):
         # "No reading" is mostly "too far" in a house: read it as the far end of the range,
         # as Habitat's clipped sensor (which the published weights saw) does.
         d = torch.where(depth_m > 0, depth_m, torch.full_like(depth_m, c.depth_max_m))
-        d = torch.clamp(d / c.depth_max_m, 0.0, 1.0)
-        return rgb, (d - c.depth_mean) / c.depth_std
+        depth = (torch.clamp(d / c.depth_max_m, 0.0, 1.0) - c.depth_mean) / c.depth_std
+        if not c.height_channel:
+            return rgb, depth
+        height = c.camera_height_m - torch.clamp(d, 0.0, c.depth_max_m) * self.drop_per_m
+        height = torch.clamp(height, *HEIGHT_RANGE_M)
+        return rgb, torch.cat([depth, (height - HEIGHT_MEAN_M) / HEIGHT_STD_M], dim=1)
 
     def forward(self, rgb: torch.Tensor, depth_m: torch.Tensor) -> torch.Tensor:
         return self.net(*self.normalise(rgb, depth_m))
@@ -456,6 +512,43 @@ def deep_supervision_loss(
             target = target[:, 0].long()
         losses.append(F.cross_entropy(out, target, weight=weight))
     return torch.stack(losses).mean()
+
+
+def lovasz_softmax_loss(logits: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
+    """The Lovasz-softmax loss (Berman et al. 2018): a convex surrogate of 1 - IoU per class,
+    averaged over the classes present in the batch's labels. Cross-entropy rewards pixels, so
+    the large classes win; this rewards each class's IoU alike, which is what a small target
+    needs to be mapped at all."""
+    probs = F.softmax(logits, dim=1).permute(0, 2, 3, 1).reshape(-1, logits.shape[1])
+    flat = labels.reshape(-1)
+    losses = []
+    for c in torch.unique(flat):
+        fg = (flat == c).float()
+        errors = (fg - probs[:, c]).abs()
+        errors_sorted, order = torch.sort(errors, descending=True)
+        fg_sorted = fg[order]
+        # gradient of the Lovasz extension of the Jaccard loss at the sorted errors
+        gts = fg_sorted.sum()
+        intersection = gts - fg_sorted.cumsum(0)
+        union = gts + (1.0 - fg_sorted).cumsum(0)
+        jaccard = 1.0 - intersection / union
+        jaccard = torch.cat([jaccard[:1], jaccard[1:] - jaccard[:-1]])
+        losses.append(torch.dot(errors_sorted, jaccard))
+    return torch.stack(losses).mean()
+
+
+def segmenter_loss(
+    outputs: tuple[torch.Tensor, ...],
+    labels: torch.Tensor,
+    weight: torch.Tensor | None = None,
+    lovasz_weight: float = 0.0,
+) -> torch.Tensor:
+    """The training loss: :func:`deep_supervision_loss`, plus ``lovasz_weight`` times the
+    Lovasz-softmax of the full-resolution logits."""
+    loss = deep_supervision_loss(outputs, labels, weight)
+    if lovasz_weight > 0.0:
+        loss = loss + lovasz_weight * lovasz_softmax_loss(outputs[0], labels)
+    return loss
 
 
 # ---- checkpoints ------------------------------------------------------------------------------
@@ -652,8 +745,10 @@ __all__ = [
     "RedNetSegmenter",
     "build_rednet",
     "deep_supervision_loss",
+    "lovasz_softmax_loss",
     "load_rednet",
     "read_checkpoint",
     "rednet_config",
     "save_checkpoint",
+    "segmenter_loss",
 ]

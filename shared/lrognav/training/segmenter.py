@@ -8,13 +8,22 @@ Consumes house specs (``procedural:A-B``, ``gibson-training``, ``gibson:NAME``, 
 - ``last.pt``: our RedNet checkpoint (:func:`lrognav.models.rednet.save_checkpoint`) with the
   optimiser, the step and the options; a rerun of the same command resumes it;
 - ``train_log.csv``: step, epoch, lr, loss, frames/s, wall seconds;
+- ``val_log.csv`` and ``learning_curves.png`` (also beside the ONNX file): mIoU over the goal
+  categories and over the objects on the validation houses' frames every ``val_every`` steps
+  (validation houses are neither training nor evaluation houses: nothing is chosen on the
+  evaluation floors);
 - ``eval.json``: per-class IoU and mIoU on the evaluation houses' frames (torch and the exported
   ONNX through the runtime backend);
 - the ONNX model (``rednet-small.onnx`` unless told), its card in the metadata, and ``.md``
   beside it: data, steps, losses, evaluation, sha256.
 
 Training: Adam, cosine learning-rate decay, RedNet's deep-supervision cross-entropy with class
-weights ``min(10, sqrt(f_none / f_c))`` from the training labels, horizontal flips.
+weights ``min(10, sqrt(f_none / f_c))`` from the training labels, plus ``lovasz_weight`` times
+the Lovasz-softmax of the full-resolution head (an IoU surrogate, so small classes count as much
+as large ones), horizontal flips, and with ``augment`` light, colour, sensor-noise and depth
+noise and dropout (the simulator renders clean frames; a camera does not). ``init_from`` starts
+from another run's weights (the shipped ``rednet-small.pt``), so training goes on across
+sessions.
 Evaluation: one confusion matrix over every pixel of the evaluation frames at the network's
 input size; IoU_c = TP / (TP + FP + FN); mIoU over the object classes present in the ground
 truth (``none`` reported apart, as it dominates).
@@ -34,7 +43,7 @@ from typing import Any
 
 import numpy as np
 
-from lrognav.categories import LABEL_NONE
+from lrognav.categories import GOAL_CATEGORIES, LABEL_NONE
 from lrognav.errors import LrognavError
 from lrognav.learning.dataset import HousePaths
 from lrognav.learning.segmenter_frames import (
@@ -44,6 +53,8 @@ from lrognav.learning.segmenter_frames import (
 )
 
 LOG_CSV = "train_log.csv"
+VAL_CSV = "val_log.csv"
+CURVES_PNG = "learning_curves.png"
 LAST = "last.pt"
 EVAL_JSON = "eval.json"
 DEFAULT_MODEL_NAME = "rednet-small.onnx"
@@ -75,8 +86,10 @@ def iou_report(matrix: np.ndarray, names: Sequence[str]) -> dict[str, Any]:
     }
     present = [c for c in range(len(names)) if matrix[c].sum() > 0]
     objects = [c for c in present if c != LABEL_NONE]
+    goals = [c for c in objects if names[c] in GOAL_CATEGORIES]
     return {
         "iou": iou,
+        "miou_goals": float(np.mean([tp[c] / union[c] for c in goals])) if goals else None,
         "miou_objects": float(np.mean([tp[c] / union[c] for c in objects])) if objects else None,
         "miou_with_none": float(np.mean([tp[c] / union[c] for c in present])) if present else None,
         "pixel_accuracy": float(tp.sum() / max(1, matrix.sum())),
@@ -108,9 +121,24 @@ class SegmenterTrainOptions:
     progress: bool = True
     export_path: Path | None = None
     paths: HousePaths = HousePaths()
+    lovasz_weight: float = 0.0
+    augment: bool = False
+    val_houses: tuple[str, ...] = ()
+    val_frames_per_house: int = 20
+    val_every: int = 500
+    init_from: Path | None = None
 
     def __post_init__(self) -> None:
-        for name in ("steps", "batch_size", "log_every", "eval_frames_per_house"):
+        if self.lovasz_weight < 0:
+            raise ValueError(f"lovasz-weight must be >= 0, got {self.lovasz_weight}")
+        for name in (
+            "steps",
+            "batch_size",
+            "log_every",
+            "eval_frames_per_house",
+            "val_frames_per_house",
+            "val_every",
+        ):
             if getattr(self, name) < 1:
                 raise ValueError(
                     f"{name.replace('_', '-')} must be >= 1, got {getattr(self, name)}"
@@ -123,7 +151,7 @@ class SegmenterTrainOptions:
     def resumable(self) -> dict[str, Any]:
         """What must not change between a run and its resumption (``steps`` may grow: the
         cosine schedule then follows the new total from the step reached)."""
-        return {
+        values = {
             "config": self.config,
             "batch_size": self.batch_size,
             "lr": self.lr,
@@ -131,6 +159,19 @@ class SegmenterTrainOptions:
             "train_houses": list(self.train_houses),
             "frames": json.loads(json.dumps(dataclasses.asdict(self.frames), default=str)),
         }
+        if self.lovasz_weight or self.augment or self.init_from:
+            values.update(
+                lovasz_weight=self.lovasz_weight,
+                augment=self.augment,
+                init_from=str(self.init_from) if self.init_from else None,
+            )
+        return values
+
+    def loss_text(self) -> str:
+        text = "deep-supervision cross-entropy (5 heads), sqrt inverse-frequency weights"
+        if self.lovasz_weight:
+            text += f", + {self.lovasz_weight:g} x Lovasz-softmax (full-resolution head)"
+        return text
 
 
 def class_weights(labels: np.ndarray, n: int) -> np.ndarray:
@@ -163,6 +204,29 @@ class _Log:
         self.rows.append(row)
         with self.path.open("a", newline="") as f:
             csv.DictWriter(f, self.FIELDS).writerow(row)
+
+
+def augment_batch(
+    rgb: np.ndarray, depth_m: np.ndarray, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray]:
+    """Light, colour and sensor noise on RGB (N, h, w, 3) uint8, and depth (N, h, w) metres
+    scaled, jittered and with pixels dropped to 0 ("no reading"), as a real RGB-D camera
+    gives; a new array each, uint8 / float32."""
+    n = len(rgb)
+    x = rgb.astype(np.float32)
+    mean = x.mean(axis=(1, 2, 3), keepdims=True)
+    contrast = rng.uniform(0.7, 1.3, (n, 1, 1, 1)).astype(np.float32)
+    brightness = rng.uniform(0.65, 1.35, (n, 1, 1, 1)).astype(np.float32)
+    gain = rng.uniform(0.88, 1.12, (n, 1, 1, 3)).astype(np.float32)
+    x = ((x - mean) * contrast + mean) * brightness * gain
+    sigma = rng.uniform(0.0, 6.0, (n, 1, 1, 1)).astype(np.float32)
+    x += rng.standard_normal(x.shape, dtype=np.float32) * sigma
+    d = depth_m.astype(np.float32)
+    scale = rng.uniform(0.97, 1.03, (n, 1, 1)).astype(np.float32)
+    jitter = 1.0 + 0.01 * rng.standard_normal(d.shape, dtype=np.float32)
+    dropout = rng.random(d.shape, dtype=np.float32) < rng.uniform(0.0, 0.05, (n, 1, 1))
+    d = np.where(dropout | (d <= 0), 0.0, d * scale * jitter).astype(np.float32)
+    return np.clip(x, 0, 255).astype(np.uint8), d
 
 
 def predict(model, frames: SegmenterFrames, batch_size: int = 16) -> np.ndarray:
@@ -198,37 +262,123 @@ def train_segmenter(opts: SegmenterTrainOptions, log: Callable[[str], None] = pr
             f"frames are {opts.frames.input_width}x{opts.frames.input_height}, config "
             f"{cfg.name!r} reads {cfg.input_width}x{cfg.input_height}"
         )
-    train, evaluation = _train_and_eval_frames(opts, out, log)
+    train, evaluation, validation = _train_and_eval_frames(opts, out, log)
     net, optimiser, step, wall_before = _network(opts, cfg, out / LAST, log)
     model = RedNetSegmenter(net)
     weights = torch.from_numpy(class_weights(train.labels, N_LABELS))
     csv_log = _Log(out / LOG_CSV, step)
+    val_log = _ValLog(out / VAL_CSV, step, validation)
     step, stopped, wall_s = _train_steps(
-        opts, model, optimiser, train, weights, csv_log, step, wall_before, out / LAST
+        opts, model, optimiser, train, weights, csv_log, step, wall_before, out / LAST, val_log
     )
+    val_log.validate(model, step)
     log(
         f"trained to step {step} of {opts.steps} ({stopped or 'done'}), {wall_s / 60:.1f} min "
         f"in all"
     )
     return _evaluate_and_export(
-        opts, out, model, train, evaluation, csv_log, step, stopped, wall_s, log
+        opts, out, model, train, evaluation, csv_log, step, stopped, wall_s, log, val_log.rows
     )
 
 
 def _train_and_eval_frames(
     opts: SegmenterTrainOptions, out: Path, log: Callable[[str], None]
-) -> tuple[SegmenterFrames, SegmenterFrames]:
-    """The training houses' frames and the evaluation houses' (their own count, seed + 1)."""
+) -> tuple[SegmenterFrames, SegmenterFrames, SegmenterFrames | None]:
+    """The training houses' frames, the evaluation houses' (their own count, seed + 1) and the
+    validation houses' (seed + 2), or None without validation houses."""
+    sets = {
+        "training": set(opts.train_houses),
+        "evaluation": set(opts.eval_houses),
+        "validation": set(opts.val_houses),
+    }
+    names = list(sets)
+    for i, a in enumerate(names):
+        for b in names[i + 1 :]:
+            overlap = sorted(sets[a] & sets[b])
+            if overlap:
+                raise SegmenterTrainError(f"houses {overlap} are in both the {a} and {b} sets")
     cache = Path(opts.cache_dir) if opts.cache_dir else out / "frames"
     train = load_frames(opts.train_houses, opts.frames, cache, opts.paths, log, opts.progress)
     eval_settings = dataclasses.replace(
         opts.frames, frames_per_house=opts.eval_frames_per_house, seed=opts.frames.seed + 1
     )
     evaluation = load_frames(opts.eval_houses, eval_settings, cache, opts.paths, log, opts.progress)
-    overlap = sorted(set(opts.train_houses) & set(opts.eval_houses))
-    if overlap:
-        raise SegmenterTrainError(f"houses {overlap} are in both the training and evaluation sets")
-    return train, evaluation
+    validation = None
+    if opts.val_houses:
+        val_settings = dataclasses.replace(
+            opts.frames, frames_per_house=opts.val_frames_per_house, seed=opts.frames.seed + 2
+        )
+        validation = load_frames(
+            opts.val_houses, val_settings, cache, opts.paths, log, opts.progress
+        )
+    return train, evaluation, validation
+
+
+class _ValLog:
+    """mIoU on the validation frames against the step (``val_log.csv``), and the curves."""
+
+    FIELDS = ("step", "miou_goals", "miou_objects", "pixel_accuracy")
+
+    def __init__(self, path: Path, resume_step: int, frames: SegmenterFrames | None) -> None:
+        self.path = path
+        self.frames = frames
+        rows = []
+        if path.is_file() and resume_step > 0:
+            with path.open() as f:
+                rows = [r for r in csv.DictReader(f) if int(r["step"]) <= resume_step]
+        with path.open("w", newline="") as f:
+            writer = csv.DictWriter(f, self.FIELDS)
+            writer.writeheader()
+            writer.writerows(rows)
+        self.rows = rows
+
+    def validate(self, model, step: int) -> None:
+        from lrognav.models.rednet import LABEL_NAMES, N_LABELS
+
+        if self.frames is None or (self.rows and int(self.rows[-1]["step"]) == step):
+            return
+        was_training = model.training
+        report = iou_report(
+            confusion(predict(model, self.frames), self.frames.labels, N_LABELS), LABEL_NAMES
+        )
+        model.train(was_training)
+        row = {"step": step, **{k: f"{report[k] or 0.0:.5f}" for k in self.FIELDS[1:]}}
+        self.rows.append(row)
+        with self.path.open("a", newline="") as f:
+            csv.DictWriter(f, self.FIELDS).writerow(row)
+
+
+def plot_learning_curves(train_rows: list[dict], val_rows: list[dict], path: Path) -> None:
+    """Training loss (left) and validation mIoU (right) against the step."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(9.0, 3.2))
+    FigureCanvasAgg(fig)
+    left, right = fig.subplots(1, 2)
+    if train_rows:
+        left.plot([int(r["step"]) for r in train_rows], [float(r["loss"]) for r in train_rows])
+        left.set_yscale("log")
+    left.set_title("training loss")
+    for key, label in (("miou_goals", "goal categories"), ("miou_objects", "object classes")):
+        if val_rows:
+            right.plot(
+                [int(r["step"]) for r in val_rows],
+                [float(r[key]) for r in val_rows],
+                "o-",
+                markersize=3,
+                label=label,
+            )
+    right.set_title("validation mIoU (validation houses)")
+    right.set_ylim(0, 1)
+    right.legend(fontsize=8)
+    for ax in (left, right):
+        ax.set_xlabel("step")
+        ax.grid(alpha=0.3)
+    fig.subplots_adjust(left=0.07, right=0.98, bottom=0.16, top=0.9, wspace=0.25)
+    tmp = path.with_name(path.stem + ".tmp.png")
+    fig.savefig(tmp, dpi=80)
+    tmp.replace(path)
 
 
 def _network(
@@ -241,6 +391,14 @@ def _network(
 
     torch.manual_seed(opts.seed)
     net = RedNet(cfg)
+    if opts.init_from and not last.is_file():
+        net, _ = load_rednet(opts.init_from)
+        if net.config.to_dict() != cfg.to_dict():
+            raise SegmenterTrainError(
+                f"--init-from {opts.init_from} is a {net.config.name!r} RedNet, this run trains "
+                f"{cfg.name!r}: they must be the same config"
+            )
+        log(f"starting from the weights of {opts.init_from}")
     optimiser = torch.optim.Adam(net.parameters(), lr=opts.lr)
     step, wall_before = 0, 0.0
     if last.is_file():
@@ -284,13 +442,14 @@ def _train_steps(
     step: int,
     wall_before: float,
     last: Path,
+    val_log: _ValLog | None = None,
 ) -> tuple[int, str | None, float]:
     """Train from ``step`` to ``opts.steps`` (or the time limit), logging and checkpointing
     every ``log_every`` steps and at the end; ``(step reached, why it stopped early or None,
     wall s in all)``."""
     import torch
 
-    from lrognav.models.rednet import deep_supervision_loss
+    from lrognav.models.rednet import segmenter_loss
 
     n = len(train)
     per_epoch = max(1, n // opts.batch_size)
@@ -321,6 +480,8 @@ def _train_steps(
             depth[flip][:, :, ::-1],
             labels[flip][:, :, ::-1],
         )
+        if opts.augment:
+            rgb, depth = augment_batch(rgb, depth, np.random.default_rng([opts.seed, epoch, k, 2]))
         lr = opts.lr * 0.5 * (1.0 + math.cos(math.pi * step / opts.steps))
         for group in optimiser.param_groups:
             group["lr"] = lr
@@ -328,7 +489,7 @@ def _train_steps(
             torch.from_numpy(rgb).permute(0, 3, 1, 2).float(),
             torch.from_numpy(depth)[:, None],
         )
-        loss = deep_supervision_loss(outputs, torch.from_numpy(labels).long(), weights)
+        loss = segmenter_loss(outputs, torch.from_numpy(labels).long(), weights, opts.lovasz_weight)
         optimiser.zero_grad(set_to_none=True)
         loss.backward()
         optimiser.step()
@@ -350,8 +511,12 @@ def _train_steps(
                     "wall_s": f"{wall_before + now - t0:.1f}",
                 }
             )
-            window_loss, window_frames, window_t = [], 0, now
             _save(last, model, optimiser, opts, step, wall_before + now - t0)
+            window_loss, window_frames, window_t = [], 0, now
+        if val_log is not None and step % opts.val_every == 0:
+            val_log.validate(model, step)
+            plot_learning_curves(csv_log.rows, val_log.rows, last.parent / CURVES_PNG)
+            window_t = time.perf_counter()  # frames/s counts training only
     if bar is not None:
         bar.close()
     wall_s = wall_before + time.perf_counter() - t0
@@ -370,9 +535,11 @@ def _evaluate_and_export(
     stopped: str | None,
     wall_s: float,
     log: Callable[[str], None],
+    val_rows: list[dict] | None = None,
 ) -> dict:
-    """IoUs of torch on the evaluation frames, the export (card, ``.md``), the exported file's
-    IoUs through the runtime backend, ``eval.json``; returns the report."""
+    """IoUs of torch on the evaluation frames, the export (card, ``.md``, the learning curves,
+    the weights as ``.pt`` for ``--init-from``), the exported file's IoUs through the runtime
+    backend, ``eval.json``; returns the report."""
     import torch
 
     from lrognav.models.rednet import LABEL_NAMES, N_LABELS
@@ -391,7 +558,9 @@ def _evaluate_and_export(
             "batch_size": opts.batch_size,
             "lr": opts.lr,
             "optimizer": "Adam, cosine decay",
-            "loss": "deep-supervision cross-entropy (5 heads), sqrt inverse-frequency weights",
+            "loss": opts.loss_text(),
+            "augment": opts.augment,
+            "init_from": str(opts.init_from) if opts.init_from else None,
             "last_loss": float(np.mean(last_losses)) if last_losses else None,
             "wall_s": wall_s,
             "threads": torch.get_num_threads(),
@@ -403,8 +572,11 @@ def _evaluate_and_export(
             "eval_houses": list(opts.eval_houses),
             "eval_frames": len(evaluation),
             "frames": json.loads(json.dumps(dataclasses.asdict(opts.frames), default=str)),
+            "val_houses": list(opts.val_houses),
         },
+        "validation": list(val_rows or []),
         "evaluation": {
+            "miou_goals": torch_report["miou_goals"],
             "miou_objects": torch_report["miou_objects"],
             "miou_with_none": torch_report["miou_with_none"],
             "iou": torch_report["iou"],
@@ -431,15 +603,39 @@ def _evaluate_and_export(
         "model": str(onnx_path),
     }
     (out / EVAL_JSON).write_text(json.dumps(report, indent=2))
+    curves = onnx_path.with_name(onnx_path.stem + "_" + CURVES_PNG)
+    plot_learning_curves(csv_log.rows, list(val_rows or []), curves)
+    weights = save_weights(onnx_path.with_suffix(".pt"), model.net, step=step)
     md = onnx_path.with_suffix(".md")
-    md.write_text(model_card_markdown(card, onnx_path, report))
+    md.write_text(model_card_markdown(card, onnx_path, report, curves, weights))
     log(
         f"wrote {onnx_path} ({onnx_path.stat().st_size / 1e6:.2f} MB), {md.name}, {out / EVAL_JSON}"
     )
     return report
 
 
-def model_card_markdown(card: dict, onnx_path: Path, report: dict) -> str:
+def save_weights(path: Path, net, **extra: Any) -> Path:
+    """Our RedNet checkpoint with the weights only, in float16 (half the size; a start for
+    ``--init-from``, not an exact resume, which ``last.pt`` is)."""
+    from lrognav.models.rednet import save_checkpoint
+
+    half = type(net)(net.config)
+    half.load_state_dict(net.state_dict())
+    half = half.half()
+    return save_checkpoint(path, half, weights="float16", **extra)
+
+
+def _fmt3(value: float | None) -> str:
+    return "-" if value is None else f"{value:.3f}"
+
+
+def model_card_markdown(
+    card: dict,
+    onnx_path: Path,
+    report: dict,
+    curves: Path | None = None,
+    weights: Path | None = None,
+) -> str:
     from lrognav.training.cards import sha256_file
 
     t, d = card["training"], card["data"]
@@ -472,6 +668,11 @@ def model_card_markdown(card: dict, onnx_path: Path, report: dict) -> str:
         f"({', '.join(d['train_houses'][:6])}{' ...' if len(d['train_houses']) > 6 else ''})",
         f"- evaluation: {d['eval_frames']} frames from {', '.join(d['eval_houses'])}",
         f"- frames: {json.dumps(d['frames'])}",
+        *(
+            [f"- validation (the learning curves): frames of {', '.join(d['val_houses'])}"]
+            if d.get("val_houses")
+            else []
+        ),
         "",
         "## Training",
         "",
@@ -479,12 +680,24 @@ def model_card_markdown(card: dict, onnx_path: Path, report: dict) -> str:
         + (f" (stopped: {t['stopped']})" if t["stopped"] else ""),
         f"- batch {t['batch_size']}, lr {t['lr']}, {t['optimizer']}; loss: {t['loss']}",
         f"- last logged loss: {t['last_loss']}",
+        f"- augmentation: {'light, colour, noise, depth noise and dropout' if t.get('augment') else 'none'}"
+        + "; horizontal flips",
+        *([f"- started from the weights of `{t['init_from']}`"] if t.get("init_from") else []),
         f"- wall time: {t['wall_s'] / 60:.1f} min on {t['threads']} CPU thread(s)",
+        *(
+            [
+                f"- weights for `--init-from`: `{weights.name}` (float16, sha256 `{sha256_file(weights)}`)"
+            ]
+            if weights is not None
+            else []
+        ),
         "",
+        *([f"![learning curves]({curves.name})", ""] if curves is not None else []),
         "## Evaluation",
         "",
         f"On the evaluation frames (the exported file through the runtime backend, at the "
-        f"network's input size): mIoU over the object classes present "
+        f"network's input size): mIoU over the six goal categories "
+        f"{_fmt3(report['onnx'].get('miou_goals'))}, over the object classes present "
         f"{'-' if miou is None else f'{miou:.3f}'}, with none "
         f"{report['onnx']['miou_with_none']:.3f}, pixel accuracy "
         f"{report['onnx']['pixel_accuracy']:.3f}.",
