@@ -29,7 +29,12 @@ from lrognav import codec
 from lrognav import messages as m
 from lrognav.lockstep import FreeRunningJoiner, JoinEvent, SeqJoiner
 from lrognav.mapping.delta import DEFAULT_KEYFRAME_EVERY, KEYFRAME_CODECS, MapDeltaEncoder
-from lrognav.mapping.mapper import HEIGHT_BAND_DEFAULT, HEIGHT_BANDS_M
+from lrognav.mapping.mapper import (
+    CATEGORY_PROFILE_DEFAULT,
+    CATEGORY_PROFILES,
+    HEIGHT_BAND_DEFAULT,
+    HEIGHT_BANDS_M,
+)
 from lrognav.mapping.snapshot import MapSnapshot
 from lrognav.mapping.stage import MappingStage, mapper_config_for_frame
 from lrognav.stages import Frame
@@ -51,6 +56,13 @@ class MapperServiceConfig:
         default=HEIGHT_BAND_DEFAULT,
         metadata={"help": "obstacle and category height band: " + ", ".join(HEIGHT_BANDS_M)},
     )
+    category_profile: str = field(
+        default=CATEGORY_PROFILE_DEFAULT,
+        metadata={
+            "help": "how labels become mapped categories: gt (mapped at first sight, for "
+            "ground-truth labels), learned (evidence over frames, for a segmenter)"
+        },
+    )
     keyframe_every: int = field(
         default=DEFAULT_KEYFRAME_EVERY,
         metadata={"help": "map/delta: send the whole map every N frames"},
@@ -67,6 +79,11 @@ class MapperServiceConfig:
         if self.height_band not in HEIGHT_BANDS_M:
             raise ValueError(
                 f"height_band {self.height_band!r}: expected one of {', '.join(HEIGHT_BANDS_M)}"
+            )
+        if self.category_profile not in CATEGORY_PROFILES:
+            raise ValueError(
+                f"category_profile {self.category_profile!r}: expected one of "
+                f"{', '.join(CATEGORY_PROFILES)}"
             )
         if self.keyframe_every < 1:
             raise ValueError(f"keyframe_every must be at least 1, got {self.keyframe_every}")
@@ -166,7 +183,9 @@ class MapperService:
             return
         frame = Frame.from_message(msg)
         if event == JoinEvent.NEW_EPISODE or self.stage is None:
-            config = mapper_config_for_frame(frame, self.cfg.map_size_cells, self.cfg.height_band)
+            config = mapper_config_for_frame(
+                frame, self.cfg.map_size_cells, self.cfg.height_band, self.cfg.category_profile
+            )
             if self.stage is None or self.stage.config != config:
                 # a new camera: new arrays; the same one reuses them (no 40 MB churn per episode)
                 self.stage = MappingStage(config)

@@ -30,7 +30,7 @@ from typing import Any
 from lrognav import DEFAULT_GOAL_METHOD, stages
 from lrognav import messages as m
 from lrognav.categories import GOAL_CATEGORIES
-from lrognav.mapping.mapper import HEIGHT_BAND_DEFAULT
+from lrognav.mapping.mapper import CATEGORY_PROFILE_DEFAULT, HEIGHT_BAND_DEFAULT
 from lrognav.mapping.snapshot import MapSnapshot
 from lrognav.mapping.stage import MappingStage, mapper_config_for_frame
 from lrognav.planning import PlanStep
@@ -59,6 +59,8 @@ class AgentConfig:
     seed: int = 0
     map_size_cells: int = 480
     height_band: str = HEIGHT_BAND_DEFAULT  # the mapper's obstacle/category band (profiles)
+    # how labels become mapped categories (lrognav.mapping.mapper.CATEGORY_PROFILES)
+    category_profile: str = CATEGORY_PROFILE_DEFAULT
     segmenter_settings: dict[str, Any] = field(default_factory=dict)
     policy_settings: dict[str, Any] = field(default_factory=dict)
     rooms_settings: dict[str, Any] = field(default_factory=dict)
@@ -124,7 +126,12 @@ class ObjectNavAgent:
             raise RuntimeError("ObjectNavAgent.act before reset")
         if self.mapping is None:
             self.mapping = MappingStage(
-                mapper_config_for_frame(frame, self.config.map_size_cells, self.config.height_band)
+                mapper_config_for_frame(
+                    frame,
+                    self.config.map_size_cells,
+                    self.config.height_band,
+                    self.config.category_profile,
+                )
             )
             self.mapping.reset(frame.pose)
         labels = self.segmenter.segment(frame)

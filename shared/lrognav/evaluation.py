@@ -34,7 +34,7 @@ import numpy as np
 from lrognav import DEFAULT_GOAL_METHOD
 from lrognav.categories import GOAL_CATEGORIES
 from lrognav.errors import LrognavError
-from lrognav.mapping.mapper import HEIGHT_BAND_DEFAULT
+from lrognav.mapping.mapper import CATEGORY_PROFILE_DEFAULT, HEIGHT_BAND_DEFAULT
 from lrognav.messages import EpisodeOutcome
 from lrognav.world.appearance import DEFAULT_APPEARANCE, check_appearance
 from lrognav.world.episodes import START_SNAP_M, InvalidStartError
@@ -81,6 +81,7 @@ class EvalConfig:
     map_size_cells: int = 480
     failure_pictures: bool = True
     height_band: str = HEIGHT_BAND_DEFAULT
+    category_profile: str = CATEGORY_PROFILE_DEFAULT
     data_dir: str | None = None
     model_path: str = ""  # a learned method's ONNX file ("" = the shipped one)
     # Other fields of the goal backend's settings, e.g. (("fusion", "uncertainty"),).
@@ -432,6 +433,7 @@ class _EpisodeRunner:
                 seed=cfg.seed,
                 map_size_cells=cfg.map_size_cells,
                 height_band=cfg.height_band,
+                category_profile=cfg.category_profile,
                 policy_settings=cfg.goal_settings(),
                 rooms=cfg.rooms,
                 rooms_settings={"model_path": cfg.rooms_model_path} if cfg.rooms_model_path else {},

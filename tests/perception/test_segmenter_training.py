@@ -109,3 +109,124 @@ def test_a_tiny_run_resumes_exports_and_evaluates(tmp_path):
     assert abs(saved["onnx"]["pixel_accuracy"] - saved["torch"]["pixel_accuracy"]) < 1e-3
     card = (tmp_path / "run" / "rednet-small.md").read_text()
     assert "sha256" in card and "| chair |" in card
+
+
+def test_goal_frames_see_goal_categories_at_the_distances_asked():
+    from lrognav.categories import GOAL_CATEGORIES, LABEL_OFFSET, object_index
+    from lrognav.learning.segmenter_frames import render_house_frames
+    from lrognav.world.procedural import generate_house
+
+    house = generate_house(3)
+    goal_labels = [LABEL_OFFSET + object_index(c) for c in GOAL_CATEGORIES]
+
+    def goal_share(settings: SegmenterFrameSettings) -> float:
+        frames = render_house_frames(house, settings, np.random.default_rng(5))
+        return float(np.mean([np.isin(lab, goal_labels).any() for lab in frames.labels]))
+
+    base = dict(frames_per_house=24, input_width=64, input_height=32, object_fraction=1.0)
+    plain = goal_share(SegmenterFrameSettings(**base))
+    aimed = goal_share(
+        SegmenterFrameSettings(
+            **base,
+            goal_fraction=1.0,
+            visible_retries=3,
+            min_object_distance_m=0.5,
+            max_object_distance_m=5.0,
+            uniform_distance=True,
+        )
+    )
+    assert aimed >= 0.8 and aimed > plain
+    with pytest.raises(ValueError, match="object distance range"):
+        SegmenterFrameSettings(min_object_distance_m=3.0, max_object_distance_m=1.0)
+
+
+def test_lovasz_loss_is_low_for_the_right_answer_and_counts_small_classes():
+    torch = pytest.importorskip("torch")
+    from lrognav.models.rednet import lovasz_softmax_loss
+
+    labels = torch.zeros(1, 8, 8, dtype=torch.long)
+    labels[0, 0, 0] = 3  # one pixel of a small class
+    right = torch.full((1, 4, 8, 8), -10.0)
+    right[:, 0] = 10.0
+    right[0, :, 0, 0] = torch.tensor([-10.0, -10.0, -10.0, 10.0])
+    missed = right.clone()
+    missed[0, :, 0, 0] = torch.tensor([10.0, -10.0, -10.0, -10.0])
+    assert float(lovasz_softmax_loss(right, labels)) < 1e-3
+    # missing the single pixel costs its class's whole IoU: about half the mean over 2 classes
+    assert float(lovasz_softmax_loss(missed, labels)) > 0.45
+
+
+def test_the_height_channel_puts_the_floor_low_and_a_wall_top_high():
+    torch = pytest.importorskip("torch")
+    from lrognav.models.rednet import (
+        HEIGHT_MEAN_M,
+        HEIGHT_STD_M,
+        RedNet,
+        RedNetSegmenter,
+        rednet_config,
+    )
+
+    cfg = rednet_config("small-height")
+    seg = RedNetSegmenter(RedNet(cfg))
+    h, w = cfg.input_height, cfg.input_width
+    # a flat floor: the pixel row r at depth = camera height / (drop per metre of that row)
+    drop = seg.drop_per_m.view(-1)
+    depth = torch.zeros(1, 1, h, w)
+    below = drop > 0.05
+    depth[0, 0, below] = (cfg.camera_height_m / drop[below]).clamp(max=cfg.depth_max_m)[:, None]
+    _, d = seg.normalise(torch.zeros(1, 3, h, w), depth)
+    assert d.shape == (1, 2, h, w)
+    height_m = d[0, 1] * HEIGHT_STD_M + HEIGHT_MEAN_M
+    rows = below & (cfg.camera_height_m / drop < cfg.depth_max_m)
+    assert torch.allclose(height_m[rows], torch.zeros(1), atol=1e-4)
+    # one channel for configs without it (the published layout)
+    assert RedNet(rednet_config("small")).conv1_d.in_channels == 1
+    assert "height_channel" not in rednet_config("small").to_dict()
+
+
+def test_a_run_starts_from_shipped_weights_and_validates(tmp_path):
+    pytest.importorskip("torch")
+    from lrognav.training.segmenter import (
+        SegmenterTrainError,
+        SegmenterTrainOptions,
+        train_segmenter,
+    )
+
+    def options(out: str, **kw) -> SegmenterTrainOptions:
+        return SegmenterTrainOptions(
+            out_dir=tmp_path / out,
+            train_houses=("procedural:0",),
+            eval_houses=("procedural:1",),
+            val_houses=("procedural:2",),
+            val_frames_per_house=2,
+            val_every=2,
+            frames=SegmenterFrameSettings(frames_per_house=4),
+            eval_frames_per_house=2,
+            cache_dir=tmp_path / "frames",
+            steps=2,
+            batch_size=2,
+            log_every=1,
+            progress=False,
+            lovasz_weight=0.5,
+            augment=True,
+            **kw,
+        )
+
+    train_segmenter(options("a"), log=lambda _: None)
+    weights = tmp_path / "a" / "rednet-small.pt"
+    assert weights.is_file() and (tmp_path / "a" / "rednet-small_learning_curves.png").is_file()
+    val = (tmp_path / "a" / "val_log.csv").read_text().splitlines()
+    assert val[0].startswith("step,miou_goals") and val[1].startswith("2,")
+    lines: list[str] = []
+    train_segmenter(options("b", init_from=weights), log=lines.append)
+    assert any("starting from the weights of" in ln for ln in lines)
+    with pytest.raises(SegmenterTrainError, match="same config"):
+        train_segmenter(options("c", init_from=weights, config="small-height"), log=print)
+    with pytest.raises(SegmenterTrainError, match="both the training and validation"):
+        train_segmenter(dataclass_replace(options("d"), val_houses=("procedural:0",)), log=print)
+
+
+def dataclass_replace(obj, **kw):
+    import dataclasses
+
+    return dataclasses.replace(obj, **kw)

@@ -10,7 +10,7 @@ from lrognav import DEFAULT_GOAL_METHOD, default_goal_method, stages
 from lrognav.cli import CliError, frame_size, key_values
 from lrognav.config import DEFAULT_ROUTER_ENDPOINT
 from lrognav.evaluation import FALLBACK_METHOD
-from lrognav.mapping.mapper import HEIGHT_BANDS_M
+from lrognav.mapping.mapper import CATEGORY_PROFILES, HEIGHT_BANDS_M
 from lrognav.stages import StageKind
 from lrognav.world.appearance import APPEARANCES, DEFAULT_APPEARANCE
 from lrognav.world.episodes import START_SNAP_M
@@ -330,6 +330,13 @@ def register_eval(sub: argparse._SubParsersAction) -> None:
         help="mapper obstacle/category height band (default: the mapper's default profile)",
     )
     p.add_argument(
+        "--category-profile",
+        choices=tuple(CATEGORY_PROFILES),
+        default=None,
+        help="how labels become mapped categories: gt (at first sight, SemExp's rule) or "
+        "learned (evidence over frames; for a segmenter) (default gt)",
+    )
+    p.add_argument(
         "--out",
         type=Path,
         required=True,
@@ -418,6 +425,7 @@ def _eval(args: argparse.Namespace) -> int:
             appearance=args.appearance,
             start_snap_m=args.start_snap_m,
             **({"height_band": args.height_band} if args.height_band else {}),
+            **({"category_profile": args.category_profile} if args.category_profile else {}),
         )
     except ValueError as exc:
         raise CliError(str(exc)) from None
@@ -504,6 +512,7 @@ def _eval(args: argparse.Namespace) -> int:
         "max_steps": args.max_steps,
         "seed": args.seed,
         "height_band": cfg.height_band,
+        "category_profile": cfg.category_profile,
         "model_path": cfg.model_path,
         "policy_settings": dict(cfg.policy_settings),
         "start_snap_m": cfg.start_snap_m,

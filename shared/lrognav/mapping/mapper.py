@@ -100,6 +100,45 @@ HEIGHT_BAND_DEFAULT = "lrognav"
 
 
 @dataclass(frozen=True)
+class CategoryEvidence:
+    """How a learned segmenter's labels become mapped categories: evidence over time.
+
+    Per cell the mapper accumulates, over every frame, the weighted count of obstacle-band points
+    that fell in it (``seen``) and, per category, the weighted count of those labelled with it
+    (``hits``) and the number of frames that labelled it at all. A category is mapped in a cell
+    while ``hits >= min_hits``, ``hits >= min_ratio * seen`` and ``frames >= min_frames``; a cell
+    seen again without the label gains ``seen`` and not ``hits``, so it loses the category once
+    the ratio falls. A point's weight is 1 up to ``near_m`` and falls linearly to ``far_weight``
+    at the sensor's range (far pixels of a small network are the unsure ones); points on a label
+    edge (a 4-neighbour pixel has another label: where depth and label disagree) weigh
+    ``edge_weight`` times that.
+    """
+
+    min_hits: float = 5.0
+    min_ratio: float = 0.5
+    min_frames: int = 2
+    near_m: float = 2.0
+    far_weight: float = 0.25
+    edge_weight: float = 0.5
+
+    def __post_init__(self) -> None:
+        if not (self.min_hits > 0 and 0.0 <= self.min_ratio <= 1.0 and self.min_frames >= 1):
+            raise ValueError("min_hits must be > 0, min_ratio in [0, 1], min_frames >= 1")
+        if not (self.near_m > 0 and 0 < self.far_weight <= 1 and 0 < self.edge_weight <= 1):
+            raise ValueError("near_m must be > 0, far_weight and edge_weight in (0, 1]")
+
+
+# Named category-mapping profiles. "gt": SemExp's rule (a category is mapped for good once a
+# frame puts ``cat_pred_threshold`` labelled points in a cell), right for ground-truth labels,
+# which are never wrong. "learned": :class:`CategoryEvidence`, for a segmenter that is.
+CATEGORY_PROFILES: dict[str, CategoryEvidence | None] = {
+    "gt": None,
+    "learned": CategoryEvidence(),
+}
+CATEGORY_PROFILE_DEFAULT = "gt"
+
+
+@dataclass(frozen=True)
 class MapperConfig:
     """SemExp's mapping constants (lrog_spec 2.2); defaults are the Gibson evaluation values.
 
@@ -130,11 +169,18 @@ class MapperConfig:
     exp_pred_threshold: float = 1.0
     cat_pred_threshold: float = 5.0
     location_stamp_cells: int = 5
+    # A CATEGORY_PROFILES name: how labels become mapped categories.
+    category_profile: str = CATEGORY_PROFILE_DEFAULT
 
     def __post_init__(self) -> None:
         if self.height_band not in HEIGHT_BANDS_M:
             raise ValueError(
                 f"height_band must be one of {', '.join(HEIGHT_BANDS_M)}, got {self.height_band!r}"
+            )
+        if self.category_profile not in CATEGORY_PROFILES:
+            raise ValueError(
+                f"category_profile must be one of {', '.join(CATEGORY_PROFILES)}, got "
+                f"{self.category_profile!r}"
             )
         for name in ("map_size_cells", "vision_range_cells", "location_stamp_cells"):
             value = getattr(self, name)
@@ -178,6 +224,11 @@ class MapperConfig:
         return HEIGHT_BANDS_M[self.height_band][0] if low is None else low
 
     @property
+    def evidence(self) -> CategoryEvidence | None:
+        """The evidence rule of the category profile (None: SemExp's max fusion)."""
+        return CATEGORY_PROFILES[self.category_profile]
+
+    @property
     def vision_range_m(self) -> float:
         return self.vision_range_cells * self.resolution_m
 
@@ -211,6 +262,9 @@ class SemanticMapper:
         self._pose: tuple[float, float, float] | None = None
         self._stamp: tuple[slice, slice] | None = None
         self._projectors: dict[tuple[int, int], DepthProjector] = {}
+        self._evidence: _Evidence | None = None
+        if self.config.evidence is not None:
+            self._evidence = _Evidence(self.config.evidence, s, self.config.max_depth_m)
 
     # ---- episode ----------------------------------------------------------------------------
     def reset(self, x_m: float, y_m: float) -> None:
@@ -225,6 +279,8 @@ class SemanticMapper:
         self.origin_x_m = x_m - half
         self.origin_y_m = y_m - half
         self.map.fill(0.0)
+        if self._evidence is not None:
+            self._evidence.clear()
         self._pose = (x_m, y_m, 0.0)
         self._stamp = None
         self._stamp_location(x_m, y_m)
@@ -297,12 +353,12 @@ class SemanticMapper:
         size = cfg.map_size_cells
         inside = (row >= 0) & (row < size) & (col >= 0) & (col < size)
         if not inside.all():
-            row, col, z = row[inside], col[inside], z[inside]
+            row, col, z, fwd = row[inside], col[inside], z[inside], fwd[inside]
             keep[np.flatnonzero(keep)[~inside]] = False
 
         boxes: list[tuple[slice, slice]] = []
         if row.size:
-            boxes.append(self._fuse(row, col, z, keep, cloud.pixel_index, label_img))
+            boxes.append(self._fuse(row, col, z, fwd, keep, cloud.pixel_index, label_img))
         self._pose = (x_m, y_m, yaw)
         if self._stamp is not None:
             boxes.append(self._stamp)
@@ -316,6 +372,7 @@ class SemanticMapper:
         row: np.ndarray,
         col: np.ndarray,
         z: np.ndarray,
+        fwd: np.ndarray,
         keep: np.ndarray,
         pixel_index: np.ndarray,
         label_img: np.ndarray | None,
@@ -339,7 +396,19 @@ class SemanticMapper:
 
         if label_img is None or band_local.size == 0:
             return box
-        lab = label_img.ravel()[pixel_index[keep][band]]
+        pixels = pixel_index[keep][band]
+        lab = label_img.ravel()[pixels]
+        if self._evidence is not None:
+            self._evidence.fuse(
+                self.map[ONLINE_CATEGORY_OFFSET:],
+                box,
+                band_local,
+                lab,
+                fwd[band],
+                pixels,
+                label_img,
+            )
+            return box
         labelled = lab >= LABEL_OFFSET
         if not labelled.any():
             return box
@@ -383,6 +452,72 @@ class SemanticMapper:
         if self._pose is None:
             raise RuntimeError("SemanticMapper.reset(x_m, y_m) must be called before use")
         return self._pose
+
+
+class _Evidence:
+    """The per-cell sums of :class:`CategoryEvidence` for one episode's map."""
+
+    def __init__(self, rule: CategoryEvidence, size: int, max_depth_m: float) -> None:
+        self.rule = rule
+        self.max_depth_m = float(max_depth_m)
+        self.seen = np.zeros((size, size), np.float32)
+        self.hits = np.zeros((NUM_SEMANTIC_CHANNELS, size, size), np.float32)
+        self.frames = np.zeros((NUM_SEMANTIC_CHANNELS, size, size), np.uint16)
+        # channels with any evidence yet: only these can change when a cell is seen again
+        self.touched = np.zeros(NUM_SEMANTIC_CHANNELS, bool)
+
+    def clear(self) -> None:
+        self.seen.fill(0.0)
+        self.hits.fill(0.0)
+        self.frames.fill(0)
+        self.touched[:] = False
+
+    def weights(self, fwd_m: np.ndarray, pixels: np.ndarray, label_img: np.ndarray) -> np.ndarray:
+        rule = self.rule
+        span = max(1e-6, self.max_depth_m - rule.near_m)
+        t = np.clip((fwd_m - np.float32(rule.near_m)) / np.float32(span), 0.0, 1.0)
+        w = 1.0 - t * np.float32(1.0 - rule.far_weight)
+        lab = label_img
+        edge = np.zeros(lab.shape, bool)
+        edge[1:, :] |= lab[1:, :] != lab[:-1, :]
+        edge[:-1, :] |= lab[:-1, :] != lab[1:, :]
+        edge[:, 1:] |= lab[:, 1:] != lab[:, :-1]
+        edge[:, :-1] |= lab[:, :-1] != lab[:, 1:]
+        w[edge.ravel()[pixels]] *= np.float32(rule.edge_weight)
+        return w.astype(np.float32)
+
+    def fuse(
+        self,
+        semantic: np.ndarray,  # (16, S, S) view of the map's category channels
+        box: tuple[slice, slice],
+        band_local: np.ndarray,
+        lab: np.ndarray,
+        fwd_m: np.ndarray,
+        pixels: np.ndarray,
+        label_img: np.ndarray,
+    ) -> None:
+        rule = self.rule
+        bh, bw = box[0].stop - box[0].start, box[1].stop - box[1].start
+        n = bh * bw
+        w = self.weights(fwd_m, pixels, label_img)
+        self.seen[box] += np.bincount(band_local, weights=w, minlength=n).reshape(bh, bw)
+        labelled = lab >= LABEL_OFFSET
+        for value in np.unique(lab[labelled]):
+            sel = lab == value
+            counts = np.bincount(band_local[sel], weights=w[sel], minlength=n).reshape(bh, bw)
+            k = int(value) - LABEL_OFFSET
+            self.hits[k][box] += counts
+            self.frames[k][box] += counts > 0
+            self.touched[k] = True
+        seen = self.seen[box]
+        for k in np.flatnonzero(self.touched):
+            hits = self.hits[k][box]
+            mapped = (
+                (hits >= rule.min_hits)
+                & (hits >= np.float32(rule.min_ratio) * seen)
+                & (self.frames[k][box] >= rule.min_frames)
+            )
+            semantic[k][box] = mapped
 
 
 def _fuse_counts(target: np.ndarray, counts: np.ndarray, threshold: float) -> None:

@@ -14,7 +14,12 @@ import math
 import numpy as np
 
 from lrognav import messages as m
-from lrognav.mapping.mapper import HEIGHT_BAND_DEFAULT, MapperConfig, SemanticMapper
+from lrognav.mapping.mapper import (
+    CATEGORY_PROFILE_DEFAULT,
+    HEIGHT_BAND_DEFAULT,
+    MapperConfig,
+    SemanticMapper,
+)
 from lrognav.mapping.snapshot import MapSnapshot, dequantize_map, quantize_map
 from lrognav.stages import Frame
 
@@ -70,6 +75,7 @@ def mapper_config_for(
     map_size_cells: int = 480,
     intrinsics: m.CameraIntrinsics | None = None,
     height_band: str = HEIGHT_BAND_DEFAULT,
+    category_profile: str = CATEGORY_PROFILE_DEFAULT,
 ) -> MapperConfig:
     """The mapper's settings for a camera, derived the same way in process and in the service
     (the same float operations, so both build bit-identical maps)."""
@@ -86,16 +92,25 @@ def mapper_config_for(
         hfov_deg=math.degrees(hfov_rad),
         camera_height_m=camera_height_m,
         height_band=height_band,
+        category_profile=category_profile,
         **kwargs,
     )
 
 
 def mapper_config_for_frame(
-    frame: Frame, map_size_cells: int = 480, height_band: str = HEIGHT_BAND_DEFAULT
+    frame: Frame,
+    map_size_cells: int = 480,
+    height_band: str = HEIGHT_BAND_DEFAULT,
+    category_profile: str = CATEGORY_PROFILE_DEFAULT,
 ) -> MapperConfig:
     """The mapper's settings for the camera that took ``frame``."""
     if frame.hfov_rad is None or frame.camera_height_m is None:
         raise ValueError(f"frame {frame.seq}: the mapper needs the camera's hfov and height")
     return mapper_config_for(
-        frame.hfov_rad, frame.camera_height_m, map_size_cells, frame.intrinsics, height_band
+        frame.hfov_rad,
+        frame.camera_height_m,
+        map_size_cells,
+        frame.intrinsics,
+        height_band,
+        category_profile,
     )

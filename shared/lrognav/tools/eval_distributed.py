@@ -134,6 +134,7 @@ def evaluate_distributed(
         "LROGNAV_ROOM_CLIP_MODEL_PATH": cfg.rooms_model_path,
         "LROGNAV_MAPPER_MAP_SIZE_CELLS": str(cfg.map_size_cells),
         "LROGNAV_MAPPER_HEIGHT_BAND": cfg.height_band,
+        "LROGNAV_MAPPER_CATEGORY_PROFILE": cfg.category_profile,
         "LROGNAV_LOG_LEVEL": "WARNING",
     }
     first = jobs[0]
