@@ -792,6 +792,12 @@ def summarize(rows: list[EpisodeRow], seed: int = 0) -> dict:
             out["collisions_max"] = int(np.max(counted))
             out["episodes_stuck"] = int(sum(c >= STUCK_COLLISIONS for c in counted))
         out["start_distance_m_mean"] = float(np.mean([r.start_distance_m for r in rs]))
+        # how episodes ended; "stopped_outside" is a false stop (the agent called STOP away
+        # from every goal), what a wrong label that reaches the map costs
+        out["outcomes"] = {
+            str(o): n for o in EpisodeOutcome if (n := sum(r.outcome == o for r in rs))
+        }
+        out["false_stops"] = out["outcomes"].get(str(EpisodeOutcome.STOPPED_OUTSIDE), 0)
         return out
 
     summary = {"all": block(rows), "per_category": {}, "per_distance_band": {}}
@@ -846,6 +852,9 @@ def format_summary(summary: dict, title: str) -> str:
             if "collisions_mean" in a
             else ""
         ),
+        "  outcomes: "
+        + ", ".join(f"{k} {v}" for k, v in a.get("outcomes", {}).items())
+        + f" (false stops {a.get('false_stops', 0)})",
     ]
     starts = summary.get("starts", {})
     if starts.get("moved") or starts.get("invalid"):
