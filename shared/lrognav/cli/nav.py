@@ -56,6 +56,13 @@ def add_backend_arguments(
         help="another setting of the segmenter backend (JSON value or plain string), e.g. "
         "min_score=0.5, device=cuda; repeatable",
     )
+    p.add_argument(
+        "--category-profile",
+        choices=tuple(CATEGORY_PROFILES),
+        default=None,
+        help="how labels become mapped categories: gt (at first sight, SemExp's rule) or "
+        "learned (evidence over frames; for a segmenter) (default gt)",
+    )
 
 
 def perception_settings(args: argparse.Namespace) -> tuple[tuple[str, object], ...]:
@@ -202,6 +209,7 @@ def _demo_config(args: argparse.Namespace, width: int, height: int):
         method=args.method,
         perception=args.perception,
         perception_settings=perception_settings(args),
+        **({"category_profile": args.category_profile} if args.category_profile else {}),
         rooms=args.rooms,
         rooms_model_path=args.rooms_model,
         policy_settings=tuple(key_values(args.policy_set, "--policy-set")),
@@ -328,13 +336,6 @@ def register_eval(sub: argparse._SubParsersAction) -> None:
         choices=tuple(HEIGHT_BANDS_M),
         default=None,
         help="mapper obstacle/category height band (default: the mapper's default profile)",
-    )
-    p.add_argument(
-        "--category-profile",
-        choices=tuple(CATEGORY_PROFILES),
-        default=None,
-        help="how labels become mapped categories: gt (at first sight, SemExp's rule) or "
-        "learned (evidence over frames; for a segmenter) (default gt)",
     )
     p.add_argument(
         "--out",

@@ -32,6 +32,7 @@ import numpy as np
 from lrognav import codec, default_goal_method
 from lrognav import messages as m
 from lrognav.config import BusConfig
+from lrognav.mapping.mapper import CATEGORY_PROFILE_DEFAULT, CATEGORY_PROFILES
 from lrognav.tools.launcher import Launcher, child_spec
 from lrognav.topics import SIM_RESET, alive_key, alive_pattern, query_key, topic
 from lrognav.transport.bus import Bus
@@ -53,6 +54,8 @@ class DemoConfig:
     perception: str = "gt"
     # Fields of the segmenter backend's settings, e.g. (("model_path", "seg.onnx"),).
     perception_settings: tuple[tuple[str, object], ...] = ()
+    # how the mapper turns labels into categories (lrognav.mapping.mapper.CATEGORY_PROFILES)
+    category_profile: str = CATEGORY_PROFILE_DEFAULT
     rooms: str = "gt"
     rooms_model_path: str = ""
     # Fields of the goal backend's settings, e.g. (("policy", "paper"),).
@@ -80,6 +83,11 @@ class DemoConfig:
         # A bad setting fails now, not in a child process.
         stages.check_settings(stages.StageKind.SEGMENTER, self.perception, self.perception_settings)
         stages.check_settings(stages.StageKind.GOAL, self.method, self.policy_settings)
+        if self.category_profile not in CATEGORY_PROFILES:
+            raise ValueError(
+                f"category_profile {self.category_profile!r}: expected one of "
+                f"{', '.join(CATEGORY_PROFILES)}"
+            )
 
 
 class _Follower:
@@ -198,6 +206,7 @@ def run_demo(cfg: DemoConfig) -> int:
         "LROGNAV_GOAL_PREDICTOR_METHOD": cfg.method,
         "LROGNAV_PERCEPTION_BACKEND": cfg.perception,
         **{f"LROGNAV_PERCEPTION_{k.upper()}": str(v) for k, v in cfg.perception_settings},
+        "LROGNAV_MAPPER_CATEGORY_PROFILE": cfg.category_profile,
         "LROGNAV_ROOM_CLIP_BACKEND": cfg.rooms,
         "LROGNAV_ROOM_CLIP_MODEL_PATH": cfg.rooms_model_path,
         **{f"LROGNAV_GOAL_PREDICTOR_{k.upper()}": str(v) for k, v in cfg.policy_settings},
