@@ -88,3 +88,20 @@ def test_profiles_are_checked() -> None:
     with pytest.raises(ValueError, match="min_ratio"):
         CategoryEvidence(min_ratio=1.5)
     assert dataclasses.replace(GT, category_profile="learned").evidence == CategoryEvidence()
+
+
+def test_fbe_does_not_head_for_a_target_one_wrong_frame_painted_and_drops_one_that_fades() -> None:
+    from lrognav.messages import GoalSource
+    from lrognav.planning import FrontierPolicy
+
+    m = mapper(LEARNED)
+    policy = FrontierPolicy()
+    policy.reset(object_index("chair"))
+    row, col = m.agent_cell()
+    look(m, 2.0, CHAIR)  # a segmenter's one-frame mistake
+    assert policy.select(m.map, row + 0.5, col + 0.5, 0.0, 0).source != GoalSource.TARGET
+    look(m, 2.0, CHAIR)  # seen again: evidence
+    assert policy.select(m.map, row + 0.5, col + 0.5, 0.0, 1).source == GoalSource.TARGET
+    for _ in range(3):
+        look(m, 2.0, 0)  # seen again, and again, without it: it fades
+    assert policy.select(m.map, row + 0.5, col + 0.5, 0.0, 2).source != GoalSource.TARGET
