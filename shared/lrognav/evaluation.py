@@ -34,7 +34,7 @@ import numpy as np
 from lrognav import DEFAULT_GOAL_METHOD
 from lrognav.categories import GOAL_CATEGORIES
 from lrognav.errors import LrognavError
-from lrognav.mapping.mapper import HEIGHT_BAND_DEFAULT
+from lrognav.mapping.mapper import CATEGORY_PROFILE_DEFAULT, HEIGHT_BAND_DEFAULT
 from lrognav.messages import EpisodeOutcome
 from lrognav.world.appearance import DEFAULT_APPEARANCE, check_appearance
 from lrognav.world.episodes import START_SNAP_M, InvalidStartError
@@ -81,6 +81,7 @@ class EvalConfig:
     map_size_cells: int = 480
     failure_pictures: bool = True
     height_band: str = HEIGHT_BAND_DEFAULT
+    category_profile: str = CATEGORY_PROFILE_DEFAULT
     data_dir: str | None = None
     model_path: str = ""  # a learned method's ONNX file ("" = the shipped one)
     # Other fields of the goal backend's settings, e.g. (("fusion", "uncertainty"),).
@@ -432,6 +433,7 @@ class _EpisodeRunner:
                 seed=cfg.seed,
                 map_size_cells=cfg.map_size_cells,
                 height_band=cfg.height_band,
+                category_profile=cfg.category_profile,
                 policy_settings=cfg.goal_settings(),
                 rooms=cfg.rooms,
                 rooms_settings={"model_path": cfg.rooms_model_path} if cfg.rooms_model_path else {},
@@ -790,6 +792,12 @@ def summarize(rows: list[EpisodeRow], seed: int = 0) -> dict:
             out["collisions_max"] = int(np.max(counted))
             out["episodes_stuck"] = int(sum(c >= STUCK_COLLISIONS for c in counted))
         out["start_distance_m_mean"] = float(np.mean([r.start_distance_m for r in rs]))
+        # how episodes ended; "stopped_outside" is a false stop (the agent called STOP away
+        # from every goal), what a wrong label that reaches the map costs
+        out["outcomes"] = {
+            str(o): n for o in EpisodeOutcome if (n := sum(r.outcome == o for r in rs))
+        }
+        out["false_stops"] = out["outcomes"].get(str(EpisodeOutcome.STOPPED_OUTSIDE), 0)
         return out
 
     summary = {"all": block(rows), "per_category": {}, "per_distance_band": {}}
@@ -844,6 +852,9 @@ def format_summary(summary: dict, title: str) -> str:
             if "collisions_mean" in a
             else ""
         ),
+        "  outcomes: "
+        + ", ".join(f"{k} {v}" for k, v in a.get("outcomes", {}).items())
+        + f" (false stops {a.get('false_stops', 0)})",
     ]
     starts = summary.get("starts", {})
     if starts.get("moved") or starts.get("invalid"):
