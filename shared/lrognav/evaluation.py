@@ -148,6 +148,8 @@ class EpisodeRow:
     actions: list[int] = field(default_factory=list)
     # Steps whose motion was blocked (the body touched geometry); -1 in rows from before.
     collisions: int = -1
+    # Steps whose long-term goal jumped more than GOAL_SWITCH_M from the last one; -1 before.
+    goal_switches: int = -1
     # A learned method that could not run its model explored with FBE; why (None: it ran).
     fallback_reason: str | None = None
     # How far the start moved to where the body fits (0: it fit). None: rows from before, a
@@ -441,9 +443,16 @@ class _EpisodeRunner:
         actions, path = [], [(obs.pose.x_m, obs.pose.y_m)]
         hits: list[int] = []
         snapshot, cells = None, []  # the agent's own map and its path on it, for the picture
+        switches, last_goal = 0, None
         while not obs.done:
             step = agent.act(sim.frame(obs))
             action, snapshot = step.action, step.snapshot
+            goal = (step.goal.row, step.goal.col)
+            if last_goal is not None and math.dist(goal, last_goal) * snapshot.resolution_m > (
+                GOAL_SWITCH_M
+            ):
+                switches += 1
+            last_goal = goal
             cells.append((snapshot.agent_row_f, snapshot.agent_col_f))
             actions.append(int(action))
             obs = sim.step(action)
@@ -467,6 +476,7 @@ class _EpisodeRunner:
             wall_s=time.perf_counter() - t0,
             actions=actions,
             collisions=len(hits),
+            goal_switches=switches,
             fallback_reason=getattr(agent.policy, "fallback_reason", None),
             start_moved_m=sim.start_moved_m,
         )
@@ -741,6 +751,9 @@ def _lost_episode(task: tuple, info: tuple | None, reason: str) -> EpisodeRow:
 
 # Geodesic start-distance bands (m) for SR by distance: SemExp's val median is about 3 m.
 DISTANCE_BANDS_M = ((1.0, 2.0), (2.0, 3.0), (3.0, 5.0), (5.0, 8.0), (8.0, math.inf))
+# A long-term goal that moves further than this from one step to the next has switched (a goal
+# re-chosen a few cells away, as a block boundary slides, is not a new goal).
+GOAL_SWITCH_M = 1.0
 # An episode with this many collisions counts as stuck (issue 14's bar for the closing note).
 STUCK_COLLISIONS = 150
 
@@ -789,6 +802,11 @@ def summarize(rows: list[EpisodeRow], seed: int = 0) -> dict:
             out["collisions_mean"] = float(np.mean(counted))
             out["collisions_max"] = int(np.max(counted))
             out["episodes_stuck"] = int(sum(c >= STUCK_COLLISIONS for c in counted))
+        switched = [r for r in rs if r.goal_switches >= 0 and r.steps > 0]
+        if switched:
+            out["goal_switches_per_100_steps"] = float(
+                100.0 * sum(r.goal_switches for r in switched) / sum(r.steps for r in switched)
+            )
         out["start_distance_m_mean"] = float(np.mean([r.start_distance_m for r in rs]))
         return out
 
@@ -842,6 +860,11 @@ def format_summary(summary: dict, title: str) -> str:
             f"; collisions per episode {a['collisions_mean']:.1f} (max {a['collisions_max']}, "
             f"{a['episodes_stuck']} episodes with {STUCK_COLLISIONS} or more)"
             if "collisions_mean" in a
+            else ""
+        )
+        + (
+            f"; goal switches per 100 steps {a['goal_switches_per_100_steps']:.1f}"
+            if "goal_switches_per_100_steps" in a
             else ""
         ),
     ]

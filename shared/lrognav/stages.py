@@ -339,6 +339,12 @@ class RandomGoalSettings:
 FUSIONS: tuple[str, ...] = ("weighted", "uncertainty")
 # Where the learned goal's argmax may fall (lrognav.planning.potential_policy, step 5).
 GOAL_SUPPORTS: tuple[str, ...] = ("unexplored", "frontier")
+# Where a learned policy's crop sits (lrognav.inference.inputs.crop_window): "agent" re-cuts it
+# around the agent's cell every step, so the model's blocks (and the goal they score) slide with
+# every move; "map" keeps block boundaries fixed on the map (the crop moves only by whole periods
+# of the block pattern), so a block scores the same cells from step to step, as PONI's whole-map
+# input does.
+WINDOW_ANCHORS: tuple[str, ...] = ("agent", "map")
 
 # The named goal policies of poni/lrognav: values of the commitment knobs (potential_policy,
 # step 6) that a knob set explicitly overrides. ``committed``: ours, today's default;
@@ -408,10 +414,20 @@ class PoniSettings:
             "cell) or frontier (unexplored cells within the labels' 7 x 7 frontier blocks)"
         },
     )
+    window: str = dataclasses.field(
+        default="agent",
+        metadata={
+            "help": "poni/lrognav: where the network's crop sits: agent (re-cut around the "
+            "agent every step) or map (block boundaries fixed on the map; the crop moves by "
+            "whole block periods)"
+        },
+    )
     seed: int = 0
     replan_every_steps: int = 10  # of the frontier fallback
 
     def __post_init__(self) -> None:
+        if self.window not in WINDOW_ANCHORS:
+            raise ValueError(f"window must be one of {WINDOW_ANCHORS}, got {self.window!r}")
         if self.policy not in POLICIES:
             raise ValueError(f"policy must be one of {tuple(POLICIES)}, got {self.policy!r}")
         if self.switch_margin is not None and self.switch_margin < 0:

@@ -333,11 +333,31 @@ def online_to_object_planes(channels: np.ndarray) -> np.ndarray:
     return np.concatenate([free[None], obstacle[None], objects], axis=0)
 
 
-def crop_window(agent_row: float, agent_col: float, spec: InputSpec) -> CropWindow:
+def block_period_cells(spec: InputSpec) -> int:
+    """The smallest crop shift that moves every block edge onto another block edge."""
+    return spec.crop_size_cells // math.gcd(spec.crop_size_cells, spec.input_size_cells)
+
+
+def crop_window(
+    agent_row: float, agent_col: float, spec: InputSpec, anchor: str = "agent"
+) -> CropWindow:
+    """The crop around the agent: centred on its cell (``anchor="agent"``), or with its corner
+    on the multiple of :func:`block_period_cells` nearest that (``"map"``: the agent then stands
+    within half a period of the centre)."""
+    from lrognav.stages import WINDOW_ANCHORS
+
+    if anchor not in WINDOW_ANCHORS:
+        raise ValueError(f"window anchor must be one of {WINDOW_ANCHORS}, got {anchor!r}")
     half = spec.crop_size_cells // 2
+    top = int(math.floor(agent_row)) - half
+    left = int(math.floor(agent_col)) - half
+    if anchor == "map":
+        period = block_period_cells(spec)
+        top = int(round(top / period)) * period
+        left = int(round(left / period)) * period
     return CropWindow(
-        top=int(math.floor(agent_row)) - half,
-        left=int(math.floor(agent_col)) - half,
+        top=top,
+        left=left,
         crop_size_cells=spec.crop_size_cells,
         input_size_cells=spec.input_size_cells,
     )
@@ -365,14 +385,16 @@ def inputs_from_online_map(
     belief: list[tuple[int, float]],
     o2r_score: np.ndarray,
     spec: InputSpec,
+    anchor: str = "agent",
 ) -> tuple[ModelInputs, CropWindow]:
-    """The network inputs of an online SemExp map around the agent, and where the crop lies."""
+    """The network inputs of an online SemExp map around the agent, and where the crop lies
+    (``anchor``: :data:`WINDOW_ANCHORS`)."""
     target_index = check_target(target_index)
-    window = crop_window(agent_row, agent_col, spec)
+    window = crop_window(agent_row, agent_col, spec, anchor)
     crop = crop_planes(online_to_object_planes(channels), window)
-    half = spec.crop_size_cells // 2
+    agent = (int(math.floor(agent_row)) - window.top, int(math.floor(agent_col)) - window.left)
     code = pack_channels(crop)
-    present, distance_m, direction_rad, _ = nearest_instances(code, (half, half), spec.resolution_m)
+    present, distance_m, direction_rad, _ = nearest_instances(code, agent, spec.resolution_m)
     distance, direction = geometry_arrays(present, distance_m, direction_rad)
     # the OR of packed codes is the block maximum of every channel at once (~1 ms, not ~30)
     planes = unpack_channels(block_or(code, spec.input_size_cells), N_MAP_CHANNELS)

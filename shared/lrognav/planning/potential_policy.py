@@ -183,6 +183,7 @@ class PotentialPolicyStage:
         seed: int = 0,
         fallback_reason: str | None = None,
         goal_support: str = GOAL_SUPPORTS[0],
+        window: str = "agent",
     ) -> None:
         if method not in POTENTIAL_NAMES:
             raise ValueError(f"method must be one of {tuple(POTENTIAL_NAMES)}, got {method!r}")
@@ -190,6 +191,7 @@ class PotentialPolicyStage:
             raise ValueError(f"goal_support must be one of {GOAL_SUPPORTS}, got {goal_support!r}")
         self.method = method
         self.goal_support = goal_support
+        self.window = window
         self.fusion = fusion
         self.decide_every_steps = decide_every_steps
         self.commitment = commitment or Commitment()
@@ -408,6 +410,7 @@ class PotentialPolicyStage:
             belief_pairs(room_belief),
             self._o2r_score,
             model.spec,
+            self.window,
         )
         out = model.run(inputs)
         t = self._target
@@ -492,6 +495,7 @@ def _build(method: str, settings: PoniSettings, fusion: Fusion) -> PotentialPoli
         seed=settings.seed,
         fallback_reason=reason,
         goal_support=settings.goal_support,
+        window=settings.window,
     )
 
 
