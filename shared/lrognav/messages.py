@@ -586,9 +586,9 @@ class TopicCountersV1(Model):
 
 class TopicCounters(TopicCountersV1):
     """One topic's counters. In: ``messages`` received = ``handled`` + ``dropped`` (shed by the
-    service's queue) + ``decode_errors`` + ``refused`` (beyond the topic's byte cap) + those
-    still queued; ``dropped`` also counts handled messages a handler discarded (a frame whose
-    pair never came). ``transport_dropped``: samples published but never received (gaps in the
+    service's queue, or discarded by its handler: a frame whose pair never came, labels too
+    old; those are not ``handled``) + ``decode_errors`` + ``refused`` (beyond the topic's byte
+    cap) + those still queued. ``transport_dropped``: samples published but never received (gaps in the
     publishers' sequence numbers: Zenoh dropped them under congestion). ``ServiceStats/v2``
     adds the last three fields."""
 

@@ -88,3 +88,25 @@ def test_a_payload_beyond_the_topic_cap_is_refused_unqueued_and_counted(router, 
         counters = svc.stats().topics[0]
     assert [h.seq for h in handled] == [1]
     assert counters.handled == 1 and counters.refused == 1 and counters.transport_dropped == 0
+
+
+def test_a_message_its_handler_discards_is_dropped_not_handled(router, port):
+    """received = handled + dropped + refused + bad holds with a handler that discards (the
+    mapper's frames with old labels, a joiner's unpaired parts): those are drops only."""
+    key = topic("sensor/odom").key()
+    with Service("discards", client_config(port)) as svc, Bus(client_config(port)) as bus:
+
+        def on_odom(msg: m.Odometry) -> None:
+            if msg.seq % 2:
+                svc.note_dropped(topic("sensor/odom"))
+
+        svc.subscribe(topic("sensor/odom"), on_odom)
+        pub = bus.publisher(topic("sensor/odom"))
+        assert pub.wait_for_subscribers(5)
+        for i in range(6):
+            pub.put(m.Odometry(seq=i, pose=m.Pose2D(x_m=0, y_m=0, yaw_rad=0)))
+        wait_for(lambda: svc.stats().topics[0].messages == 6, what="six samples")
+        svc.spin(duration_s=0.2)
+        (c,) = [t for t in svc.stats().topics if t.key == key]
+    assert (c.messages, c.handled, c.dropped) == (6, 3, 3)
+    assert c.messages == c.handled + c.dropped + c.refused + c.decode_errors

@@ -65,7 +65,8 @@ class _Subscription:
     handler_errors: int = 0
     handler_time_total_s: float = 0.0
     handler_time_max_s: float = 0.0
-    handled: int = 0
+    handled: int = 0  # handler calls, whatever became of the message
+    discarded: int = 0  # of those, discarded by the handler (counted in dropped instead)
     gaps: GapCounter = field(default_factory=GapCounter)
     zenoh_sub: Any = None
 
@@ -81,7 +82,9 @@ class _Subscription:
             handler_errors=self.handler_errors,
             handler_time_mean_ms=mean_ms,
             handler_time_max_ms=1e3 * self.handler_time_max_s,
-            handled=self.handled,
+            # A message a handler discarded is a drop, not handled, so received = handled +
+            # dropped + refused + bad (+ queued) holds exactly.
+            handled=max(0, self.handled - self.discarded),
             refused=self.refused,
             transport_dropped=self.gaps.dropped,
         )
@@ -303,12 +306,14 @@ class Service:
 
     def note_dropped(self, topic: Topic, count: int = 1) -> None:
         """Count messages of ``topic`` that a handler received but had to discard (a frame
-        that never completed its pairing) in that subscription's ``dropped``."""
+        that never completed its pairing) in that subscription's ``dropped``, and no longer in
+        its ``handled``."""
         key = topic.key(self.bus_config.robot)
         for sub in self._subs:
             if sub.key == key:
                 with sub.lock:
                     sub.dropped += count
+                    sub.discarded += count
                 return
         raise KeyError(f"service {self.name} does not subscribe {key}")
 
