@@ -11,20 +11,15 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-import msgpack
 import zenoh
 
 from lrognav.topics import topic
 from lrognav.transport.service import fetch_stats
-from tests.contract.bombs import array_map, png_zeros, zlib_zeros
+from tests.contract.bombs import ENCODINGS, frame_bombs
 
 from .helpers import endpoint, running_service, wait_for
 
 GROWTH_LIMIT_MB = 100
-ENCODINGS = {
-    "sensor/rgbd": "application/msgpack;RgbdFrame/v1",
-    "perception/semantic": "application/msgpack;SemanticFrame/v2",
-}
 
 
 def _status_mb(pid: int) -> dict[str, float]:
@@ -36,64 +31,8 @@ def _status_mb(pid: int) -> dict[str, float]:
     return out
 
 
-def _frame(rgb: dict, depth: dict, bomb_first: str) -> bytes:
-    """An RgbdFrame as a plain client would pack it; the bomb field first, so it is decoded
-    before anything that could fail."""
-    fields = {"rgb": rgb, "depth_m": depth}
-    order = [bomb_first, *(k for k in fields if k != bomb_first)]
-    body = {"_schema": "RgbdFrame/v1", "stamp_ns": 1, "seq": 1}
-    body.update({k: fields[k] for k in order})
-    body.update(
-        hfov_rad=1.38,
-        camera_height_m=0.88,
-        pose={"x_m": 0.0, "y_m": 0.0, "yaw_rad": 0.0},
-    )
-    return msgpack.packb(body, use_bin_type=True)
-
-
-def _labels(labels: dict) -> bytes:
-    body = {"_schema": "SemanticFrame/v2", "stamp_ns": 1, "seq": 1, "labels": labels}
-    return msgpack.packb(body, use_bin_type=True)
-
-
-def _bombs() -> list[tuple[str, str, bytes]]:
-    """(topic, what, payload): each about 1 MB or less, each inflating to 0.4-1 GB."""
-    zeros_1gb = zlib_zeros(1_000_000_000)
-    png_grey = png_zeros(20000, 20000)  # 400 MB of pixels
-    png_rgb = png_zeros(11000, 11000, channels=3)  # 363 MB of pixels
-    small_rgb = array_map("|u1", [480, 640, 3], "zlib", zlib_zeros(480 * 640 * 3))
-    small_depth = array_map("<f4", [480, 640], "zlib", zlib_zeros(480 * 640 * 4))
-    return [
-        (
-            "sensor/rgbd",
-            "zlib, huge claim",
-            _frame(small_rgb, array_map("<f4", [16000, 16000], "zlib", zeros_1gb), "depth_m"),
-        ),
-        (
-            "sensor/rgbd",
-            "zlib, normal claim",
-            _frame(small_rgb, array_map("<f4", [480, 640], "zlib", zeros_1gb), "depth_m"),
-        ),
-        (
-            "sensor/rgbd",
-            "png, normal claim",
-            _frame(array_map("|u1", [480, 640, 3], "png", png_rgb), small_depth, "rgb"),
-        ),
-        (
-            "perception/semantic",
-            "png, huge claim",
-            _labels(array_map("|u1", [20000, 20000], "png", png_grey)),
-        ),
-        (
-            "perception/semantic",
-            "png, normal claim",
-            _labels(array_map("|u1", [480, 640], "png", png_grey)),
-        ),
-    ]
-
-
 def test_bombs_cannot_grow_the_mapper_and_are_counted_as_refused(router, port):
-    bombs = _bombs()
+    bombs = frame_bombs()
     sizes = {what: len(payload) for _, what, payload in bombs}
     assert max(sizes.values()) < 1_100_000, sizes
     with running_service(port, "mapper") as (bus, out):
@@ -119,6 +58,7 @@ def test_bombs_cannot_grow_the_mapper_and_are_counted_as_refused(router, port):
                     congestion_control=zenoh.CongestionControl.BLOCK,  # Zenoh may drop 1 MB
                 )
                 for name, encoding in ENCODINGS.items()
+                if name != "sim/semantic"  # the mapper's topics only
             }
             for pub in pubs.values():  # its token comes before its subscriptions
                 wait_for(lambda p=pub: bool(p.matching_status.matching), what="mapper subscribed")

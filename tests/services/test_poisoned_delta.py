@@ -17,14 +17,11 @@ from __future__ import annotations
 import json
 import threading
 import time
-from pathlib import Path
 
-import msgpack
 import zenoh
 
 from lrognav import codec
 from lrognav import messages as m
-from lrognav.categories import ONLINE_MAP_CHANNELS
 from lrognav.config import BusConfig
 from lrognav.tools.demo import _wait_alive
 from lrognav.tools.launcher import Launcher, child_spec
@@ -32,8 +29,8 @@ from lrognav.topics import SIM_RESET, query_key, topic
 from lrognav.transport.bus import Bus
 from lrognav.transport.service import fetch_stats
 from tests.bus.helpers import endpoint, wait_for
+from tests.contract.bombs import GOLDEN_DELTA, future_keyframe
 
-GOLDEN = Path(__file__).resolve().parents[1] / "data" / "golden" / "SemanticMapDelta_v1.msgpack"
 NAMES = ("sim", "perception", "mapper", "goal_predictor", "planner")
 MAX_STEPS = 20
 # A lock-step episode of MAX_STEPS steps at 160x120 takes a few seconds; a stalled one never ends.
@@ -46,28 +43,6 @@ def _plain_session(port: int) -> zenoh.Session:
     conf.insert_json5("scouting/multicast/enabled", "false")
     conf.insert_json5("connect/endpoints", json.dumps([endpoint(port)]))
     return zenoh.open(conf)
-
-
-def _future_keyframe() -> bytes:
-    """The golden delta made a whole-map keyframe of the SemExp layout, 20 x 16 x 16, stamped
-    2**63: plain msgpack, as an operator would write it."""
-    body = msgpack.unpackb(GOLDEN.read_bytes(), raw=False)
-    n = len(ONLINE_MAP_CHANNELS)
-    body.update(
-        map_stamp_ns=2**63,
-        keyframe=True,
-        update=0,
-        map_shape=[n, 16, 16],
-        channel_names=list(ONLINE_MAP_CHANNELS),
-        row0=0,
-        col0=0,
-        changed=list(range(n)),
-    )
-    body["values"].update(shape=[n, 16, 16], data=bytes(n * 16 * 16))
-    payload = msgpack.packb(body, use_bin_type=True)
-    assert len(payload) < 6_000
-    codec.decode(payload, m.SemanticMapDelta)  # schema-valid: it reaches the handlers
-    return payload
 
 
 class _Watch:
@@ -157,11 +132,14 @@ def test_a_poisoned_delta_is_refused_and_every_episode_still_ends(port):
             watch = _Watch(bus)
             _episode(bus, watch, 0, None)
             # The golden delta of another layout, mid-episode: this episode and the next end.
-            _episode(bus, watch, 1, (plain, GOLDEN.read_bytes()))
+            _episode(bus, watch, 1, (plain, GOLDEN_DELTA.read_bytes()))
             _episode(bus, watch, 2, None)
             stats = {s.service: s for s in fetch_stats(bus, "robot0")}
             # A keyframe from the far future, mid-episode: this episode and the next end.
-            _episode(bus, watch, 3, (plain, _future_keyframe()))
+            keyframe = future_keyframe()
+            assert len(keyframe) < 6_000
+            codec.decode(keyframe, m.SemanticMapDelta)  # schema-valid: it reaches the handlers
+            _episode(bus, watch, 3, (plain, keyframe))
             _episode(bus, watch, 4, None)
     finally:
         launcher.stop()
