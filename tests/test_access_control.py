@@ -34,6 +34,7 @@ from lrognav.topics import (
 )
 from lrognav.transport.bus import Bus, BusError
 from tests.bus.helpers import ROOT, LineReader, child_env, wait_for
+from tests.conftest import free_port
 
 DEPLOY_ACL = ROOT / "deploy" / "zenoh" / "router-tls-acl.json5"
 
@@ -106,10 +107,14 @@ def _certs(tmp: Path, identities: list[str]) -> Path:
     return out
 
 
-@pytest.fixture
-def acl_router(tmp_path, port):
+@pytest.fixture(scope="module")
+def acl_router(tmp_path_factory):
     """``lrognav up`` hosting the deploy TLS + ACL router (its certificate paths pointed at
-    certificates made here), listening on tls/127.0.0.1:<port>."""
+    certificates made here), listening on tls/127.0.0.1:<port>. One for the module: making the
+    certificates and starting and stopping the router took 12-15 s per test, and the router
+    keeps no state between them (each test's sessions close with it)."""
+    tmp_path = tmp_path_factory.mktemp("acl")
+    port = free_port()
     identities = [*PUBLISHES, "router", "intruder"]
     certs = _certs(tmp_path, identities)
     conf = tmp_path / "router.json5"

@@ -14,6 +14,8 @@ import sys
 import time
 from pathlib import Path
 
+import pytest
+
 from lrognav import evaluation as ev
 from tests.bus.helpers import ROOT, wait_for
 
@@ -24,6 +26,9 @@ def test_a_worker_killed_mid_run_costs_no_episode(tmp_path):
     killed: list[int] = []
 
     def progress(row, rows) -> None:
+        # Each row is on disk when its progress comes (a house's episodes are not held back).
+        on_disk = (tmp_path / ev.ROWS_FILE).read_text().splitlines()
+        assert json.loads(on_disk[-1])["episode_id"] == row.episode_id
         if not killed:  # at the first row: the other worker is mid-episode
             for child in mp.active_children():
                 os.kill(child.pid, signal.SIGKILL)
@@ -62,7 +67,12 @@ def _rows(out: Path) -> list[str]:
     return path.read_text().splitlines() if path.is_file() else []
 
 
-def test_sigint_or_sigterm_to_the_parent_stops_the_workers_and_the_run_resumes(tmp_path):
+# SIGINT is the one a background job inherits ignored (lrognav eval must set its handler): the
+# default suite runs it; SIGTERM goes through the same stop, and its run of the episodes is slow.
+@pytest.mark.parametrize(
+    "sig", [signal.SIGINT, pytest.param(signal.SIGTERM, marks=pytest.mark.slow)], ids=str
+)
+def test_sigint_or_sigterm_to_the_parent_stops_the_workers_and_the_run_resumes(tmp_path, sig):
     # Enough episodes that the run cannot end on its own before a signal lands on a loaded
     # machine (6 short ones finished in 5 s while the signal took 3 s).
     n_episodes = 20
@@ -73,29 +83,28 @@ def test_sigint_or_sigterm_to_the_parent_stops_the_workers_and_the_run_resumes(t
         "--out", str(out),
     ]  # fmt: skip
     env = {**os.environ, "MUJOCO_GL": "egl", "PYTHONUNBUFFERED": "1"}
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        before = len(_rows(out))
-        proc = subprocess.Popen(
-            cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
-        )
-        try:
-            wait_for(lambda: len(_rows(out)) > before, 300, "a finished episode")  # noqa: B023
-            workers = _workers_of(proc.pid)
-            assert len(workers) == 2
-            t0 = time.monotonic()
-            proc.send_signal(sig)
-            _, err = proc.communicate(timeout=30)
-            took = time.monotonic() - t0
-        finally:
-            if proc.poll() is None:
-                proc.kill()
-        assert proc.returncode == 130 and took < 10, (sig, took, err[-2000:])
-        assert "interrupted;" in err and "rerun to resume" in err
-        wait_for(lambda: all(_gone(w) for w in workers), 5, "the workers to stop")  # noqa: B023
-        kept = _rows(out)
-        assert len(kept) > before
-        keys = [(r["house"], r["episode_id"]) for r in map(json.loads, kept)]
-        assert len(set(keys)) == len(keys)  # every line a whole row, none run twice
+    before = len(_rows(out))
+    proc = subprocess.Popen(
+        cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
+    try:
+        wait_for(lambda: len(_rows(out)) > before, 300, "a finished episode")
+        workers = _workers_of(proc.pid)
+        assert len(workers) == 2
+        t0 = time.monotonic()
+        proc.send_signal(sig)
+        _, err = proc.communicate(timeout=30)
+        took = time.monotonic() - t0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 130 and took < 10, (sig, took, err[-2000:])
+    assert "interrupted;" in err and "rerun to resume" in err
+    wait_for(lambda: all(_gone(w) for w in workers), 5, "the workers to stop")
+    kept = _rows(out)
+    assert len(kept) > before
+    keys = [(r["house"], r["episode_id"]) for r in map(json.loads, kept)]
+    assert len(set(keys)) == len(keys)  # every line a whole row, none run twice
     done = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stderr[-3000:]
     rows = [json.loads(line) for line in _rows(out)]

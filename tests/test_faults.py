@@ -3,8 +3,11 @@ episode completes (``benchmarks/faults.py``). A restarted service starts from it
 state (the goal predictor forgets its frontier, the mapper its map), so the path may differ
 from the fault-free run; the episode must still end in success.
 
-The default suite runs two representative cases on one stack (SIGKILL of the planner, SIGSTOP of
-the goal predictor, which only the hang detection can bring back); the full matrix (every
+Every test here is slow. Two representative cases on one stack (SIGKILL of the planner, SIGSTOP
+of the goal predictor, which only the hang detection can bring back) take 20-40 s; the default
+suite has their parts quickly: a killed service restarted (tests/tools/test_up.py), a hung one
+killed and restarted (tests/tools/test_up_hang.py), a lock-step episode that completes across a
+restart with the same actions (tests/services/test_sim_restart.py). The full matrix (every
 service x SIGKILL/SIGSTOP, the poisoned deltas and bombs, the robot profile's camera and
 perception faults, and the Kobuki's stop times) and the 640x480 burst are marked slow:
 ``MUJOCO_GL=egl .venv/bin/pytest -m slow tests/test_faults.py -s``.
@@ -34,6 +37,7 @@ def _check_episode_rows(rows) -> None:
         assert row.outcome.startswith("success"), row
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(240)
 def test_killed_planner_and_hung_goal_predictor_recover_and_the_episode_completes(capsys):
     rows = run_episode_faults(

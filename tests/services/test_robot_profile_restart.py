@@ -40,13 +40,12 @@ RESTARTED = {
 
 
 @pytest.mark.timeout(600)
-# SIGSTOP goes through the hang detector first (tests/tools/test_up_hang.py covers that part
-# quickly); its whole-profile run is slow, so the default suite runs the SIGKILL one.
-@pytest.mark.parametrize(
-    "how",
-    [signal.SIGKILL, pytest.param(signal.SIGSTOP, marks=pytest.mark.slow)],
-    ids=lambda s: s.name,
-)
+# Slow, both: the whole profile to the episode's end (20-30 s each). The default suite has the
+# parts: the camera's resume in tests/services/test_camera_restart.py, the launcher's state
+# files in tests/services/test_sim_restart.py (the same code gives the camera its file), the
+# hang detector in tests/tools/test_up_hang.py; benchmarks/faults.py runs both in the profile.
+@pytest.mark.slow
+@pytest.mark.parametrize("how", [signal.SIGKILL, signal.SIGSTOP], ids=lambda s: s.name)
 def test_a_killed_camera_in_the_robot_profile_comes_back_and_the_episode_ends(port, how):
     env = {
         **_robot_env(DemoConfig(house="procedural:0", max_steps=450)),

@@ -15,7 +15,9 @@ from lrognav.tools.eval_distributed import evaluate_distributed
 from tests.bus.helpers import endpoint
 
 
-@pytest.mark.parametrize("method", ["fbe", "lrognav"])
+# lrognav runs every service fbe runs, and room_clip and the model besides: the default suite
+# runs it; fbe's run is slow.
+@pytest.mark.parametrize("method", [pytest.param("fbe", marks=pytest.mark.slow), "lrognav"])
 def test_distributed_and_in_process_episodes_take_the_same_actions(method, port, tmp_path):
     os.environ.setdefault("MUJOCO_GL", "egl")
     model_path = ""

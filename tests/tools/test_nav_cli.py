@@ -7,6 +7,8 @@ import os
 import subprocess
 import sys
 
+import pytest
+
 from tests.bus.helpers import ROOT, endpoint
 
 
@@ -71,6 +73,9 @@ def test_eval_rejects_half_a_semexp_set(tmp_path):
     assert res.returncode == 2 and "--maps and --episodes-dir go together" in res.stderr
 
 
+# Slow: tests/test_eval_workers.py's killed-worker run checks the same (each row on disk when
+# its progress comes, two workers, one house) in the default suite.
+@pytest.mark.slow
 def test_eval_with_workers_saves_each_episode_the_moment_it_ends(tmp_path):
     """Two workers, one house: every progress callback finds its row already on disk (a house's
     episodes are not held back until the house is done), and the bar moves per episode."""

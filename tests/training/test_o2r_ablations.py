@@ -104,8 +104,9 @@ def test_prompt_presets_name_their_labels():
 
 @pytest.mark.parametrize(
     ("ablation", "kind"),
+    # o2r-clamped trains on the same score labels as o2r-posneg: slow.
     [("o2r-pos", "positive"), ("o2r-neg", "negative"), ("o2r-posneg", "score"),
-     ("o2r-clamped", "score")],
+     pytest.param("o2r-clamped", "score", marks=pytest.mark.slow)],
 )  # fmt: skip
 def test_each_prompt_preset_trains_two_steps_on_its_labels(prompt_caches, tmp_path, ablation, kind):
     data = str(prompt_caches[kind])
