@@ -70,7 +70,9 @@ def _rows(out: Path) -> list[str]:
 # SIGINT is the one a background job inherits ignored (lrognav eval must set its handler): the
 # default suite runs it; SIGTERM goes through the same stop, and its run of the episodes is slow.
 @pytest.mark.parametrize(
-    "sig", [signal.SIGINT, pytest.param(signal.SIGTERM, marks=pytest.mark.slow)], ids=str
+    "sig",
+    [signal.SIGINT, pytest.param(signal.SIGTERM, marks=pytest.mark.slow)],
+    ids=lambda s: signal.Signals(s).name,
 )
 def test_sigint_or_sigterm_to_the_parent_stops_the_workers_and_the_run_resumes(tmp_path, sig):
     # Enough episodes that the run cannot end on its own before a signal lands on a loaded
