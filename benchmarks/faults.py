@@ -10,11 +10,10 @@
    command stream itself stopping. Stop time is measured on the virtual Kobuki's wheels from the
    signal (from the last command for the stream stopping); recovery is the time until the base
    drives again under the same stream.
-
 3. Hostile messages on the episode stack (issue 26), each from a plain Zenoh session: a
    schema-valid ``SemanticMapDelta`` of another layout and a keyframe stamped ``2**63``, once
    each mid-episode on ``map/delta`` (that episode and the next must end; the refusal counted),
-   and decompression bombs of 0.4-1.1 MB on the mapper's and perception's inputs (refused and
+   and decompression bombs of 0.35-0.97 MB on the mapper's and perception's inputs (refused and
    counted; every service's peak resident set, VmHWM, before and after).
 4. The robot profile (``lrognav demo --base virtual-kobuki``'s services under ``lrognav up
    --restart``): the camera and perception SIGKILLed and SIGSTOPped mid-episode. Base stop is
@@ -27,6 +26,7 @@ Run (the full matrix, about 15 min on the 2-core machine):
     MUJOCO_GL=egl .venv/bin/python benchmarks/faults.py
     .venv/bin/python benchmarks/faults.py --services planner --faults SIGKILL --kobuki-trials 5
     .venv/bin/python benchmarks/faults.py --services '' --kobuki-trials 0 --no-burst  # 3 and 4
+    .venv/bin/python benchmarks/faults.py --kobuki-only --kobuki-trials 5  # 2
 The slow test ``tests/test_faults.py::test_full_fault_matrix`` runs the same matrix
 (``pytest -m slow tests/test_faults.py``).
 """
@@ -544,17 +544,10 @@ class _RobotWatch:
         with self.lock:
             return self.status.step if self.status is not None else -1
 
-    def driving_since(self, t0: float) -> float | None:
-        """The first odometry after ``t0`` that moves after one that stood still."""
+    def moving_after(self, t0: float) -> float | None:
+        """The first odometry after ``t0`` that moves."""
         with self.lock:
-            after = [(t, mv) for t, mv in self.odom if t > t0]
-        still_seen = False
-        for t, moving in after:
-            if not moving:
-                still_seen = True
-            elif still_seen:
-                return t
-        return None
+            return next((t for t, moving in self.odom if t > t0 and moving), None)
 
     def stopped_at(self, t0: float, t1: float, hold_s: float = 0.3) -> float | None:
         """Start of the first run of standing-still odometry after ``t0`` that lasts
@@ -643,13 +636,21 @@ def _robot_case(
     timeout_s: float,
 ) -> FaultRow:
     child = next(c for c in launcher.children if c.spec.name == service)
-    episode_id = _reset_robot(bus, ROBOT_EPISODE)
-    watch.start(episode_id)
-    deadline = time.monotonic() + timeout_s
-    while watch.step() < ROBOT_FAULT_STEP and not watch.ended.is_set():
-        if time.monotonic() > deadline:
-            return FaultRow(service, fault, None, None, "did not reach the fault step")
-        time.sleep(0.05)
+    early = []  # episodes that ended before the fault step, with nothing faulted
+    for _attempt in range(3):
+        watch.start(_reset_robot(bus, ROBOT_EPISODE))
+        deadline = time.monotonic() + timeout_s
+        while watch.step() < ROBOT_FAULT_STEP and not watch.ended.is_set():
+            if time.monotonic() > deadline:
+                return FaultRow(service, fault, None, None, "did not reach the fault step")
+            time.sleep(0.05)
+        if not watch.ended.is_set():
+            break
+        early.append(_outcome(watch.status))
+    else:
+        return FaultRow(
+            service, fault, None, None, "ended before the fault step: " + "; ".join(early)
+        )
     skipped_before = _skipped_frames(bus)
     proc = child.proc
     assert proc is not None
@@ -657,21 +658,33 @@ def _robot_case(
     mark = len(lines.lines)
     t_fault = time.monotonic()
     os.kill(old_pid, FAULTS[fault])
-    recovery_s = None
+    # Recovered: the base drives again after it stopped and after the new process started.
+    recovery_s = t_stop = replaced_at = None
     while time.monotonic() < deadline and not watch.ended.is_set():
-        replaced = child.proc is not None and child.proc.pid != old_pid
-        t_drive = watch.driving_since(t_fault)
-        if replaced and t_drive is not None:
-            recovery_s = t_drive - t_fault
-            break
+        now = time.monotonic()
+        if replaced_at is None and child.proc is not None and child.proc.pid != old_pid:
+            replaced_at = now
+        if t_stop is None:
+            t_stop = watch.stopped_at(t_fault, now)
+            if t_stop is not None and now - t_stop < 0.3:
+                t_stop = None  # a still run not yet long enough to call a stop
+        if t_stop is not None and replaced_at is not None:
+            t_drive = watch.moving_after(max(t_stop, replaced_at))
+            if t_drive is not None:
+                recovery_s = t_drive - t_fault
+                break
         time.sleep(0.02)
-    t_end = t_fault + (recovery_s if recovery_s is not None else timeout_s)
-    t_stop = watch.stopped_at(t_fault, t_end)
+    if t_stop is None:
+        t_stop = watch.stopped_at(t_fault, time.monotonic())
     stop_s = t_stop - t_fault if t_stop is not None else float("inf")
     # Frames the mapper skipped since the fault (old labels, or none), before the episode ends.
     skipped = _skipped_frames(bus) - skipped_before
     watch.ended.wait(max(0.0, deadline - time.monotonic()))
     note = [f"at step {step_at}"]
+    if early:
+        # Seen here: an episode of the robot profile started right after one ended can end
+        # at step 2 with a STOP (stopped_outside); counted, then the episode is run again.
+        note.append(f"{len(early)} episode(s) before it ended unfaulted ({'; '.join(early)})")
     if lines.has(f"{service} (pid {old_pid}", mark) and lines.has("is hung", mark):
         note.append("hang detected")
     resumed = [ln for ln in lines.lines[mark:] if "resumed episode" in ln]
@@ -856,9 +869,15 @@ def main(argv: list[str] | None = None) -> int:
         "--robot-services", default="camera,perception", help="robot-profile services to fault"
     )
     ap.add_argument("--no-burst", action="store_true", help="skip benchmarks/burst.py")
+    ap.add_argument(
+        "--kobuki-only", action="store_true", help="the Kobuki part alone (its stop times)"
+    )
     ap.add_argument("--verbose", action="store_true", help="echo the launcher's output")
     args = ap.parse_args(argv)
     os.environ.setdefault("MUJOCO_GL", "egl")
+    if args.kobuki_only:
+        args.services, args.robot_services = "", ""
+        args.no_hostile = args.no_burst = True
     rows: list[FaultRow] = []
     services = [s for s in args.services.split(",") if s]
     faults = [f for f in args.faults.split(",") if f]
