@@ -39,6 +39,23 @@ def test_a_model_loads_with_its_card_and_runs(tmp_path):
     assert out["o2r"].min() == -1.0
 
 
+def test_a_process_opens_a_file_once_and_a_rewritten_file_again(tmp_path):
+    path = write_model(tmp_path / "m.onnx", "lrognav", {"object": peak("object", (2, 20), 0.9, 3)})
+    first = OnnxPotentialModel.load(path, threads=1)
+    again = OnnxPotentialModel.load(path, threads=1)
+    assert again.session is first.session  # an eval worker's next episode: no reload
+    again.card["training_commit"] = "changed by one caller"
+    assert OnnxPotentialModel.load(path, threads=1).card["training_commit"] == "test"
+    assert OnnxPotentialModel.load(path, threads=2).session is not first.session
+    write_model(path, "lrognav", {"object": peak("object", (5, 5), 0.7, 3)})  # same path, new file
+    rewritten = OnnxPotentialModel.load(path, threads=1)
+    assert rewritten.session is not first.session
+    assert rewritten.run(_inputs())["object"][3, 5, 5] == pytest.approx(0.7)
+    path.unlink()
+    with pytest.raises(ModelLoadError, match="no such file"):
+        OnnxPotentialModel.load(path, threads=1)
+
+
 def test_cuda_falls_back_to_cpu_when_it_is_not_there(tmp_path):
     model = OnnxPotentialModel.load(write_model(tmp_path / "m.onnx", "poni"), device="cuda")
     assert model.providers[-1] == "CPUExecutionProvider"

@@ -189,21 +189,62 @@ def test_windowed_planner_equals_full_fmm_on_random_maps() -> None:
     assert marched_less > compared // 2  # the window is not the whole map most of the time
 
 
-def test_field_is_reused_while_nothing_changes() -> None:
+def test_field_is_reused_while_the_map_changes_only_beyond_the_agent() -> None:
     obstacle = empty(200)
     obstacle[50:150, 100:104] = 1
     goal = single(obstacle.shape, 100, 180)
     planner = LocalPlanner()
+    reference = LocalPlanner(PlannerConfig(windowed=False))
     first = planner.plan(obstacle, goal, 100.5, 20.5, 0.0, False)
     again = planner.plan(obstacle, goal, 100.5, 20.5, math.radians(30), False)  # turned in place
     assert first.field_source == FieldSource.MARCHED and first.fmm_runs >= 1
     assert again.field_source == FieldSource.REUSED and again.fmm_runs == 0
     assert again.distance_m == first.distance_m
-    changed = obstacle.copy()
-    changed[10, 10] = 1
-    assert planner.plan(changed, goal, 100.5, 20.5, 0.0, False).field_source == (
-        FieldSource.MARCHED
-    )
+    # a cell seen behind the agent (farther from the goal than the agent): no march needed
+    behind = obstacle.copy()
+    behind[100, 3] = 1
+    step = planner.plan(behind, goal, 100.5, 20.5, 0.0, False)
+    assert step.field_source == FieldSource.REUSED
+    assert decision(step) == decision(reference.plan(behind, goal, 100.5, 20.5, 0.0, False))
+    # a wall seen between the agent and the goal: the field is marched again
+    ahead = behind.copy()
+    ahead[90:110, 150:152] = 1
+    step = planner.plan(ahead, goal, 100.5, 20.5, 0.0, False)
+    assert step.field_source == FieldSource.MARCHED
+    assert decision(step) == decision(reference.plan(ahead, goal, 100.5, 20.5, 0.0, False))
+
+
+def test_reused_fields_on_maps_that_change_every_step_equal_full_fmm() -> None:
+    """Mapping-like changes each step (cells opened and closed anywhere, the agent moving):
+    the planner that reuses its field where it is still exact decides as SemExp's full march."""
+    rng = np.random.default_rng(23)
+    n = 160
+    compared = reused_after_change = 0
+    for _ in range(4):
+        obstacle = random_rectangles(rng, n, 30, 30)
+        reusing, reference = LocalPlanner(), LocalPlanner(PlannerConfig(windowed=False))
+        goal = single((n, n), *rng.integers(20, n - 20, 2))
+        row, col = rng.uniform(20, n - 20, 2)
+        yaw = rng.uniform(-math.pi, math.pi)
+        for _ in range(30):
+            changed = rng.random() < 0.7
+            if changed:
+                obstacle = obstacle.copy()
+                r, c = rng.integers(0, n - 4, 2)
+                obstacle[r : r + 4, c : c + 4] = float(rng.random() < 0.6)
+            a = reusing.plan(obstacle, goal, row, col, yaw, True)
+            b = reference.plan(obstacle, goal, row, col, yaw, True)
+            assert decision(a) == decision(b), (a, b)
+            compared += 1
+            reused_after_change += changed and a.field_source == FieldSource.REUSED
+            if a.stop:
+                break
+            pose = step_agent(obstacle, GridPose(row, col, yaw), a.action)
+            reusing.observe_motion(GridPose(row, col, yaw), pose, a.action)
+            reference.observe_motion(GridPose(row, col, yaw), pose, a.action)
+            row, col, yaw = pose
+    assert compared > 60
+    assert reused_after_change > 10  # the changed-map reuse did happen
 
 
 # ---- collisions ---------------------------------------------------------------------------

@@ -9,7 +9,7 @@ import pytest
 import skfmm
 
 from lrognav.planning import connected_to_sources, geodesic_field
-from lrognav.planning.geodesic import _march, window_for
+from lrognav.planning.geodesic import _march, exact_below, window_for
 from tests.planning.maps import random_rectangles
 
 
@@ -104,3 +104,47 @@ def test_window_edge_guard_detects_a_band_that_reaches_the_edge() -> None:
     field, touched = _march(passable, sources, window_for((30, 31, 30, 31), (60, 60), 15.0), 15.0)
     assert not touched
     assert np.array_equal(field.to_grid(), geodesic_field(passable, sources, 15.0).to_grid())
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_exact_below_bounds_where_a_march_on_the_changed_map_agrees(seed: int) -> None:
+    """Below the bound, the old field is the new map's field bit for bit; above it they differ
+    somewhere (the bound is not vacuous)."""
+    rng = np.random.default_rng(100 + seed)
+    n = 160
+    compared = differs_above = 0
+    for trial in range(8):
+        passable = random_rectangles(rng, n, 30, 30) < 0.5
+        sources = np.zeros((n, n), dtype=bool)
+        r, c = rng.integers(10, n - 10, 2)
+        sources[r - 2 : r + 3, c - 2 : c + 3] = True
+        limit = (40.0, 90.0, math.inf)[trial % 3]
+        old = geodesic_field(passable, sources, limit)
+        changed = passable.copy()
+        for _ in range(int(rng.integers(1, 4))):  # a few cells seen anew: opened or closed
+            cr, cc = rng.integers(0, n - 6, 2)
+            changed[cr : cr + int(rng.integers(1, 6)), cc : cc + int(rng.integers(1, 6))] = (
+                rng.random() < 0.5
+            )
+        bound = exact_below(old, passable, changed)
+        new = geodesic_field(changed, sources, limit).to_grid()
+        before = old.to_grid()
+        keep = (before < bound) | (new < bound)
+        assert np.array_equal(before[keep], new[keep]), (trial, bound)  # bitwise
+        compared += int(keep.sum())
+        differs_above += bool((before != new).any())
+        if np.array_equal(changed, passable):
+            assert bound == limit
+    assert compared > 10_000  # the bound left most of the field usable
+    assert differs_above > 0  # and the changes did change the field beyond it
+
+
+def test_exact_below_of_a_change_next_to_the_sources_is_near_zero() -> None:
+    passable = np.ones((60, 60), dtype=bool)
+    sources = np.zeros_like(passable)
+    sources[30, 30] = True
+    field = geodesic_field(passable, sources)
+    changed = passable.copy()
+    changed[30, 32] = False
+    assert exact_below(field, passable, changed) <= 1.0
+    assert exact_below(field, passable, passable) == math.inf

@@ -165,7 +165,13 @@ def open_session(
 
     The one session loader of every exported network (goal predictor, segmenters): each failure
     is one :class:`ModelLoadError` that starts with ``what`` and the path. Checking the card's
-    content and the graph's ports is the caller's."""
+    content and the graph's ports is the caller's.
+
+    A process keeps the sessions it opened (:data:`_SESSIONS`, keyed by the file's path, size
+    and modification time, the device and the threads): an eval worker builds a new agent every
+    episode, and opening the goal predictor took about 0.4 s of its ~5 s episode. A session is
+    stateless between runs, so sharing it changes no output; a file rewritten in place has a new
+    key and is opened afresh. Each caller gets its own copy of the card."""
     path = Path(path)
     if device not in DEVICES:
         raise _fail(path, f"device {device!r} is not one of {DEVICES}", what)
@@ -175,6 +181,26 @@ def open_session(
         raise _fail(path, "no such file", what)
     if not path.is_file():
         raise _fail(path, "not a file", what)
+    stat = path.stat()
+    key = (str(path.resolve()), stat.st_size, stat.st_mtime_ns, device, threads)
+    cached = _SESSIONS.get(key)
+    if cached is None:
+        cached = _open_session(path, device, threads, what)
+        if len(_SESSIONS) >= _MAX_SESSIONS:
+            _SESSIONS.pop(next(iter(_SESSIONS)))  # the oldest
+        _SESSIONS[key] = cached
+    session, card_text = cached
+    return session, json.loads(card_text)
+
+
+# Sessions this process opened: key -> (session, the model card's JSON text). A handful is all a
+# process uses (goal predictor, segmenter, rooms model); the bound keeps a long-lived process that
+# loads many files (tests, sweeps) from holding them all.
+_SESSIONS: dict[tuple, tuple[Any, str]] = {}
+_MAX_SESSIONS = 8
+
+
+def _open_session(path: Path, device: str, threads: int, what: str) -> tuple[Any, str]:
     try:
         import onnxruntime as ort
     except ImportError as exc:
@@ -205,7 +231,7 @@ def open_session(
         raise _fail(path, f"the model card is not JSON ({exc})", what) from None
     if not isinstance(card, dict):
         raise _fail(path, f"the model card must be a JSON object, got {type(card).__name__}", what)
-    return session, card
+    return session, meta[MODEL_CARD_KEY]
 
 
 class OnnxPotentialModel:

@@ -76,6 +76,7 @@ from lrognav.messages import DiscreteAction
 from lrognav.planning.geodesic import (
     DistanceField,
     connected_to_sources,
+    exact_below,
     geodesic_field,
     window_for,
 )
@@ -170,7 +171,7 @@ class PlanStatus(StrEnum):
 class FieldSource(StrEnum):
     """How the distance field of this step was obtained (for monitoring and benchmarks)."""
 
-    REUSED = "reused"  # same traversible map and goal as last step
+    REUSED = "reused"  # the last march's field, still exact at the agent (exact_below)
     MARCHED = "marched"  # one or more FMM runs (``PlanStep.fmm_runs``)
     CONNECTIVITY = "connectivity"  # NO_PATH proven by 4-connectivity; no FMM needed
 
@@ -454,12 +455,10 @@ class LocalPlanner:
         self._last_goal = goal_mask.copy()
         if cfg.reuse_field and self._cache is not None:
             c_trav, c_goal, c_field = self._cache
-            if (
-                np.array_equal(trav, c_trav)
-                and np.array_equal(goal, c_goal)
-                and math.isfinite(c_field.at(pr, pc))
-            ):
-                return c_field, None, FieldSource.REUSED, 0, 0
+            if np.array_equal(goal, c_goal):
+                d = c_field.at(pr, pc)
+                if math.isfinite(d) and d < exact_below(c_field, c_trav, trav):
+                    return c_field, None, FieldSource.REUSED, 0, 0
 
         reach: np.ndarray | None = None
         if not (same_goal and math.isfinite(self._last_distance_cells)):

@@ -212,3 +212,36 @@ def connected_to_sources(passable: np.ndarray, sources: np.ndarray) -> np.ndarra
     lut[np.unique(labels[sources])] = True
     lut[0] = False  # label 0 is the closed cells
     return lut[labels]
+
+
+# scikit-fmm's second-order update of a cell reads up to 2 cells along its row and its column.
+_STENCIL_REACH_CELLS = 2
+_STENCIL_KERNEL = np.ones((2 * _STENCIL_REACH_CELLS + 1,) * 2, np.uint8)
+
+
+def exact_below(field: DistanceField, marched_on: np.ndarray, passable: np.ndarray) -> float:
+    """Below what distance ``field`` (marched on ``marched_on``, same sources, any limit) is
+    still, value for value, the field a march on ``passable`` gives.
+
+    Fast Marching fixes cells in increasing distance order, each from already fixed neighbours
+    within the stencil's reach (2 cells along a row or column). A cell whose passability changed
+    is only read once a cell within that reach is fixed, and a newly open cell is fixed no
+    earlier than its first fixed neighbour, so the two marches agree on every cell below the
+    smallest old distance within reach of a changed cell; cells past the old march's limit were
+    never fixed, so the bound is at most that limit. The local planner reads no cell farther than
+    the agent (:mod:`lrognav.planning.fmm_planner`), so its last field serves as long as the
+    agent is below this bound: a map that changed behind the agent, beside it or beyond the goal
+    costs no march. ``inf`` when nothing changed and the march was not cut short.
+    """
+    changed = marched_on != passable
+    bound = field.limit_cells
+    if not changed.any():
+        return bound
+    r0, r1, c0, c1 = field.bounds
+    # Only the window's values are known; a changed cell outside it sits past the limit or is
+    # unreachable, and so is every cell it could make smaller (the induction above).
+    near = cv2.dilate(changed[r0:r1, c0:c1].astype(np.uint8), _STENCIL_KERNEL).astype(bool)
+    values = field.values_cells[near]
+    if values.size:
+        bound = min(bound, float(values.min()))
+    return bound
