@@ -155,6 +155,9 @@ class EpisodeRow:
     start_moved_m: float | None = None
     # Why an invalid_start or error row could not run its episode (one line).
     error: str | None = None
+    # CPU seconds of the worker process over the episode (all its threads; None: not measured).
+    # Unlike wall_s it hardly grows when other programs share the CPUs (benchmarks read it).
+    cpu_s: float | None = None
 
     def __post_init__(self) -> None:
         # Rows read back from episodes.jsonl carry the outcome as its string ("" before it
@@ -378,7 +381,7 @@ class _EpisodeRunner:
         known."""
         from lrognav.inference.onnx_model import ModelLoadError
 
-        t0 = time.perf_counter()
+        t0, cpu0 = time.perf_counter(), time.process_time()
         try:
             self._load(job, cfg)
         except Exception as exc:
@@ -394,7 +397,7 @@ class _EpisodeRunner:
             started(house.name, str(ep.episode_id), ep.goal_category)
         failed: Exception
         try:
-            return self._episode(house, ep, cfg, Path(out_dir), t0)
+            return self._episode(house, ep, cfg, Path(out_dir), t0, cpu0)
         except ModelLoadError:
             # A model that cannot load fails every episode alike: the run's setup is wrong, and
             # a row per episode would hide that behind a table of errors.
@@ -418,7 +421,9 @@ class _EpisodeRunner:
             time.perf_counter() - t0,
         )
 
-    def _episode(self, house, ep, cfg: EvalConfig, out_dir: Path, t0: float) -> EpisodeRow:
+    def _episode(
+        self, house, ep, cfg: EvalConfig, out_dir: Path, t0: float, cpu0: float
+    ) -> EpisodeRow:
         from lrognav.agent import AgentConfig, ObjectNavAgent
 
         sim = self._sim
@@ -465,6 +470,7 @@ class _EpisodeRunner:
             start_distance_m=r.start_distance_m,
             outcome=r.outcome,
             wall_s=time.perf_counter() - t0,
+            cpu_s=time.process_time() - cpu0,
             actions=actions,
             collisions=len(hits),
             fallback_reason=getattr(agent.policy, "fallback_reason", None),

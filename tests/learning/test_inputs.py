@@ -15,8 +15,10 @@ from lrognav.categories import (
 from lrognav.cli import main
 from lrognav.inference.inputs import (
     UNKNOWN_ROOM,
+    CropWindow,
     InputSpec,
     belief_arrays,
+    block_edges,
     block_max,
     block_or,
     crop_window,
@@ -146,6 +148,23 @@ def test_potential_to_map_inverts_the_crop():
     # a crop sticking out of the map is cut, not wrapped
     corner = crop_window(5.0, 5.0, spec)
     assert potential_to_map(np.ones((96, 96)), corner, (300, 300)).sum() == 245 * 245
+
+
+def test_potential_to_map_gives_each_cell_its_blocks_value_with_uneven_blocks():
+    rng = np.random.default_rng(4)
+    potential = rng.random((96, 96)).astype(np.float32)
+    for size, top, left in ((250, -30, 120), (480, -200, 10), (480, 5, -7)):
+        window = CropWindow(top=top, left=left, crop_size_cells=size, input_size_cells=96)
+        grid = potential_to_map(potential, window, (260, 300), fill=-1.0)
+        # the block of crop cell k: the last block start <= k
+        block = np.searchsorted(block_edges(size, 96), np.arange(size), side="right") - 1
+        want = np.full((260, 300), -1.0, np.float32)
+        for r in range(260):
+            i = r - top
+            if 0 <= i < size:
+                for c in range(max(left, 0), min(left + size, 300)):
+                    want[r, c] = potential[block[i], block[c - left]]
+        assert np.array_equal(grid, want), (size, top, left)
 
 
 def test_room_confusion_reports_the_confusion_row_on_average():

@@ -390,15 +390,15 @@ def potential_to_map(
     potential = np.asarray(potential, np.float32)
     h, w = map_shape
     s, n = window.crop_size_cells, window.input_size_cells
-    edges = block_edges(s, n)
-    # block of every crop cell: the last edge <= cell
-    block = np.searchsorted(edges, np.arange(s), side="right") - 1
-    rows = np.arange(h) - window.top
-    cols = np.arange(w) - window.left
-    row_ok = (rows >= 0) & (rows < s)
-    col_ok = (cols >= 0) & (cols < s)
+    sizes = np.diff(np.append(block_edges(s, n), s))
     out = np.full((h, w), fill, np.float32)
-    rb = block[rows[row_ok]]
-    cb = block[cols[col_ok]]
-    out[np.ix_(row_ok, col_ok)] = potential[np.ix_(rb, cb)]
+    r0, c0 = max(window.top, 0), max(window.left, 0)
+    r1, c1 = min(window.top + s, h), min(window.left + s, w)
+    if r1 > r0 and c1 > c0:
+        # every block repeated by its side: the crop at map resolution (a copy, as a gather
+        # would be, several times faster than indexing with np.ix_), then the part on the map
+        crop = np.repeat(np.repeat(potential, sizes, axis=0), sizes, axis=1)
+        out[r0:r1, c0:c1] = crop[
+            r0 - window.top : r1 - window.top, c0 - window.left : c1 - window.left
+        ]
     return out
