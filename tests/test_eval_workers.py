@@ -33,6 +33,7 @@ def test_a_worker_killed_mid_run_costs_no_episode(tmp_path):
     assert len(killed) == 2
     assert sorted(r.episode_id for r in rows) == ["0", "1", "2", "3"]
     assert all(r.outcome != "error" for r in rows), [r.error for r in rows]
+    assert all(r.cpu_s is not None and r.cpu_s > 0 for r in rows)  # the worker's CPU seconds
     on_disk = [json.loads(line) for line in (tmp_path / ev.ROWS_FILE).read_text().splitlines()]
     assert sorted(r["episode_id"] for r in on_disk) == ["0", "1", "2", "3"]
     assert not mp.active_children()  # the pool stopped what it started
