@@ -169,9 +169,10 @@ def open_session(
 
     A process keeps the sessions it opened (:data:`_SESSIONS`, keyed by the file's path, size
     and modification time, the device and the threads): an eval worker builds a new agent every
-    episode, and opening the goal predictor took about 0.4 s of its ~5 s episode. A session is
-    stateless between runs, so sharing it changes no output; a file rewritten in place has a new
-    key and is opened afresh. Each caller gets its own copy of the card."""
+    episode, and opening the goal predictor each time was 7.6 % of the workers' time in a
+    profile of 10 LROGNav episodes (``benchmarks/eval_throughput.py``). A session is stateless
+    between runs, so sharing it changes no output; a file rewritten in place has a new key and is
+    opened afresh. Each caller gets its own copy of the card."""
     path = Path(path)
     if device not in DEVICES:
         raise _fail(path, f"device {device!r} is not one of {DEVICES}", what)

@@ -54,8 +54,12 @@ every block cell that could win); otherwise it checks 4-connectivity once (NO_PA
 march), doubles ``N`` and tries again, ending with the whole map. ``N`` starts at 1.1 x the last
 distance + 15 cells when the goal is unchanged (one forward step changes the distance by at most
 5 cells unless the map changed), else 1.5 x the straight-line distance + 20; a new goal, or a goal
-that had no path last step, is first checked for 4-connectivity. When the traversible map and the
-goal are identical to the last step's, the last field is reused. The cost is that of the goal's
+that had no path last step, is first checked for 4-connectivity. With the same dilated goal, the
+last march's field is reused while it is still exact at the agent
+(:func:`lrognav.planning.geodesic.exact_below`: no cell whose passability changed since that
+march lies within the stencil's reach of a cell nearer the goal than the agent); on 20
+training-floor episodes that reused 39 % of the steps' fields, against 32 % when only an
+unchanged map counted. The cost is that of the goal's
 geodesic ball of radius ``N``: a goal far across the map costs a whole-map march, a goal a few
 metres away a fraction of it (``benchmarks/planner.py``). ``PlannerConfig(windowed=False)`` plans
 like SemExp with one whole-map march per step; the tests check that both give identical steps.
