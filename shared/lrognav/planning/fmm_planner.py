@@ -54,8 +54,12 @@ every block cell that could win); otherwise it checks 4-connectivity once (NO_PA
 march), doubles ``N`` and tries again, ending with the whole map. ``N`` starts at 1.1 x the last
 distance + 15 cells when the goal is unchanged (one forward step changes the distance by at most
 5 cells unless the map changed), else 1.5 x the straight-line distance + 20; a new goal, or a goal
-that had no path last step, is first checked for 4-connectivity. When the traversible map and the
-goal are identical to the last step's, the last field is reused. The cost is that of the goal's
+that had no path last step, is first checked for 4-connectivity. With the same dilated goal, the
+last march's field is reused while it is still exact at the agent
+(:func:`lrognav.planning.geodesic.exact_below`: no cell whose passability changed since that
+march lies within the stencil's reach of a cell nearer the goal than the agent); on 20
+training-floor episodes that reused 39 % of the steps' fields, against 32 % when only an
+unchanged map counted. The cost is that of the goal's
 geodesic ball of radius ``N``: a goal far across the map costs a whole-map march, a goal a few
 metres away a fraction of it (``benchmarks/planner.py``). ``PlannerConfig(windowed=False)`` plans
 like SemExp with one whole-map march per step; the tests check that both give identical steps.
@@ -76,6 +80,7 @@ from lrognav.messages import DiscreteAction
 from lrognav.planning.geodesic import (
     DistanceField,
     connected_to_sources,
+    exact_below,
     geodesic_field,
     window_for,
 )
@@ -170,7 +175,7 @@ class PlanStatus(StrEnum):
 class FieldSource(StrEnum):
     """How the distance field of this step was obtained (for monitoring and benchmarks)."""
 
-    REUSED = "reused"  # same traversible map and goal as last step
+    REUSED = "reused"  # the last march's field, still exact at the agent (exact_below)
     MARCHED = "marched"  # one or more FMM runs (``PlanStep.fmm_runs``)
     CONNECTIVITY = "connectivity"  # NO_PATH proven by 4-connectivity; no FMM needed
 
@@ -454,12 +459,10 @@ class LocalPlanner:
         self._last_goal = goal_mask.copy()
         if cfg.reuse_field and self._cache is not None:
             c_trav, c_goal, c_field = self._cache
-            if (
-                np.array_equal(trav, c_trav)
-                and np.array_equal(goal, c_goal)
-                and math.isfinite(c_field.at(pr, pc))
-            ):
-                return c_field, None, FieldSource.REUSED, 0, 0
+            if np.array_equal(goal, c_goal):
+                d = c_field.at(pr, pc)
+                if math.isfinite(d) and d < exact_below(c_field, c_trav, trav):
+                    return c_field, None, FieldSource.REUSED, 0, 0
 
         reach: np.ndarray | None = None
         if not (same_goal and math.isfinite(self._last_distance_cells)):
