@@ -13,7 +13,9 @@ attachment, malformed CDR or an impossible value is counted by reason, logged an
 from __future__ import annotations
 
 import collections
+import math
 import os
+import time
 from dataclasses import dataclass, field
 from typing import Literal, NoReturn
 
@@ -40,6 +42,8 @@ from lrognav.transport.service import DEFAULT_QUEUE_LENGTH, Service, service_mai
 
 NAME = "ros2_bridge"
 REPORT_PERIOD_S = 30.0
+# With no /lrognav/map subscriber, how old the transient-local map cache may get.
+MAP_CACHE_PERIOD_S = 1.0
 
 
 @dataclass(frozen=True)
@@ -127,6 +131,9 @@ class Ros2Bridge:
         self.rejected: collections.Counter[str] = collections.Counter()
         self._cmd_seq = 0
         self._target_seq = 0
+        self._camera_height_m: float | None = None  # the last one sent on /tf_static
+        self._map_held: m.SemanticMap | None = None  # not yet in the map's cache
+        self._map_sent_s = -math.inf
         self.pubs = {
             name: RmwPublisher(bus, ep)
             for name, ep in self.endpoints.items()
@@ -145,6 +152,7 @@ class Ros2Bridge:
         svc.subscribe(topic("goal/long_term"), self.on_goal)
         svc.subscribe(topic("episode/status"), self.on_status)
         svc.every(REPORT_PERIOD_S, self.report_rejections)
+        svc.every(MAP_CACHE_PERIOD_S, self.flush_map)
         self._reported = 0
         # Tokens last: a ROS tool that sees the node can subscribe at once and get data.
         tokens = [self.node.token, *(ep.token for ep in self.endpoints.values())]
@@ -177,11 +185,34 @@ class Ros2Bridge:
         if self._wanted(b.DEPTH):
             self._put(b.DEPTH, self.codec.depth_image(msg, self.frames))
         self._put(b.CAMERA_INFO, self.codec.camera_info(msg, self.frames))
-        self._put(b.TF, self.codec.camera_tf(msg, self.frames))
+        # The camera is fixed on the body: /tf_static, once (and again only if the height in the
+        # frames changes), kept in the publisher's cache for late joiners, as tf2's static
+        # broadcaster does. Sending it on /tf too would give tf2 one frame as both.
+        if msg.camera_height_m != self._camera_height_m:
+            self._put(b.TF_STATIC, self.codec.camera_tf(msg, self.frames))
+            self._camera_height_m = msg.camera_height_m
 
     def on_map(self, msg: m.SemanticMap) -> None:
+        """Every map while someone subscribes. With nobody there, a transient-local map (the
+        default) still goes into the publisher's cache for a late RViz, but at most every
+        ``MAP_CACHE_PERIOD_S`` (a 480-cell grid is about 7 ms to build and 230 kB, at the map's
+        10 Hz); ``flush_map`` sends the last one held back, so once the maps stop the cache
+        holds the last map."""
         if self._wanted(b.MAP):
-            self._put(b.MAP, self.codec.occupancy_grid(msg, self.frames))
+            self._send_map(msg)
+        elif self.pubs[b.MAP.name].latched:
+            self._map_held = msg
+            if time.monotonic() - self._map_sent_s >= MAP_CACHE_PERIOD_S:
+                self._send_map(msg)
+
+    def _send_map(self, msg: m.SemanticMap) -> None:
+        self._put(b.MAP, self.codec.occupancy_grid(msg, self.frames))
+        self._map_sent_s = time.monotonic()
+        self._map_held = None
+
+    def flush_map(self) -> None:
+        if self._map_held is not None:
+            self._send_map(self._map_held)
 
     def on_goal(self, msg: m.LongTermGoal) -> None:
         self._put(b.GOAL, self.codec.goal_pose(msg, self.frames))

@@ -163,7 +163,7 @@ def test_a_ros_client_sees_odometry_map_and_camera_while_the_sim_runs(router, po
         wait_for(lambda: statuses, timeout_s=10, what="/lrognav/status")
         assert json.loads(statuses[-1][2].data)["phase"] == "running"
         pairs = {(t.header.frame_id, t.child_frame_id) for _, _, m in tfs for t in m.transforms}
-        assert pairs == {("odom", "base_link"), ("base_link", "camera_color_optical_frame")}
+        assert pairs == {("odom", "base_link")}  # the camera's transform is on /tf_static
 
         msg = odom[-1][2]
         assert (msg.header.frame_id, msg.child_frame_id) == ("odom", "base_link")

@@ -68,7 +68,13 @@ GOLDEN = [
     ("lrognav/status", "std_msgs::msg::dds_::String_", "std_msgs/msg/String", "MP", 8),
     ("cmd_vel", "geometry_msgs::msg::dds_::Twist_", "geometry_msgs/msg/Twist", "MS", 9),
     ("lrognav/target", "std_msgs::msg::dds_::String_", "std_msgs/msg/String", "MS", 10),
+    ("tf_static", "tf2_msgs::msg::dds_::TFMessage_", "tf2_msgs/msg/TFMessage", "MP", 11),
 ]
+LATCHED = {"lrognav/map", "tf_static"}  # transient local, keep-last 1: chunk ":1:,1:,:,:,,"
+
+
+def _chunk(name: str) -> str:
+    return ":1:,1:,:,:,," if name in LATCHED else "::,:,:,:,,"
 
 
 def test_the_golden_table_is_the_bridge_table():
@@ -93,7 +99,7 @@ def test_jazzy_keys_and_tokens_at_the_root_namespace(row):
     assert ep.key == f"0/{name}/{dds}/{h}"
     mangled = "%" + name.replace("/", "%")
     assert ep.token == (
-        f"@ros2_lv/0/{ZID}/0/{entity}/{kind}/%/%/lrognav_bridge/{mangled}/{dds}/{h}/::,:,:,:,,"
+        f"@ros2_lv/0/{ZID}/0/{entity}/{kind}/%/%/lrognav_bridge/{mangled}/{dds}/{h}/{_chunk(name)}"
     )
     assert node.token == f"@ros2_lv/0/{ZID}/0/0/NN/%/%/lrognav_bridge"
 
@@ -107,7 +113,7 @@ def test_humble_keys_and_tokens_in_a_namespace_and_domain(row):
     mangled = "%robot1%" + name.replace("/", "%")
     assert ep.token == (
         f"@ros2_lv/7/{ZID}/0/{entity}/{kind}/%/%robot1/lrognav_bridge/{mangled}/{dds}"
-        "/TypeHashNotSupported/::,:,:,:,,"
+        f"/TypeHashNotSupported/{_chunk(name)}"
     )
     assert node.token == f"@ros2_lv/7/{ZID}/0/0/NN/%/%robot1/lrognav_bridge"
 

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 from lrognav.ros2 import convert as c
 from lrognav.ros2.wire import (
     DEFAULT_QOS,
+    LATCHED_QOS,
     PUBLISHER_KIND,
     SUBSCRIPTION_KIND,
     Endpoint,
@@ -39,8 +40,8 @@ TF = RosTopic(
     "tf",
     c.TF_MESSAGE,
     PUBLISHER_KIND,
-    "sensor/odom, sensor/rgbd",
-    "odom -> base_link (each odometry sample), base_link -> camera (each frame)",
+    "sensor/odom",
+    "odom -> base_link, with each odometry sample",
 )
 COLOR = RosTopic("camera/color/image_raw", c.IMAGE, PUBLISHER_KIND, "sensor/rgbd", "rgb8 image")
 DEPTH = RosTopic(
@@ -62,7 +63,8 @@ MAP = RosTopic(
     c.OCCUPANCY_GRID,
     PUBLISHER_KIND,
     "map/semantic",
-    "obstacle 100, explored 0, unknown -1, in the odometry frame",
+    "obstacle 100, explored 0, unknown -1, in the odometry frame; the last one kept",
+    LATCHED_QOS,
 )
 GOAL = RosTopic(
     "lrognav/goal", c.POSE_STAMPED, PUBLISHER_KIND, "goal/long_term", "the long-term goal"
@@ -81,6 +83,16 @@ TARGET = RosTopic(
     "lrognav/target", c.STRING, SUBSCRIPTION_KIND, "task/goal", "object category to find"
 )
 
+TF_STATIC = RosTopic(
+    "tf_static",
+    c.TF_MESSAGE,
+    PUBLISHER_KIND,
+    "sensor/rgbd",
+    "base_link -> camera, sent when it first appears or changes; the last one kept",
+    LATCHED_QOS,
+)
+
+# Entity ids follow this order; /tf_static came last, so the older topics kept their ids.
 TOPICS: tuple[RosTopic, ...] = (
     ODOM,
     TF,
@@ -92,6 +104,7 @@ TOPICS: tuple[RosTopic, ...] = (
     STATUS,
     CMD_VEL,
     TARGET,
+    TF_STATIC,
 )
 
 

@@ -103,6 +103,9 @@ class QoS:
 
 DEFAULT_QOS = QoS()
 SENSOR_DATA_QOS = QoS(reliability=Reliability.BEST_EFFORT, depth=5)  # rmw_qos_profile_sensor_data
+# "Latched": what tf2's static broadcaster and Nav2's map_server offer (reliable, transient local,
+# keep-last 1), so a late subscriber gets the last sample from the publisher's cache.
+LATCHED_QOS = QoS(durability=Durability.TRANSIENT_LOCAL, depth=1)
 
 _QOS_WORDS: dict[str, Callable[[QoS], QoS]] = {
     "reliable": lambda q: replace(q, reliability=Reliability.RELIABLE),
@@ -112,6 +115,7 @@ _QOS_WORDS: dict[str, Callable[[QoS], QoS]] = {
     "keep_last": lambda q: replace(q, history=History.KEEP_LAST),
     "keep_all": lambda q: replace(q, history=History.KEEP_ALL),
     "sensor_data": lambda q: SENSOR_DATA_QOS,
+    "latched": lambda q: LATCHED_QOS,
     "default": lambda q: DEFAULT_QOS,
 }
 
