@@ -9,10 +9,18 @@ ways in one invocation, ``--rounds`` times, alternating, so both see the same lo
    time between consecutive ``cmd/action`` arrivals (action n to action n + 1: the sim's step
    and render, perception, mapping, the goal and the plan), so episode resets count neither way.
    Each service's handler time comes from its stats queryable, its CPU time from /proc.
+   Where the step goes: the arrival times (at the benchmark's own listener) of each frame's
+   ``sim/semantic``, ``perception/semantic``, ``map/delta``, ``goal/long_term`` and
+   ``cmd/action`` split the step into five stages, each from the previous stage's output to
+   its own (so each includes one hop through the router); their medians are printed.
+   A handler time includes the time its process was off the CPU, and a put wakes the
+   consumers, which on two cores often run before the put returns: the handler times of the
+   mapper and the goal predictor read high for that reason (their puts of a 12 kB delta and a
+   157-byte goal took 2-3 ms of wall time at 0.14 ms of CPU), the stage times do not.
 On a shared machine the load changes from minute to minute: read the per-round ratios and
 their median.
 
-    python benchmarks/pipeline.py [--episodes 3] [--max-steps 120] [--rounds 2]
+    python benchmarks/pipeline.py [--episodes 3] [--max-steps 120] [--rounds 3]
 """
 
 from __future__ import annotations
@@ -76,6 +84,7 @@ def in_process(jobs, cfg) -> dict:
     return {
         "steps": steps,
         **{k: 1e3 * float(np.mean(v)) for k, v in t.items()},
+        "medians": {k: 1e3 * statistics.median(v) for k, v in t.items()},
         "step_median_ms": 1e3 * statistics.median(t["agent"]),
     }
 
@@ -101,6 +110,7 @@ def distributed(jobs, cfg) -> dict:
     rows = []
     stats_box: dict = {}
     arrivals: list[tuple[float, int]] = []  # (perf_counter, seq) of each first cmd/action
+    chain: dict[str, list[float]] = {name: [] for name in CHAIN}
 
     def take(new):
         rows.extend(new)
@@ -120,6 +130,15 @@ def distributed(jobs, cfg) -> dict:
                     arrivals.append((time.perf_counter(), a.seq))
 
             stats_box["sub"] = bus.subscribe(topic("cmd/action"), on_action)
+            # Arrival times of the chain's other per-frame topics, undecoded (the listener must
+            # not load the cores it measures): where each step's time goes.
+            stats_box["chain"] = [
+                bus.subscribe_raw(
+                    topic(name).key(robot),
+                    lambda _s, name=name: chain[name].append(time.perf_counter()),
+                )
+                for name in CHAIN
+            ]
         arrivals.append((time.perf_counter(), -1))  # an episode boundary
         row = original(bus, watch, job, index, robot, done, timeout_s)
         stats_box["stats"] = fetch_stats(bus, robot)
@@ -147,6 +166,7 @@ def distributed(jobs, cfg) -> dict:
         handler[st.service] = total / max(steps, 1)
     cpu = {k: 1e3 * v / max(steps, 1) for k, v in stats_box.get("cpu", {}).items() if v}
     return {
+        "stages": _stages(arrivals, chain),
         "steps": steps,
         "step_ms": 1e3 * float(np.mean(intervals)),
         "step_median_ms": 1e3 * statistics.median(intervals),
@@ -159,13 +179,51 @@ def distributed(jobs, cfg) -> dict:
     }
 
 
+# The lock-step chain after the sim's frame (sim/semantic goes out just before sensor/rgbd):
+# perception's labels, the mapper's delta, the goal, then the planner's cmd/action.
+CHAIN = ("sim/semantic", "perception/semantic", "map/delta", "goal/long_term")
+STAGES = (
+    ("perception", "sim/semantic", "perception/semantic"),
+    ("mapper", "perception/semantic", "map/delta"),
+    ("goal_predictor", "map/delta", "goal/long_term"),
+    ("planner", "goal/long_term", "cmd/action"),
+    ("sim", "cmd/action", "sim/semantic"),
+)
+
+
+def _stages(arrivals: list[tuple[float, int]], chain: dict[str, list[float]]) -> dict:
+    """Median ms from one chain topic's arrival to the next's within each step: the step from
+    action n to action n + 1 split at the frame, labels, delta and goal of frame n + 1 (as a
+    listener sees them, so each stage includes one hop). Steps whose chain is not complete in
+    order (an episode boundary, a resend) are left out."""
+    times = {name: np.asarray(ts) for name, ts in chain.items()}
+    actions = [t for t, seq in arrivals if seq >= 0]
+    gaps: dict[str, list[float]] = {name: [] for name, _, _ in STAGES}
+    for a, b in zip(actions, actions[1:], strict=False):
+        marks = [a]
+        for name in CHAIN:
+            ts = times[name]
+            inside = ts[(ts > marks[-1]) & (ts < b)]
+            if len(inside) != 1:
+                break
+            marks.append(float(inside[0]))
+        else:
+            marks.append(b)
+            # marks: action n, frame, labels, delta, goal, action n + 1
+            for (name, _, _), t0, t1 in zip(
+                (STAGES[-1], *STAGES[:-1]), marks, marks[1:], strict=True
+            ):
+                gaps[name].append(1e3 * (t1 - t0))
+    return {name: (statistics.median(v) if v else float("nan"), len(v)) for name, v in gaps.items()}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     ap.add_argument("--episodes", type=int, default=3, help="episodes (procedural house 1)")
     ap.add_argument("--max-steps", type=int, default=120)
-    ap.add_argument("--rounds", type=int, default=2, help="in process, distributed, alternating")
+    ap.add_argument("--rounds", type=int, default=3, help="in process, distributed, alternating")
     args = ap.parse_args()
     os.environ.setdefault("MUJOCO_GL", "egl")
     from lrognav.evaluation import EvalConfig, HouseJob
@@ -186,9 +244,9 @@ def main() -> None:
     for r in range(args.rounds):
         a = in_process(jobs, cfg)
         b = distributed(jobs, cfg)
-        print(f"\nround {r + 1}: in process ({a['steps']} steps): mean ms per step")
+        print(f"\nround {r + 1}: in process ({a['steps']} steps): mean (median) ms per step")
         for k in ("sim", "perception", "map", "goal", "plan"):
-            print(f"  {k:<11} {a[k]:7.2f}")
+            print(f"  {k:<11} {a[k]:7.2f}  ({a['medians'][k]:.2f})")
         print(
             f"  {'total':<11} {a['agent']:7.2f}   (median {a['step_median_ms']:.2f}; "
             f"{1e3 / a['agent']:.1f} steps/s)"
@@ -205,6 +263,9 @@ def main() -> None:
             print(f"  {svc:<15} handlers {ms:7.2f} ms/step{cpu_text}")
             handled += ms
         print(f"  transport and waiting (the rest) {b['step_ms'] - handled:7.2f} ms/step")
+        print("  where the median step goes, from the previous stage's output to this one's:")
+        for name, (ms, n) in b["stages"].items():
+            print(f"    {name:<15} {ms:7.2f} ms  ({n} steps)")
         ratio = b["step_ms"] / a["agent"]
         ratios.append(ratio)
         medians.append(b["step_median_ms"] / a["step_median_ms"])

@@ -270,6 +270,10 @@ class SimService:
         # the frame with this stamp, which downstream takes for a resend if it saw it already.
         self.frame_stamp = (self.frame_seq, time.time_ns())
         self.save_state()
+        if not self.obs.done:
+            # The frame first: the stack's next step starts with it, and the status (which
+            # nothing in the step waits for) would only delay it.
+            self.publish_frame()
         # Lock-step: a status after every step (the step is the pace, and eval watches it).
         # Free-running: once a second (the timer) and at the end, the table's 1 Hz.
         if self.cfg.lockstep or self.obs.done:
@@ -285,8 +289,6 @@ class SimService:
                 r.spl,
                 r.dts_m,
             )
-            return
-        self.publish_frame()
 
     def on_velocity(self, msg: m.VelocityCommand) -> None:
         # Cut to the Kobuki's limits, as the real base's bridge does: the agent is that base, and
