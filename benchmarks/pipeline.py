@@ -20,6 +20,25 @@ ways in one invocation, ``--rounds`` times, alternating, so both see the same lo
 On a shared machine the load changes from minute to minute: read the per-round ratios and
 their median.
 
+Measured here (2 cores shared with other work; ``/work/runs/quiet.sh`` pausing only the
+background training), FBE, procedural house 1, 3 episodes, 270 steps a round:
+
+- before the frame-before-status change, load 1.2: mean-step ratios 1.30, 1.21, 0.87
+  (median 1.21), median-step ratios 1.52, 1.40, 0.94 (median 1.40); in process 50-57 ms mean,
+  29-35 ms median a step; distributed 49-70 ms mean, 33-45 ms median.
+- where the distributed step goes (the stage timeline of one distributed run, load 14, step
+  median 58.5 ms; stage medians do not add up to the step median exactly):
+
+  | stage (output it ends with) | median ms | in process (mean, load 1.2) | what the rest is |
+  |---|---|---|---|
+  | sim (``sim/semantic``) | 21.2 | sim 13.2 | decode the action, render, state file, 3 puts |
+  | perception (``perception/semantic``) | 2.4 | 0.02 | one more hop and a decode/encode of the labels |
+  | mapper (``map/delta``) | 9.2 | map 1.5 | decode frame and labels, delta encode, put |
+  | goal_predictor (``goal/long_term``) | 15.6 | goal 21.2 (median far lower) | delta decode and apply, FBE |
+  | planner (``cmd/action``) | 8.6 | plan 14.2 | confirm the plan made ahead, or replan on a new goal |
+
+  One client -> router -> client hop on this machine: 0.46 ms median (put 0.10 ms) for 200 B.
+
     python benchmarks/pipeline.py [--episodes 3] [--max-steps 120] [--rounds 3]
 """
 
