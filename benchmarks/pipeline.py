@@ -230,7 +230,7 @@ def _stages(arrivals: list[tuple[float, int]], chain: dict[str, list[float]]) ->
             marks.append(b)
             # marks: action n, frame, labels, delta, goal, action n + 1
             for (name, _, _), t0, t1 in zip(
-                (STAGES[-1], *STAGES[:-1]), marks, marks[1:], strict=True
+                (STAGES[-1], *STAGES[:-1]), marks[:-1], marks[1:], strict=True
             ):
                 gaps[name].append(1e3 * (t1 - t0))
     return {name: (statistics.median(v) if v else float("nan"), len(v)) for name, v in gaps.items()}
