@@ -26,16 +26,21 @@ background training), FBE, procedural house 1, 3 episodes, 270 steps a round:
 - before the frame-before-status change, load 1.2: mean-step ratios 1.30, 1.21, 0.87
   (median 1.21), median-step ratios 1.52, 1.40, 0.94 (median 1.40); in process 50-57 ms mean,
   29-35 ms median a step; distributed 49-70 ms mean, 33-45 ms median.
-- where the distributed step goes (the stage timeline of one distributed run, load 14, step
-  median 58.5 ms; stage medians do not add up to the step median exactly):
+- after it, 03:16 UTC, load 13.3 (other sessions' work, which quiet.sh does not pause):
+  mean-step ratios 2.13, 1.73, 1.60 (median 1.73), median-step ratios 2.47, 1.89, 1.91
+  (median 1.91); in process 32-39 ms mean, 20-25 ms median; distributed 56-69 ms mean, 40-49 ms
+  median. A loaded machine hurts the stack far more than one process: each of the step's five
+  hops waits for its process to be scheduled again.
+- where the distributed step goes (round 3 of that run; medians, ms):
 
-  | stage (output it ends with) | median ms | in process (mean, load 1.2) | what the rest is |
+  | stage (output it ends with) | distributed | in process | the difference is |
   |---|---|---|---|
-  | sim (``sim/semantic``) | 21.2 | sim 13.2 | decode the action, render, state file, 3 puts |
-  | perception (``perception/semantic``) | 2.4 | 0.02 | one more hop and a decode/encode of the labels |
-  | mapper (``map/delta``) | 9.2 | map 1.5 | decode frame and labels, delta encode, put |
-  | goal_predictor (``goal/long_term``) | 15.6 | goal 21.2 (median far lower) | delta decode and apply, FBE |
-  | planner (``cmd/action``) | 8.6 | plan 14.2 | confirm the plan made ahead, or replan on a new goal |
+  | sim (``sim/semantic``) | 11.7 | sim 8.3 | decode the action, state file, puts, one hop |
+  | perception (``perception/semantic``) | 2.2 | 0.02 | a hop and a decode/encode of the labels |
+  | mapper (``map/delta``) | 6.5 | map 1.2 | decode frame and labels, delta encode, a hop |
+  | goal_predictor (``goal/long_term``) | 11.1 | goal 5.1 | delta decode and apply, a hop |
+  | planner (``cmd/action``) | 5.6 | plan 6.2 | planned ahead while the goal was decided |
+  | step | 39.9 | 21.0 | |
 
   One client -> router -> client hop on this machine: 0.46 ms median (put 0.10 ms) for 200 B.
 
