@@ -11,8 +11,10 @@ Produces a :class:`~lrognav.world.house.House`:
 - ``obstacle``: the map has no wall channel, only "not navigable" (:func:`_walls_and_furniture`,
   issue 14). Walls stand the body radius (0.18 m) beyond the navigable map, where Habitat's
   geometry stands beyond its navmesh, with thin walls drawn whole where rooms meet; unlabelled
-  obstacles inside 3D Scene Graph room boxes are furniture of furniture height
-  (``meta["fixtures"]``, rendered as fixtures); labelled cells are never walled in. The body
+  obstacles inside 3D Scene Graph room boxes are furniture of furniture height, cell by cell
+  (``meta["fixtures"]``, rendered as fixtures); labelled cells are never walled in; navigable
+  edges left with nothing drawn near them get a low edge in front (:func:`_undrawn_edges`,
+  issue 25), so the body is never stopped by something it cannot see. The body
   (:mod:`lrognav.world.body`) keeps its radius from all of it. Before: every non-navigable cell
   inside a 15 cm band around all labelled cells was a 2.5 m wall, right at the navigable edge.
 - objects: 8-connected components of channels 1..15. Where two channels overlap (a vase on a
@@ -76,6 +78,16 @@ MIN_FURNITURE_CELLS = 6
 MAX_FURNITURE_M2 = 4.0
 # A 3D Scene Graph object further than this from a map component is not that component.
 OBJECT_MATCH_M = 1.0
+# Undrawn edges (issue 25): a non-navigable cell at the navigable edge with no drawn geometry this
+# near stops the body at an invisible line (the shell is 0.15-0.20 m beyond such a cell; the
+# rest is diagonal slack).
+UNDRAWN_EDGE_M = 0.30
+# What is drawn in front of an undrawn edge: a low edge, inside the mapper's obstacle band
+# ([0.25, 0.89) m) so it is mapped, and far under the 0.88 m camera so it hides no object behind
+# it (the labelled-object relief left those edges open on purpose).
+LOW_EDGE_TOP_M = 0.4
+# Gaps whose middle lies less than this beyond the navigable map get no ridge (see _undrawn_edges).
+MIN_RIDGE_DEPTH_M = 0.15
 
 # The 25 SemExp Gibson training floors, and the five of them that no model ever trains on: every
 # learned model (goal predictor, segmenter, room classifier) trains on TRAINING_FLOORS only and
@@ -351,11 +363,12 @@ def house_from_semexp_floor(
                 interiors[r0:r1, c0:c1] = True
     labelled = channels.any(axis=0)
     walls, furniture = _walls_and_furniture(navigable, labelled, interiors, body_radius_m)
-    obstacle = (walls | furniture | labelled) & ~navigable
+    low_edges = _undrawn_edges(navigable, labelled, walls | furniture, body_radius_m)
+    obstacle = (walls | furniture | low_edges | labelled) & ~navigable
     heights, floor_shift_m = _object_heights(components, scn, scn_floor, floor_z, ox, oy, stats)
     fixtures = _furniture_fixtures(
         furniture, scn, scn_floor, floor_z + floor_shift_m, ox, oy, stats
-    )
+    ) + _low_edge_fixtures(low_edges)
     objects = []
     for i, (_, k, sl, _mask) in enumerate(components):
         cells = object_map[sl] == i
@@ -399,11 +412,13 @@ def house_from_semexp_floor(
             "origin_cm": [int(v) for v in origin_cm],
             "navigable_rule": "binary_dilation(sem_map[0], disk(2))",
             "obstacle_rule": "walls from the body radius beyond navigable, furniture in rooms, "
-            "labelled cells (lrognav.world.gibson._walls_and_furniture)",
+            "low edges in front of undrawn navigable edges, labelled cells "
+            "(lrognav.world.gibson._walls_and_furniture, _undrawn_edges)",
             "body_radius_m": float(body_radius_m),
             "fixtures": fixtures,
             "n_wall_cells": int(walls.sum()),
             "n_furniture_cells": int(furniture.sum()),
+            "n_low_edge_cells": int(low_edges.sum()),
             "overlap_cells": overlap_cells,
             "scn_floor": scn_floor,
             "scn_floor_scores": {k: round(v, 4) for k, v in floor_scores.items()},
@@ -545,6 +560,72 @@ def _walls_and_furniture(
     return walls, furniture
 
 
+def _undrawn_edges(
+    navigable: np.ndarray, labelled: np.ndarray, drawn: np.ndarray, body_radius_m: float
+) -> np.ndarray:
+    """Low edges: what is drawn in front of navigable edges that have nothing drawn near them.
+
+    Where :func:`_walls_and_furniture` draws nothing within ``UNDRAWN_EDGE_M`` of the
+    non-navigable cells at a navigable edge (gaps too narrow for the shell inside room boxes or beside deep walls, shell cut away
+    in front of a labelled object, furniture pieces too small to keep), the body is stopped by
+    the navigable edge with nothing in view: on the 500 training-floor episodes of issue 25, FBE
+    pushed against such edges up to 478 times in 500 steps. In front of each such edge this
+    draws, at ``LOW_EDGE_TOP_M``: the ridge of a narrow gap (cells at a local maximum of the
+    distance to navigable floor, the middle of the gap) and the shell's inner face (one cell at
+    the body radius beyond the navigable map) of a deeper one. The ridge keeps the body's loss
+    small (a gap ``w`` wide costs it only where ``w / 2`` is under the body radius), and the low
+    top keeps every object behind visible.
+    """
+    res = RESOLUTION_M
+    free = ~navigable & ~labelled & ~drawn
+    # The non-navigable cells at the edge, not the navigable ones: a navigable cell beside a
+    # one-cell notch of the speckled map is an edge too, and its shell is drawn past the notch.
+    edge = free & ndimage.binary_dilation(navigable, np.ones((3, 3), bool))
+    d_drawn_m = ndimage.distance_transform_edt(~(drawn | labelled)) * res
+    undrawn = edge & (d_drawn_m > UNDRAWN_EDGE_M)
+    if not undrawn.any():
+        return np.zeros_like(navigable)
+    reach = int(np.ceil(UNDRAWN_EDGE_M / res))
+    front = free & ndimage.binary_dilation(undrawn, disk(reach))
+    d_nav_m = ndimage.distance_transform_edt(~navigable) * res
+    face_m = body_radius_m + res
+    # One- and two-cell cracks of the speckled map (the middle under 0.1 m deep) are left alone:
+    # a ridge there would keep the body its radius back from every notch of the edge.
+    ridge = (
+        (d_nav_m >= MIN_RIDGE_DEPTH_M - 1e-9)
+        & (d_nav_m < face_m)
+        & _ridge(np.where(navigable, 0.0, d_nav_m))
+    )
+    face = (d_nav_m >= face_m) & (d_nav_m < face_m + res)
+    return front & (ridge | face)
+
+
+def _ridge(depth: np.ndarray) -> np.ndarray:
+    """Cells at a maximum of ``depth`` along a row, a column or a diagonal: the middle line of a
+    gap, also where it widens along its length (a 3x3 maximum misses those). Deeper than one
+    neighbour on that line and no shallower than the other, so an even-width gap has a two-cell
+    ridge and a plateau none; drawn cells count, so the cells in front of a wall are no ridge."""
+    pad = np.pad(depth, 1, constant_values=0.0)
+    h, w = depth.shape
+    out = np.zeros(depth.shape, bool)
+    for dr, dc in ((0, 1), (1, 0), (1, 1), (1, -1)):
+        ahead = pad[1 + dr : 1 + dr + h, 1 + dc : 1 + dc + w]
+        behind = pad[1 - dr : 1 - dr + h, 1 - dc : 1 - dc + w]
+        up, down = depth - ahead, depth - behind
+        out |= ((up > 1e-9) & (down > -1e-9)) | ((up > -1e-9) & (down > 1e-9))
+    return out & (depth > 0)
+
+
+def _low_edge_fixtures(low_edges: np.ndarray) -> list[list]:
+    """Fixture rows ``["low_edge", row0, row1, col0, col1, LOW_EDGE_TOP_M]`` of the low edges."""
+    from lrognav.world.scene import merge_rectangles
+
+    return [
+        ["low_edge", int(r0), int(r1), int(c0), int(c1), LOW_EDGE_TOP_M]
+        for r0, c0, r1, c1 in merge_rectangles(low_edges)
+    ]
+
+
 def _furniture_fixtures(
     furniture: np.ndarray,
     scn: dict | None,
@@ -556,15 +637,18 @@ def _furniture_fixtures(
 ) -> list[list]:
     """Fixture rows ``[kind, row0, row1, col0, col1, top_m]`` covering the furniture cells.
 
-    Height: the tallest 3D Scene Graph object of the floor whose box overlaps the piece (any
-    class: tables, sinks, ovens carry the furniture they stand in), else the median height of a
-    dining table in the derived furniture statistics (0.67 m), the commonest unlabelled piece.
+    Height, cell by cell: the tallest 3D Scene Graph object of the floor whose box covers the cell
+    (any class: tables, sinks, ovens carry the furniture they stand in), else the median height
+    of a dining table in the derived furniture statistics (0.67 m), the commonest unlabelled
+    piece, so a piece rises above the camera (0.88 m) only where a box says it does.
+    Before, the tallest box touching a piece set the whole piece: a potted plant's box over 4 of
+    Ranchester's 1,384-cell piece made all of it 1.15 m, taller than the camera (issue 25).
     """
     from lrognav.world.scene import merge_rectangles
 
     table = stats if stats is not None else FurnitureStats.load()
     default_m = round(float(table.size_quantile("dining-table", "height_m", 0.5)), 3)
-    boxes = []
+    top = np.full(furniture.shape, -np.inf)
     if scn is not None and scn_floor is not None:
         room_floor = {r["id"]: str(r["floor_number"]) for r in scn["rooms"]}
         for obj in scn["objects"]:
@@ -573,35 +657,12 @@ def _furniture_fixtures(
             x0, x1, y0, y1, z0, z1 = _world_box(obj)
             if z0 - floor_z > 0.3:
                 continue
-            boxes.append((_cells((x0, x1, y0, y1), ox, oy, furniture.shape), z1 - floor_z))
-    comp, n = ndimage.label(furniture, np.ones((3, 3), bool))
+            sl = _cells((x0, x1, y0, y1), ox, oy, furniture.shape)
+            top[sl] = np.maximum(top[sl], z1 - floor_z)
+    top = np.where(np.isfinite(top), np.clip(top, 0.3, 2.0), default_m)
+    top = np.round(np.where(furniture, top, 0.0), 3)
     rows: list[list] = []
-    for i, sl in enumerate(ndimage.find_objects(comp)):
-        if sl is None:
-            continue
-        mask = comp[sl] == i + 1
-        top = None
-        for bsl, z1 in boxes:
-            r0, r1 = max(bsl[0].start, sl[0].start), min(bsl[0].stop, sl[0].stop)
-            c0, c1 = max(bsl[1].start, sl[1].start), min(bsl[1].stop, sl[1].stop)
-            if (
-                r1 > r0
-                and c1 > c0
-                and mask[
-                    r0 - sl[0].start : r1 - sl[0].start, c0 - sl[1].start : c1 - sl[1].start
-                ].any()
-            ):
-                top = z1 if top is None else max(top, z1)
-        top_m = default_m if top is None else float(np.clip(top, 0.3, 2.0))
-        for r0, c0, r1, c1 in merge_rectangles(mask):
-            rows.append(
-                [
-                    "sideboard",
-                    int(sl[0].start + r0),
-                    int(sl[0].start + r1),
-                    int(sl[1].start + c0),
-                    int(sl[1].start + c1),
-                    round(top_m, 3),
-                ]
-            )
+    for value in np.unique(top[furniture]).tolist():
+        for r0, c0, r1, c1 in merge_rectangles(furniture & (top == value)):
+            rows.append(["sideboard", int(r0), int(r1), int(c0), int(c1), float(value)])
     return rows
