@@ -222,22 +222,12 @@ REDNET_CONFIGS: dict[str, RedNetConfig] = {
         # our renderer reads at most 5 m (lrognav.world.render); full range, PONI's statistics
         depth_max_m=5.0,
     ),
-    # ``small`` with the height channel: the second segmenter trained here (the camera is the
-    # simulator's and the Kobuki's: 0.88 m, 79 deg, 4:3)
-    "small-height": RedNetConfig(
-        name="small-height",
-        block="basic",
-        layers=(2, 2, 2, 2),
-        widths=(16, 32, 64, 128),
-        stem=16,
-        decoder_blocks=(1, 1, 1, 1),
-        final_blocks=1,
-        input_width=128,
-        input_height=96,
-        depth_max_m=5.0,
-        height_channel=True,
-    ),
 }
+# ``small`` with the height channel: the second segmenter trained here (the camera is the
+# simulator's and the Kobuki's: 0.88 m, 79 deg, 4:3)
+REDNET_CONFIGS["small-height"] = dataclasses.replace(
+    REDNET_CONFIGS["small"], name="small-height", height_channel=True
+)
 
 
 def rednet_config(name: str, **overrides: Any) -> RedNetConfig:

@@ -314,23 +314,14 @@ def _train_and_eval_frames(
     return train, evaluation, validation
 
 
-class _ValLog:
+class _ValLog(_Log):
     """mIoU on the validation frames against the step (``val_log.csv``), and the curves."""
 
     FIELDS = ("step", "miou_goals", "miou_objects", "pixel_accuracy")
 
     def __init__(self, path: Path, resume_step: int, frames: SegmenterFrames | None) -> None:
-        self.path = path
+        super().__init__(path, resume_step)
         self.frames = frames
-        rows = []
-        if path.is_file() and resume_step > 0:
-            with path.open() as f:
-                rows = [r for r in csv.DictReader(f) if int(r["step"]) <= resume_step]
-        with path.open("w", newline="") as f:
-            writer = csv.DictWriter(f, self.FIELDS)
-            writer.writeheader()
-            writer.writerows(rows)
-        self.rows = rows
 
     def validate(self, model, step: int) -> None:
         from lrognav.models.rednet import LABEL_NAMES, N_LABELS
@@ -342,10 +333,7 @@ class _ValLog:
             confusion(predict(model, self.frames), self.frames.labels, N_LABELS), LABEL_NAMES
         )
         model.train(was_training)
-        row = {"step": step, **{k: f"{report[k] or 0.0:.5f}" for k in self.FIELDS[1:]}}
-        self.rows.append(row)
-        with self.path.open("a", newline="") as f:
-            csv.DictWriter(f, self.FIELDS).writerow(row)
+        self.add({"step": step, **{k: f"{report[k] or 0.0:.5f}" for k in self.FIELDS[1:]}})
 
 
 def plot_learning_curves(train_rows: list[dict], val_rows: list[dict], path: Path) -> None:
