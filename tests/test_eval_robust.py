@@ -274,3 +274,33 @@ def test_starts_that_fit_take_the_same_actions_with_snap_0_and_the_default(tmp_p
         assert a.key == b.key and a.actions == b.actions and len(a.actions) > 0
         assert (a.dts_m, a.steps, a.outcome) == (b.dts_m, b.steps, b.outcome)
         assert a.start_moved_m == b.start_moved_m == 0.0
+
+
+def test_the_map_grows_to_hold_a_house_that_does_not_fit_around_the_start(tmp_path):
+    """An agent that walks off its map is clamped to the edge and plans on nothing (issue 25:
+    4 of the 23 training-floor loops); the evaluation sizes each map to hold the house."""
+    house = generate_house(SEED)
+    rows, cols = np.nonzero(house.navigable)
+    mid = np.argmin((rows - rows.mean()) ** 2 + (cols - cols.mean()) ** 2)
+    centre = house.cell_to_world(int(rows[mid]), int(cols[mid]))
+    assert ev.map_cells_to_hold(house, *centre, 480) == 480  # fits around its middle: as SemExp
+    x_m, y_m = house.cell_to_world(int(rows[0]), int(cols[0]))  # a corner start: far to go
+    assert ev.map_cells_to_hold(house, x_m, y_m, 480) > 480
+    size = ev.map_cells_to_hold(house, x_m, y_m, 64)
+    assert size > 64 and size % 32 == 0
+    r0, c0 = house.world_to_cell(x_m, y_m)
+    reach = max(np.abs(rows - r0).max(), np.abs(cols - c0).max()) + 1
+    margin = int(ev.MAP_FIT_MARGIN_M / house.resolution_m)
+    assert size // 2 >= reach + margin and size - 32 < 2 * (reach + margin) + 2
+
+    job = ev.procedural_jobs(2, seed=5, per_house=2)[0]
+    for fit, expect in ((True, None), (False, 64)):
+        cfg = ev.EvalConfig(
+            method="fbe", max_steps=8, failure_pictures=False, map_size_cells=64, map_fit=fit
+        )
+        for row in ev.run_job(job, cfg, str(tmp_path)):
+            assert row.outcome != EpisodeOutcome.ERROR, row.error
+            if expect is None:
+                assert row.map_size_cells > 64
+            else:
+                assert row.map_size_cells == expect

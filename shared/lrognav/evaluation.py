@@ -50,6 +50,10 @@ FALLBACK_METHOD = "fbe (fallback)"
 WORKER_DEATHS_PER_EPISODE = 2
 
 
+# SemExp's full map: 2400 cm at 5 cm.
+SEMEXP_MAP_CELLS = 480
+
+
 class OutDirError(LrognavError, OSError):
     """An output folder that cannot be written."""
 
@@ -78,7 +82,10 @@ class EvalConfig:
     width: int = 160
     height: int = 120
     max_steps: int = 500
-    map_size_cells: int = 480
+    map_size_cells: int = SEMEXP_MAP_CELLS
+    # Grow the agent's map beyond map_size_cells where the house does not fit in it around the
+    # start (see map_cells_to_hold); False keeps every map at map_size_cells, as SemExp.
+    map_fit: bool = True
     failure_pictures: bool = True
     height_band: str = HEIGHT_BAND_DEFAULT
     category_profile: str = CATEGORY_PROFILE_DEFAULT
@@ -161,6 +168,8 @@ class EpisodeRow:
     # CPU seconds of the worker process over the episode (all its threads; None: not measured).
     # Unlike wall_s it hardly grows when other programs share the CPUs (benchmarks read it).
     cpu_s: float | None = None
+    # The agent map's side in cells (map_size_cells, or more with map_fit); None: rows from before.
+    map_size_cells: int | None = None
 
     def __post_init__(self) -> None:
         # Rows read back from episodes.jsonl carry the outcome as its string ("" before it
@@ -331,6 +340,37 @@ def job_episodes(job: HouseJob, data_dir: Path | None = None, indices: bool = Tr
 # ---- running ------------------------------------------------------------------------------
 
 
+# Kept between the house's farthest navigable cell and the map edge: the walls beyond it are
+# mapped too.
+MAP_FIT_MARGIN_M = 1.0
+
+
+def map_cells_to_hold(house, x_m: float, y_m: float, minimum: int, multiple: int = 32) -> int:
+    """The side of a square map centred on ``(x_m, y_m)`` that holds every navigable cell of
+    ``house`` with ``MAP_FIT_MARGIN_M`` to spare: ``minimum`` when that suffices, else the next
+    multiple of ``multiple`` above what is needed.
+
+    The mapper puts the start at the map's centre and never moves the map. SemExp's 480 cells
+    (24 m) leave 12 m each way, and on the 20 Gibson training floors 224 of 500 sampled
+    episodes have navigable floor farther than that (up to 32 m, Lindenwood); an agent that
+    walks off the map is clamped to its edge, plans on nothing and pushes against unmapped
+    walls (issue 25: 4 of the 23 episodes with >= 150 collisions). A real deployment sets
+    ``map_size_cells`` for its building; an evaluation knows the house, so it sizes the map
+    here. The map's size does not enter any decision while the agent stays on it.
+    """
+    rows, cols = np.nonzero(house.navigable)
+    if rows.size == 0:
+        return minimum
+    r0, c0 = house.world_to_cell(x_m, y_m)
+    reach = max(np.abs(rows - r0).max(), np.abs(cols - c0).max()) + 1
+    reach_m = reach * house.resolution_m + MAP_FIT_MARGIN_M
+    res_m = 0.05  # the agent map's cell (MapperConfig), not the house's
+    need = 2 * math.ceil(reach_m / res_m)
+    if need <= minimum:
+        return minimum
+    return int(math.ceil(need / multiple) * multiple)
+
+
 class _EpisodeRunner:
     """Runs single episodes, keeping the last house, its episodes and the simulator loaded
     (a Gibson house takes seconds to load; a worker gets the episodes of a house in turn)."""
@@ -432,13 +472,16 @@ class _EpisodeRunner:
         sim = self._sim
         assert sim is not None
         obs = sim.reset(house, ep)
+        map_cells = cfg.map_size_cells
+        if cfg.map_fit:
+            map_cells = map_cells_to_hold(house, obs.pose.x_m, obs.pose.y_m, cfg.map_size_cells)
         agent = ObjectNavAgent(
             AgentConfig(
                 method=cfg.method,
                 segmenter=cfg.perception,
                 segmenter_settings=dict(cfg.perception_settings),
                 seed=cfg.seed,
-                map_size_cells=cfg.map_size_cells,
+                map_size_cells=map_cells,
                 height_band=cfg.height_band,
                 category_profile=cfg.category_profile,
                 policy_settings=cfg.goal_settings(),
@@ -487,6 +530,7 @@ class _EpisodeRunner:
             goal_switches=switches,
             fallback_reason=getattr(agent.policy, "fallback_reason", None),
             start_moved_m=sim.start_moved_m,
+            map_size_cells=map_cells,
         )
         if cfg.failure_pictures and not r.success:
             last = getattr(agent.policy, "last_potentials", None)
@@ -851,6 +895,13 @@ def summarize(rows: list[EpisodeRow], seed: int = 0) -> dict:
         "rows": [{"house": r.house, "episode_id": r.episode_id, "error": r.error} for r in errors],
     }
     summary["fallback"] = {"episodes": sum(r.fallback_reason is not None for r in rows)}
+    sizes = [r.map_size_cells for r in placed if r.map_size_cells is not None]
+    summary["maps"] = {
+        "episodes": len(sizes),
+        "smallest_cells": int(min(sizes, default=0)),
+        "largest_cells": int(max(sizes, default=0)),
+        "above_semexp": sum(s > SEMEXP_MAP_CELLS for s in sizes),
+    }
     return summary
 
 
@@ -895,6 +946,13 @@ def format_summary(summary: dict, title: str) -> str:
                 else ""
             )
             + f"; {starts['invalid']} could not be placed (invalid_start, scored as failures)"
+        )
+    maps = summary.get("maps", {})
+    if maps.get("above_semexp"):
+        lines.append(
+            f"  maps: {maps['above_semexp']} of {maps['episodes']} larger than SemExp's "
+            f"{SEMEXP_MAP_CELLS} cells to hold the house (up to {maps['largest_cells']}; "
+            "--no-map-fit keeps them all at --map-size-cells)"
         )
     fallback = summary.get("fallback", {}).get("episodes", 0)
     if fallback:

@@ -357,3 +357,84 @@ def test_errors_name_the_problem() -> None:
         planner.plan(empty(60), single((60, 60), 5, 5), 10, 10, 0, False)
     planner.reset()
     planner.plan(empty(60), single((60, 60), 5, 5), 10, 10, 0, False)
+
+
+# ---- loops (issue 25) -----------------------------------------------------------------------
+
+
+def test_unreachable_goal_detours_to_the_nearest_reachable_frontier() -> None:
+    obstacle = empty(120)
+    box_walls(obstacle, 70, 110, 70, 110, t=3)
+    goal = single(obstacle.shape, 90, 90)  # sealed in: no path
+    explored = np.zeros_like(obstacle)
+    explored[10:60, 10:60] = 1.0  # the agent's room is known; its east edge is a frontier
+    planner = LocalPlanner()
+    step = planner.plan(obstacle, goal, 30.5, 30.5, 0.0, True, explored=explored)
+    assert step.status == PlanStatus.DETOUR
+    assert math.isfinite(step.distance_m)
+    # towards the frontier, never a stop on the way although the target was seen
+    assert step.action != DiscreteAction.STOP
+    assert step.distance_m > 0
+    # without the explored channel, or with detour off: SemExp's NO_PATH fallback, unchanged
+    for other, kwargs in ((LocalPlanner(), {}), (LocalPlanner(PlannerConfig(detour=False)), {})):
+        kwargs["explored"] = explored if other.config.detour is False else None
+        plain = other.plan(obstacle, goal, 30.5, 30.5, 0.0, True, **kwargs)
+        assert plain.status == PlanStatus.NO_PATH
+        assert (plain.stg_row, plain.stg_col) == (30 - 5, 30 - 2)
+
+
+def test_a_frontier_within_reach_of_the_agent_is_no_detour() -> None:
+    obstacle = empty(120)
+    box_walls(obstacle, 70, 110, 70, 110, t=3)
+    goal = single(obstacle.shape, 90, 90)
+    explored = np.zeros_like(obstacle)
+    explored[25:37, 25:37] = 1.0  # every frontier cell within 0.75 m of the agent
+    step = LocalPlanner().plan(obstacle, goal, 30.5, 30.5, 0.0, False, explored=explored)
+    assert step.status == PlanStatus.NO_PATH
+    # boxed in: it turns in place instead of driving into what cuts it off
+    assert step.action == DiscreteAction.TURN_LEFT
+
+
+def test_stuck_forwards_keep_the_goal_region_to_traversible_cells() -> None:
+    # The goal region (the goal dilated by 50 cm) starts 4 cells ahead of the agent, where its
+    # blocked forward steps mark collision cells. SemExp marches goal cells even when blocked, so
+    # its short-term goal stays on them and the agent pushes into the same cells again.
+    obstacle = empty(200)
+    goal = single(obstacle.shape, 100, 114)
+    pose = GridPose(100.5, 100.5, 0.0)
+    semexp = LocalPlanner(PlannerConfig(stuck_collisions=0))
+    planner = LocalPlanner()
+    for p in (semexp, planner):
+        # within 25 cm of the region, but the target is not seen: no stop, straight on
+        assert p.plan(obstacle, goal, *pose, False).action == FORWARD
+    for _ in range(3):  # three blocked forward steps; turns between them do not count
+        for p in (semexp, planner):
+            p.observe_motion(pose, pose, FORWARD)
+            p.observe_motion(pose, pose, DiscreteAction.TURN_LEFT)
+    stuck = semexp.plan(obstacle, goal, *pose, False)
+    repaired = planner.plan(obstacle, goal, *pose, False)
+    trav = traversible_map(obstacle, collision=planner.collision_map, agent_cell=(100, 100))
+    assert stuck.status == repaired.status == PlanStatus.FOLLOWING
+    assert not trav[stuck.stg_row, stuck.stg_col]
+    assert trav[repaired.stg_row, repaired.stg_col]
+    # two stuck steps are not enough
+    early = LocalPlanner()
+    early.plan(obstacle, goal, *pose, False)
+    for _ in range(2):
+        early.observe_motion(pose, pose, FORWARD)
+    assert early.plan(obstacle, goal, *pose, False).stg_col == stuck.stg_col
+    # a forward step that moves ends it
+    planner.observe_motion(pose, GridPose(100.5, 95.5, 0.0), FORWARD)
+    assert planner._stuck_forwards == 0
+
+
+def test_checkpoint_restores_the_stuck_count() -> None:
+    obstacle = empty(100)
+    planner = LocalPlanner()
+    planner.plan(obstacle, single(obstacle.shape, 50, 90), 50.5, 50.5, 0.0, False)
+    state = planner.checkpoint()
+    pose = GridPose(50.5, 50.5, 0.0)
+    planner.observe_motion(pose, pose, FORWARD)
+    assert planner._stuck_forwards == 1
+    planner.restore(state)
+    assert planner._stuck_forwards == 0

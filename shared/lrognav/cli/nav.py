@@ -313,7 +313,18 @@ def register_eval(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--size", default="160x120", help="camera WxH (default 160x120)")
     p.add_argument("--max-steps", type=int, default=500)
     p.add_argument("--start-snap-m", type=float, default=START_SNAP_M, help=START_SNAP_HELP)
-    p.add_argument("--map-size-cells", type=int, default=480, help="agent map side, 5 cm cells")
+    p.add_argument(
+        "--map-size-cells",
+        type=int,
+        default=480,
+        help="agent map side, 5 cm cells; grown where the house does not fit around the start "
+        "(each row records its size) unless --no-map-fit",
+    )
+    p.add_argument(
+        "--no-map-fit",
+        action="store_true",
+        help="keep every map at --map-size-cells, as SemExp, even where the agent can walk off it",
+    )
     p.add_argument(
         "--appearance",
         choices=APPEARANCES,
@@ -420,6 +431,7 @@ def _eval(args: argparse.Namespace) -> int:
             height=height,
             max_steps=args.max_steps,
             map_size_cells=args.map_size_cells,
+            map_fit=not getattr(args, "no_map_fit", False),
             failure_pictures=not args.no_failure_pictures,
             model_path=args.model_path,
             policy_settings=tuple(key_values(args.policy_set, "--policy-set")),

@@ -42,6 +42,17 @@ action is the first-cell rule above, which is *not* always SemExp's: running Sem
 except at unreachable goals, where SemExp stops trying and we keep moving. A deliberate
 deviation: the agent leaves a goal it cannot reach instead of standing still (FBE gives up on
 such targets, :class:`lrognav.planning.policies.FrontierPolicyConfig`).
+
+Loops (issue 25, :class:`PlannerConfig` ``detour`` and ``stuck_collisions``). The goal policy
+plans on the map without the planner's collision cells, so it can keep choosing a goal that
+they cut off; SemExp's fallback then drives into them for hundreds of steps. Given the map's
+explored channel, an unreachable goal becomes a detour to the nearest frontier the agent can
+reach (:attr:`PlanStatus.DETOUR`; never a stop), and with no such frontier the agent turns in
+place. And after three collided forward steps in a row, the goal region keeps only its
+traversible cells, so the short-term goal is no longer a blocked goal cell. On the 500
+training-floor FBE episodes of issue 25 this took the episodes with >= 150 collisions from 23 to
+0 (with the map sized to the house, :func:`lrognav.evaluation.map_cells_to_hold`). Neither rule
+changes a step where the goal is reachable and the agent is not stuck.
 SemExp's "unreachable" value is ``max(dist) + 1`` over the whole map; ours is a constant above any
 reachable distance, which picks the same STG except when a ring cell lies within 7.5 cells of the
 map's largest reachable distance (SemExp would then sometimes accept it); that case is ignored.
@@ -150,6 +161,19 @@ class PlannerConfig:
     collision_max_width_steps: int = 5
     windowed: bool = True
     reuse_field: bool = True
+    # Loops (issue 25): on the 500 training-floor FBE episodes, 21 of the 23 with >= 150
+    # collisions pushed into blocked cells for hundreds of steps, in two ways. (1) The goal had no
+    # path on the planner's map (its collision cells cut it off; the goal policy, which has no
+    # collision map, kept choosing it) and SemExp's fallback short-term goal points into the
+    # blocked cells. With ``detour``, the planner instead heads for the nearest frontier it can
+    # reach (:attr:`PlanStatus.DETOUR`, never a stop) until the goal has a path again; with no
+    # such frontier either, it turns in place (NO_PATH) rather than drive into what cuts it off.
+    # (2) The short-term goal was a blocked cell of the dilated goal (SemExp marches goal cells
+    # even inside obstacles). After ``stuck_collisions`` collided forward steps in a row (turns
+    # between them do not count; a step that moves resets), the goal region keeps only its
+    # traversible cells. 0 turns that off; ``detour=False`` and 0 plan exactly as SemExp.
+    detour: bool = True
+    stuck_collisions: int = 3
 
     def __post_init__(self) -> None:
         if not self.resolution_m > 0:
@@ -158,6 +182,8 @@ class PlannerConfig:
             raise ValueError(f"step_size_cells must be >= 1, got {self.step_size_cells}")
         if self.obstacle_dilation_cells < 0 or self.goal_dilation_cells < 0:
             raise ValueError("dilation radii must be >= 0")
+        if self.stuck_collisions < 0:
+            raise ValueError(f"stuck_collisions must be >= 0, got {self.stuck_collisions}")
 
     @property
     def stop_distance_cells(self) -> float:
@@ -170,6 +196,7 @@ class PlanStatus(StrEnum):
     FOLLOWING = "following"  # goal reachable, heading for the short-term goal
     AT_GOAL = "at_goal"  # within stop distance of the dilated goal; STOP iff the target was seen
     NO_PATH = "no_path"  # goal region not connected to the agent; SemExp's fallback STG is used
+    DETOUR = "detour"  # goal region not connected; heading for the nearest reachable frontier
 
 
 class FieldSource(StrEnum):
@@ -232,6 +259,7 @@ class LocalPlanner:
         self._collision: np.ndarray | None = None
         self._visited: np.ndarray | None = None
         self._col_width = 1
+        self._stuck_forwards = 0
         self._cache: tuple[np.ndarray, np.ndarray, DistanceField] | None = None
         self._last_goal: np.ndarray | None = None
         self._last_distance_cells = math.inf
@@ -247,11 +275,13 @@ class LocalPlanner:
             self._cache,  # replaced, never changed in place
             self._last_goal,  # likewise
             self._last_distance_cells,
+            self._stuck_forwards,
         )
 
     def restore(self, state: tuple) -> None:
         """Back to a :meth:`checkpoint` (which stays usable: the arrays are copied again)."""
-        shape, collision, visited, self._col_width, self._cache, self._last_goal, dist = state
+        shape, collision, visited, self._col_width, self._cache, self._last_goal, dist, stuck = state
+        self._stuck_forwards = stuck
         self._shape = shape
         self._collision = None if collision is None else collision.copy()
         self._visited = None if visited is None else visited.copy()
@@ -336,7 +366,9 @@ class LocalPlanner:
             self._col_width = 1
         moved_m = math.hypot(c2 - c1, r2 - r1) * cfg.resolution_m
         if moved_m >= cfg.collision_threshold_m:
+            self._stuck_forwards = 0
             return MotionOutcome.MOVED
+        self._stuck_forwards += 1
         spacing = cfg.collision_spacing_m / cfg.resolution_m
         cos_t, sin_t = math.cos(yaw1), math.sin(yaw1)
         width = self._col_width
@@ -360,8 +392,12 @@ class LocalPlanner:
         agent_col: float,
         agent_yaw_rad: float,
         found_goal: bool,
+        explored: np.ndarray | None = None,
     ) -> PlanStep:
-        """One SemExp planning step; see the module docstring for the rules."""
+        """One SemExp planning step; see the module docstring for the rules.
+
+        ``explored`` (the map's explored channel) lets an unreachable goal become a detour to
+        the nearest reachable frontier (:attr:`PlannerConfig.detour`); without it, NO_PATH."""
         obstacle = np.asarray(obstacle)
         goal_mask = np.asarray(goal_mask, dtype=bool)
         if obstacle.ndim != 2:
@@ -389,8 +425,25 @@ class LocalPlanner:
         )
         goal = self._dilated_goal(goal_mask)
         pr, pc = ar + 1, ac + 1  # padded coordinates
+        if cfg.stuck_collisions and self._stuck_forwards >= cfg.stuck_collisions:
+            free_goal = goal & trav
+            if free_goal.any():
+                goal = free_goal
 
         field, reach, source, runs, cells = self._distance(trav, goal, goal_mask, pr, pc)
+        detour = boxed_in = False
+        if field is None and cfg.detour and explored is not None:
+            frontier = self._reachable_frontier(trav, obstacle, explored, pr, pc)
+            if frontier is not None:
+                field, reach, source, more_runs, more_cells = self._distance(
+                    trav, frontier, frontier[1:-1, 1:-1], pr, pc
+                )
+                runs, cells = runs + more_runs, cells + more_cells
+                detour = field is not None
+            # Neither the goal nor any frontier can be reached: SemExp's fallback would drive
+            # into the cells that cut the agent off (Shelbyville 6 of issue 25's 500 episodes:
+            # 462 collisions); turning in place looks for a way out instead.
+            boxed_in = not detour
         d_agent = field.at(pr, pc) if field is not None else math.inf
         values = self._block_values(field, reach, pr, pc, trav.shape)
         stg_r, stg_c, replan, at_goal = self._short_term_goal(
@@ -400,12 +453,17 @@ class LocalPlanner:
 
         if field is None:
             status = PlanStatus.NO_PATH
+        elif detour:
+            status = PlanStatus.DETOUR
+            at_goal = False  # a frontier passed on the way is no reason to stop
         elif at_goal:
             status = PlanStatus.AT_GOAL
         else:
             status = PlanStatus.FOLLOWING
         if at_goal and found_goal:
             action = DiscreteAction.STOP
+        elif boxed_in:
+            action = DiscreteAction.TURN_LEFT
         else:
             action = self._turn_or_forward(stg_r - ar, stg_c - ac, agent_yaw_rad)
         self._last_distance_cells = d_agent
@@ -421,6 +479,27 @@ class LocalPlanner:
             fmm_runs=runs,
             fmm_cells=cells,
         )
+
+    def _reachable_frontier(
+        self, trav: np.ndarray, obstacle: np.ndarray, explored: np.ndarray, pr: int, pc: int
+    ) -> np.ndarray | None:
+        """The detour's goal (padded, dilated like a goal): frontier cells the agent can reach
+        and that lie beyond the goal dilation plus the stop distance (nearer ones would count as
+        reached at once), or None when there is none."""
+        from lrognav.planning.frontiers import frontier_mask
+
+        cfg = self.config
+        frontier = np.zeros(trav.shape, dtype=bool)
+        frontier[1:-1, 1:-1] = frontier_mask(obstacle, explored)
+        near = cfg.goal_dilation_cells + cfg.stop_distance_cells
+        rows, cols = np.ogrid[: trav.shape[0], : trav.shape[1]]
+        frontier &= (rows - pr) ** 2 + (cols - pc) ** 2 > near**2
+        if not frontier.any():
+            return None
+        agent = np.zeros(trav.shape, dtype=bool)
+        agent[pr, pc] = True
+        region = self._dilated_goal(frontier[1:-1, 1:-1]) & connected_to_sources(trav, agent)
+        return region if region.any() else None
 
     def _dilated_goal(self, goal_mask: np.ndarray) -> np.ndarray:
         """Goal padded with 0 and dilated by disk(10), only around the goal's bounding box."""

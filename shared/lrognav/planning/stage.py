@@ -110,6 +110,7 @@ class PlanningStage:
             pose.col,
             pose.yaw_rad,
             goal.target_found,
+            explored=snapshot.channels[ONLINE_EXPLORED],
         )
         self._prev = pose
         self._last_action = step.action
