@@ -190,6 +190,8 @@ def evaluate_distributed(
                     else:
                         silent = 0
                     if row is not None:
+                        # The mapper service keeps one size for the run (no per-house fit).
+                        row.map_size_cells = cfg.map_size_cells
                         take([row])
                         if after_episode is not None:
                             after_episode(bus, row)
