@@ -280,7 +280,9 @@ class LocalPlanner:
 
     def restore(self, state: tuple) -> None:
         """Back to a :meth:`checkpoint` (which stays usable: the arrays are copied again)."""
-        shape, collision, visited, self._col_width, self._cache, self._last_goal, dist, stuck = state
+        shape, collision, visited, self._col_width, self._cache, self._last_goal, dist, stuck = (
+            state
+        )
         self._stuck_forwards = stuck
         self._shape = shape
         self._collision = None if collision is None else collision.copy()
