@@ -29,6 +29,7 @@ from lrognav.world.episodes import (
     scene_id_for,
     write_episodes,
 )
+from lrognav.world.house import MAP_FIT_MARGIN_M, map_cells_to_hold
 from lrognav.world.metrics import UnreachableGoalError, goal_distance_field
 from lrognav.world.procedural import generate_house
 
@@ -283,14 +284,14 @@ def test_the_map_grows_to_hold_a_house_that_does_not_fit_around_the_start(tmp_pa
     rows, cols = np.nonzero(house.navigable)
     mid = np.argmin((rows - rows.mean()) ** 2 + (cols - cols.mean()) ** 2)
     centre = house.cell_to_world(int(rows[mid]), int(cols[mid]))
-    assert ev.map_cells_to_hold(house, *centre, 480) == 480  # fits around its middle: as SemExp
+    assert map_cells_to_hold(house, *centre, 480) == 480  # fits around its middle: as SemExp
     x_m, y_m = house.cell_to_world(int(rows[0]), int(cols[0]))  # a corner start: far to go
-    assert ev.map_cells_to_hold(house, x_m, y_m, 480) > 480
-    size = ev.map_cells_to_hold(house, x_m, y_m, 64)
+    assert map_cells_to_hold(house, x_m, y_m, 480) > 480
+    size = map_cells_to_hold(house, x_m, y_m, 64)
     assert size > 64 and size % 32 == 0
     r0, c0 = house.world_to_cell(x_m, y_m)
     reach = max(np.abs(rows - r0).max(), np.abs(cols - c0).max()) + 1
-    margin = int(ev.MAP_FIT_MARGIN_M / house.resolution_m)
+    margin = int(MAP_FIT_MARGIN_M / house.resolution_m)
     assert size // 2 >= reach + margin and size - 32 < 2 * (reach + margin) + 2
 
     job = ev.procedural_jobs(2, seed=5, per_house=2)[0]

@@ -88,6 +88,7 @@ import numpy as np
 from lrognav.grid import disk as grid_disk
 from lrognav.mapping.snapshot import GridPose
 from lrognav.messages import DiscreteAction
+from lrognav.planning.frontiers import frontier_mask
 from lrognav.planning.geodesic import (
     DistanceField,
     connected_to_sources,
@@ -488,8 +489,6 @@ class LocalPlanner:
         """The detour's goal (padded, dilated like a goal): frontier cells the agent can reach
         and that lie beyond the goal dilation plus the stop distance (nearer ones would count as
         reached at once), or None when there is none."""
-        from lrognav.planning.frontiers import frontier_mask
-
         cfg = self.config
         frontier = np.zeros(trav.shape, dtype=bool)
         frontier[1:-1, 1:-1] = frontier_mask(obstacle, explored)

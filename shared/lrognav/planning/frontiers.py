@@ -32,7 +32,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from lrognav.planning.fmm_planner import disk
+from lrognav.grid import disk as grid_disk
 from lrognav.planning.geodesic import DistanceField, geodesic_field, window_for
 
 _FREE_THRESHOLD = 0.5
@@ -150,7 +150,7 @@ def reach_distances(field: DistanceField, reach_cells: int) -> DistanceField:
     if reach_cells > 0:
         # cv2.erode pads with DBL_MAX, so the array edge invents no distances; it also turns
         # every inf into DBL_MAX, undone below.
-        values = cv2.erode(values, disk(reach_cells))
+        values = cv2.erode(values, grid_disk(reach_cells, np.uint8))
     values[(values >= field.limit_cells) | (values >= np.finfo(np.float64).max)] = np.inf
     return DistanceField(
         values_cells=values,

@@ -19,6 +19,7 @@ Produces the complete 17-channel object map and 21-channel room map of the learn
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -296,3 +297,37 @@ class House:
                     if k.startswith("category_mask_")
                 },
             )
+
+
+# Kept between the house's farthest navigable cell and the map edge: the walls beyond it are
+# mapped too.
+MAP_FIT_MARGIN_M = 1.0
+
+
+def map_cells_to_hold(
+    house: House, x_m: float, y_m: float, minimum: int, multiple: int = 32
+) -> int:
+    """The side of a square map centred on ``(x_m, y_m)`` that holds every navigable cell of
+    ``house`` with ``MAP_FIT_MARGIN_M`` to spare: ``minimum`` when that suffices, else the next
+    multiple of ``multiple`` above what is needed.
+
+    The mapper puts the start at the map's centre and never moves the map. SemExp's 480 cells
+    (24 m) leave 12 m each way, and on the 20 Gibson training floors 224 of 500 sampled
+    episodes have navigable floor farther than that (up to 32 m, Lindenwood); an agent that
+    walks off the map is clamped to its edge, plans on nothing and pushes against unmapped
+    walls (issue 25: 4 of the 23 episodes with >= 150 collisions). A real deployment sets
+    ``map_size_cells`` for its building; an evaluation knows the house, so
+    :mod:`lrognav.evaluation` sizes each map with this. The map's size does not enter any
+    decision while the agent stays on it.
+    """
+    rows, cols = np.nonzero(house.navigable)
+    if rows.size == 0:
+        return minimum
+    r0, c0 = house.world_to_cell(x_m, y_m)
+    reach = max(np.abs(rows - r0).max(), np.abs(cols - c0).max()) + 1
+    reach_m = reach * house.resolution_m + MAP_FIT_MARGIN_M
+    res_m = 0.05  # the agent map's cell (MapperConfig), not the house's
+    need = 2 * math.ceil(reach_m / res_m)
+    if need <= minimum:
+        return minimum
+    return int(math.ceil(need / multiple) * multiple)
