@@ -85,7 +85,8 @@ class PlannerService:
         self.fetch_keyframe = KeyframeFetcher(svc)
         self.deltas: collections.deque[m.SemanticMapDelta] = collections.deque()
         self.last_action: m.ActionCommand | None = None
-        self.last_command_s: float | None = None
+        self.last_command_s: float | None = None  # when the last velocity command went out
+        self.last_plan_s: float | None = None  # when its planning began (the controller's dt)
         self.last_vel: m.VelocityCommand | None = None
         self.stale_stops = 0  # zero commanded because no map came within map_timeout_s
         self.pub_action = svc.publisher(topic("cmd/action"))
@@ -214,8 +215,8 @@ class PlannerService:
             self.pub_action.put(self.last_action)
             return
         now = time.monotonic()
-        dt = 0.1 if self.last_command_s is None else max(1e-3, now - self.last_command_s)
-        self.last_command_s = now
+        dt = 0.1 if self.last_plan_s is None else max(1e-3, now - self.last_plan_s)
+        self.last_plan_s = now
         twist = self.velocity.command(
             step, snapshot.agent_row_f, snapshot.agent_col_f, snapshot.pose.yaw_rad, dt
         )
@@ -231,6 +232,10 @@ class PlannerService:
             angular_radps=twist.angular_radps,
         )
         self.pub_vel.put(self.last_vel)
+        # The map timeout counts from when the command went out, not from when planning began:
+        # on a loaded machine the plan and the put took long enough that the zero followed the
+        # last command by less than map_timeout_s.
+        self.last_command_s = time.monotonic()
         if step.action == m.DiscreteAction.STOP:
             self.pub_action.put(
                 m.ActionCommand(stamp_ns=map_msg.stamp_ns, seq=map_msg.seq, action=step.action)
