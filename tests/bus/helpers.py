@@ -11,7 +11,9 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
+from lrognav import messages as m
 from lrognav.config import BusConfig
+from lrognav.topics import topic
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -103,3 +105,21 @@ def running_service(
     finally:
         proc.terminate()
         assert proc.wait(timeout=20) == 0, out.text()
+
+
+class RoomBeliefs:
+    """Collects ``perception/room`` beliefs from a bus session (the room_clip service tests)."""
+
+    def __init__(self, bus) -> None:
+        self.lock = threading.Lock()
+        self.got: list[m.RoomBelief] = []
+        bus.subscribe(topic("perception/room"), self._on)
+
+    def _on(self, b: m.RoomBelief, _raw) -> None:
+        with self.lock:
+            self.got.append(b)
+
+    def wait(self, n: int) -> list[m.RoomBelief]:
+        wait_for(lambda: len(self.got) >= n, what=f"{n} room beliefs")
+        with self.lock:
+            return list(self.got)

@@ -4,8 +4,6 @@ sensor/rgbd, and publishes per frame exactly the belief the in-process backend c
 
 from __future__ import annotations
 
-import threading
-
 import numpy as np
 import pytest
 
@@ -14,23 +12,7 @@ from lrognav import stages
 from lrognav.categories import LABEL_OFFSET, object_index
 from lrognav.stages import Frame, StageKind
 from lrognav.topics import topic
-from tests.bus.helpers import running_service, wait_for
-
-
-class _Beliefs:
-    def __init__(self, bus) -> None:
-        self.lock = threading.Lock()
-        self.got: list[m.RoomBelief] = []
-        bus.subscribe(topic("perception/room"), self._on)
-
-    def _on(self, b: m.RoomBelief, _raw) -> None:
-        with self.lock:
-            self.got.append(b)
-
-    def wait(self, n: int) -> list[m.RoomBelief]:
-        wait_for(lambda: len(self.got) >= n, what=f"{n} room beliefs")
-        with self.lock:
-            return list(self.got)
+from tests.bus.helpers import RoomBeliefs, running_service
 
 
 def _labels(obj: str | None) -> np.ndarray:
@@ -44,7 +26,7 @@ def test_gt_segmenter_beliefs_name_the_room_of_the_labels_seen(router, port):
     objects = ["toilet", "bed", None, "oven"]
     env = {"LROGNAV_ROOM_CLIP_BACKEND": "cooccurrence"}
     with running_service(port, "room_clip", env=env) as (bus, out):
-        beliefs = _Beliefs(bus)
+        beliefs = RoomBeliefs(bus)
         pub = bus.publisher(topic("sim/semantic"))
         assert pub.wait_for_subscribers(30.0)
         for seq, obj in enumerate(objects):
@@ -92,7 +74,7 @@ def test_rednet_segmenter_reads_the_camera(router, port, tmp_path):
         "LROGNAV_ROOM_CLIP_SEGMENTER_MODEL_PATH": str(path),
     }
     with running_service(port, "room_clip", env=env) as (bus, out):
-        beliefs = _Beliefs(bus)
+        beliefs = RoomBeliefs(bus)
         pub = bus.publisher(topic("sensor/rgbd"))
         assert pub.wait_for_subscribers(60.0)
         for seq, frame in enumerate(frames):

@@ -5,7 +5,6 @@ answering stats) and publishes nothing."""
 
 from __future__ import annotations
 
-import threading
 import time
 
 import numpy as np
@@ -15,26 +14,10 @@ from lrognav import codec, stages
 from lrognav import messages as m
 from lrognav.stages import Frame, StageKind
 from lrognav.topics import alive_key, alive_pattern, stats_key, topic
-from tests.bus.helpers import running_service, wait_for
+from tests.bus.helpers import RoomBeliefs, running_service
 from tests.perception.rooms_helpers import colour_frames, trained_model
 
 pytest.importorskip("torch", reason="the test trains and exports its room model with torch")
-
-
-class _Beliefs:
-    def __init__(self, bus) -> None:
-        self.lock = threading.Lock()
-        self.got: list[m.RoomBelief] = []
-        bus.subscribe(topic("perception/room"), self._on)
-
-    def _on(self, b: m.RoomBelief, _raw) -> None:
-        with self.lock:
-            self.got.append(b)
-
-    def wait(self, n: int) -> list[m.RoomBelief]:
-        wait_for(lambda: len(self.got) >= n, what=f"{n} room beliefs")
-        with self.lock:
-            return list(self.got)
 
 
 def _rgbd(seq: int, rgb: np.ndarray) -> m.RgbdFrame:
@@ -58,7 +41,7 @@ def test_trained_beliefs_are_the_in_process_backends_frame_by_frame(router, port
     frames = colour_frames(4, seed=5, height=120, width=160)
     env = {"LROGNAV_ROOM_CLIP_BACKEND": "trained", "LROGNAV_ROOM_CLIP_MODEL_PATH": str(model_path)}
     with running_service(port, "room_clip", env=env) as (bus, out):
-        beliefs = _Beliefs(bus)
+        beliefs = RoomBeliefs(bus)
         pub = bus.publisher(topic("sensor/rgbd"))
         # alive comes before the backend has loaded onnxruntime and the model: wait for it
         assert pub.wait_for_subscribers(60.0)
@@ -85,7 +68,7 @@ def test_a_bad_model_is_one_error_and_the_service_stays_up_silent(router, port, 
     with running_service(port, "room_clip", env=env) as (bus, out):
         line = out.wait_for("cannot start", timeout_s=60.0)
         assert str(path) in line and ("no such file" in line or "not an ONNX model" in line)
-        beliefs = _Beliefs(bus)
+        beliefs = RoomBeliefs(bus)
         pub = bus.publisher(topic("sensor/rgbd"))
         rgb = colour_frames(1, height=120, width=160).rgb[0]
         for seq in range(3):

@@ -4,8 +4,6 @@ gets its belief again; a SemanticFrame/v1 publisher (no true room) is still read
 
 from __future__ import annotations
 
-import threading
-
 import numpy as np
 
 from lrognav import codec, stages
@@ -14,7 +12,7 @@ from lrognav.categories import GIBSON_ROOMS
 from lrognav.stages import Frame, StageKind
 from lrognav.topics import stats_key, topic
 from lrognav.transport.bus import Publisher
-from tests.bus.helpers import running_service, wait_for
+from tests.bus.helpers import RoomBeliefs, running_service
 
 LABELS = np.zeros((12, 16), np.uint8)
 
@@ -25,26 +23,10 @@ def _truth(seq: int, stamp_ns: int, room: int) -> m.SemanticFrame:
     )
 
 
-class _Beliefs:
-    def __init__(self, bus) -> None:
-        self.lock = threading.Lock()
-        self.got: list[m.RoomBelief] = []
-        bus.subscribe(topic("perception/room"), self._on)
-
-    def _on(self, b: m.RoomBelief, _raw) -> None:
-        with self.lock:
-            self.got.append(b)
-
-    def wait(self, n: int) -> list[m.RoomBelief]:
-        wait_for(lambda: len(self.got) >= n, what=f"{n} room beliefs")
-        with self.lock:
-            return list(self.got)
-
-
 def test_gt_beliefs_are_the_in_process_backends_frame_by_frame(router, port):
     rooms = [3, 3, -1, 5, 0]
     with running_service(port, "room_clip", env={"LROGNAV_ROOM_CLIP_SEED": "7"}) as (bus, out):
-        beliefs = _Beliefs(bus)
+        beliefs = RoomBeliefs(bus)
         pub = bus.publisher(topic("sim/semantic"))
         assert pub.wait_for_subscribers(5.0)
         for seq, room in enumerate(rooms):
@@ -75,7 +57,7 @@ def test_gt_beliefs_are_the_in_process_backends_frame_by_frame(router, port):
 
 def test_a_v1_semantic_frame_still_decodes_as_a_frame_without_a_true_room(router, port):
     with running_service(port, "room_clip") as (bus, out):
-        beliefs = _Beliefs(bus)
+        beliefs = RoomBeliefs(bus)
         key = topic("sim/semantic").key("robot0")
         old = Publisher(bus, key, codec.encoding_of(m.SemanticFrameV1))
         assert old.wait_for_subscribers(5.0)
@@ -96,7 +78,7 @@ def test_a_v1_semantic_frame_still_decodes_as_a_frame_without_a_true_room(router
 def test_free_running_publishes_the_newest_frames_belief_at_rate_hz(router, port):
     env = {"LROGNAV_ROOM_CLIP_LOCKSTEP": "false", "LROGNAV_ROOM_CLIP_RATE_HZ": "20"}
     with running_service(port, "room_clip", env=env) as (bus, _out):
-        beliefs = _Beliefs(bus)
+        beliefs = RoomBeliefs(bus)
         pub = bus.publisher(topic("sim/semantic"))
         assert pub.wait_for_subscribers(5.0)
         pub.put(_truth(0, 1000, 4))
