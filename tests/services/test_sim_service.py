@@ -155,7 +155,16 @@ def test_reset_query_starts_the_requested_episode(sim_proc):
     bus, _ = sim_proc
     agent = _Agent(bus)
     request = m.SimReset(target="toilet", episode_index=0)
-    replies = bus.get(query_key("robot0", SIM_RESET), codec.encode(request), timeout_s=20)
+    # The sim's token can be up a moment before its reset queryable (CI saw no reply once);
+    # ask again as the distributed eval does, rather than fail on the first empty answer.
+    deadline = time.monotonic() + 20
+    while (
+        not (
+            replies := bus.get(query_key("robot0", SIM_RESET), codec.encode(request), timeout_s=20)
+        )
+        and time.monotonic() < deadline
+    ):
+        time.sleep(0.5)
     assert len(replies) == 1 and replies[0][3], replies
     reply = codec.decode(replies[0][1], m.SimResetReply)
     assert reply.target == "toilet" and reply.geodesic_distance_m > 0
