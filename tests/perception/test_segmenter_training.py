@@ -230,3 +230,30 @@ def dataclass_replace(obj, **kw):
     import dataclasses
 
     return dataclasses.replace(obj, **kw)
+
+
+@pytest.mark.shared_data
+def test_gibson_training_houses_get_their_own_frame_count(tmp_path, data_dir):
+    from lrognav.learning.dataset import HousePaths
+    from lrognav.training.segmenter import SegmenterTrainOptions, _training_frames
+
+    def frames(gibson_frames: int | None):
+        opts = SegmenterTrainOptions(
+            out_dir=tmp_path / "run",
+            train_houses=("procedural:0", "gibson:Allensville"),
+            eval_houses=("procedural:1",),
+            frames=SegmenterFrameSettings(frames_per_house=2),
+            paths=HousePaths(data_dir=data_dir),
+            progress=False,
+            gibson_frames_per_house=gibson_frames,
+        )
+        return opts, _training_frames(opts, tmp_path / "cache", log=lambda _: None)
+
+    opts, weighted = frames(5)
+    assert sorted(weighted.houses) == ["gibson:Allensville"] * 5 + ["procedural:0"] * 2
+    assert len(weighted.rgb) == len(weighted.labels) == 7
+    assert opts.resumable()["gibson_frames_per_house"] == 5
+    _, plain = frames(None)
+    assert sorted(plain.houses) == ["gibson:Allensville"] * 2 + ["procedural:0"] * 2
+    with pytest.raises(ValueError, match="gibson-frames-per-house"):
+        frames(0)

@@ -45,6 +45,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--frames-per-house", type=int, default=60, metavar="N", help="default 60")
     p.add_argument("--eval-frames-per-house", type=int, default=40, metavar="N", help="default 40")
     p.add_argument(
+        "--gibson-frames-per-house",
+        type=int,
+        metavar="N",
+        help="frames per gibson: training house (default: --frames-per-house); the development "
+        "floors are Gibson floors, so their training floors may weigh more than procedural houses",
+    )
+    p.add_argument(
         "--object-fraction",
         type=float,
         default=0.5,
@@ -200,6 +207,7 @@ def _train_segmenter(args: argparse.Namespace) -> int:
             val_frames_per_house=args.val_frames_per_house,
             val_every=args.val_every,
             init_from=args.init_from,
+            gibson_frames_per_house=args.gibson_frames_per_house,
         )
     except (DatasetBuildError, ValueError) as exc:
         raise CliError(str(exc)) from None

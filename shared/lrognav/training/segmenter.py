@@ -127,8 +127,15 @@ class SegmenterTrainOptions:
     val_frames_per_house: int = 20
     val_every: int = 500
     init_from: Path | None = None
+    # frames per gibson: training house (None: as every house); the development floors are
+    # Gibson floors, and 20 floors among 200 procedural houses are too few to learn them from
+    gibson_frames_per_house: int | None = None
 
     def __post_init__(self) -> None:
+        if self.gibson_frames_per_house is not None and self.gibson_frames_per_house < 1:
+            raise ValueError(
+                f"gibson-frames-per-house must be >= 1, got {self.gibson_frames_per_house}"
+            )
         if self.lovasz_weight < 0:
             raise ValueError(f"lovasz-weight must be >= 0, got {self.lovasz_weight}")
         for name in (
@@ -165,6 +172,8 @@ class SegmenterTrainOptions:
                 augment=self.augment,
                 init_from=str(self.init_from) if self.init_from else None,
             )
+        if self.gibson_frames_per_house is not None:
+            values["gibson_frames_per_house"] = self.gibson_frames_per_house
         return values
 
     def loss_text(self) -> str:
@@ -298,7 +307,7 @@ def _train_and_eval_frames(
             if overlap:
                 raise SegmenterTrainError(f"houses {overlap} are in both the {a} and {b} sets")
     cache = Path(opts.cache_dir) if opts.cache_dir else out / "frames"
-    train = load_frames(opts.train_houses, opts.frames, cache, opts.paths, log, opts.progress)
+    train = _training_frames(opts, cache, log)
     eval_settings = dataclasses.replace(
         opts.frames, frames_per_house=opts.eval_frames_per_house, seed=opts.frames.seed + 1
     )
@@ -312,6 +321,30 @@ def _train_and_eval_frames(
             opts.val_houses, val_settings, cache, opts.paths, log, opts.progress
         )
     return train, evaluation, validation
+
+
+def _training_frames(
+    opts: SegmenterTrainOptions, cache: Path, log: Callable[[str], None]
+) -> SegmenterFrames:
+    """The training houses' frames; gibson: houses get ``gibson_frames_per_house`` each."""
+    if opts.gibson_frames_per_house is None:
+        return load_frames(opts.train_houses, opts.frames, cache, opts.paths, log, opts.progress)
+    gibson = [h for h in opts.train_houses if h.startswith("gibson:")]
+    other = [h for h in opts.train_houses if not h.startswith("gibson:")]
+    gibson_settings = dataclasses.replace(
+        opts.frames, frames_per_house=opts.gibson_frames_per_house
+    )
+    parts = [
+        load_frames(specs, settings, cache, opts.paths, log, opts.progress)
+        for specs, settings in ((gibson, gibson_settings), (other, opts.frames))
+        if specs
+    ]
+    return SegmenterFrames(
+        np.concatenate([p.rgb for p in parts]),
+        np.concatenate([p.depth_m for p in parts]),
+        np.concatenate([p.labels for p in parts]),
+        [h for p in parts for h in p.houses],
+    )
 
 
 class _ValLog(_Log):
@@ -560,6 +593,7 @@ def _evaluate_and_export(
             "eval_houses": list(opts.eval_houses),
             "eval_frames": len(evaluation),
             "frames": json.loads(json.dumps(dataclasses.asdict(opts.frames), default=str)),
+            "gibson_frames_per_house": opts.gibson_frames_per_house,
             "val_houses": list(opts.val_houses),
         },
         "validation": list(val_rows or []),
@@ -656,6 +690,11 @@ def model_card_markdown(
         f"({', '.join(d['train_houses'][:6])}{' ...' if len(d['train_houses']) > 6 else ''})",
         f"- evaluation: {d['eval_frames']} frames from {', '.join(d['eval_houses'])}",
         f"- frames: {json.dumps(d['frames'])}",
+        *(
+            [f"- frames per gibson: training house: {d['gibson_frames_per_house']}"]
+            if d.get("gibson_frames_per_house")
+            else []
+        ),
         *(
             [f"- validation (the learning curves): frames of {', '.join(d['val_houses'])}"]
             if d.get("val_houses")
