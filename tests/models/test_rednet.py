@@ -18,6 +18,7 @@ from lrognav.models.rednet import (  # noqa: E402
     load_rednet,
     onnx_size_estimate_mb,
     rednet_config,
+    same_weights,
     save_checkpoint,
 )
 
@@ -184,6 +185,25 @@ def test_the_small_config_fits_the_budget_and_trains_with_side_outputs():
     model.eval()
     with torch.no_grad():
         assert model(rgb, depth).shape == (2, N_LABELS, h, w)
+
+
+def test_weights_move_to_the_camera_width_config_and_nowhere_else():
+    small, wide = rednet_config("small-height"), rednet_config("small-height-160")
+    assert (wide.input_width, wide.input_height) == (160, 128)
+    assert same_weights(small, wide) and same_weights(wide, small)
+    assert not same_weights(rednet_config("small"), wide)  # no height channel: other conv1_d
+    net = RedNet(small)
+    _randomise(net, 5)
+    moved = RedNet(wide)
+    moved.load_state_dict(net.state_dict())
+    for key, value in net.state_dict().items():
+        assert torch.equal(moved.state_dict()[key], value), key
+    rgb, depth = torch.rand(1, 3, 128, 160) * 255, torch.rand(1, 1, 128, 160) * 5
+    with torch.no_grad():
+        logits = RedNetSegmenter(moved).eval()(rgb, depth)
+        fresh = RedNetSegmenter(RedNet(wide)).eval()(rgb, depth)
+    assert logits.shape == (1, N_LABELS, 128, 160)
+    assert not torch.allclose(logits, fresh)
 
 
 def test_configs_reject_what_cannot_run():

@@ -220,7 +220,7 @@ def test_a_run_starts_from_shipped_weights_and_validates(tmp_path):
     lines: list[str] = []
     train_segmenter(options("b", init_from=weights), log=lines.append)
     assert any("starting from the weights of" in ln for ln in lines)
-    with pytest.raises(SegmenterTrainError, match="same config"):
+    with pytest.raises(SegmenterTrainError, match="same network"):
         train_segmenter(options("c", init_from=weights, config="small-height"), log=print)
     with pytest.raises(SegmenterTrainError, match="both the training and validation"):
         train_segmenter(dataclass_replace(options("d"), val_houses=("procedural:0",)), log=print)

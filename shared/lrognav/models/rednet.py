@@ -228,6 +228,22 @@ REDNET_CONFIGS: dict[str, RedNetConfig] = {
 REDNET_CONFIGS["small-height"] = dataclasses.replace(
     REDNET_CONFIGS["small"], name="small-height", height_channel=True
 )
+# ``small-height`` at the camera's width (160x120 read as 160x128, the nearest multiple of 32):
+# a tv or a toilet across the room is a few pixels wide at 128x96
+REDNET_CONFIGS["small-height-160"] = dataclasses.replace(
+    REDNET_CONFIGS["small-height"], name="small-height-160", input_width=160, input_height=128
+)
+# what may differ between two configs whose weights are interchangeable (convolutions only)
+SIZE_FIELDS = ("name", "input_width", "input_height")
+
+
+def same_weights(a: RedNetConfig, b: RedNetConfig) -> bool:
+    """True when ``a``'s weights load into ``b``: every field but the name and input size equal."""
+    da, db = a.to_dict(), b.to_dict()
+    for key in SIZE_FIELDS:
+        da.pop(key, None)
+        db.pop(key, None)
+    return da == db
 
 
 def rednet_config(name: str, **overrides: Any) -> RedNetConfig:
@@ -729,6 +745,7 @@ __all__ = [
     "CLASS_MAPS",
     "N_LABELS",
     "REDNET_CONFIGS",
+    "SIZE_FIELDS",
     "RedNet",
     "RedNetCheckpointError",
     "RedNetConfig",
@@ -739,6 +756,7 @@ __all__ = [
     "load_rednet",
     "read_checkpoint",
     "rednet_config",
+    "same_weights",
     "save_checkpoint",
     "segmenter_loss",
 ]

@@ -408,18 +408,20 @@ def _network(
     """``(net, optimiser, step, wall s before)``: fresh (seeded), or resumed from ``last``."""
     import torch
 
-    from lrognav.models.rednet import RedNet, load_rednet
+    from lrognav.models.rednet import RedNet, load_rednet, same_weights
 
     torch.manual_seed(opts.seed)
     net = RedNet(cfg)
     if opts.init_from and not last.is_file():
-        net, _ = load_rednet(opts.init_from)
-        if net.config.to_dict() != cfg.to_dict():
+        loaded, _ = load_rednet(opts.init_from)
+        if not same_weights(loaded.config, cfg):
             raise SegmenterTrainError(
-                f"--init-from {opts.init_from} is a {net.config.name!r} RedNet, this run trains "
-                f"{cfg.name!r}: they must be the same config"
+                f"--init-from {opts.init_from} is a {loaded.config.name!r} RedNet, this run trains "
+                f"{cfg.name!r}: they must be the same network (the input size may differ)"
             )
-        log(f"starting from the weights of {opts.init_from}")
+        # a fully convolutional network: the weights do not depend on the input size
+        net.load_state_dict(loaded.state_dict())
+        log(f"starting from the weights of {opts.init_from} ({loaded.config.name})")
     optimiser = torch.optim.Adam(net.parameters(), lr=opts.lr)
     step, wall_before = 0, 0.0
     if last.is_file():
