@@ -44,6 +44,16 @@ background training), FBE, procedural house 1, 3 episodes, 270 steps a round:
 
   One client -> router -> client hop on this machine: 0.46 ms median (put 0.10 ms) for 200 B.
 
+- stop 31, 08:00 UTC, the background training and evaluation paused (SIGSTOP), load 1-2:
+  mean-step ratios 1.38, 1.40, 1.50 (median 1.40), median-step ratios 1.60, 1.61, 1.76 (median
+  1.61); in process 12.2 ms mean, 6.4 ms median (sim 2.5, map 0.7, goal 1.4, plan 1.7);
+  distributed 18.3 ms mean, 11.2 ms median (stages perception 1.2, mapper 1.8, goal 3.4,
+  planner 1.0, sim 3.8). Variants run the same way, none clear of that: without room_clip
+  (FBE reads no rooms) 1.47; children in peer mode (``LROGNAV_UP_CHILD_MODE=peer``) 1.41;
+  keyframes raw instead of deflated 1.43; no shared memory 1.48. The hops themselves are not
+  it: five Service relays with the chain's payload sizes loop in 1.1 ms
+  (``benchmarks/hops.py``).
+
     python benchmarks/pipeline.py [--episodes 3] [--max-steps 120] [--rounds 3]
 """
 
