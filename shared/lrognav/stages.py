@@ -250,7 +250,8 @@ class RednetSegmenterSettings:
     )
     # Where an unsure pixel is called an object, FBE goes to it and stops: with the first small
     # RedNet, 0.0 gave SR 7 % on the development floors. Chosen by FBE's SPL on procedural houses
-    # 9300-9339 (0.9, 0.95, 0.98, 0.99, 0.995; rednet-small.md), not on the development floors.
+    # 9300-9339 (0.9, 0.95, 0.98, 0.99, 0.995), and checked again for each shipped RedNet on
+    # 9300-9359 (rednet-small.md), never on the development floors.
     min_score: float = dataclasses.field(
         default=0.98,
         metadata={"help": "rednet: a pixel whose top class probability is below this is none"},

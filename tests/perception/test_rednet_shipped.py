@@ -23,7 +23,7 @@ def test_the_shipped_file_matches_its_card():
     assert path.stat().st_size <= MAX_BYTES
     card = path.with_suffix(".md").read_text()
     assert hashlib.sha256(path.read_bytes()).hexdigest() in card
-    assert re.search(r"mIoU over the object classes present 0\.\d+", card)
+    assert re.search(r"mIoU over the six goal categories 0\.\d+", card)
     assert "development floors" in card and "closed loop" in card.lower()
 
 
