@@ -290,6 +290,11 @@ def load_frames(
         f"frames: {sum(len(p) for p in parts)} from {len(specs)} houses ({rendered} rendered, "
         f"{len(specs) - rendered} from {cache_dir}) in {time.perf_counter() - t0:.1f} s"
     )
+    return concat_frames(parts)
+
+
+def concat_frames(parts: Sequence[SegmenterFrames]) -> SegmenterFrames:
+    """One frame set of several, in order."""
     return SegmenterFrames(
         np.concatenate([p.rgb for p in parts]),
         np.concatenate([p.depth_m for p in parts]),

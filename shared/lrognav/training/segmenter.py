@@ -49,6 +49,7 @@ from lrognav.learning.dataset import HousePaths
 from lrognav.learning.segmenter_frames import (
     SegmenterFrames,
     SegmenterFrameSettings,
+    concat_frames,
     load_frames,
 )
 
@@ -339,12 +340,7 @@ def _training_frames(
         for specs, settings in ((gibson, gibson_settings), (other, opts.frames))
         if specs
     ]
-    return SegmenterFrames(
-        np.concatenate([p.rgb for p in parts]),
-        np.concatenate([p.depth_m for p in parts]),
-        np.concatenate([p.labels for p in parts]),
-        [h for p in parts for h in p.houses],
-    )
+    return concat_frames(parts)
 
 
 class _ValLog(_Log):
