@@ -11,7 +11,6 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-from lrognav import messages as m
 from lrognav.config import BusConfig
 from lrognav.topics import topic
 
@@ -107,19 +106,26 @@ def running_service(
         assert proc.wait(timeout=20) == 0, out.text()
 
 
-class RoomBeliefs:
-    """Collects ``perception/room`` beliefs from a bus session (the room_clip service tests)."""
+class Received:
+    """Collects every decoded message of one topic from a bus session, in arrival order."""
 
-    def __init__(self, bus) -> None:
+    def __init__(self, bus, name: str) -> None:
         self.lock = threading.Lock()
-        self.got: list[m.RoomBelief] = []
-        bus.subscribe(topic("perception/room"), self._on)
+        self.got: list = []
+        bus.subscribe(topic(name), self._on)
 
-    def _on(self, b: m.RoomBelief, _raw) -> None:
+    def _on(self, msg, _raw) -> None:
         with self.lock:
-            self.got.append(b)
+            self.got.append(msg)
 
-    def wait(self, n: int) -> list[m.RoomBelief]:
-        wait_for(lambda: len(self.got) >= n, what=f"{n} room beliefs")
+    def wait(self, n: int, timeout_s: float = 10.0) -> list:
+        wait_for(lambda: len(self.got) >= n, timeout_s=timeout_s, what=f"{n} messages")
         with self.lock:
             return list(self.got)
+
+
+class RoomBeliefs(Received):
+    """The ``perception/room`` beliefs (the room_clip service tests)."""
+
+    def __init__(self, bus) -> None:
+        super().__init__(bus, "perception/room")

@@ -4,7 +4,6 @@ once at start-up and stays up publishing nothing."""
 
 from __future__ import annotations
 
-import threading
 import time
 
 import numpy as np
@@ -16,7 +15,7 @@ from lrognav import codec, stages
 from lrognav import messages as m
 from lrognav.stages import Frame, StageKind
 from lrognav.topics import stats_key, topic
-from tests.bus.helpers import running_service, wait_for
+from tests.bus.helpers import Received, running_service, wait_for
 
 
 @pytest.fixture(scope="module")
@@ -42,17 +41,6 @@ def _frame(seq: int, seed: int) -> m.RgbdFrame:
     )
 
 
-class _Labels:
-    def __init__(self, bus) -> None:
-        self.lock = threading.Lock()
-        self.got: list[m.SemanticFrame] = []
-        bus.subscribe(topic("perception/semantic"), self._on)
-
-    def _on(self, msg: m.SemanticFrame, _raw) -> None:
-        with self.lock:
-            self.got.append(msg)
-
-
 def test_rednet_labels_frames_as_the_in_process_backend(router, port, model):
     env = {
         "LROGNAV_PERCEPTION_BACKEND": "rednet",
@@ -60,7 +48,7 @@ def test_rednet_labels_frames_as_the_in_process_backend(router, port, model):
     }
     frames = [_frame(0, 1), _frame(1, 2)]
     with running_service(port, "perception", env=env, up_timeout_s=90) as (bus, out):
-        labels = _Labels(bus)
+        labels = Received(bus, "perception/semantic")
         pub = bus.publisher(topic("sensor/rgbd"))
         assert pub.wait_for_subscribers(60.0)
         for i, f in enumerate(frames):
@@ -85,7 +73,7 @@ def test_a_bad_model_is_one_error_and_the_service_stays_up_silent(router, port, 
         line = out.wait_for("cannot start, publishing nothing", timeout_s=60)
         assert str(path) in line
         assert ("no such file" if problem == "missing" else "not an ONNX model") in line
-        labels = _Labels(bus)
+        labels = Received(bus, "perception/semantic")
         pub = bus.publisher(topic("sensor/rgbd"))
         pub.put(_frame(0, 1))
         time.sleep(1.5)
