@@ -29,6 +29,7 @@ _INPUT_TYPES = {
     "target_index": (TensorProto.INT64, ["N"]),
     "distance": (TensorProto.FLOAT, ["N", 15]),
     "direction": (TensorProto.FLOAT, ["N", 15, 2]),
+    "room_map": (TensorProto.FLOAT, ["N", 19, "S", "S"]),
 }
 
 

@@ -30,7 +30,8 @@ from lrognav.inference.inputs import (
 from lrognav.inference.rooms import NO_ROOM, RoomConfusion, default_confusion
 from lrognav.learning.cache import CacheError, TrainingCache, build_cache
 from lrognav.learning.dataset import build_dataset
-from lrognav.learning.examples import inputs_from_sample, labels_from_sample
+from lrognav.learning.examples import inputs_from_sample, labels_from_sample, view_rooms
+from lrognav.learning.o2r_labels import room_labelled_o2r
 from lrognav.learning.storage import DatasetReader
 
 HOUSES = ["procedural:0", "procedural:1"]
@@ -181,23 +182,44 @@ def test_room_confusion_reports_the_confusion_row_on_average():
         RoomConfusion(np.ones((19, 19)))
 
 
-def test_cache_serves_what_the_builders_make(dataset, tmp_path):
+@pytest.mark.parametrize("o2r_outside", ["zero", "nearest"])
+def test_cache_serves_what_the_builders_make(dataset, tmp_path, o2r_outside):
     spec = InputSpec(input_size_cells=96)
-    out = build_cache([dataset], tmp_path / "cache", spec, workers=1, progress=False)
+    out = build_cache(
+        [dataset], tmp_path / "cache", spec, workers=1, progress=False, o2r_outside=o2r_outside
+    )
     cache = TrainingCache(out)
     reader = DatasetReader(dataset)
     assert len(cache) == len(reader) == 8
+    assert cache.meta["o2r_outside"] == o2r_outside
+    fill_cells = cache.meta["o2r_fill_m"] / spec.resolution_m
     for i in (0, 7):
         sample = reader[i]
         inputs, labels = cache.inputs_labels(i, 1, [(2, 0.9)])
         want_in = inputs_from_sample(sample, 1, [(2, 0.9)], cache.o2r_score, spec)
-        want = labels_from_sample(sample, spec)
+        o2r = None
+        if o2r_outside == "nearest":
+            o2r = room_labelled_o2r(sample, cache.o2r_score, fill_cells)
+        want = labels_from_sample(sample, spec, o2r)
         for name in ("map", "room_index", "room_weight", "llm_room_index", "distance", "direction"):
             assert np.array_equal(getattr(inputs, name), getattr(want_in, name)), name
+        assert not inputs.room_map.any()  # no room beliefs given
         np.testing.assert_allclose(labels.object, want.object, atol=1e-3)  # float16 storage
         np.testing.assert_allclose(labels.o2r, want.o2r, atol=1e-3)
         assert np.array_equal(labels.support, want.support)
         assert np.array_equal(labels.loss_mask, want.loss_mask)
+        assert np.array_equal(labels.o2r_support, want.o2r_support)
+        if o2r_outside == "zero":
+            assert np.array_equal(labels.o2r_support, labels.support)
+        # the room map: each seen block carries the belief drawn for its first view's room
+        views = cache.view_rooms(i)
+        assert np.array_equal(views, view_rooms(sample, spec, 30))
+        table = cache.room_beliefs(i, np.random.default_rng(i))
+        inputs, _ = cache.inputs_labels(i, 1, [(2, 0.9)], table)
+        assert np.array_equal(inputs.room_map, table[views + 1].transpose(2, 0, 1))
+        seen = views != NO_ROOM
+        assert seen.any() and (inputs.room_map.sum(axis=0)[seen] > 0).all()
+        assert not inputs.room_map[:, ~seen].any()
     rng = np.random.default_rng(0)
     targets = {int(cache.example(0, rng)[0].target_index) for _ in range(50)}
     assert targets == set(range(6))

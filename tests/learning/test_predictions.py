@@ -51,3 +51,24 @@ def test_predict_cli_draws_and_rejects_other_resolutions(cache_dir, tmp_path, ca
     other = write_model(tmp_path / "o.onnx", "poni", spec=InputSpec(input_size_cells=48))
     assert main(["dataset", "predict", str(cache_dir), "--model", str(other)]) != 0
     assert "48^2 inputs" in capsys.readouterr().err
+
+
+def test_o2r_correlation_is_one_for_the_labels_and_undefined_for_a_constant(cache_dir, tmp_path):
+    spec = InputSpec(input_size_cells=96)
+    cache = TrainingCache(cache_dir)
+    i = next(
+        k
+        for k in range(len(cache))
+        if np.ptp(cache.example(k, np.random.default_rng([7, k]))[1].o2r[:, :, :]) > 0
+    )
+    inputs, labels = cache.example(i, np.random.default_rng([7, i]))
+    t = int(inputs.target_index)
+    assert labels.o2r_support.any() and np.ptp(labels.o2r[t][labels.o2r_support]) > 0
+    echo = write_model(tmp_path / "echo.onnx", "lrognav", {"o2r": labels.o2r}, spec=spec)
+    scores = head_errors(OnnxPotentialModel.load(echo), cache, [i])
+    assert scores["o2r_corr"] == pytest.approx(1.0, abs=1e-4)
+    assert scores["o2r_cells"] == int(labels.o2r_support.sum())
+    assert scores["o2r_label_std"] == pytest.approx(scores["o2r_pred_std"], rel=1e-3)
+    flat = write_model(tmp_path / "flat.onnx", "lrognav", spec=spec)
+    scores = head_errors(OnnxPotentialModel.load(flat), cache, [i])
+    assert np.isnan(scores["o2r_corr"]) and scores["o2r_pred_std"] == 0.0

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import torch
 
-from lrognav.inference.inputs import N_MAP_CHANNELS, N_OBJECTS, UNKNOWN_ROOM
+from lrognav.inference.inputs import N_MAP_CHANNELS, N_OBJECTS, N_ROOMS, UNKNOWN_ROOM
 from lrognav.models import ModelConfig
 
 
@@ -23,6 +23,8 @@ def random_inputs(config: ModelConfig, batch: int, seed: int = 0) -> dict[str, t
         "target_index": torch.randint(0, N_OBJECTS, (batch,), generator=g),
         "distance": torch.where(present, torch.rand(batch, N_OBJECTS, generator=g), -1.0),
         "direction": torch.stack([angle.cos(), angle.sin()], -1) * present[..., None],
+        "room_map": torch.rand(batch, N_ROOMS, s, s, generator=g)
+        * (torch.rand(batch, 1, s, s, generator=g) > 0.5),
     }
 
 

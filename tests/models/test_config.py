@@ -29,7 +29,7 @@ PAPER_ABLATIONS = {
 
 
 def test_presets_exist_and_base_is_swin_b():
-    assert set(CONFIGS) == {"tiny", "base", "poni", "lrog-unet"}
+    assert set(CONFIGS) == {"tiny", "tiny-rooms", "base", "poni", "lrog-unet"}
     base = CONFIGS["base"]
     assert (base.embed_dim, base.depths, base.heads) == (128, (2, 2, 18, 2), (4, 8, 16, 32))
     assert (base.input_size_cells, base.patch_size, base.window_size) == (384, 4, 12)

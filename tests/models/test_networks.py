@@ -7,7 +7,12 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
-from lrognav.inference.inputs import HEAD_CHANNELS, INPUT_NAMES, N_MAP_CHANNELS  # noqa: E402
+from lrognav.inference.inputs import (  # noqa: E402
+    HEAD_CHANNELS,
+    INPUT_NAMES,
+    N_MAP_CHANNELS,
+    TOKEN_INPUT_NAMES,
+)
 from lrognav.models import ABLATIONS, CONFIGS, build_model, model_config  # noqa: E402
 from lrognav.models.config import TOKENS  # noqa: E402
 from lrognav.training.export import export_goal_predictor  # noqa: E402
@@ -121,7 +126,7 @@ def test_modal_type_embeddings_differ_per_modality():
             if p is not tokens.modal_type:
                 p.zero_()
         inputs = random_inputs(model.config, 2)
-        t = tokens(*(inputs[n] for n in INPUT_NAMES[1:]))
+        t = tokens(*(inputs[n] for n in TOKEN_INPUT_NAMES))
     assert t.shape == (2, len(TOKENS), model.config.embed_dim)
     assert torch.allclose(t[0], rows) and torch.allclose(t[1], rows)
 
@@ -132,7 +137,7 @@ def test_tokens_follow_eq_xt():
     te = model.token_embed
     inputs = random_inputs(cfg, 2)
     with torch.no_grad():
-        t = te(*(inputs[n] for n in INPUT_NAMES[1:]))
+        t = te(*(inputs[n] for n in TOKEN_INPUT_NAMES))
         rooms = te.room_rows[inputs["room_index"]] * inputs["room_weight"][..., None]
         assert torch.allclose(t[:, 0], te.text_proj(rooms.sum(1) / 3), atol=1e-6)
         llm = te.room_rows[inputs["llm_room_index"]] * inputs["llm_room_weight"][..., None]
@@ -225,7 +230,39 @@ def test_onnx_parity_tiny(tmp_path):
     with torch.no_grad():
         for decoder in model.decoders.values():
             decoder.sigma_head.weight.normal_(0.0, 0.5)
+    # every input but the room map, which tiny does not read
+    assert export_and_compare(model, tmp_path) == [n for n in INPUT_NAMES if n != "room_map"]
+
+
+def test_onnx_parity_tiny_rooms_reads_the_room_map(tmp_path):
+    config = model_config("tiny-rooms", input_size_cells=48)
+    model = build(config)
+    assert config.input_names == INPUT_NAMES
     assert export_and_compare(model, tmp_path) == list(INPUT_NAMES)
+    # the room map changes the output: the network reads it
+    inputs = random_inputs(config, 2)
+    with torch.no_grad():
+        a = model(**inputs)["o2r"]
+        inputs["room_map"] = torch.zeros_like(inputs["room_map"])
+        b = model(**inputs)["o2r"]
+    assert (a - b).abs().max() > 1e-4
+
+
+def test_room_map_config_keeps_older_hashes_and_needs_its_input():
+    tiny = CONFIGS["tiny"]
+    assert tiny.input_channels == N_MAP_CHANNELS
+    rooms = CONFIGS["tiny-rooms"]
+    assert rooms.input_channels == N_MAP_CHANNELS + 19
+    assert rooms.config_hash() != tiny.config_hash()
+    # a field added later is hashed only when set: a shipped card's config keeps its hash
+    body = tiny.to_dict()
+    del body["room_map"], body["o2r_loss_pixels"]
+    assert type(tiny).from_dict(body).config_hash() == tiny.config_hash()
+    model = build(model_config("tiny-rooms", input_size_cells=48))
+    inputs = random_inputs(model.config, 1)
+    del inputs["room_map"]
+    with pytest.raises(ValueError, match="reads room_map"):
+        model(**inputs)
 
 
 def test_onnx_parity_poni(tmp_path):
@@ -241,7 +278,8 @@ def test_onnx_parity_lrog_unet(tmp_path):
 @pytest.mark.parametrize(
     ("ablation", "fed"),
     [
-        ("pe-absolute", list(INPUT_NAMES)),  # learned APE, no relative bias, all tokens
+        # learned APE, no relative bias, all tokens (tiny reads no room map)
+        ("pe-absolute", [n for n in INPUT_NAMES if n != "room_map"]),
         ("tokens-distdir", ["map", "distance", "direction"]),  # the others are never read
     ],
 )

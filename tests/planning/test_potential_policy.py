@@ -248,6 +248,35 @@ def test_the_room_belief_reaches_the_model_as_tokens(tmp_path):
     assert belief_pairs(None) == []
 
 
+def test_a_model_reading_room_map_gets_each_cells_first_view_belief(tmp_path):
+    inputs = ("map", "room_index", "room_weight", "target_index", "room_map")
+    stage = _build("lrognav", write_model(tmp_path / "r.onnx", "lrognav", inputs=inputs))
+    seen = []
+    run = stage.model.run
+
+    def spy(model_inputs):
+        seen.append(model_inputs.room_map.copy())
+        return run(model_inputs)
+
+    stage.model.run = spy
+    stage.select(_snapshot(_channels()), TARGET, belief_message([(2, 0.7), (0, 0.2)]))
+    stage.select(_snapshot(_channels((100, 140, 100, 180)), 1), TARGET, belief_message([(5, 0.9)]))
+    first, second = seen
+    assert first.shape == (19, SPEC.input_size_cells, SPEC.input_size_cells)
+    # blocks of 10 cells: the first box is blocks 10..13, the second view added 14..17
+    assert first[2, 11, 11] == pytest.approx(0.7) and first[0, 11, 11] == pytest.approx(0.2)
+    assert not first[:, :, 14:].any() and not first[:, :10].any()
+    assert second[2, 11, 11] == pytest.approx(0.7) and second[5, 11, 11] == 0.0
+    assert second[5, 11, 15] == pytest.approx(0.9) and second[2, 11, 15] == 0.0
+    stage.reset(TARGET, 1)  # a new episode forgets the views
+    seen.clear()
+    stage.select(_snapshot(_channels()), TARGET, None)
+    assert not seen[0].any()
+    # a model without the input gets no room views kept
+    plain = _build("lrognav", write_model(tmp_path / "p.onnx", "lrognav"))
+    assert plain._room_views is None
+
+
 def test_gt_rooms_report_the_true_room_through_the_confusion_model():
     rooms = build_ground_truth(GroundTruthRoomSettings(confusion_accuracy=1.0, seed=3))
     rooms.reset(0)

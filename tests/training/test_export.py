@@ -132,3 +132,31 @@ def test_export_of_a_token_ablation(cache_dir, tmp_path):
     assert card["method"] == "lrognav" and card["parity"]["examples"] == 2
     tables = np.load(tmp_path / "m.embeddings.npz")
     assert set(tables.files) == {"objects"} and tables["objects"].shape[0] == len(GIBSON_OBJECTS)
+
+
+def test_tiny_rooms_trains_exports_and_reads_its_room_map(cache_dir, tmp_path):
+    run = tmp_path / "run"
+    args = ["train", "--config", "tiny-rooms", "--data", str(cache_dir), "--out", str(run)]
+    args += ["--val-data", str(cache_dir), "--val-samples", "4", "--val-every", "2"]
+    args += ["--steps", "2", "--batch-size", "4", "--threads", "1", "--no-progress"]
+    assert main(args) == 0
+    assert "val_o2r_l1_room" in (run / "train_log.csv").read_text().splitlines()[0]
+    model = tmp_path / "m.onnx"
+    assert main(["export", str(run / "last.pt"), "--out", str(model), "--parity-samples", "2"]) == 0
+    card = card_of(model)
+    assert card["config"]["room_map"] and card["parity"]["max_abs_diff"] <= 1e-4
+
+    from lrognav.inference.onnx_model import OnnxPotentialModel
+    from lrognav.learning.cache import TrainingCache
+
+    loaded = OnnxPotentialModel.load(model, threads=1)
+    assert loaded.input_names[-1] == "room_map"
+    cache = TrainingCache(cache_dir)
+    rng = np.random.default_rng(3)
+    example, _ = cache.example(0, rng)
+    assert example.room_map.any()
+    with_rooms = loaded.run(example)["o2r"]
+    import dataclasses
+
+    blind = loaded.run(dataclasses.replace(example, room_map=np.zeros_like(example.room_map)))
+    assert np.abs(with_rooms - blind["o2r"]).max() > 0  # the exported graph reads the room map

@@ -134,6 +134,20 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "datasets store), the positive prompt alone or the negative one as -negative, remade "
         "from the rooms (for `lrognav train --ablation o2r-pos` / `o2r-neg`)",
     )
+    cache.add_argument(
+        "--o2r-outside",
+        choices=("nearest", "zero"),  # lrognav.learning.cache.O2R_OUTSIDE
+        default="nearest",
+        help="O2R labels of frontier cells outside every room box: the nearest room's within "
+        "--o2r-fill-m, the rest unlabelled (default), or 0 as the release",
+    )
+    cache.add_argument(
+        "--o2r-fill-m",
+        type=float,
+        default=2.0,
+        metavar="M",
+        help="how far a frontier cell takes its nearest room's O2R label (default 2 m)",
+    )
     cache.add_argument("--no-progress", action="store_true", help="no progress bar")
     cache.set_defaults(func=_cache)
 
@@ -269,6 +283,8 @@ def _cache(args: argparse.Namespace) -> int:
             workers=args.workers,
             progress=not args.no_progress,
             o2r_labels=args.o2r_labels,
+            o2r_outside=args.o2r_outside,
+            o2r_fill_m=args.o2r_fill_m,
         )
     except (CacheError, ValueError) as exc:
         raise CliError(str(exc)) from None

@@ -28,7 +28,15 @@ Tokens (names are the ONNX input names, in :data:`INPUT_NAMES`):
 - ``distance`` ``(15,)``: metres to the nearest mapped instance of each category
   (:func:`nearest_instances`), divided by :data:`DISTANCE_NORM_M`, ``-1`` if none is mapped
   (from the partial map only);
-- ``direction`` ``(15, 2)``: (cos, sin) of its direction in the crop frame, ``(0, 0)`` if none.
+- ``direction`` ``(15, 2)``: (cos, sin) of its direction in the crop frame, ``(0, 0)`` if none;
+- ``room_map`` ``(19, S, S)``: per model cell, the room belief of the view that first saw it
+  (zero where nothing saw it, or its view had no belief). At run time :class:`RoomViewMap`
+  records the belief of the step at which each online-map cell was first explored; training
+  draws, through the room classifier's confusion, a belief for the true room of the path
+  waypoint whose view first covered the cell (:mod:`lrognav.learning.cache`). A block of the
+  crop takes its centre cell's view, or the latest view of any of its cells when the centre was
+  not seen. Only networks whose config says ``room_map`` read it (item 1 of issue 24: the O2R
+  head sees which room each frontier lies in, not only the agent's).
 """
 
 from __future__ import annotations
@@ -68,7 +76,11 @@ INPUT_NAMES: tuple[str, ...] = (
     "target_index",
     "distance",
     "direction",
+    "room_map",
 )
+# The map planes, and the multimodal tokens' inputs (what TokenEmbedding reads, in order).
+MAP_INPUT_NAMES: tuple[str, ...] = ("map", "room_map")
+TOKEN_INPUT_NAMES: tuple[str, ...] = tuple(n for n in INPUT_NAMES if n not in MAP_INPUT_NAMES)
 # The potentials the decoders predict, channel counts, and their output value range.
 HEAD_CHANNELS: dict[str, int] = {"object": N_OBJECTS, "area": 1, "o2r": N_OBJECTS}
 
@@ -123,6 +135,7 @@ class ModelInputs:
     target_index: np.ndarray  # () int64
     distance: np.ndarray  # (15,) float32
     direction: np.ndarray  # (15, 2) float32
+    room_map: np.ndarray  # (19, S, S) float32, each cell a top-3 belief or 0
 
     def feed(self, names: tuple[str, ...] = INPUT_NAMES) -> dict[str, np.ndarray]:
         """A batch of one, keyed by input name (only ``names``: a model may not read them all)."""
@@ -289,10 +302,17 @@ def assemble_inputs(
     spec: InputSpec,
     distance: np.ndarray,
     direction: np.ndarray,
+    room_map: np.ndarray | None = None,
 ) -> ModelInputs:
     """:class:`ModelInputs` from the reduced map and the geometry arrays: the token inputs are
-    derived here, the one place for training samples, the cache and the online map."""
+    derived here, the one place for training samples, the cache and the online map.
+    ``room_map`` None: no view had a belief (zeros)."""
     room_index, room_weight = belief_arrays(belief)
+    s = planes.shape[-1]
+    if room_map is None:
+        room_map = np.zeros((N_ROOMS, s, s), np.float32)
+    elif room_map.shape != (N_ROOMS, s, s):
+        raise ValueError(f"room_map must be ({N_ROOMS}, {s}, {s}), got {room_map.shape}")
     llm_index, llm_weight = llm_arrays(o2r_score, target_index, spec.top_k_rooms)
     return ModelInputs(
         map=planes,
@@ -303,7 +323,83 @@ def assemble_inputs(
         target_index=np.asarray(target_index, np.int64),
         distance=distance,
         direction=direction,
+        room_map=np.asarray(room_map, np.float32),
     )
+
+
+def belief_vector(belief: list[tuple[int, float]] | tuple[tuple[int, float], ...]) -> np.ndarray:
+    """``(19,) float32``: a belief's probabilities at their rooms, 0 elsewhere (the unknown room
+    and an empty belief give zeros)."""
+    vec = np.zeros(N_ROOMS, np.float32)
+    for room, probability in list(belief)[:N_BELIEF_ROOMS]:
+        room = int(room)
+        if room == UNKNOWN_ROOM:
+            continue
+        if not 0 <= room < N_ROOMS:
+            raise ValueError(f"room index {room} is not in 0..{N_ROOMS}")
+        vec[room] = float(probability)
+    return vec
+
+
+def block_view_ids(ids: np.ndarray, out: int) -> np.ndarray:
+    """``(S, S)`` per-cell view ids (0 = not seen) -> ``(out, out)``: each block's centre cell's
+    id, or the block's largest (latest) id where its centre has none."""
+    ids = np.asarray(ids)
+    size = ids.shape[0]
+    edges = block_edges(size, out)
+    centres = edges + np.diff(np.append(edges, size)) // 2
+    centre = ids[np.ix_(centres, centres)]
+    latest = np.maximum.reduceat(np.maximum.reduceat(ids, edges, axis=0), edges, axis=1)
+    return np.where(centre > 0, centre, latest)
+
+
+def room_map_planes(view_ids: np.ndarray, beliefs: np.ndarray) -> np.ndarray:
+    """``(S, S)`` block view ids and ``(K, 19)`` beliefs (row 0 = no view: zeros) ->
+    ``(19, S, S) float32``."""
+    return np.ascontiguousarray(np.asarray(beliefs, np.float32)[view_ids].transpose(2, 0, 1))
+
+
+class RoomViewMap:
+    """Per online-map cell, the room belief of the step that first explored it (run time).
+
+    :meth:`update` with each step's explored plane and room belief; :meth:`planes` gives the
+    ``room_map`` input of a crop. The map is forgotten when its shape changes (a new map)."""
+
+    MAX_VIEWS = 2**16 - 1
+
+    def __init__(self) -> None:
+        self.reset()
+
+    def reset(self) -> None:
+        self._ids: np.ndarray | None = None
+        self._beliefs: list[np.ndarray] = [np.zeros(N_ROOMS, np.float32)]
+
+    @property
+    def views(self) -> int:
+        """Steps that explored a new cell since the reset."""
+        return len(self._beliefs) - 1
+
+    def update(self, explored: np.ndarray, belief: list[tuple[int, float]]) -> None:
+        explored = np.asarray(explored, bool)
+        if self._ids is None or self._ids.shape != explored.shape:
+            self.reset()
+            self._ids = np.zeros(explored.shape, np.uint16)
+        new = explored & (self._ids == 0)
+        if not new.any():
+            return
+        if len(self._beliefs) <= self.MAX_VIEWS:
+            self._beliefs.append(belief_vector(belief))
+        else:  # a very long episode: later views share the last id's slot, overwritten
+            self._beliefs[-1] = belief_vector(belief)
+        self._ids[new] = len(self._beliefs) - 1
+
+    def planes(self, window: CropWindow) -> np.ndarray:
+        """``(19, S_in, S_in)``: the ``room_map`` input of ``window``'s crop."""
+        s_in = window.input_size_cells
+        if self._ids is None:
+            return np.zeros((N_ROOMS, s_in, s_in), np.float32)
+        crop = crop_planes(self._ids[None], window)[0]
+        return room_map_planes(block_view_ids(crop, s_in), np.stack(self._beliefs))
 
 
 def check_target(target_index: int) -> int:
@@ -386,9 +482,11 @@ def inputs_from_online_map(
     o2r_score: np.ndarray,
     spec: InputSpec,
     anchor: str = "agent",
+    room_views: RoomViewMap | None = None,
 ) -> tuple[ModelInputs, CropWindow]:
     """The network inputs of an online SemExp map around the agent, and where the crop lies
-    (``anchor``: :data:`WINDOW_ANCHORS`)."""
+    (``anchor``: :data:`WINDOW_ANCHORS`; ``room_views``: the ``room_map`` input's source,
+    zeros without one)."""
     target_index = check_target(target_index)
     window = crop_window(agent_row, agent_col, spec, anchor)
     crop = crop_planes(online_to_object_planes(channels), window)
@@ -398,8 +496,16 @@ def inputs_from_online_map(
     distance, direction = geometry_arrays(present, distance_m, direction_rad)
     # the OR of packed codes is the block maximum of every channel at once (~1 ms, not ~30)
     planes = unpack_channels(block_or(code, spec.input_size_cells), N_MAP_CHANNELS)
+    room_map = None if room_views is None else room_views.planes(window)
     inputs = assemble_inputs(
-        planes.astype(np.float32), target_index, belief, o2r_score, spec, distance, direction
+        planes.astype(np.float32),
+        target_index,
+        belief,
+        o2r_score,
+        spec,
+        distance,
+        direction,
+        room_map,
     )
     return inputs, window
 

@@ -21,7 +21,8 @@ The model card is a JSON object with (at least) these keys:
   (the authors' Gibson matrix when absent).
 
 Graph contract. Inputs are a subset of :data:`~lrognav.inference.inputs.INPUT_NAMES` with a
-leading batch axis (``map`` ``(N, 17, S, S)`` float32, ``room_index`` ``(N, 3)`` int64, ...);
+leading batch axis (``map`` ``(N, 17, S, S)`` float32, ``room_index`` ``(N, 3)`` int64, ...,
+``room_map`` ``(N, 19, S, S)`` float32 for networks that read it);
 the session is fed only the inputs it declares. Outputs (batch axis first):
 
 - ``object`` ``(N, 15, S, S)`` in [0, 1], one plane per goal category;
@@ -47,7 +48,13 @@ import numpy as np
 
 from lrognav.categories import GIBSON_OBJECTS, GIBSON_ROOMS, OBJECT_MAP_CHANNELS
 from lrognav.errors import LrognavError
-from lrognav.inference.inputs import HEAD_CHANNELS, INPUT_NAMES, N_MAP_CHANNELS, InputSpec
+from lrognav.inference.inputs import (
+    HEAD_CHANNELS,
+    INPUT_NAMES,
+    N_MAP_CHANNELS,
+    N_ROOMS,
+    InputSpec,
+)
 
 log = logging.getLogger(__name__)
 
@@ -80,6 +87,7 @@ INPUT_RANKS: dict[str, int] = {
     "target_index": 1,
     "distance": 2,
     "direction": 3,
+    "room_map": 4,
 }
 _INT_INPUTS = frozenset({"room_index", "llm_room_index", "target_index"})
 DEVICES: tuple[str, ...] = ("cpu", "cuda")
@@ -284,13 +292,16 @@ class OnnxPotentialModel:
             if wants_int != ("int64" in port.elem):
                 kind = "int64" if wants_int else "float"
                 raise _fail(path, f"input {port.name!r} is {port.elem}, expected {kind}")
-        map_dims = inputs["map"].dims[1:]
-        want_map = (N_MAP_CHANNELS, spec.input_size_cells, spec.input_size_cells)
-        for got, want in zip(map_dims, want_map, strict=True):
-            if isinstance(got, int) and got != want:
-                raise _fail(
-                    path, f"input 'map' has shape {inputs['map'].dims}, expected {want_map}"
-                )
+        side = spec.input_size_cells
+        for name, channels in (("map", N_MAP_CHANNELS), ("room_map", N_ROOMS)):
+            if name not in inputs:
+                continue
+            want_dims = (channels, side, side)
+            for got, want in zip(inputs[name].dims[1:], want_dims, strict=True):
+                if isinstance(got, int) and got != want:
+                    raise _fail(
+                        path, f"input {name!r} has shape {inputs[name].dims}, expected {want_dims}"
+                    )
         outputs = cls._ports(session.get_outputs())
         if set(outputs) != set(card["outputs"]):
             raise _fail(

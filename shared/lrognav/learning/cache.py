@@ -14,9 +14,17 @@ Folder layout (``N`` examples, side ``S``, ``M`` label cells in all):
   scores, which prompt's O2R labels (``o2r_labels``, absent: ``score``), counts;
 - ``maps.npy`` ``(N, 17*S*S/8) uint8``: the partial map, ``np.packbits`` of ``(17, S, S)``;
 - ``loss_mask.npy`` ``(N, S*S/8) uint8``; ``agent_room.npy`` ``(N,) int16``;
+- ``view_room.npy`` ``(N, S*S) uint8``: per block, 1 + the true room of the waypoint that first
+  saw it (:func:`~lrognav.learning.examples.view_rooms`), 0 for none; an example turns each room
+  into a belief through the confusion model, which is its ``room_map`` input;
 - ``distance.npy`` ``(N, 15) float32``, ``direction.npy`` ``(N, 15, 2) float32``;
 - ``label_offsets.npy`` ``(N+1,) int64``, ``label_cells.npy`` ``(M,) int32`` (flat cell) and
-  ``label_values.npy`` ``(M, 31) float16`` (15 object, 1 area, 15 O2R) at the support blocks.
+  ``label_values.npy`` ``(M, 32) float16`` (15 object, 1 area, 15 O2R, 1 = the block has an O2R
+  label) at the support blocks.
+
+O2R labels (``o2r_outside``, in ``meta.json``): ``nearest`` (default) gives a frontier cell
+outside every room box its nearest room within ``o2r_fill_m`` and leaves the rest unlabelled
+(:func:`~lrognav.learning.o2r_labels.room_labelled_o2r`); ``zero`` keeps the release's 0 there.
 """
 
 from __future__ import annotations
@@ -35,17 +43,23 @@ from lrognav.errors import LrognavError
 from lrognav.inference.inputs import (
     N_MAP_CHANNELS,
     N_OBJECTS,
+    N_ROOMS,
     InputSpec,
     ModelInputs,
     assemble_inputs,
+    belief_vector,
     geometry_arrays,
+    room_map_planes,
 )
 from lrognav.inference.rooms import RoomConfusion, default_confusion
+from lrognav.learning.config import DatasetConfig
 from lrognav.learning.examples import ModelLabels, labels_from_sample
 from lrognav.learning.storage import DatasetReader, read_manifest
 
-CACHE_VERSION = 1
-N_LABEL_CHANNELS = 2 * N_OBJECTS + 1
+CACHE_VERSION = 2
+N_LABEL_CHANNELS = 2 * N_OBJECTS + 2  # + the block's O2R-label flag
+O2R_OUTSIDE = ("nearest", "zero")
+DEFAULT_O2R_FILL_M = 2.0
 _CHUNK = 64
 
 
@@ -60,6 +74,9 @@ class _Chunk:
     stop: int
     spec: dict
     o2r_table: list | None = None  # relabel O2R with this (15, 19) table (o2r_labels)
+    o2r_outside: str = "nearest"
+    fill_cells: float = 0.0
+    visibility_half_cells: int = 30
 
 
 _READERS: dict[str, DatasetReader] = {}
@@ -72,28 +89,32 @@ def _reduce_chunk(task: _Chunk) -> dict:
     spec = InputSpec.from_dict(task.spec)
     s = spec.input_size_cells
     from lrognav.inference.inputs import block_or, unpack_channels
+    from lrognav.learning.examples import view_rooms
+    from lrognav.learning.o2r_labels import relabel_o2r, room_labelled_o2r
 
-    maps, masks, rooms, dists, dirs, counts, cells, values = [], [], [], [], [], [], [], []
+    maps, masks, rooms, views, dists, dirs, counts, cells, values = ([] for _ in range(9))
     table = None if task.o2r_table is None else np.asarray(task.o2r_table, np.float32)
     for position in range(task.start, task.stop):
         sample = reader[position]
-        if table is not None:
-            from lrognav.learning.o2r_labels import relabel_o2r
-
+        o2r = None
+        if task.o2r_outside == "nearest":
+            o2r = room_labelled_o2r(sample, table, task.fill_cells)
+        elif table is not None:
             sample = dataclasses.replace(sample, o2r_q=relabel_o2r(sample, table))
         planes = unpack_channels(block_or(sample.object_code * sample.visible, s), N_MAP_CHANNELS)
-        labels = labels_from_sample(sample, spec)
+        labels = labels_from_sample(sample, spec, o2r)
         mod = sample.modalities
         distance, direction = geometry_arrays(
             mod.nearest_present, mod.nearest_distance_m, mod.nearest_direction_rad
         )
         flat = np.flatnonzero(labels.support.reshape(-1))
-        stacked = np.concatenate([labels.object, labels.area, labels.o2r]).reshape(
-            N_LABEL_CHANNELS, -1
-        )
+        stacked = np.concatenate(
+            [labels.object, labels.area, labels.o2r, labels.o2r_support[None]]
+        ).reshape(N_LABEL_CHANNELS, -1)
         maps.append(np.packbits(planes.reshape(-1)))
         masks.append(np.packbits(labels.loss_mask.reshape(-1)))
         rooms.append(mod.agent_room)
+        views.append((view_rooms(sample, spec, task.visibility_half_cells) + 1).reshape(-1))
         dists.append(distance)
         dirs.append(direction)
         counts.append(len(flat))
@@ -103,6 +124,7 @@ def _reduce_chunk(task: _Chunk) -> dict:
         "maps": np.stack(maps),
         "masks": np.stack(masks),
         "rooms": np.asarray(rooms, np.int16),
+        "views": np.stack(views).astype(np.uint8),
         "distance": np.stack(dists),
         "direction": np.stack(dirs),
         "counts": np.asarray(counts, np.int64),
@@ -120,6 +142,8 @@ def build_cache(
     progress: bool = True,
     o2r_labels: str = "score",
     o2r_matrix=None,
+    o2r_outside: str = "nearest",
+    o2r_fill_m: float = DEFAULT_O2R_FILL_M,
 ) -> Path:
     """Reduce every sample of ``dataset_dirs`` into a cache at ``out`` (replaced if present).
 
@@ -127,8 +151,13 @@ def build_cache(
     labelled with (they must agree). ``o2r_labels`` other than ``score`` (the prompt
     ablations, :mod:`lrognav.learning.o2r_labels`): the O2R labels and the tokens' matrix are
     remade from that prompt of ``o2r_matrix`` (default: the authors' Gibson matrix), whose
-    score must be the one the datasets were labelled with."""
+    score must be the one the datasets were labelled with. ``o2r_outside`` / ``o2r_fill_m``:
+    the labels of frontier cells outside every room (module doc)."""
     out = Path(out)
+    if o2r_outside not in O2R_OUTSIDE:
+        raise CacheError(f"o2r_outside must be one of {O2R_OUTSIDE}, got {o2r_outside!r}")
+    if not o2r_fill_m >= 0:
+        raise CacheError(f"o2r_fill_m must be >= 0, got {o2r_fill_m}")
     table = None
     if o2r_labels != "score":
         from lrognav.learning.o2r_labels import label_table
@@ -179,9 +208,22 @@ def build_cache(
                 "houses": [h["spec"] for h in manifest.get("houses", [])],
             }
         )
-        listed = None if table is None else table.tolist()
+        # nearest-room labels are remade at every support cell, from the dataset's own matrix
+        # when no prompt ablation names another
+        chosen = table if table is not None or o2r_outside == "zero" else labels_o2r
+        listed = None if chosen is None else chosen.tolist()
+        config = DatasetConfig.from_dict(manifest["config"])
         tasks.extend(
-            _Chunk(str(directory), a, min(a + _CHUNK, n), spec.to_dict(), listed)
+            _Chunk(
+                str(directory),
+                a,
+                min(a + _CHUNK, n),
+                spec.to_dict(),
+                listed,
+                o2r_outside,
+                o2r_fill_m / config.resolution_m,
+                config.visibility_half_cells,
+            )
             for a in range(0, n, _CHUNK)
         )
     total = sum(s["samples"] for s in sources)
@@ -199,6 +241,7 @@ def build_cache(
     )
     masks = open_array("loss_mask", (total, s * s // 8 + (s * s % 8 > 0)), np.uint8)
     rooms = open_array("agent_room", (total,), np.int16)
+    views = open_array("view_room", (total, s * s), np.uint8)
     distance = open_array("distance", (total, N_OBJECTS), np.float32)
     direction = open_array("direction", (total, N_OBJECTS, 2), np.float32)
     counts = np.zeros(total, np.int64)
@@ -222,6 +265,7 @@ def build_cache(
                 k = len(result["counts"])
                 sl = slice(position, position + k)
                 maps[sl], masks[sl], rooms[sl] = result["maps"], result["masks"], result["rooms"]
+                views[sl] = result["views"]
                 distance[sl], direction[sl] = result["distance"], result["direction"]
                 counts[sl] = result["counts"]
                 cells_file.write(result["cells"].tobytes())
@@ -235,7 +279,7 @@ def build_cache(
                 pool.join()
             if bar is not None:
                 bar.close()
-    for arr in (maps, masks, rooms, distance, direction):
+    for arr in (maps, masks, rooms, views, distance, direction):
         arr.flush()
     offsets = np.concatenate([[0], np.cumsum(counts)])
     np.save(out / "label_offsets.npy", offsets)
@@ -254,6 +298,8 @@ def build_cache(
         "label_cells": m,
         "sources": sources,
         "o2r_score": (o2r_score if table is None else table).tolist(),
+        "o2r_outside": o2r_outside,
+        "o2r_fill_m": float(o2r_fill_m),
     }
     if table is not None:
         meta["o2r_labels"] = o2r_labels
@@ -299,6 +345,7 @@ class TrainingCache:
         self._maps = load("maps")
         self._masks = load("loss_mask")
         self._rooms = load("agent_room")
+        self._views = load("view_room")
         self._distance = load("distance")
         self._direction = load("direction")
         self._offsets = load("label_offsets")
@@ -313,10 +360,21 @@ class TrainingCache:
     def agent_room(self, i: int) -> int:
         return int(self._rooms[i])
 
+    def view_rooms(self, i: int) -> np.ndarray:
+        """``(S, S) int16``: example ``i``'s first-view room per block (``NO_ROOM``: none)."""
+        s = self.spec.input_size_cells
+        return np.asarray(self._views[i], np.int16).reshape(s, s) - 1
+
     def inputs_labels(
-        self, i: int, target_index: int, belief: list[tuple[int, float]]
+        self,
+        i: int,
+        target_index: int,
+        belief: list[tuple[int, float]],
+        room_beliefs: np.ndarray | None = None,
     ) -> tuple[ModelInputs, ModelLabels]:
-        """Example ``i`` for a given target and room belief."""
+        """Example ``i`` for a given target and room belief; ``room_beliefs`` ``(20, 19)``: row
+        0 zeros, row ``r + 1`` the belief reported for true room ``r`` (the ``room_map`` input;
+        None: zeros)."""
         s = self.spec.input_size_cells
         n_cells = s * s
         planes = np.unpackbits(self._maps[i], count=N_MAP_CHANNELS * n_cells)
@@ -328,6 +386,9 @@ class TrainingCache:
             self.spec,
             np.array(self._distance[i]),
             np.array(self._direction[i]),
+            None
+            if room_beliefs is None
+            else room_map_planes(np.asarray(self._views[i]).reshape(s, s), room_beliefs),
         )
         a, b = int(self._offsets[i]), int(self._offsets[i + 1])
         cells = np.asarray(self._cells[a:b])
@@ -339,15 +400,25 @@ class TrainingCache:
         labels = ModelLabels(
             object=dense[:N_OBJECTS],
             area=dense[N_OBJECTS : N_OBJECTS + 1],
-            o2r=dense[N_OBJECTS + 1 :],
+            o2r=dense[N_OBJECTS + 1 : 2 * N_OBJECTS + 1],
             support=support.reshape(s, s),
             loss_mask=np.unpackbits(self._masks[i], count=n_cells).reshape(s, s).astype(bool),
+            o2r_support=dense[2 * N_OBJECTS + 1] > 0.5,
         )
         return inputs, labels
+
+    def room_beliefs(self, i: int, rng: np.random.Generator) -> np.ndarray:
+        """``(20, 19)``: one belief drawn through the confusion model for each true room example
+        ``i``'s views saw (row ``r + 1``; the other rows zero)."""
+        table = np.zeros((N_ROOMS + 1, N_ROOMS), np.float32)
+        for code in np.unique(np.asarray(self._views[i])):
+            if code > 0:
+                table[code] = belief_vector(self.confusion.belief(int(code) - 1, rng))
+        return table
 
     def example(self, i: int, rng: np.random.Generator) -> tuple[ModelInputs, ModelLabels]:
         """Example ``i`` with a target drawn from ``targets`` and a belief drawn through the
         confusion model from the true room at the agent."""
         target = self.targets[int(rng.integers(len(self.targets)))]
         belief = self.confusion.belief(self.agent_room(i), rng)
-        return self.inputs_labels(i, target, belief)
+        return self.inputs_labels(i, target, belief, self.room_beliefs(i, rng))

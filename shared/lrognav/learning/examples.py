@@ -24,6 +24,8 @@ from lrognav.inference.inputs import (
     geometry_arrays,
     unpack_channels,
 )
+from lrognav.inference.rooms import NO_ROOM
+from lrognav.learning.complete import room_index_map
 from lrognav.learning.sample import PF_SCALE, Sample
 
 
@@ -35,7 +37,10 @@ class ModelLabels:
     in [-1, 1]: the mean label over the support cells of each block, 0 where a block has none
     (PONI learns zeros away from the frontiers). ``support`` ``(S, S)``: blocks holding frontier
     support; ``loss_mask`` ``(S, S)``: blocks holding any mapped cell of the complete map
-    (PONI's ``loss_masks``).
+    (PONI's ``loss_masks``); ``o2r_support`` ``(S, S)``: the support blocks with an O2R label
+    (all of ``support`` for the release's labels, where a cell outside every room counts as 0;
+    those with a cell in a room for :func:`~lrognav.learning.o2r_labels.room_labelled_o2r`'s,
+    whose O2R mean is then over those cells only).
     """
 
     object: np.ndarray
@@ -43,6 +48,7 @@ class ModelLabels:
     o2r: np.ndarray
     support: np.ndarray
     loss_mask: np.ndarray
+    o2r_support: np.ndarray
 
 
 def inputs_from_sample(
@@ -68,8 +74,14 @@ def inputs_from_sample(
     return assemble_inputs(planes, target_index, belief, o2r_score, spec, distance, direction)
 
 
-def labels_from_sample(sample: Sample, spec: InputSpec) -> ModelLabels:
-    """The object, area and O2R targets of a sample at the model's resolution."""
+def labels_from_sample(
+    sample: Sample,
+    spec: InputSpec,
+    o2r: tuple[np.ndarray, np.ndarray] | None = None,
+) -> ModelLabels:
+    """The object, area and O2R targets of a sample at the model's resolution. ``o2r``: O2R
+    labels ``(15, n)`` (``value * PF_SCALE``) at the sample's support cells and which of them
+    are labelled ``(n,)``, instead of the sample's own (every support cell labelled)."""
     out = spec.input_size_cells
     size = sample.crop_size_cells
     # Labels live at the support cells only (Sample keeps them so): reduce those, not dense maps.
@@ -89,7 +101,71 @@ def labels_from_sample(sample: Sample, spec: InputSpec) -> ModelLabels:
 
     obj = reduce(sample.object_pf_q[2:])
     area = reduce(sample.area_pf_q[None])
-    o2r = reduce(sample.o2r_q)
+    if o2r is None:
+        o2r_map, o2r_support = reduce(sample.o2r_q), has.reshape(out, out)
+    else:
+        o2r_q, labelled = o2r
+        keep = np.asarray(labelled, bool)[mapped]
+        o2r_block = block[keep]
+        n_o2r = np.bincount(o2r_block, minlength=out * out).astype(np.float64)
+        values = np.asarray(o2r_q, np.float64)[:, mapped][:, keep] / PF_SCALE
+        sums = np.stack([np.bincount(o2r_block, v, minlength=out * out) for v in values])
+        o2r_map = (sums / np.where(n_o2r > 0, n_o2r, 1.0)).astype(np.float32).reshape(-1, out, out)
+        o2r_support = (n_o2r > 0).reshape(out, out)
     loss_mask = block_or(sample.object_code, out) != 0
-    has = has.reshape(out, out)
-    return ModelLabels(object=obj, area=area, o2r=o2r, support=has, loss_mask=loss_mask)
+    return ModelLabels(
+        object=obj,
+        area=area,
+        o2r=o2r_map,
+        support=has.reshape(out, out),
+        loss_mask=loss_mask,
+        o2r_support=o2r_support,
+    )
+
+
+def view_rooms(sample: Sample, spec: InputSpec, visibility_half_cells: int) -> np.ndarray:
+    """``(S_in, S_in) int16``: for each model block the sample's path saw, the true room of the
+    first waypoint whose view square covered the block's centre (the nearest waypoint's when no
+    square covers the centre itself); ``NO_ROOM`` where nothing saw the block, or the waypoint
+    stood outside every room or outside the crop. What a room classifier would have been asked
+    about when the cell was first seen: :class:`~lrognav.inference.inputs.RoomViewMap` keeps
+    the same at run time."""
+    out = spec.input_size_cells
+    size = sample.crop_size_cells
+    result = np.full((out, out), NO_ROOM, np.int16)
+    seen = block_or(sample.visible.astype(np.uint32), out) != 0
+    if not seen.any() or len(sample.path_cells) == 0:
+        return result
+    edges = block_edges(size, out)
+    centres = (edges + np.diff(np.append(edges, size)) // 2).astype(np.float64)
+    bi, bj = np.nonzero(seen)
+    # block centres (crop row, col) -> house (row, col): the crop transform of sample.py
+    half = size // 2
+    u, v = centres[bj] - half, centres[bi] - half
+    cos_t, sin_t = np.cos(sample.rotation_rad), np.sin(sample.rotation_rad)
+    cr, cc = sample.centre_cell
+    house_row = np.rint(cr + sin_t * u + cos_t * v)
+    house_col = np.rint(cc + cos_t * u - sin_t * v)
+    path = np.asarray(sample.path_cells, np.float64).reshape(-1, 2)
+    # Chebyshev distance beyond the view square, per (block, waypoint); the first waypoint at
+    # the least excess is the first that saw it (excess 0) or the nearest one
+    first = np.empty(len(bi), np.int64)
+    chunk = max(1, 2**22 // len(path))  # about 32 MB of distances at a time
+    for a in range(0, len(bi), chunk):
+        excess = np.maximum(
+            np.maximum(
+                np.abs(house_row[a : a + chunk, None] - path[None, :, 0]),
+                np.abs(house_col[a : a + chunk, None] - path[None, :, 1]),
+            )
+            - visibility_half_cells,
+            0.0,
+        )
+        first[a : a + chunk] = np.argmin(excess, axis=1)
+    waypoints = np.rint(sample.house_to_crop(path)).astype(np.int64)
+    inside = ((waypoints >= 0) & (waypoints < size)).all(axis=1)
+    rooms = room_index_map(sample.rooms)
+    waypoint_room = np.full(len(path), NO_ROOM, np.int16)
+    w = waypoints[inside]
+    waypoint_room[inside] = rooms[w[:, 0], w[:, 1]]
+    result[bi, bj] = waypoint_room[first]
+    return result

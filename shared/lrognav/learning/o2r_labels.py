@@ -11,7 +11,10 @@ Label kinds (:data:`lrognav.models.config.O2R_LABELS`), from one
 - ``positive``: the positive prompt alone ("how likely is X found in room Y"), in [0, 1];
 - ``negative``: the negative prompt alone, as ``-negative`` in [-1, 0], so that higher still
   means likelier and the three kinds are the two terms of the score and their sum.
-A cell outside every room is 0 whatever the kind (:func:`o2r_potential`).
+A cell outside every room is 0 whatever the kind (:func:`o2r_potential`), as the release has it;
+:func:`room_labelled_o2r` instead gives such a cell its nearest room's label, or none (issue 24.1:
+27 % of the release's O2R-labelled frontier cells lie outside every 3D Scene Graph room box and
+taught the head zeros that say nothing about rooms).
 """
 
 from __future__ import annotations
@@ -19,6 +22,7 @@ from __future__ import annotations
 import numpy as np
 
 from lrognav.categories import FLOOR_CHANNEL
+from lrognav.inference.rooms import NO_ROOM
 from lrognav.learning.complete import room_index_map
 from lrognav.learning.labels import o2r_potential
 from lrognav.learning.sample import PF_SCALE, Sample
@@ -44,3 +48,38 @@ def relabel_o2r(sample: Sample, table: np.ndarray) -> np.ndarray:
     floor = sample.object_pf_q[FLOOR_CHANNEL].astype(np.float32) / PF_SCALE
     o2r = o2r_potential(rooms, floor, table)
     return np.rint(o2r * PF_SCALE).astype(np.int16)
+
+
+def nearest_rooms(rooms: np.ndarray, cells: np.ndarray, max_cells: float) -> np.ndarray:
+    """Room of each flat cell of ``cells`` in the ``(S, S)`` room-index map ``rooms``; a cell
+    outside every room takes the room of the nearest roomed cell within ``max_cells``
+    (Euclidean), else ``NO_ROOM``."""
+    rooms = np.asarray(rooms)
+    out = rooms.reshape(-1)[cells].astype(np.int16)
+    outside = out == NO_ROOM
+    if not outside.any() or max_cells <= 0 or not (rooms != NO_ROOM).any():
+        return out
+    from scipy.ndimage import distance_transform_edt
+
+    distance, (near_r, near_c) = distance_transform_edt(rooms == NO_ROOM, return_indices=True)
+    flat = cells[outside]
+    r, c = near_r.reshape(-1)[flat], near_c.reshape(-1)[flat]
+    filled = rooms[r, c].astype(np.int16)
+    filled[distance.reshape(-1)[flat] > max_cells] = NO_ROOM
+    out[outside] = filled
+    return out
+
+
+def room_labelled_o2r(
+    sample: Sample, table: np.ndarray, fill_cells: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """``(o2r_q (15, n) int16, labelled (n,) bool)`` at the sample's ``n`` support cells: the O2R
+    label of each cell's room from ``table``, a cell outside every room taking its nearest room
+    within ``fill_cells`` (:func:`nearest_rooms`); ``labelled`` is False where no room is near
+    (and where the floor potential is 0, where the release has no O2R label either)."""
+    support = np.flatnonzero(sample.support.reshape(-1))
+    rooms = nearest_rooms(room_index_map(sample.rooms), support, fill_cells)
+    floor = sample.object_pf_q[FLOOR_CHANNEL].astype(np.float32) / PF_SCALE
+    o2r = o2r_potential(rooms, floor, table)
+    labelled = (rooms != NO_ROOM) & (floor > 0)
+    return np.rint(o2r * PF_SCALE).astype(np.int16), labelled

@@ -12,7 +12,11 @@ example, for the example's target category:
 - ``pick_quality``: the object label at the support cell where the model's object potential is
   highest, divided by the best object label of that example (1 = it picks the best frontier);
   ``pick_quality_random`` is the same for a uniformly random support cell (the mean label over
-  the maximum), the level a model that knows nothing reaches.
+  the maximum), the level a model that knows nothing reaches;
+- ``o2r_corr``: Pearson correlation of the predicted and label O2R of the target over the
+  support blocks with an O2R label (``labels.o2r_support``), pooled over the examples, with
+  ``o2r_pred_std`` / ``o2r_label_std`` beside it: whether the O2R head tells rooms apart at
+  the frontiers (issue 24.1; a constant head scores about 0 whatever its mean error).
 
 Examples draw their target and room belief with a generator seeded by the example index, so
 two models are scored on identical inputs.
@@ -34,6 +38,8 @@ def _example(cache, i: int):
 def head_errors(model, cache, indices: list[int]) -> dict[str, float]:
     """Mean per-example errors of ``model`` on ``cache`` examples ``indices`` (module doc)."""
     sums: dict[str, list[float]] = {}
+    o2r_pred: list[np.ndarray] = []
+    o2r_label: list[np.ndarray] = []
     for i in indices:
         inputs, labels = _example(cache, i)
         support = labels.support
@@ -47,6 +53,8 @@ def head_errors(model, cache, indices: list[int]) -> dict[str, float]:
         }
         if "o2r" in out:
             values["o2r_mae"] = np.abs(out["o2r"][t] - labels.o2r[t])[support].mean()
+            o2r_pred.append(out["o2r"][t][labels.o2r_support])
+            o2r_label.append(labels.o2r[t][labels.o2r_support])
         label = labels.object[t][support]
         if label.max() > 0:
             pick = label[int(np.argmax(out["object"][t][support]))]
@@ -58,7 +66,22 @@ def head_errors(model, cache, indices: list[int]) -> dict[str, float]:
         raise ValueError("none of the examples has label support")
     out = {k: float(np.mean(v)) for k, v in sums.items()}
     out["examples"] = len(sums["object_mae"])
+    if o2r_pred:
+        out.update(o2r_correlation(np.concatenate(o2r_pred), np.concatenate(o2r_label)))
     return out
+
+
+def o2r_correlation(predicted: np.ndarray, label: np.ndarray) -> dict[str, float]:
+    """``o2r_corr`` (Pearson, NaN when either side is constant or empty), ``o2r_pred_std``,
+    ``o2r_label_std`` and ``o2r_cells`` of pooled O2R values."""
+    predicted = np.asarray(predicted, np.float64).ravel()
+    label = np.asarray(label, np.float64).ravel()
+    sp = float(predicted.std()) if predicted.size else float("nan")
+    sl = float(label.std()) if label.size else float("nan")
+    corr = float("nan")
+    if predicted.size > 1 and sp > 0 and sl > 0:
+        corr = float(np.corrcoef(predicted, label)[0, 1])
+    return {"o2r_corr": corr, "o2r_pred_std": sp, "o2r_label_std": sl, "o2r_cells": int(label.size)}
 
 
 def draw_predictions(model, cache, indices: list[int], path: str | Path, title: str = "") -> Path:

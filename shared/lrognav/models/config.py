@@ -14,7 +14,7 @@ import hashlib
 import json
 from dataclasses import dataclass, fields
 
-from lrognav.inference.inputs import InputSpec
+from lrognav.inference.inputs import INPUT_NAMES, N_MAP_CHANNELS, N_ROOMS, InputSpec
 
 ARCHITECTURES = ("swin", "unet")
 DECODERS: tuple[str, ...] = ("object", "area", "o2r")
@@ -22,6 +22,9 @@ TOKENS: tuple[str, ...] = ("rooms", "llm", "target", "distance", "direction")
 EMBEDDING_TABLES = ("learned", "clip")
 # Which cells the Swin-Unet's L1 + SSIM terms average over (training only; lrognav.models.losses).
 LOSS_PIXELS = ("mapped", "frontier", "balanced")
+# The O2R head's loss cells: those of loss_pixels, or only the frontier-support cells that have a
+# room label (issue 24.1: O2R is defined where a frontier lies in a room, not on the zeros around).
+O2R_LOSS_PIXELS = ("same", "room-support")
 PHOTOMETRIC_LOSSES = ("l1", "l2")
 # Which prompt of the LLM O2R matrix the O2R labels (and the llm tokens) come from: the score
 # positive - negative (the release), the positive prompt alone, or the negative one as -negative
@@ -69,6 +72,9 @@ class ModelConfig:
     ``o2r_labels`` (training data, not hashed: the network is the same): which prompt's O2R
     labels (:data:`O2R_LABELS`) the training cache must hold; ``negative`` labels are <= 0 and
     need ``o2r_negative``.
+    ``room_map``: the network also reads the ``room_map`` input (19 more map channels: per cell,
+    the room belief of the view that first saw it; :mod:`lrognav.inference.inputs`).
+    ``o2r_loss_pixels`` (training only, not hashed): :data:`O2R_LOSS_PIXELS`.
     """
 
     name: str = "custom"
@@ -100,6 +106,8 @@ class ModelConfig:
     photometric_loss: str = "l1"
     loss_sigma_floor: float = 0.0
     o2r_labels: str = "score"
+    room_map: bool = False
+    o2r_loss_pixels: str = "same"
 
     def __post_init__(self) -> None:
         setattr_ = object.__setattr__  # frozen: normalise in place once
@@ -124,6 +132,10 @@ class ModelConfig:
             raise ValueError(
                 f"photometric_loss must be one of {PHOTOMETRIC_LOSSES}, "
                 f"got {self.photometric_loss!r}"
+            )
+        if self.o2r_loss_pixels not in O2R_LOSS_PIXELS:
+            raise ValueError(
+                f"o2r_loss_pixels must be one of {O2R_LOSS_PIXELS}, got {self.o2r_loss_pixels!r}"
             )
         if self.o2r_labels not in O2R_LABELS:
             raise ValueError(f"o2r_labels must be one of {O2R_LABELS}, got {self.o2r_labels!r}")
@@ -197,6 +209,17 @@ class ModelConfig:
         return self.token_grid // 2**stage
 
     @property
+    def input_channels(self) -> int:
+        """Map channels the network reads: the 17 object-map channels, then the 19 room-map
+        channels when ``room_map``."""
+        return N_MAP_CHANNELS + (N_ROOMS if self.room_map else 0)
+
+    @property
+    def input_names(self) -> tuple[str, ...]:
+        """The inputs the network reads (a subset of ``INPUT_NAMES``, in that order)."""
+        return tuple(n for n in INPUT_NAMES if n != "room_map" or self.room_map)
+
+    @property
     def cell_feature_dim(self) -> int:
         return self.cell_dim or self.embed_dim
 
@@ -234,14 +257,20 @@ class ModelConfig:
         """16 hex digits naming what this config builds (neither the name nor the training-only
         settings ``loss_pixels``, ``photometric_loss``, ``loss_sigma_floor`` and ``o2r_labels``
         are part of it)."""
-        body = {k: v for k, v in self.to_dict().items() if k not in _NOT_HASHED}
+        body = {
+            k: v
+            for k, v in self.to_dict().items()
+            if k not in _NOT_HASHED and not (k in _ADDED_LATER and v == _ADDED_LATER[k])
+        }
         text = json.dumps({"version": MODEL_VERSION, "config": body}, sort_keys=True)
         return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
 _NOT_HASHED = frozenset(
-    {"name", "loss_pixels", "photometric_loss", "loss_sigma_floor", "o2r_labels"}
+    {"name", "loss_pixels", "photometric_loss", "loss_sigma_floor", "o2r_labels", "o2r_loss_pixels"}
 )
+# Fields added after models shipped: hashed only when set, so a shipped model's hash stays.
+_ADDED_LATER = {"room_map": False}
 
 CONFIGS: dict[str, ModelConfig] = {
     # One CPU core, about an hour of training: 24 m at 0.25 m cells, 24x24 tokens of 48, three
@@ -257,6 +286,8 @@ CONFIGS: dict[str, ModelConfig] = {
     # the paper's equation over every mapped cell, predicted flat zeros on the frontiers (the
     # median of labels that are mostly 0 there; stop 9). lrognav.models.losses says why.
     "tiny": ModelConfig(name="tiny", cell_dim=16, loss_pixels="balanced", photometric_loss="l2"),
+    # tiny that also reads the room map, its O2R head trained on the frontier cells in rooms
+    # (issue 24.1). Built below from tiny, so the two differ only there.
     # The paper's Swin-B widths at 384x384 (96x96 tokens of 128, window 12), two blocks per
     # decoder stage (Swin-Unet's decoder depths; mirroring the encoder's 18 would double the
     # size): 123.2 M parameters, 493 MB fp32.
@@ -295,6 +326,10 @@ CONFIGS: dict[str, ModelConfig] = {
         rel_pos_bias=False,
     ),
 }
+
+CONFIGS["tiny-rooms"] = dataclasses.replace(
+    CONFIGS["tiny"], name="tiny-rooms", room_map=True, o2r_loss_pixels="room-support"
+)
 
 # CPU seconds per training step (batch 16, one thread, loaded dev box; see the "tiny" comment).
 MEASURED_STEP_S: dict[str, float] = {"tiny": 1.46, "poni": 1.53, "lrog-unet": 2.05}

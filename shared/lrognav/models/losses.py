@@ -3,7 +3,8 @@
 Consumes a model's output dict (:mod:`.swin_unet` / :mod:`.unet`), a labels dict of tensors
 (``"object"`` ``(B, 15, S, S)`` in [0, 1], ``"area"`` ``(B, 1, S, S)`` in [0, 1], ``"o2r"``
 ``(B, 15, S, S)`` in [-1, 1], ``"loss_mask"`` ``(B, S, S)`` bool: mapped cells, PONI's
-``loss_masks``; ``"support"`` ``(B, S, S)`` bool, unused by the losses) and the
+``loss_masks``; ``"support"`` ``(B, S, S)`` bool: the label-support blocks; ``"o2r_support"``
+``(B, S, S)`` bool: those with an O2R label) and the
 :class:`~.config.ModelConfig`; produces ``(total, terms)``, ``terms`` one scalar per head and
 kind (``"object_pho"``, ``"object_ssim"``, ... or ``"object_mse"``, ...) for logging.
 
@@ -34,6 +35,11 @@ Which pixels (``config.loss_pixels``):
 - ``"balanced"`` (the Swin presets): half the weight on the support cells, half on the other
   cells of the ``"mapped"`` set, each half a mean over its cells in the batch, so the frontiers
   count as much as the zeros elsewhere whatever their share.
+The O2R head alone (``config.o2r_loss_pixels``): ``"same"`` as above, or ``"room-support"``: only
+the support blocks with an O2R label (``o2r_support``), the frontiers whose room is known. O2R
+says which rooms hold the target, which means nothing away from a frontier; zeros there (every
+other mapped cell, and the release's 0 outside room boxes) taught the first models an O2R map
+that was nearly constant (std 0.045 against the labels' 0.463 on development frontiers).
 Because ``log sigma`` is free, the total goes negative once errors are small: compare models by
 :func:`head_errors`, not by this loss.
 """
@@ -140,6 +146,10 @@ def uncertainty_term(
 def pixel_weights(name: str, labels: dict, config: ModelConfig) -> torch.Tensor | None:
     """``(B, H, W)`` weights of decoder ``name``'s loss pixels under ``config.loss_pixels``
     (module doc), or None for a plain mean over every pixel."""
+    if name == "o2r" and config.o2r_loss_pixels == "room-support":
+        if "o2r_support" not in labels:
+            raise KeyError("o2r_loss_pixels 'room-support' needs the labels' 'o2r_support' cells")
+        return labels["o2r_support"].bool()
     base = _mask(name, labels)
     if config.loss_pixels == "mapped":
         return base
@@ -225,6 +235,8 @@ def poni_loss(
     for name in config.decoders:
         pred, y = outputs[name], _label(name, labels, config)
         mask = _mask(name, labels)
+        if name == "o2r" and config.o2r_loss_pixels == "room-support":
+            mask = pixel_weights(name, labels, config)
         terms[f"{name}_mse"] = F.mse_loss(pred, y) if mask is None else masked_mse(pred, y, mask)
     return torch.stack(list(terms.values())).sum(), terms
 
@@ -242,6 +254,9 @@ def head_errors(outputs: dict, labels: dict, config: ModelConfig) -> dict[str, t
         if "support" in labels:
             f = _expand_mask(labels["support"].bool(), err)
             out[f"{name}_l1_frontier"] = (err * f).sum() / f.sum().clamp(min=1.0)
+        if name == "o2r" and "o2r_support" in labels:
+            f = _expand_mask(labels["o2r_support"].bool(), err)
+            out["o2r_l1_room"] = (err * f).sum() / f.sum().clamp(min=1.0)
     return out
 
 

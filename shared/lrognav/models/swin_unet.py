@@ -293,30 +293,50 @@ class PatchEmbed(nn.Module):
 
     def __init__(self, config: ModelConfig) -> None:
         super().__init__()
-        p, c = config.patch_size, config.embed_dim
+        p, c, n = config.patch_size, config.embed_dim, config.input_channels
         self.patch = p
-        self.depthwise = nn.Conv2d(
-            N_MAP_CHANNELS, N_MAP_CHANNELS, p, stride=p, groups=N_MAP_CHANNELS
-        )
-        self.pointwise = nn.Conv2d(N_MAP_CHANNELS, c, 1)
+        self.depthwise = nn.Conv2d(n, n, p, stride=p, groups=n)
+        self.pointwise = nn.Conv2d(n, c, 1)
         self.norm = nn.LayerNorm(c)
         self.channel_pe = config.channel_pe
         if self.channel_pe:
-            # Algorithm 1's positions 0..16 as one-hot rows, learnable, expanded per channel.
-            self.channel_pos = nn.Parameter(torch.eye(N_MAP_CHANNELS))
-            self.channel_expand = nn.Linear(N_MAP_CHANNELS, c)
+            # Algorithm 1's positions 0..16 (0..35 with the room map) as one-hot rows,
+            # learnable, expanded per channel.
+            self.channel_pos = nn.Parameter(torch.eye(n))
+            self.channel_expand = nn.Linear(n, c)
 
     def channel_embeddings(self) -> torch.Tensor:
-        """``(17, C)``: the PE vector of each input channel."""
+        """``(channels, C)``: the PE vector of each input channel."""
         return self.channel_expand(self.channel_pos)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        """``(B, 17, S, S)`` -> ``(B, (S/p)^2, C)``."""
+        """``(B, channels, S, S)`` -> ``(B, (S/p)^2, C)``."""
         t = self.norm(self.pointwise(self.depthwise(x)).flatten(2).transpose(1, 2))
         if self.channel_pe:
-            occupancy = F.avg_pool2d(x, self.patch).flatten(2).transpose(1, 2)  # B, L, 17
+            occupancy = F.avg_pool2d(x, self.patch).flatten(2).transpose(1, 2)  # B, L, channels
             t = t + occupancy @ self.channel_embeddings()
         return t
+
+
+def map_input(
+    config: ModelConfig, map: torch.Tensor, room_map: torch.Tensor | None
+) -> torch.Tensor:
+    """The map planes a network reads: ``map``, with ``room_map`` after it when the config says
+    so (shapes checked unless tracing)."""
+    size = config.input_size_cells
+    if not torch.jit.is_tracing() and tuple(map.shape[1:]) != (N_MAP_CHANNELS, size, size):
+        raise ValueError(
+            f"map must be (B, {N_MAP_CHANNELS}, {size}, {size}), got {tuple(map.shape)}"
+        )
+    if not config.room_map:
+        return map
+    if room_map is None:
+        raise ValueError(f"config {config.name!r} reads room_map, and none was given")
+    if not torch.jit.is_tracing() and tuple(room_map.shape[1:]) != (N_ROOMS, size, size):
+        raise ValueError(
+            f"room_map must be (B, {N_ROOMS}, {size}, {size}), got {tuple(room_map.shape)}"
+        )
+    return torch.cat([map, room_map], dim=1)
 
 
 class TokenEmbedding(nn.Module):
@@ -517,13 +537,9 @@ class SwinUnet(nn.Module):
         target_index: torch.Tensor,
         distance: torch.Tensor,
         direction: torch.Tensor,
+        room_map: torch.Tensor | None = None,
     ) -> dict[str, torch.Tensor]:
-        size = self.config.input_size_cells
-        if not torch.jit.is_tracing() and tuple(map.shape[1:]) != (N_MAP_CHANNELS, size, size):
-            raise ValueError(
-                f"map must be (B, {N_MAP_CHANNELS}, {size}, {size}), got {tuple(map.shape)}"
-            )
-        x = self.patch_embed(map)
+        x = self.patch_embed(map_input(self.config, map, room_map))
         if self.ape is not None:
             x = x + self.ape
         tokens: list[torch.Tensor | None] = [None] * len(self.stages)

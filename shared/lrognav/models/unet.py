@@ -21,6 +21,7 @@ from torch import nn
 
 from lrognav.inference.inputs import HEAD_CHANNELS, N_MAP_CHANNELS
 from lrognav.models.config import ModelConfig
+from lrognav.models.swin_unet import map_input
 
 
 class DoubleConv(nn.Sequential):
@@ -51,9 +52,9 @@ class Up(nn.Module):
 
 
 class UNetEncoder(nn.Module):
-    def __init__(self, nsf: int, embedding: int) -> None:
+    def __init__(self, nsf: int, embedding: int, channels: int = N_MAP_CHANNELS) -> None:
         super().__init__()
-        self.embed = nn.Conv2d(N_MAP_CHANNELS, embedding, 1)
+        self.embed = nn.Conv2d(channels, embedding, 1)
         self.inc = DoubleConv(embedding, nsf)
         self.downs = nn.ModuleList(
             [
@@ -95,7 +96,7 @@ class PoniUNet(nn.Module):
             raise ValueError(f"PoniUNet needs architecture 'unet', got {config.architecture!r}")
         self.config = config
         self.output_names = config.head_names
-        self.encoder = UNetEncoder(config.unet_nsf, config.unet_embedding)
+        self.encoder = UNetEncoder(config.unet_nsf, config.unet_embedding, config.input_channels)
         self.decoders = nn.ModuleDict(
             {name: UNetDecoder(config.unet_nsf, HEAD_CHANNELS[name]) for name in config.decoders}
         )
@@ -110,13 +111,9 @@ class PoniUNet(nn.Module):
         target_index: torch.Tensor | None = None,
         distance: torch.Tensor | None = None,
         direction: torch.Tensor | None = None,
+        room_map: torch.Tensor | None = None,
     ) -> dict[str, torch.Tensor]:
-        size = self.config.input_size_cells
-        if not torch.jit.is_tracing() and tuple(map.shape[1:]) != (N_MAP_CHANNELS, size, size):
-            raise ValueError(
-                f"map must be (B, {N_MAP_CHANNELS}, {size}, {size}), got {tuple(map.shape)}"
-            )
-        features = self.encoder(map)
+        features = self.encoder(map_input(self.config, map, room_map))
         out = {}
         for name, decoder in self.decoders.items():
             y = decoder(features)

@@ -9,7 +9,9 @@ Per decision (lrog_spec 5.2, PONI's policy, run every ``decide_every_steps`` ste
 1. The target mapped (channel ``4 + target`` > 0)? Go to it exactly as FBE does
    (:meth:`FrontierPolicy.target_goal`, its give-up rule included), checked every step.
 2. Inputs: :func:`~lrognav.inference.inputs.inputs_from_online_map` (the agent-centred crop, the
-   same builder the training samples go through), the room belief as tokens.
+   same builder the training samples go through), the room belief as tokens; for a network
+   that reads ``room_map``, the belief of the step at which each map cell was first explored
+   (:class:`~lrognav.inference.inputs.RoomViewMap`, updated every step, model run or not).
 3. Run the network (:class:`~lrognav.inference.onnx_model.OnnxPotentialModel`); take the
    target's plane of ``object`` (and ``o2r``) and the ``area`` plane.
 4. Fuse at model resolution:
@@ -59,7 +61,12 @@ import numpy as np
 from lrognav import messages as m
 from lrognav import models_dir
 from lrognav.categories import ONLINE_EXPLORED, ONLINE_OBSTACLE, goal_index
-from lrognav.inference.inputs import HEAD_CHANNELS, inputs_from_online_map, potential_to_map
+from lrognav.inference.inputs import (
+    HEAD_CHANNELS,
+    RoomViewMap,
+    inputs_from_online_map,
+    potential_to_map,
+)
 from lrognav.inference.onnx_model import (
     HEADS_OF_METHOD,
     LOG_SIGMA_SUFFIX,
@@ -212,6 +219,8 @@ class PotentialPolicyStage:
         self._goal: _Goal | None = None
         self._goals: list[_Goal] = []
         self._blacklist: list[tuple[int, int]] = []
+        # the room belief of each map cell's first view, for networks that read room_map
+        self._room_views: RoomViewMap | None = None
         if model is None:
             self._fall_back(fallback_reason or "no model")
         else:
@@ -264,6 +273,7 @@ class PotentialPolicyStage:
         )
         self.model = model
         self._o2r_score = _o2r_scores(model.card)
+        self._room_views = RoomViewMap() if "room_map" in model.input_names else None
 
     def _fall_back(self, reason: str) -> None:
         if self.fallback_reason is None:
@@ -283,6 +293,8 @@ class PotentialPolicyStage:
         self._blacklist = []
         self._last = None
         self.potentials = None
+        if self._room_views is not None:
+            self._room_views.reset()
 
     @property
     def blacklist(self) -> tuple[tuple[int, int], ...]:
@@ -303,6 +315,9 @@ class PotentialPolicyStage:
         self.fbe.step += 1
         channels = snapshot.channels
         row, col = snapshot.agent_row_f, snapshot.agent_col_f
+        if self._room_views is not None:
+            # every step, whether or not the model runs: a cell keeps its first view's belief
+            self._room_views.update(channels[ONLINE_EXPLORED] >= 0.5, belief_pairs(room_belief))
         found = self.frontier.target_goal(channels, row, col, step)
         if found is not None:
             self._decision = found
@@ -411,6 +426,7 @@ class PotentialPolicyStage:
             self._o2r_score,
             model.spec,
             self.window,
+            self._room_views,
         )
         out = model.run(inputs)
         t = self._target

@@ -21,7 +21,7 @@ from torch.utils.data import Dataset, DistributedSampler
 
 from lrognav.inference.inputs import INPUT_NAMES
 
-LABEL_NAMES: tuple[str, ...] = ("object", "area", "o2r", "support", "loss_mask")
+LABEL_NAMES: tuple[str, ...] = ("object", "area", "o2r", "support", "loss_mask", "o2r_support")
 LABEL_PREFIX = "labels/"
 VAL_EPOCH = 2**31 - 1  # the rng stream of validation examples, apart from any training epoch
 
