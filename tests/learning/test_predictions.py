@@ -10,7 +10,7 @@ from lrognav.inference.inputs import InputSpec
 from lrognav.inference.onnx_model import OnnxPotentialModel
 from lrognav.learning.cache import TrainingCache, build_cache
 from lrognav.learning.dataset import build_dataset
-from lrognav.learning.predictions import head_errors
+from lrognav.learning.predictions import head_errors, o2r_correlation
 from tests.onnx_models import write_model
 
 
@@ -72,3 +72,14 @@ def test_o2r_correlation_is_one_for_the_labels_and_undefined_for_a_constant(cach
     flat = write_model(tmp_path / "flat.onnx", "lrognav", spec=spec)
     scores = head_errors(OnnxPotentialModel.load(flat), cache, [i])
     assert np.isnan(scores["o2r_corr"]) and scores["o2r_pred_std"] == 0.0
+
+
+def test_o2r_correlation_takes_each_targets_mean_out():
+    rng = np.random.default_rng(0)
+    target = np.repeat([0, 1], 200)
+    label = np.where(target == 0, -0.6, 0.6) + 0.2 * rng.standard_normal(400)
+    knows_means = np.where(target == 0, -0.5, 0.5)  # the per-target mean, no room knowledge
+    scores = o2r_correlation(knows_means, label, target)
+    assert scores["o2r_corr_pooled"] > 0.9 and np.isnan(scores["o2r_corr"])
+    ranks = knows_means + (label - np.where(target == 0, -0.6, 0.6))  # also ranks within targets
+    assert o2r_correlation(ranks, label, target)["o2r_corr"] == pytest.approx(1.0)

@@ -14,9 +14,12 @@ example, for the example's target category:
   ``pick_quality_random`` is the same for a uniformly random support cell (the mean label over
   the maximum), the level a model that knows nothing reaches;
 - ``o2r_corr``: Pearson correlation of the predicted and label O2R of the target over the
-  support blocks with an O2R label (``labels.o2r_support``), pooled over the examples, with
-  ``o2r_pred_std`` / ``o2r_label_std`` beside it: whether the O2R head tells rooms apart at
-  the frontiers (issue 24.1; a constant head scores about 0 whatever its mean error).
+  support blocks with an O2R label (``labels.o2r_support``), pooled over the examples after
+  each target's mean is taken out of both (``o2r_pred_std`` / ``o2r_label_std``: the spread
+  left): whether the O2R head tells the rooms of one target's frontiers apart, which is what
+  the policy's argmax reads (issue 24.1; a head that knows only each target's average room
+  score scores about 0). ``o2r_corr_pooled`` keeps the targets' means in, so it also credits
+  knowing that, say, toilets are rare in most rooms.
 
 Examples draw their target and room belief with a generator seeded by the example index, so
 two models are scored on identical inputs.
@@ -40,6 +43,7 @@ def head_errors(model, cache, indices: list[int]) -> dict[str, float]:
     sums: dict[str, list[float]] = {}
     o2r_pred: list[np.ndarray] = []
     o2r_label: list[np.ndarray] = []
+    o2r_target: list[np.ndarray] = []
     for i in indices:
         inputs, labels = _example(cache, i)
         support = labels.support
@@ -55,6 +59,7 @@ def head_errors(model, cache, indices: list[int]) -> dict[str, float]:
             values["o2r_mae"] = np.abs(out["o2r"][t] - labels.o2r[t])[support].mean()
             o2r_pred.append(out["o2r"][t][labels.o2r_support])
             o2r_label.append(labels.o2r[t][labels.o2r_support])
+            o2r_target.append(np.full(o2r_label[-1].size, t))
         label = labels.object[t][support]
         if label.max() > 0:
             pick = label[int(np.argmax(out["object"][t][support]))]
@@ -67,21 +72,41 @@ def head_errors(model, cache, indices: list[int]) -> dict[str, float]:
     out = {k: float(np.mean(v)) for k, v in sums.items()}
     out["examples"] = len(sums["object_mae"])
     if o2r_pred:
-        out.update(o2r_correlation(np.concatenate(o2r_pred), np.concatenate(o2r_label)))
+        out.update(
+            o2r_correlation(
+                np.concatenate(o2r_pred), np.concatenate(o2r_label), np.concatenate(o2r_target)
+            )
+        )
     return out
 
 
-def o2r_correlation(predicted: np.ndarray, label: np.ndarray) -> dict[str, float]:
-    """``o2r_corr`` (Pearson, NaN when either side is constant or empty), ``o2r_pred_std``,
-    ``o2r_label_std`` and ``o2r_cells`` of pooled O2R values."""
+def _pearson(a: np.ndarray, b: np.ndarray) -> float:
+    if a.size < 2 or not a.std() > 0 or not b.std() > 0:
+        return float("nan")
+    return float(np.corrcoef(a, b)[0, 1])
+
+
+def o2r_correlation(
+    predicted: np.ndarray, label: np.ndarray, target: np.ndarray | None = None
+) -> dict[str, float]:
+    """Of pooled O2R values and their targets (module doc): ``o2r_corr`` (within targets;
+    Pearson, NaN when a side is constant or empty), ``o2r_corr_pooled``, the spreads
+    ``o2r_pred_std`` / ``o2r_label_std`` within targets and ``o2r_cells``."""
     predicted = np.asarray(predicted, np.float64).ravel()
     label = np.asarray(label, np.float64).ravel()
-    sp = float(predicted.std()) if predicted.size else float("nan")
-    sl = float(label.std()) if label.size else float("nan")
-    corr = float("nan")
-    if predicted.size > 1 and sp > 0 and sl > 0:
-        corr = float(np.corrcoef(predicted, label)[0, 1])
-    return {"o2r_corr": corr, "o2r_pred_std": sp, "o2r_label_std": sl, "o2r_cells": int(label.size)}
+    target = np.zeros(label.size, int) if target is None else np.asarray(target).ravel()
+    centred_p, centred_l = predicted.copy(), label.copy()
+    for t in np.unique(target):
+        k = target == t
+        centred_p[k] -= predicted[k].mean()
+        centred_l[k] -= label[k].mean()
+    return {
+        "o2r_corr": _pearson(centred_p, centred_l),
+        "o2r_corr_pooled": _pearson(predicted, label),
+        "o2r_pred_std": float(centred_p.std()) if predicted.size else float("nan"),
+        "o2r_label_std": float(centred_l.std()) if label.size else float("nan"),
+        "o2r_cells": int(label.size),
+    }
 
 
 def draw_predictions(model, cache, indices: list[int], path: str | Path, title: str = "") -> Path:
