@@ -177,3 +177,13 @@ def test_o2r_loss_room_support_reads_only_labelled_blocks():
     assert pixel_weights("o2r", labels, tiny)[0, 0, 0] > 0
     with pytest.raises(KeyError, match="o2r_support"):
         pixel_weights("o2r", {"support": support, "loss_mask": labels["loss_mask"]}, rooms)
+
+
+def test_room_index_from_code_is_the_unpacked_maps_lowest_room(walk):
+    from lrognav.learning.complete import room_index_from_code
+
+    sample, _ = walk
+    assert np.array_equal(room_index_from_code(sample.room_code), room_index_map(sample.rooms))
+    rng = np.random.default_rng(0)
+    planes = rng.random((21, 30, 30)) < 0.1  # several rooms on a cell: the lowest wins
+    assert np.array_equal(room_index_from_code(pack_channels(planes)), room_index_map(planes))

@@ -191,6 +191,21 @@ def room_index_map(rooms: np.ndarray) -> np.ndarray:
     return np.where(has, room_planes.argmax(axis=0), NO_ROOM).astype(np.int8)
 
 
+def room_index_from_code(room_code: np.ndarray) -> np.ndarray:
+    """:func:`room_index_map` of a bit-packed room map (``(H, W) uint32``, bit k = channel k)
+    without unpacking it: the lowest set room bit of each cell, ``NO_ROOM`` if none."""
+    n_rooms = len(GIBSON_ROOMS)
+    bits = (np.asarray(room_code, np.uint32) >> np.uint32(ROOM_CHANNEL_OFFSET)) & np.uint32(
+        (1 << n_rooms) - 1
+    )
+    lowest = bits & (~bits + np.uint32(1))  # two's complement: only the lowest set bit stays
+    index = np.full(bits.shape, NO_ROOM, np.int8)
+    has = lowest != 0
+    # lowest is a power of two below 2^19: exact in float64
+    index[has] = np.log2(lowest[has].astype(np.float64)).astype(np.int8)
+    return index
+
+
 def house_maps(
     house: House, config: DatasetConfig, cache_dir: str | Path | None = None
 ) -> HouseMaps:

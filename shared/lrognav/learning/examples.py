@@ -25,7 +25,7 @@ from lrognav.inference.inputs import (
     unpack_channels,
 )
 from lrognav.inference.rooms import NO_ROOM
-from lrognav.learning.complete import room_index_map
+from lrognav.learning.complete import room_index_from_code
 from lrognav.learning.sample import PF_SCALE, Sample
 
 
@@ -163,7 +163,7 @@ def view_rooms(sample: Sample, spec: InputSpec, visibility_half_cells: int) -> n
         first[a : a + chunk] = np.argmin(excess, axis=1)
     waypoints = np.rint(sample.house_to_crop(path)).astype(np.int64)
     inside = ((waypoints >= 0) & (waypoints < size)).all(axis=1)
-    rooms = room_index_map(sample.rooms)
+    rooms = room_index_from_code(sample.room_code)
     waypoint_room = np.full(len(path), NO_ROOM, np.int16)
     w = waypoints[inside]
     waypoint_room[inside] = rooms[w[:, 0], w[:, 1]]

@@ -23,7 +23,7 @@ import numpy as np
 
 from lrognav.categories import FLOOR_CHANNEL
 from lrognav.inference.rooms import NO_ROOM
-from lrognav.learning.complete import room_index_map
+from lrognav.learning.complete import room_index_from_code
 from lrognav.learning.labels import o2r_potential
 from lrognav.learning.sample import PF_SCALE, Sample
 from lrognav.models.config import O2R_LABELS
@@ -44,7 +44,7 @@ def relabel_o2r(sample: Sample, table: np.ndarray) -> np.ndarray:
     """``(15, n) int16``: the sample's O2R labels at its ``n`` support cells from ``table``
     (stored ``value * PF_SCALE`` like ``sample.o2r_q``)."""
     support = sample.support.reshape(-1)
-    rooms = room_index_map(sample.rooms).reshape(-1)[support]
+    rooms = room_index_from_code(sample.room_code).reshape(-1)[support]
     floor = sample.object_pf_q[FLOOR_CHANNEL].astype(np.float32) / PF_SCALE
     o2r = o2r_potential(rooms, floor, table)
     return np.rint(o2r * PF_SCALE).astype(np.int16)
@@ -61,11 +61,21 @@ def nearest_rooms(rooms: np.ndarray, cells: np.ndarray, max_cells: float) -> np.
         return out
     from scipy.ndimage import distance_transform_edt
 
-    distance, (near_r, near_c) = distance_transform_edt(rooms == NO_ROOM, return_indices=True)
+    # A room within max_cells of a query cell lies in the queries' bounding box grown by
+    # max_cells: the transform runs on that window only (a few percent of a 480 x 480 crop).
     flat = cells[outside]
-    r, c = near_r.reshape(-1)[flat], near_c.reshape(-1)[flat]
-    filled = rooms[r, c].astype(np.int16)
-    filled[distance.reshape(-1)[flat] > max_cells] = NO_ROOM
+    h, w = rooms.shape
+    qr, qc = flat // w, flat % w
+    grow = int(np.ceil(max_cells)) + 1
+    r0, r1 = max(int(qr.min()) - grow, 0), min(int(qr.max()) + grow + 1, h)
+    c0, c1 = max(int(qc.min()) - grow, 0), min(int(qc.max()) + grow + 1, w)
+    window = rooms[r0:r1, c0:c1]
+    if not (window != NO_ROOM).any():
+        return out
+    distance, (near_r, near_c) = distance_transform_edt(window == NO_ROOM, return_indices=True)
+    r, c = qr - r0, qc - c0
+    filled = window[near_r[r, c], near_c[r, c]].astype(np.int16)
+    filled[distance[r, c] > max_cells] = NO_ROOM
     out[outside] = filled
     return out
 
@@ -78,7 +88,7 @@ def room_labelled_o2r(
     within ``fill_cells`` (:func:`nearest_rooms`); ``labelled`` is False where no room is near
     (and where the floor potential is 0, where the release has no O2R label either)."""
     support = np.flatnonzero(sample.support.reshape(-1))
-    rooms = nearest_rooms(room_index_map(sample.rooms), support, fill_cells)
+    rooms = nearest_rooms(room_index_from_code(sample.room_code), support, fill_cells)
     floor = sample.object_pf_q[FLOOR_CHANNEL].astype(np.float32) / PF_SCALE
     o2r = o2r_potential(rooms, floor, table)
     labelled = (rooms != NO_ROOM) & (floor > 0)
