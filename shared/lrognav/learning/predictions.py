@@ -152,8 +152,10 @@ def draw_predictions(model, cache, indices: list[int], path: str | Path, title: 
         for k, (head, name) in enumerate(heads):
             plane = 0 if head == "area" else t
             lo = -1.0 if head == "o2r" else 0.0
-            label = np.where(labels.support, getattr(labels, head)[plane], np.nan)
-            pred = np.where(labels.support, out[head][plane], np.nan)
+            # O2R labels exist on the support blocks with a room only
+            cells = labels.o2r_support if head == "o2r" else labels.support
+            label = np.where(cells, getattr(labels, head)[plane], np.nan)
+            pred = np.where(cells, out[head][plane], np.nan)
             for j, (img, what) in enumerate(((label, "label"), (pred, "predicted"))):
                 ax = axes[row, 1 + 2 * k + j]
                 ax.imshow(picture * 0.35 + 0.65)
