@@ -46,7 +46,8 @@ INDEX_NAME = "index.csv"
 SHARDS_DIR = "shards"
 _MAGIC = b"LRS1"
 _HEADER = struct.Struct("<4sII")
-_ZLIB_LEVEL = 6
+# Level 3: half the encoding time of 6 (which was a third of a sample's cost) for ~25 % more bytes.
+_ZLIB_LEVEL = 3
 _BITPLANES = ("visible", "frontier", "support")
 _ARRAYS = ("path_cells", "object_code", "room_code", "object_pf_q", "area_pf_q", "o2r_q")
 _MODALITY_ARRAYS = (
