@@ -83,3 +83,23 @@ def test_o2r_correlation_takes_each_targets_mean_out():
     assert scores["o2r_corr_pooled"] > 0.9 and np.isnan(scores["o2r_corr"])
     ranks = knows_means + (label - np.where(target == 0, -0.6, 0.6))  # also ranks within targets
     assert o2r_correlation(ranks, label, target)["o2r_corr"] == pytest.approx(1.0)
+
+
+def test_zero_room_map_feeds_the_same_examples_without_room_evidence(cache_dir, tmp_path, capsys):
+    spec = InputSpec(input_size_cells=96)
+    inputs = ("map", "room_index", "room_weight", "target_index", "room_map")
+    path = write_model(tmp_path / "r.onnx", "lrognav", spec=spec, inputs=inputs)
+    model = OnnxPotentialModel.load(path)
+    cache = TrainingCache(cache_dir)
+    fed = []
+    run = model.run
+    model.run = lambda x: fed.append((x.room_map.any(), int(x.target_index))) or run(x)
+    head_errors(model, cache, list(range(len(cache))))
+    head_errors(model, cache, list(range(len(cache))), room_map=False)
+    n = len(fed) // 2
+    assert any(seen for seen, _ in fed[:n]) and not any(seen for seen, _ in fed[n:])
+    assert [t for _, t in fed[:n]] == [t for _, t in fed[n:]]  # the same draws
+    assert (
+        main(["dataset", "predict", str(cache_dir), "--model", str(path), "--zero-room-map"]) == 0
+    )
+    assert "o2r_corr" in capsys.readouterr().out

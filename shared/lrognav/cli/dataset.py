@@ -162,6 +162,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     predict.add_argument("--model", type=Path, required=True, metavar="MODEL.onnx")
     predict.add_argument("--examples", type=int, default=500, help="examples scored (default 500)")
     predict.add_argument("--out", type=Path, default=None, metavar="PNG", help="draw 4 examples")
+    predict.add_argument(
+        "--zero-room-map",
+        action="store_true",
+        help="feed the room map as zeros (what a room_map model gets from the rest alone)",
+    )
     predict.add_argument("--json", action="store_true", help="print one JSON object")
     predict.set_defaults(func=_predict)
 
@@ -320,7 +325,7 @@ def _predict(args: argparse.Namespace) -> int:
     n = min(args.examples, len(cache))
     indices = [int(i) for i in np.linspace(0, len(cache) - 1, n).round().astype(int)]
     try:
-        scores = head_errors(model, cache, indices)
+        scores = head_errors(model, cache, indices, room_map=not args.zero_room_map)
         if args.out is not None:
             draw_predictions(
                 model, cache, indices[:: max(1, n // 4)][:4], args.out, args.model.name

@@ -27,6 +27,7 @@ two models are scored on identical inputs.
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -34,18 +35,23 @@ import numpy as np
 from lrognav.categories import GIBSON_OBJECTS
 
 
-def _example(cache, i: int):
-    return cache.example(i, np.random.default_rng([7, i]))
+def _example(cache, i: int, room_map: bool = True):
+    inputs, labels = cache.example(i, np.random.default_rng([7, i]))
+    if not room_map:
+        # the same draws, then no room evidence: what the network gets from the rest alone
+        inputs = dataclasses.replace(inputs, room_map=np.zeros_like(inputs.room_map))
+    return inputs, labels
 
 
-def head_errors(model, cache, indices: list[int]) -> dict[str, float]:
-    """Mean per-example errors of ``model`` on ``cache`` examples ``indices`` (module doc)."""
+def head_errors(model, cache, indices: list[int], room_map: bool = True) -> dict[str, float]:
+    """Mean per-example errors of ``model`` on ``cache`` examples ``indices`` (module doc);
+    ``room_map`` False feeds every example's room map as zeros (an ablation at inference)."""
     sums: dict[str, list[float]] = {}
     o2r_pred: list[np.ndarray] = []
     o2r_label: list[np.ndarray] = []
     o2r_target: list[np.ndarray] = []
     for i in indices:
-        inputs, labels = _example(cache, i)
+        inputs, labels = _example(cache, i, room_map)
         support = labels.support
         if not support.any():
             continue
