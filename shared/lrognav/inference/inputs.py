@@ -173,6 +173,12 @@ def block_edges(size: int, out: int) -> np.ndarray:
     return np.floor(np.arange(out) * (size / out)).astype(np.int64)
 
 
+def block_centres(size: int, out: int) -> np.ndarray:
+    """The middle index of each of the ``out`` blocks of :func:`block_edges`."""
+    edges = block_edges(size, out)
+    return edges + np.diff(np.append(edges, size)) // 2
+
+
 def block_max(planes: np.ndarray, out: int) -> np.ndarray:
     """``(C, H, W)`` -> ``(C, out, out)``: the maximum of each block."""
     planes = np.asarray(planes)
@@ -347,7 +353,7 @@ def block_view_ids(ids: np.ndarray, out: int) -> np.ndarray:
     ids = np.asarray(ids)
     size = ids.shape[0]
     edges = block_edges(size, out)
-    centres = edges + np.diff(np.append(edges, size)) // 2
+    centres = block_centres(size, out)
     centre = ids[np.ix_(centres, centres)]
     latest = np.maximum.reduceat(np.maximum.reduceat(ids, edges, axis=0), edges, axis=1)
     return np.where(centre > 0, centre, latest)
@@ -373,6 +379,7 @@ class RoomViewMap:
     def reset(self) -> None:
         self._ids: np.ndarray | None = None
         self._beliefs: list[np.ndarray] = [np.zeros(N_ROOMS, np.float32)]
+        self._table: np.ndarray | None = None  # _beliefs stacked, until the next new view
 
     @property
     def views(self) -> int:
@@ -392,14 +399,17 @@ class RoomViewMap:
         else:  # a very long episode: later views share the last id's slot, overwritten
             self._beliefs[-1] = belief_vector(belief)
         self._ids[new] = len(self._beliefs) - 1
+        self._table = None
 
     def planes(self, window: CropWindow) -> np.ndarray:
         """``(19, S_in, S_in)``: the ``room_map`` input of ``window``'s crop."""
         s_in = window.input_size_cells
         if self._ids is None:
             return np.zeros((N_ROOMS, s_in, s_in), np.float32)
+        if self._table is None:
+            self._table = np.stack(self._beliefs)
         crop = crop_planes(self._ids[None], window)[0]
-        return room_map_planes(block_view_ids(crop, s_in), np.stack(self._beliefs))
+        return room_map_planes(block_view_ids(crop, s_in), self._table)
 
 
 def check_target(target_index: int) -> int:

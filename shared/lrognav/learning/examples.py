@@ -18,6 +18,7 @@ from lrognav.inference.inputs import (
     InputSpec,
     ModelInputs,
     assemble_inputs,
+    block_centres,
     block_edges,
     block_or,
     check_target,
@@ -26,7 +27,7 @@ from lrognav.inference.inputs import (
 )
 from lrognav.inference.rooms import NO_ROOM
 from lrognav.learning.complete import room_index_from_code
-from lrognav.learning.sample import PF_SCALE, Sample
+from lrognav.learning.sample import PF_SCALE, Sample, crop_to_house
 
 
 @dataclass(frozen=True, eq=False)
@@ -90,34 +91,32 @@ def labels_from_sample(
     cells = flat[mapped]
     block_of = np.searchsorted(block_edges(size, out), np.arange(size), side="right") - 1
     block = block_of[cells // size] * out + block_of[cells % size]
-    counts = np.bincount(block, minlength=out * out).astype(np.float64)
-    has = counts > 0
-    denom = np.where(has, counts, 1.0)
 
-    def reduce(values_q: np.ndarray) -> np.ndarray:
+    def reduce(values_q: np.ndarray, keep: np.ndarray | None = None):
+        """Block means of the mapped support cells (those of ``keep`` among them), and which
+        blocks have one."""
         values = np.asarray(values_q, np.float64)[:, mapped] / PF_SCALE
-        sums = np.stack([np.bincount(block, v, minlength=out * out) for v in values])
-        return (sums / denom).astype(np.float32).reshape(-1, out, out)
+        cell_block = block if keep is None else block[keep]
+        if keep is not None:
+            values = values[:, keep]
+        counts = np.bincount(cell_block, minlength=out * out)
+        sums = np.stack([np.bincount(cell_block, v, minlength=out * out) for v in values])
+        means = sums / np.where(counts > 0, counts, 1)
+        return means.astype(np.float32).reshape(-1, out, out), (counts > 0).reshape(out, out)
 
-    obj = reduce(sample.object_pf_q[2:])
-    area = reduce(sample.area_pf_q[None])
+    obj, has = reduce(sample.object_pf_q[2:])
+    area, _ = reduce(sample.area_pf_q[None])
     if o2r is None:
-        o2r_map, o2r_support = reduce(sample.o2r_q), has.reshape(out, out)
+        o2r_map, o2r_support = reduce(sample.o2r_q)
     else:
         o2r_q, labelled = o2r
-        keep = np.asarray(labelled, bool)[mapped]
-        o2r_block = block[keep]
-        n_o2r = np.bincount(o2r_block, minlength=out * out).astype(np.float64)
-        values = np.asarray(o2r_q, np.float64)[:, mapped][:, keep] / PF_SCALE
-        sums = np.stack([np.bincount(o2r_block, v, minlength=out * out) for v in values])
-        o2r_map = (sums / np.where(n_o2r > 0, n_o2r, 1.0)).astype(np.float32).reshape(-1, out, out)
-        o2r_support = (n_o2r > 0).reshape(out, out)
+        o2r_map, o2r_support = reduce(o2r_q, np.asarray(labelled, bool)[mapped])
     loss_mask = block_or(sample.object_code, out) != 0
     return ModelLabels(
         object=obj,
         area=area,
         o2r=o2r_map,
-        support=has.reshape(out, out),
+        support=has,
         loss_mask=loss_mask,
         o2r_support=o2r_support,
     )
@@ -136,16 +135,11 @@ def view_rooms(sample: Sample, spec: InputSpec, visibility_half_cells: int) -> n
     seen = block_or(sample.visible.astype(np.uint32), out) != 0
     if not seen.any() or len(sample.path_cells) == 0:
         return result
-    edges = block_edges(size, out)
-    centres = (edges + np.diff(np.append(edges, size)) // 2).astype(np.float64)
+    centres = block_centres(size, out)
     bi, bj = np.nonzero(seen)
-    # block centres (crop row, col) -> house (row, col): the crop transform of sample.py
-    half = size // 2
-    u, v = centres[bj] - half, centres[bi] - half
-    cos_t, sin_t = np.cos(sample.rotation_rad), np.sin(sample.rotation_rad)
-    cr, cc = sample.centre_cell
-    house_row = np.rint(cr + sin_t * u + cos_t * v)
-    house_col = np.rint(cc + cos_t * u - sin_t * v)
+    house_row, house_col = crop_to_house(
+        centres[bi], centres[bj], sample.centre_cell, sample.rotation_rad, size
+    )
     path = np.asarray(sample.path_cells, np.float64).reshape(-1, 2)
     # Chebyshev distance beyond the view square, per (block, waypoint); the first waypoint at
     # the least excess is the first that saw it (excess 0) or the nearest one

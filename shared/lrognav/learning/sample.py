@@ -187,6 +187,24 @@ def _crop_offsets(size: int) -> tuple[np.ndarray, np.ndarray]:
     return u, v
 
 
+def crop_to_house(
+    crop_row: np.ndarray,
+    crop_col: np.ndarray,
+    centre: tuple[int, int],
+    rotation_rad: float,
+    size: int,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Crop (row, col) -> the nearest house (row, col), as int64 (the crop transform of the
+    module doc; :func:`house_to_crop` is its inverse)."""
+    half = size // 2
+    u = np.asarray(crop_col, np.float64) - half
+    v = np.asarray(crop_row, np.float64) - half
+    cos_t, sin_t = math.cos(rotation_rad), math.sin(rotation_rad)
+    row = np.rint(centre[0] + sin_t * u + cos_t * v).astype(np.int64)
+    col = np.rint(centre[1] + cos_t * u - sin_t * v).astype(np.int64)
+    return row, col
+
+
 def crop_source_cells(
     shape: tuple[int, int], centre: tuple[int, int], rotation_rad: float, size: int
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -195,9 +213,9 @@ def crop_source_cells(
     Returns ``(flat (S*S,) int64, valid (S*S,) bool)``; invalid cells point at index 0.
     """
     u, v = _crop_offsets(size)
-    cos_t, sin_t = math.cos(rotation_rad), math.sin(rotation_rad)
-    col = np.rint(centre[1] + cos_t * u - sin_t * v).astype(np.int64).reshape(-1)
-    row = np.rint(centre[0] + sin_t * u + cos_t * v).astype(np.int64).reshape(-1)
+    half = size // 2
+    row, col = crop_to_house(v + half, u + half, centre, rotation_rad, size)
+    row, col = row.reshape(-1), col.reshape(-1)
     h, w = shape
     valid = (row >= 0) & (row < h) & (col >= 0) & (col < w)
     flat = np.where(valid, row * w + col, 0)
