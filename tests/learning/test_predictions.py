@@ -103,3 +103,41 @@ def test_zero_room_map_feeds_the_same_examples_without_room_evidence(cache_dir, 
         main(["dataset", "predict", str(cache_dir), "--model", str(path), "--zero-room-map"]) == 0
     )
     assert "o2r_corr" in capsys.readouterr().out
+
+
+def test_fused_pick_quality_scores_the_fusion_the_goal_stage_runs(cache_dir, tmp_path):
+    spec = InputSpec(input_size_cells=96)
+    cache = TrainingCache(cache_dir)
+    i = next(
+        k
+        for k in range(len(cache))
+        if np.ptp(cache.example(k, np.random.default_rng([7, k]))[1].object) > 0
+    )
+    inputs, labels = cache.example(i, np.random.default_rng([7, i]))
+    t = int(inputs.target_index)
+    shape = labels.object.shape
+    # object and area heads flat; the O2R head (in [-1, 1]) ranks cells as the object label does,
+    # so only a fusion that reads O2R picks the best frontier
+    o2r = 2.0 * labels.object - 1.0
+    sigma = {
+        "object_log_sigma": np.full(shape, 3.0, np.float32),
+        "area_log_sigma": np.full((1, *shape[1:]), 3.0, np.float32),
+        "o2r_log_sigma": np.full(shape, -3.0, np.float32),
+    }
+    flat_object = np.zeros(shape, np.float32)
+    flat_object[t][labels.support] = 0.5
+    path = write_model(
+        tmp_path / "fused.onnx", "lrognav", {"object": flat_object, "o2r": o2r, **sigma}, spec=spec
+    )
+    scores = head_errors(OnnxPotentialModel.load(path), cache, [i])
+    label = labels.object[t][labels.support]
+    assert label[0] < label.max()  # the object head alone picks worse than the best
+    assert scores["pick_quality"] == pytest.approx(label[0] / label.max())  # first of a tie
+    assert scores["pick_quality_weighted"] == pytest.approx(1.0)
+    assert scores["pick_quality_uncertainty"] == pytest.approx(1.0)
+    assert scores["pick_quality_poni"] == pytest.approx(scores["pick_quality"])
+    # a PONI model has no O2R head and no sigma planes: only its own fusion is scored
+    poni = write_model(tmp_path / "p.onnx", "poni", {"object": labels.object}, spec=spec)
+    scores = head_errors(OnnxPotentialModel.load(poni), cache, [i])
+    assert scores["pick_quality_poni"] == pytest.approx(1.0)
+    assert "pick_quality_weighted" not in scores and "pick_quality_uncertainty" not in scores

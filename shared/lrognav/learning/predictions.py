@@ -33,6 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from lrognav.categories import GIBSON_OBJECTS
+from lrognav.inference.fusion import NAMED_FUSIONS, fusion_applies, target_planes
 
 
 def _example(cache, i: int, room_map: bool = True):
@@ -50,6 +51,11 @@ def head_errors(model, cache, indices: list[int], room_map: bool = True) -> dict
     o2r_pred: list[np.ndarray] = []
     o2r_label: list[np.ndarray] = []
     o2r_target: list[np.ndarray] = []
+    fusions = {
+        name: dataclasses.replace(f, o2r_negative=model.o2r_negative)
+        for name, f in NAMED_FUSIONS.items()
+        if name != "object" and fusion_applies(f, model.outputs)
+    }
     for i in indices:
         inputs, labels = _example(cache, i, room_map)
         support = labels.support
@@ -71,6 +77,9 @@ def head_errors(model, cache, indices: list[int], room_map: bool = True) -> dict
             pick = label[int(np.argmax(out["object"][t][support]))]
             values["pick_quality"] = pick / label.max()
             values["pick_quality_random"] = label.mean() / label.max()
+            for name, fusion in fusions.items():
+                fused = fusion.fuse(*target_planes(out, t, fusion))[support]
+                values[f"pick_quality_{name}"] = label[int(np.argmax(fused))] / label.max()
         for k, v in values.items():
             sums.setdefault(k, []).append(float(v))
     if not sums:

@@ -14,7 +14,8 @@ Per decision (lrog_spec 5.2, PONI's policy, run every ``decide_every_steps`` ste
    (:class:`~lrognav.inference.inputs.RoomViewMap`, updated every step, model run or not).
 3. Run the network (:class:`~lrognav.inference.onnx_model.OnnxPotentialModel`); take the
    target's plane of ``object`` (and ``o2r``) and the ``area`` plane.
-4. Fuse at model resolution:
+4. Fuse at model resolution (:mod:`lrognav.inference.fusion`, which ``lrognav dataset predict``
+   scores offline as ``pick_quality_<fusion>``):
    - ``poni``: ``0.5 * object + 0.5 * area`` (PONI's Gibson eval, ``area_weight_coef`` 0.5);
    - ``lrognav``, ``fusion="weighted"``: ``(w_o object + w_a area + w_r o2r01) / (w_o + w_a + w_r)``
      (defaults 1, 1, 1: the LROG code's equal mean); ``o2r01`` is ``(o2r + 1) / 2`` when the
@@ -61,8 +62,8 @@ import numpy as np
 from lrognav import messages as m
 from lrognav import models_dir
 from lrognav.categories import ONLINE_EXPLORED, ONLINE_OBSTACLE, goal_index
+from lrognav.inference.fusion import Fusion, target_planes
 from lrognav.inference.inputs import (
-    HEAD_CHANNELS,
     RoomViewMap,
     inputs_from_online_map,
     potential_to_map,
@@ -114,33 +115,6 @@ def _o2r_scores(card: dict) -> np.ndarray:
     from lrognav.knowledge.o2r import load_authors_gibson
 
     return np.asarray(load_authors_gibson().score, np.float32)
-
-
-@dataclass(frozen=True)
-class Fusion:
-    """How the heads' target planes become one potential (see the module doc)."""
-
-    object_weight: float
-    area_weight: float
-    o2r_weight: float = 0.0
-    uncertainty: bool = False
-    o2r_negative: bool = True
-
-    def weights(self) -> dict[str, float]:
-        w = {"object": self.object_weight, "area": self.area_weight, "o2r": self.o2r_weight}
-        return {k: v for k, v in w.items() if v > 0}
-
-    def fuse(
-        self, planes: dict[str, np.ndarray], log_sigma: dict[str, np.ndarray] | None = None
-    ) -> np.ndarray:
-        weights = self.weights()
-        if self.uncertainty and log_sigma is not None:
-            raw = {k: w * np.exp(-log_sigma[k].astype(np.float64)) for k, w in weights.items()}
-        else:
-            raw = {k: np.full(planes[k].shape, w, np.float64) for k, w in weights.items()}
-        total = sum(raw.values())
-        fused = sum(raw[k] * planes[k] for k in raw) / np.maximum(total, 1e-12)
-        return np.asarray(fused, np.float32)
 
 
 @dataclass(frozen=True)
@@ -429,20 +403,7 @@ class PotentialPolicyStage:
             self._room_views,
         )
         out = model.run(inputs)
-        t = self._target
-        planes = {"object": out["object"][t], "area": out["area"][0]}
-        if self.method == "lrognav":
-            o2r = out["o2r"][t]
-            planes["o2r"] = (o2r + 1.0) * 0.5 if self.fusion.o2r_negative else o2r
-        log_sigma = None
-        if self.fusion.uncertainty:
-            log_sigma = {}
-            for head in self.fusion.weights():
-                sigma = out[head + LOG_SIGMA_SUFFIX]
-                # the photometric term's plane of the target: channel t of the first (or only)
-                # HEAD_CHANNELS block; one-plane heads (area) and shared planes use plane 0
-                per_category = HEAD_CHANNELS[head] > 1 and sigma.shape[0] >= HEAD_CHANNELS[head]
-                log_sigma[head] = sigma[t] if per_category else sigma[0]
+        planes, log_sigma = target_planes(out, self._target, self.fusion)
         goal_map = potential_to_map(self.fusion.fuse(planes, log_sigma), window, shape)
         explored = channels[ONLINE_EXPLORED] >= 0.5
         goal_map[explored] = 0.0
