@@ -31,7 +31,7 @@ from lrognav.lockstep import FreeRunningJoiner, JoinEvent, SeqJoiner
 from lrognav.mapping.delta import DEFAULT_KEYFRAME_EVERY, KEYFRAME_CODECS, MapDeltaEncoder
 from lrognav.mapping.mapper import (
     CATEGORY_PROFILE_DEFAULT,
-    CATEGORY_PROFILES,
+    CATEGORY_PROFILE_NAMES,
     HEIGHT_BAND_DEFAULT,
     HEIGHT_BANDS_M,
 )
@@ -60,7 +60,8 @@ class MapperServiceConfig:
         default=CATEGORY_PROFILE_DEFAULT,
         metadata={
             "help": "how labels become mapped categories: gt (mapped at first sight, for "
-            "ground-truth labels), learned (evidence over frames, for a segmenter)"
+            "ground-truth labels), learned (evidence over frames, for a segmenter), auto (by "
+            "each episode's first labels: gt for the gt backend's, learned for any other)"
         },
     )
     keyframe_every: int = field(
@@ -80,10 +81,10 @@ class MapperServiceConfig:
             raise ValueError(
                 f"height_band {self.height_band!r}: expected one of {', '.join(HEIGHT_BANDS_M)}"
             )
-        if self.category_profile not in CATEGORY_PROFILES:
+        if self.category_profile not in CATEGORY_PROFILE_NAMES:
             raise ValueError(
                 f"category_profile {self.category_profile!r}: expected one of "
-                f"{', '.join(CATEGORY_PROFILES)}"
+                f"{', '.join(CATEGORY_PROFILE_NAMES)}"
             )
         if self.keyframe_every < 1:
             raise ValueError(f"keyframe_every must be at least 1, got {self.keyframe_every}")
@@ -184,7 +185,11 @@ class MapperService:
         frame = Frame.from_message(msg)
         if event == JoinEvent.NEW_EPISODE or self.stage is None:
             config = mapper_config_for_frame(
-                frame, self.cfg.map_size_cells, self.cfg.height_band, self.cfg.category_profile
+                frame,
+                self.cfg.map_size_cells,
+                self.cfg.height_band,
+                self.cfg.category_profile,
+                labels.backend,
             )
             if self.stage is None or self.stage.config != config:
                 # a new camera: new arrays; the same one reuses them (no 40 MB churn per episode)
@@ -192,11 +197,14 @@ class MapperService:
             self.stage.reset(frame.pose)
             self.encoder.start(msg.stamp_ns)
             self.svc.log.info(
-                "new episode: map of %d cells around (%.2f, %.2f), hfov %.1f deg",
+                "new episode: map of %d cells around (%.2f, %.2f), hfov %.1f deg, categories "
+                "by the %s profile (labels from %r)",
                 self.cfg.map_size_cells,
                 frame.pose.x_m,
                 frame.pose.y_m,
                 math.degrees(frame.hfov_rad),
+                config.category_profile,
+                labels.backend,
             )
         snapshot: MapSnapshot = self.stage.run(frame, labels.labels)
         if not self.cfg.lockstep and self.free.late:

@@ -30,7 +30,11 @@ from typing import Any
 from lrognav import DEFAULT_GOAL_METHOD, stages
 from lrognav import messages as m
 from lrognav.categories import GOAL_CATEGORIES
-from lrognav.mapping.mapper import CATEGORY_PROFILE_DEFAULT, HEIGHT_BAND_DEFAULT
+from lrognav.mapping.mapper import (
+    CATEGORY_PROFILE_DEFAULT,
+    HEIGHT_BAND_DEFAULT,
+    resolve_category_profile,
+)
 from lrognav.mapping.snapshot import MapSnapshot
 from lrognav.mapping.stage import MappingStage, mapper_config_for_frame
 from lrognav.planning import PlanStep
@@ -59,7 +63,8 @@ class AgentConfig:
     seed: int = 0
     map_size_cells: int = 480
     height_band: str = HEIGHT_BAND_DEFAULT  # the mapper's obstacle/category band (profiles)
-    # how labels become mapped categories (lrognav.mapping.mapper.CATEGORY_PROFILES)
+    # how labels become mapped categories (lrognav.mapping.mapper.CATEGORY_PROFILE_NAMES; "auto":
+    # gt for the simulator's labels, learned for a segmenter's)
     category_profile: str = CATEGORY_PROFILE_DEFAULT
     segmenter_settings: dict[str, Any] = field(default_factory=dict)
     policy_settings: dict[str, Any] = field(default_factory=dict)
@@ -69,6 +74,7 @@ class AgentConfig:
         stages.backend(StageKind.GOAL, self.method)  # an unknown name fails here, listing the known
         stages.backend(StageKind.SEGMENTER, self.segmenter)
         stages.backend(StageKind.ROOMS, self.rooms)
+        resolve_category_profile(self.category_profile, self.segmenter)
 
     @property
     def reads_rooms(self) -> bool:
@@ -140,6 +146,7 @@ class ObjectNavAgent:
                     self.config.map_size_cells,
                     self.config.height_band,
                     self.config.category_profile,
+                    self.config.segmenter,
                 )
             )
             self.mapping.reset(frame.pose)

@@ -249,11 +249,12 @@ class RednetSegmenterSettings:
         default=1, metadata={"help": "rednet: onnxruntime intra-op threads"}
     )
     # Where an unsure pixel is called an object, FBE goes to it and stops: with the first small
-    # RedNet, 0.0 gave SR 7 % on the development floors. Chosen by FBE's SPL on procedural houses
-    # 9300-9339 (0.9, 0.95, 0.98, 0.99, 0.995), and checked again for each shipped RedNet on
-    # 9300-9359 (rednet-small.md), never on the development floors.
+    # RedNet, 0.0 gave SR 7 % on the development floors. With the mapper's learned profile
+    # (evidence over frames, the default for a segmenter's labels) 0.9 beat the gt profile's
+    # 0.98 on procedural houses 9300-9359 and 9600-9749 (rednet-small.md), never chosen on the
+    # development floors; with --category-profile gt, 0.98 is the tested value.
     min_score: float = dataclasses.field(
-        default=0.98,
+        default=0.9,
         metadata={"help": "rednet: a pixel whose top class probability is below this is none"},
     )
 
@@ -341,6 +342,9 @@ class RandomGoalSettings:
 
 FUSIONS: tuple[str, ...] = ("weighted", "uncertainty")
 # Where the learned goal's argmax may fall (lrognav.planning.potential_policy, step 5).
+# Segmenter backends whose labels are the simulator's truth, never wrong: the mapper's "auto"
+# category profile maps them at first sight (lrognav.mapping.mapper.resolve_category_profile).
+GROUND_TRUTH_SEGMENTERS: tuple[str, ...] = ("gt",)
 GOAL_SUPPORTS: tuple[str, ...] = ("unexplored", "frontier")
 # Where a learned policy's crop sits (lrognav.inference.inputs.crop_window): "agent" re-cuts it
 # around the agent's cell every step, so the model's blocks (and the goal they score) slide with

@@ -90,6 +90,27 @@ def test_profiles_are_checked() -> None:
     assert dataclasses.replace(GT, category_profile="learned").evidence == CategoryEvidence()
 
 
+def test_auto_is_gt_for_the_simulators_labels_and_learned_for_a_segmenters() -> None:
+    import math
+
+    from lrognav.agent import AgentConfig
+    from lrognav.mapping.mapper import CATEGORY_PROFILE_DEFAULT, resolve_category_profile
+    from lrognav.mapping.stage import mapper_config_for
+
+    assert CATEGORY_PROFILE_DEFAULT == "auto"
+    assert resolve_category_profile("auto", "gt") == "gt"
+    for segmenter in ("rednet", "maskrcnn", ""):  # "": labels of unknown origin
+        assert resolve_category_profile("auto", segmenter) == "learned"
+    assert resolve_category_profile("gt", "rednet") == "gt"  # an explicit profile stays
+    with pytest.raises(ValueError, match="gt, learned, auto"):
+        resolve_category_profile("bayes", "gt")
+    hfov = math.radians(79.0)
+    assert mapper_config_for(hfov, 0.88).evidence is None
+    assert mapper_config_for(hfov, 0.88, segmenter="rednet").evidence == CategoryEvidence()
+    with pytest.raises(ValueError, match="category_profile must be one of"):
+        AgentConfig(category_profile="bayes")
+
+
 def test_fbe_does_not_head_for_a_target_one_wrong_frame_painted_and_drops_one_that_fades() -> None:
     from lrognav.messages import GoalSource
     from lrognav.planning import FrontierPolicy

@@ -35,9 +35,9 @@ def _frame(seq: int, stamp_ns: int, x_m: float = 0.0) -> m.RgbdFrame:
     )
 
 
-def _labels(frame: m.RgbdFrame, chair: bool) -> m.SemanticFrame:
+def _labels(frame: m.RgbdFrame, chair: bool, backend: str = "gt") -> m.SemanticFrame:
     labels = np.full((H, W), CHAIR if chair else 0, np.uint8)
-    return m.SemanticFrame(stamp_ns=frame.stamp_ns, seq=frame.seq, labels=labels, backend="test")
+    return m.SemanticFrame(stamp_ns=frame.stamp_ns, seq=frame.seq, labels=labels, backend=backend)
 
 
 class _Maps:
@@ -80,6 +80,29 @@ def mapper(router, port):
         labels = bus.publisher(topic("perception/semantic"))
         assert frames.wait_for_subscribers(5.0) and labels.wait_for_subscribers(5.0)
         yield _Maps(bus), frames, labels, out
+
+
+def test_the_auto_profile_follows_each_episodes_labels(mapper):
+    """The default category profile ``auto``: a segmenter's labels need evidence over frames
+    (``learned``), the simulator's are mapped at first sight (``gt``); decided per episode."""
+    maps, frames, labels, out = mapper
+    t = time.time_ns()
+    a0, a1 = _frame(0, t), _frame(1, t + 1000)
+    frames.put(a0)
+    labels.put(_labels(a0, chair=True, backend="rednet"))
+    assert _chair_cells(maps.get(0, t)) == 0  # one frame of a segmenter is not evidence
+    frames.put(a1)
+    labels.put(_labels(a1, chair=True, backend="rednet"))
+    assert _chair_cells(maps.get(1, a1.stamp_ns)) > 0  # the second frame agrees
+    b0 = _frame(0, t + 10_000, x_m=3.0)
+    frames.put(b0)
+    labels.put(_labels(b0, chair=True, backend="gt"))
+    assert _chair_cells(maps.get(0, b0.stamp_ns)) > 0
+    time.sleep(0.2)
+    log = out.text()
+    assert (
+        "learned profile (labels from 'rednet')" in log and "gt profile (labels from 'gt')" in log
+    )
 
 
 def test_free_running_pairing_and_episodes(mapper):

@@ -10,7 +10,7 @@ from lrognav import DEFAULT_GOAL_METHOD, default_goal_method, stages
 from lrognav.cli import CliError, frame_size, key_values
 from lrognav.config import DEFAULT_ROUTER_ENDPOINT
 from lrognav.evaluation import FALLBACK_METHOD
-from lrognav.mapping.mapper import CATEGORY_PROFILES, HEIGHT_BANDS_M
+from lrognav.mapping.mapper import CATEGORY_PROFILE_NAMES, HEIGHT_BANDS_M
 from lrognav.stages import StageKind
 from lrognav.world.appearance import APPEARANCES, DEFAULT_APPEARANCE
 from lrognav.world.episodes import START_SNAP_M
@@ -58,10 +58,11 @@ def add_backend_arguments(
     )
     p.add_argument(
         "--category-profile",
-        choices=tuple(CATEGORY_PROFILES),
+        choices=CATEGORY_PROFILE_NAMES,
         default=None,
-        help="how labels become mapped categories: gt (at first sight, SemExp's rule) or "
-        "learned (evidence over frames; for a segmenter) (default gt)",
+        help="how labels become mapped categories: gt (at first sight, SemExp's rule), "
+        "learned (evidence over frames; for a segmenter) or auto (gt for --perception gt, "
+        "learned for any segmenter) (default auto)",
     )
 
 

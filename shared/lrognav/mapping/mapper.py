@@ -135,7 +135,29 @@ CATEGORY_PROFILES: dict[str, CategoryEvidence | None] = {
     "gt": None,
     "learned": CategoryEvidence(),
 }
-CATEGORY_PROFILE_DEFAULT = "gt"
+# What the stack asks for by default: "auto" is "gt" for the simulator's labels (segmenter
+# "gt") and "learned" for any segmenter's. Chosen for RedNet on procedural houses 9600-9749
+# (150 FBE episodes, rednet-small stage 3): learned with min_score 0.9 against gt with 0.98,
+# SR +10.0 points [4.0, 16.0], SPL +3.0 [0.0, 6.2], false stops 28 -> 10; never on the
+# development floors. A bare MapperConfig keeps SemExp's rule ("gt").
+CATEGORY_PROFILE_AUTO = "auto"
+CATEGORY_PROFILE_NAMES: tuple[str, ...] = (*CATEGORY_PROFILES, CATEGORY_PROFILE_AUTO)
+CATEGORY_PROFILE_DEFAULT = CATEGORY_PROFILE_AUTO
+
+
+def resolve_category_profile(profile: str, segmenter: str) -> str:
+    """The :data:`CATEGORY_PROFILES` name that ``profile`` (one of :data:`CATEGORY_PROFILE_NAMES`)
+    means for labels from ``segmenter`` (a segmenter backend name; "" when the source is not
+    known, which is treated as a segmenter that can be wrong)."""
+    if profile not in CATEGORY_PROFILE_NAMES:
+        raise ValueError(
+            f"category_profile must be one of {', '.join(CATEGORY_PROFILE_NAMES)}, got {profile!r}"
+        )
+    if profile != CATEGORY_PROFILE_AUTO:
+        return profile
+    from lrognav.stages import GROUND_TRUTH_SEGMENTERS
+
+    return "gt" if segmenter in GROUND_TRUTH_SEGMENTERS else "learned"
 
 
 @dataclass(frozen=True)
@@ -169,8 +191,9 @@ class MapperConfig:
     exp_pred_threshold: float = 1.0
     cat_pred_threshold: float = 5.0
     location_stamp_cells: int = 5
-    # A CATEGORY_PROFILES name: how labels become mapped categories.
-    category_profile: str = CATEGORY_PROFILE_DEFAULT
+    # A CATEGORY_PROFILES name: how labels become mapped categories ("auto" is resolved before
+    # a MapperConfig is made: resolve_category_profile).
+    category_profile: str = "gt"
 
     def __post_init__(self) -> None:
         if self.height_band not in HEIGHT_BANDS_M:

@@ -19,6 +19,7 @@ from lrognav.mapping.mapper import (
     HEIGHT_BAND_DEFAULT,
     MapperConfig,
     SemanticMapper,
+    resolve_category_profile,
 )
 from lrognav.mapping.snapshot import MapSnapshot, dequantize_map, quantize_map
 from lrognav.stages import Frame
@@ -76,9 +77,11 @@ def mapper_config_for(
     intrinsics: m.CameraIntrinsics | None = None,
     height_band: str = HEIGHT_BAND_DEFAULT,
     category_profile: str = CATEGORY_PROFILE_DEFAULT,
+    segmenter: str = "gt",
 ) -> MapperConfig:
     """The mapper's settings for a camera, derived the same way in process and in the service
-    (the same float operations, so both build bit-identical maps)."""
+    (the same float operations, so both build bit-identical maps); ``category_profile`` "auto"
+    becomes the profile for labels from ``segmenter`` (:func:`resolve_category_profile`)."""
     kwargs = {}
     if intrinsics is not None:
         kwargs = {
@@ -92,7 +95,7 @@ def mapper_config_for(
         hfov_deg=math.degrees(hfov_rad),
         camera_height_m=camera_height_m,
         height_band=height_band,
-        category_profile=category_profile,
+        category_profile=resolve_category_profile(category_profile, segmenter),
         **kwargs,
     )
 
@@ -102,8 +105,9 @@ def mapper_config_for_frame(
     map_size_cells: int = 480,
     height_band: str = HEIGHT_BAND_DEFAULT,
     category_profile: str = CATEGORY_PROFILE_DEFAULT,
+    segmenter: str = "gt",
 ) -> MapperConfig:
-    """The mapper's settings for the camera that took ``frame``."""
+    """The mapper's settings for the camera that took ``frame``, for labels from ``segmenter``."""
     if frame.hfov_rad is None or frame.camera_height_m is None:
         raise ValueError(f"frame {frame.seq}: the mapper needs the camera's hfov and height")
     return mapper_config_for(
@@ -113,4 +117,5 @@ def mapper_config_for_frame(
         frame.intrinsics,
         height_band,
         category_profile,
+        segmenter,
     )

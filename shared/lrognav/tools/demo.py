@@ -32,7 +32,7 @@ import numpy as np
 from lrognav import codec, default_goal_method, stages
 from lrognav import messages as m
 from lrognav.config import BusConfig
-from lrognav.mapping.mapper import CATEGORY_PROFILE_DEFAULT, CATEGORY_PROFILES
+from lrognav.mapping.mapper import CATEGORY_PROFILE_DEFAULT, resolve_category_profile
 from lrognav.tools.launcher import Launcher, child_spec
 from lrognav.topics import SIM_RESET, alive_key, alive_pattern, query_key, topic
 from lrognav.transport.bus import Bus
@@ -54,7 +54,7 @@ class DemoConfig:
     perception: str = "gt"
     # Fields of the segmenter backend's settings, e.g. (("model_path", "seg.onnx"),).
     perception_settings: tuple[tuple[str, object], ...] = ()
-    # how the mapper turns labels into categories (lrognav.mapping.mapper.CATEGORY_PROFILES)
+    # how the mapper turns labels into categories (lrognav.mapping.mapper.CATEGORY_PROFILE_NAMES)
     category_profile: str = CATEGORY_PROFILE_DEFAULT
     rooms: str = "gt"
     rooms_model_path: str = ""
@@ -81,11 +81,7 @@ class DemoConfig:
         # A bad setting fails now, not in a child process.
         stages.check_settings(stages.StageKind.SEGMENTER, self.perception, self.perception_settings)
         stages.check_settings(stages.StageKind.GOAL, self.method, self.policy_settings)
-        if self.category_profile not in CATEGORY_PROFILES:
-            raise ValueError(
-                f"category_profile {self.category_profile!r}: expected one of "
-                f"{', '.join(CATEGORY_PROFILES)}"
-            )
+        resolve_category_profile(self.category_profile, self.perception)
 
 
 class _Follower:
